@@ -1,0 +1,35 @@
+# Configuration 1a: the EMULATED MACHINE'S TRUTH. Known to the emulator nodes only, never to the calibration.
+#
+# truth.pivot_distance: the machine's effective d_G. The paper identified 715.8 mm (Table 2, printed to 0.1 mm,
+#   with p1 = 1.397 rad/m and a deviation of +0.87 % from the design 709.6 mm). The value below lies
+#   inside the rounding interval of every one of those printed numbers, where it is farthest (in standard
+#   errors of the fit) from the edges of all of them at once.
+# truth.yaw_jitter_std: yaw fluctuation at rest that the encoders do not see, chosen so that together with the
+#   laser's 0.25 urad noise the regression's mean absolute error matches Table 2 (0.477 urad):
+#   sqrt((0.477 * sqrt(pi/2))^2 - 0.25^2) urad.
+# truth.mounting_offset: the laser's mounting offset (arbitrary; the regression's p0 absorbs it).
+/laser_interferometer:
+  ros__parameters:
+    truth:
+      pivot_distance: 0.7157867
+      yaw_jitter_std: 5.43e-07
+      mounting_offset: 1.2e-05
+
+# Scale errors: LIC4117 accuracy +-5 um, LAK11 +-3 um, smooth over the travel with a bounded slope.
+/y1/drive_emulator:
+  ros__parameters:
+    truth:
+      encoder_accuracy: 5.0e-06
+      encoder_max_error_slope: 5.0e-06
+
+/y2/drive_emulator:
+  ros__parameters:
+    truth:
+      encoder_accuracy: 5.0e-06
+      encoder_max_error_slope: 5.0e-06
+
+/x3/drive_emulator:
+  ros__parameters:
+    truth:
+      encoder_accuracy: 3.0e-06
+      encoder_max_error_slope: 5.0e-06

@@ -1,0 +1,344 @@
+"""The main job: the paper's Section 5.1 experiment on the emulated testbench, all nodes as separate processes.
+
+Starts sim_clock, trajectory_generator, three drive_emulator (y1, y2, x3), laser_interferometer and calibration
+the way ``ros2 run`` starts them, over DDS on this machine only, shows the progress, and prints the identified
+parameters beside the paper's Table 2. Run ``flexgantry-experiment --help`` (or
+``python -m flexgantry_ros.bringup.experiment --help``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from flexgantry_ros.bringup.processes import ProcessGroup, package_executable, package_share, suite_environment
+from flexgantry_ros.core.paper import CONFIGURATIONS, TABLE2
+
+#: Publishers and subscribers each topic has once the whole suite is up (the runner's own subscription included).
+EXPECTED_GRAPH = {
+    "/setpoint": (1, 3),
+    "/y1/joint_states": (1, 1),
+    "/y2/joint_states": (1, 1),
+    "/y1/ground_truth": (1, 1),
+    "/y2/ground_truth": (1, 1),
+    "/laser_interferometer/yaw": (1, 1),
+    "/trajectory_generator/phase": (1, 2),
+    "/sim_progress": (6, 1),
+    "/clock": (1, 6),
+}
+
+#: Fully qualified node names, as the sim_clock waits for them.
+NODE_NAMES = {
+    "trajectory_generator": "/trajectory_generator",
+    "y1": "/y1/drive_emulator",
+    "y2": "/y2/drive_emulator",
+    "x3": "/x3/drive_emulator",
+    "laser_interferometer": "/laser_interferometer",
+    "calibration": "/calibration",
+}
+
+
+@dataclass
+class RunOptions:
+    """What one run of the experiment uses (command-line options of the main job)."""
+
+    design: Path
+    truth: Path | None
+    configuration: str
+    seed: int = 0
+    rate: float = 0.0
+    step: float = 0.1
+    lag: float = 0.5
+    output_dir: Path = field(default_factory=lambda: Path("flexgantry_output"))
+    timeout: float = 600.0
+    domain_id: int | None = None
+    progress: bool = True
+
+
+@dataclass
+class RunResult:
+    """The calibration's result document and how the run went."""
+
+    result: dict[str, Any]
+    wall_time: float
+    sim_time: float
+    log_dir: Path
+    exit_codes: dict[str, int]
+
+
+def node_seeds(seed: int) -> dict[str, int]:
+    """Independent seeds for the nodes that draw noise, derived from one run seed."""
+    children = np.random.SeedSequence(seed).spawn(4)
+    return {name: int(c.generate_state(1)[0] & 0x7FFFFFFF) for name, c in zip(("y1", "y2", "x3", "laser"), children)}
+
+
+def _ros_args(params: Sequence[Path], extra: Sequence[str] = (), namespace: str | None = None) -> list[str]:
+    args = ["--ros-args"]
+    if namespace:
+        args += ["-r", f"__ns:={namespace}"]
+    for p in params:
+        args += ["--params-file", str(p)]
+    for e in extra:
+        args += ["-p", e]
+    return args
+
+
+def command_lines(opts: RunOptions, env: dict[str, str], result_dir: Path) -> dict[str, list[str]]:
+    """The command line of every process of the run, by label."""
+    seeds = node_seeds(opts.seed)
+    emulator_files = [opts.design] + ([opts.truth] if opts.truth else [])
+    sim = "use_sim_time:=true"
+    participants = "participants:=[" + ",".join(f"'{n}'" for n in NODE_NAMES.values()) + "]"
+    exe = {name: str(package_executable(name, env)) for name in
+           ("sim_clock", "trajectory_generator", "drive_emulator", "laser_interferometer", "calibration")}
+    lines = {
+        "sim_clock": [exe["sim_clock"], *_ros_args([], [f"rate:={opts.rate}", f"step:={opts.step}",
+                                                         f"lag:={opts.lag}", participants, "autostart:=false"])],
+        "trajectory_generator": [exe["trajectory_generator"], *_ros_args([opts.design], [sim])],
+        "laser_interferometer": [exe["laser_interferometer"],
+                                 *_ros_args(emulator_files, [sim, f"seed:={seeds['laser']}"])],
+        "calibration": [exe["calibration"], *_ros_args([opts.design], [sim, f"output_dir:={result_dir}",
+                                                                      f"configuration:={opts.configuration}"])],
+    }
+    for axis in ("y1", "y2", "x3"):
+        lines[axis] = [exe["drive_emulator"], *_ros_args(emulator_files, [sim, f"seed:={seeds[axis]}"],
+                                                         namespace=f"/{axis}")]
+    return lines
+
+
+class _Watcher:
+    """An in-process rclpy node of the runner: follows the phase events and waits for the result."""
+
+    def __init__(self, env: dict[str, str]) -> None:
+        import os
+
+        os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+
+        from flexgantry_ros.core.schedule import PhaseEvent
+        from flexgantry_ros.nodes import qos
+
+        self._rclpy = rclpy
+        self._PhaseEvent = PhaseEvent
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("experiment_runner", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.phase: Any = None
+        self.first_phase_wall: float | None = None
+        self.result: dict[str, Any] | None = None
+        self.node.create_subscription(DiagnosticArray, "/trajectory_generator/phase", self._on_phase, qos.EVENTS)
+        self.node.create_subscription(DiagnosticArray, "/calibration/result", self._on_result, qos.LATCHED)
+
+    def graph_missing(self, expected: dict[str, tuple[int, int]]) -> list[str]:
+        """Topics whose publishers or subscribers are not all discovered yet."""
+        missing = []
+        for topic, (pubs, subs) in expected.items():
+            have = (self.node.count_publishers(topic), self.node.count_subscribers(topic))
+            if have[0] < pubs or have[1] < subs:
+                missing.append(f"{topic} ({have[0]}/{pubs} publishers, {have[1]}/{subs} subscribers)")
+        return missing
+
+    def start_clock(self, timeout: float) -> None:
+        """Call the sim_clock's ~/start service."""
+        from std_srvs.srv import Trigger
+
+        client = self.node.create_client(Trigger, "/sim_clock/start")
+        if not client.wait_for_service(timeout_sec=timeout):
+            raise RuntimeError("the sim_clock's start service did not appear")
+        future = client.call_async(Trigger.Request())
+        self.executor.spin_until_future_complete(future, timeout_sec=timeout)
+        if not future.done() or not future.result().success:
+            raise RuntimeError("the sim_clock did not start")
+
+    def _on_phase(self, msg: Any) -> None:
+        for status in msg.status:
+            self.phase = self._PhaseEvent.from_fields({kv.key: kv.value for kv in status.values})
+            if self.first_phase_wall is None:
+                self.first_phase_wall = time.monotonic()
+
+    def _on_result(self, msg: Any) -> None:
+        values = {kv.key: kv.value for kv in msg.status[0].values}
+        values["_level"] = int.from_bytes(msg.status[0].level, "little") if isinstance(msg.status[0].level, bytes) \
+            else int(msg.status[0].level)
+        values["_message"] = msg.status[0].message
+        self.result = values
+
+    def spin_once(self, timeout: float) -> None:
+        self.executor.spin_once(timeout_sec=timeout)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self._rclpy.try_shutdown(context=self.context)
+
+
+def _progress_line(phase: Any, wall: float) -> str:
+    if phase is None:
+        return "waiting for the nodes to start …"
+    sim = phase.start_ns / 1e9
+    ratio = f"{sim / wall:5.1f}x real time" if wall > 0 else ""
+    return f"phase {phase.index + 1:4d}/{phase.count:<4d} {phase.kind:6s} sim {sim:7.1f} s  wall {wall:6.1f} s  {ratio}"
+
+
+def run(opts: RunOptions) -> RunResult:
+    """Run the experiment once and return the calibration's result (raises RuntimeError on failure)."""
+    opts.output_dir.mkdir(parents=True, exist_ok=True)
+    log_dir = Path(tempfile.mkdtemp(prefix="run_", dir=opts.output_dir))
+    env = suite_environment(opts.domain_id, log_dir / "ros")
+    lines = command_lines(opts, env, opts.output_dir / "results")
+    watcher = _Watcher(env)
+    tty = opts.progress and sys.stdout.isatty()
+    last_print = 0.0
+    try:
+        with ProcessGroup(env, log_dir) as group:
+            for label, argv in lines.items():
+                group.start(label, argv)
+            started = time.monotonic()
+            # Start the clock only once every endpoint is discovered: a stream published before its reader is
+            # matched would be lost, and the nodes would wait for it.
+            while missing := watcher.graph_missing(EXPECTED_GRAPH):
+                watcher.spin_once(0.05)
+                if group.failed() or time.monotonic() - started > 60.0:
+                    failed = group.failed()
+                    detail = "".join(f"\n--- {k} exited with {v}:\n{group.log(k)[-2000:]}" for k, v in failed.items())
+                    raise RuntimeError(f"the suite did not come up; missing {missing}{detail}")
+            time.sleep(0.5)
+            watcher.start_clock(10.0)
+            while watcher.result is None:
+                watcher.spin_once(0.1)
+                failed = group.failed()
+                if failed:
+                    label, code = next(iter(failed.items()))
+                    raise RuntimeError(f"{label} exited with code {code}:\n{group.log(label)[-3000:]}")
+                if time.monotonic() - started > opts.timeout:
+                    raise RuntimeError(f"no result after {opts.timeout} s of wall time; logs in {log_dir}")
+                now = time.monotonic()
+                if opts.progress and (tty or now - last_print > 5.0):
+                    wall = now - watcher.first_phase_wall if watcher.first_phase_wall else 0.0
+                    line = _progress_line(watcher.phase, wall)
+                    print(("\r" + line) if tty else line, end="" if tty else "\n", flush=True)
+                    last_print = now
+            wall_time = time.monotonic() - (watcher.first_phase_wall or started)
+            sim_time = float(watcher.phase.start_ns) / 1e9 if watcher.phase is not None else 0.0
+            if tty:
+                print()
+            exit_codes = group.stop()
+    finally:
+        watcher.close()
+    result = watcher.result
+    if result.get("_level", 0) != 0:
+        raise RuntimeError(f"calibration failed: {result.get('_message')}")
+    return RunResult(result, wall_time, sim_time, log_dir, exit_codes)
+
+
+def comparison_table(configuration: str, result: dict[str, Any], truth_d: float | None) -> str:
+    """The identified parameters beside the paper's Table 2 (and the emulated machine's truth, if known)."""
+    r = {k: float(v) for k, v in result.items() if k.endswith(("_m", "_rad", "_rad_per_m", "_1")) and _is_float(v)}
+    paper = TABLE2.get(configuration)
+    rows = [
+        ("gradient p1 (rad/m)", paper.p1 if paper else None, r.get("p1_rad_per_m"), r.get("p1_stderr_rad_per_m"),
+         1.0, "{:.4f}", 1 / truth_d if truth_d else None),
+        ("phi_max (1e-3 rad)", paper.phi_max if paper else None, r.get("phi_max_rad"), None, 1e3, "{:.4f}", None),
+        ("mean error (1e-6 rad)", paper.mean_error if paper else None, r.get("residual_mean_abs_rad"), None, 1e6,
+         "{:.3f}", None),
+        ("identified d_G (mm)", paper.pivot_distance if paper else None, r.get("pivot_distance_m"),
+         r.get("pivot_distance_stderr_m"), 1e3, "{:.2f}", truth_d),
+        ("(d_G - design)/design (%)", paper.deviation if paper else None, r.get("deviation_1"),
+         r.get("deviation_stderr_1"), 1e2, "{:+.3f}", None),
+    ]
+    out = [f"Configuration {configuration}: identified parameters beside the paper's Table 2",
+           f"{'quantity':28s}{'paper':>10s}{'this run':>12s}{'std err':>10s}{'truth':>10s}"]
+    for name, p, v, se, scale, fmt, truth in rows:
+        cells = [("" if x is None else fmt.format(x * scale)) for x in (p, v, se, truth)]
+        out.append(f"{name:28s}{cells[0]:>10s}{cells[1]:>12s}{cells[2]:>10s}{cells[3]:>10s}")
+    if "pivot_distance_ci_low_m" in r:
+        out.append(f"{'confidence interval d_G (mm)':28s}{'':10s}  [{r['pivot_distance_ci_low_m'] * 1e3:.2f}, "
+                   f"{r['pivot_distance_ci_high_m'] * 1e3:.2f}]")
+    out.append(f"{result.get('n_samples', '?')} samples in {result.get('n_dwells', '?')} dwells")
+    return "\n".join(out)
+
+
+def _is_float(v: Any) -> bool:
+    try:
+        float(v)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+def truth_pivot_distance(truth: Path | None) -> float | None:
+    """The emulated machine's effective d_G from a truth params file, if it has one."""
+    if truth is None:
+        return None
+    data = yaml.safe_load(truth.read_text()) or {}
+    for key, section in data.items():
+        params = (section or {}).get("ros__parameters", {})
+        value = params.get("truth", {}).get("pivot_distance") if isinstance(params.get("truth"), dict) else \
+            params.get("truth.pivot_distance")
+        if "laser_interferometer" in key and value is not None:
+            return float(value)
+    return None
+
+
+def parse_args(argv: Sequence[str] | None) -> RunOptions:
+    parser = argparse.ArgumentParser(prog="flexgantry-experiment", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", default="1a", choices=CONFIGURATIONS,
+                        help="paper configuration whose installed params files are used (default 1a)")
+    parser.add_argument("--params", type=Path, help="your own design params file (replaces the configuration's)")
+    parser.add_argument("--truth", type=Path, help="your own emulated-machine truth params file")
+    parser.add_argument("--seed", type=int, default=0, help="run seed; the same seed gives the same result")
+    parser.add_argument("--rate", type=float, default=0.0,
+                        help="real-time factor of the sim clock; 0 (default) runs as fast as the machine allows")
+    parser.add_argument("--step", type=float, default=0.1, help="sim clock step in s (default 0.1)")
+    parser.add_argument("--output-dir", type=Path, default=Path("flexgantry_output"),
+                        help="where result files and logs go (default ./flexgantry_output)")
+    parser.add_argument("--timeout", type=float, default=600.0, help="give up after this many wall seconds")
+    parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID or a random one)")
+    parser.add_argument("--no-progress", action="store_true", help="do not show the progress display")
+    a = parser.parse_args(argv)
+    for option, path in (("--params", a.params), ("--truth", a.truth)):
+        if path is not None and not path.is_file():
+            parser.error(f"{option}: no such file {path}")
+    config_dir = package_share() / "config"
+    design = a.params or config_dir / f"{a.config}.yaml"
+    truth = a.truth or (None if a.params else config_dir / f"{a.config}_truth.yaml")
+    label = a.config if a.params is None else a.params.stem
+    return RunOptions(design=design, truth=truth, configuration=label, seed=a.seed, rate=a.rate, step=a.step,
+                      output_dir=a.output_dir, timeout=a.timeout, domain_id=a.domain_id, progress=not a.no_progress)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        opts = parse_args(argv)
+        print(f"Section 5.1 experiment, configuration {opts.configuration}, seed {opts.seed}: "
+              f"{opts.design}" + (f" + {opts.truth}" if opts.truth else ""))
+        outcome = run(opts)
+    except (RuntimeError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    print(comparison_table(opts.configuration, outcome.result, truth_pivot_distance(opts.truth)))
+    ratio = outcome.sim_time / outcome.wall_time if outcome.wall_time > 0 else float("nan")
+    print(f"{outcome.sim_time:.1f} s of machine time in {outcome.wall_time:.1f} s of wall time "
+          f"({ratio:.1f}x real time); result and logs in {opts.output_dir}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

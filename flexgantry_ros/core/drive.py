@@ -1,0 +1,699 @@
+"""One linear-motor axis with its servo drive: plant, P-PI-PI cascade, and exact frame-wise stepping.
+
+Plant (state ``x`` m, ``v`` m/s, ``i`` A)::
+
+    m dv/dt = K_f i - b v + F_ext - F_c tanh(v_set / v_s),    dx/dt = v,    L di/dt = u - R i - K_e v
+
+Controller, as in a Beckhoff AX5000 servo drive, each loop running at its own cycle and holding its output between
+updates: position P every 250 µs, velocity PI every 125 µs, current PI every 62.5 µs (a loop's output takes effect
+at the instant it is computed; the drive's computation delay is not modelled). At each position tick ``k``::
+
+    v_cmd = clip(K_p (x_set[k] - x_meas) + v_set[k], ±velocity_limit)       x_meas = x + error(x_frame_start)
+
+at each velocity tick the backward difference of the measured position over one velocity period is the velocity
+estimate, and ``F_cmd = clip(K_v (v_cmd - v_est) + q_v, ±force_limit)`` with integral state ``q_v``; at each current
+tick ``u = K_i (F_cmd / K_f - i) + q_i``. The velocity integrator stops integrating while the force limit is active
+and the error drives it further into the limit (conditional-integration anti-windup).
+
+Modelling choices, each keeping the frame map exactly linear:
+
+- Encoder error: evaluated at the frame's start position and held over the frame. It changes by at most
+  ``max_error_slope * distance`` per frame (5e-6 m/m times 5 mm = 25 nm at 0.1 m/s over 50 ms), far below what the
+  loop resolves in that time. Being constant over the frame it cancels in the velocity estimate; the neglected
+  effect is a relative velocity error of at most ``max_error_slope``. Quantisation is applied only to the published
+  reading; the 1 nm / 10 nm steps would only add noise to the loop.
+- Coulomb friction: its direction is taken from the *commanded* velocity, ``F_c tanh(v_set / v_s)``, held over each
+  position tick, so it is a known input sequence instead of a state nonlinearity. While moving, the drive tracks its
+  setpoint and both velocities have the same sign; at standstill the force is 0 and the integrators hold whatever
+  static force the axis needs (stiction is not modelled).
+- Viscous friction is part of the linear plant. An external force (N, positive towards +x, constant over a frame)
+  carries reaction forces of the mechanism and test disturbances.
+
+Stepping: the setpoints enter only as ``K_p x_set[k] + v_set[k]``, so with the Coulomb force the cascade over one
+position tick is linear in ``(state, setpoint[k], coulomb[k], F_ext, encoder error)`` whenever no limit is active.
+That one-tick map is obtained by evaluating the control law (the same code that the tick-by-tick simulation runs)
+on unit vectors, and is lifted once to a whole frame: ``state_end = Phi @ start + Gamma @ inputs``. Each frame, the
+unclipped velocity and force commands at every tick are predicted: free response plus an FFT convolution of the
+setpoint sequence with the precomputed impulse responses, plus a bound on what the Coulomb force (at most ``F_c``)
+can add. Only if one of them can reach its limit is the frame simulated tick by tick with clipping. Positions are
+handled relative to the frame's start position, which keeps the large absolute positions out of the products.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import ArrayLike, NDArray
+
+from flexgantry_ros.core.encoder import LinearEncoder
+from flexgantry_ros.core.errors import ConfigurationError
+
+# Relative tolerance for "integer multiple" checks of cycle times given as decimal fractions (62.5e-6, 0.05, ...).
+_RATIO_TOLERANCE = 1e-9
+# Predicted commands within this relative distance of a limit take the exact tick-by-tick path: the prediction
+# carries rounding errors of order 1e-12 relative, so the lifted result is used only where it is certainly exact.
+_LIMIT_MARGIN = 1e-9
+# Frame maps are kept for this many distinct masses (least recently used are dropped).
+_MASS_CACHE_SIZE = 64
+# The state vector: x, v, i, velocity integral, current integral, position at the last velocity tick, velocity
+# estimate. Extended by the external force and the held encoder error (constant over a frame), it is the frame's
+# start vector; extended further by the two per-tick inputs (setpoint, Coulomb force) it spans one position tick.
+_STATES = 7
+_EXTENDED = _STATES + 2
+_POSITION, _VELOCITY, _CURRENT, _PREVIOUS_POSITION, _VELOCITY_ESTIMATE = 0, 1, 2, 5, 6
+
+
+def _check_positive(name: str, value: float, unit: str, *, allow_zero: bool = False) -> None:
+    """Raise a ConfigurationError naming ``name`` unless ``value`` is finite and > 0 (>= 0 with ``allow_zero``)."""
+    if not (math.isfinite(value) and (value >= 0.0 if allow_zero else value > 0.0)):
+        quantity = f"{value!r} {unit}".rstrip()
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ConfigurationError(f"{name} = {quantity} is invalid: allowed is a finite value {bound}")
+
+
+def _integer_ratio(name: str, value: float, base_name: str, base: float) -> int:
+    """Return ``value / base`` if it is an integer >= 1, else raise a ConfigurationError naming ``name``."""
+    ratio = value / base
+    count = round(ratio)
+    if count < 1 or abs(ratio - count) > _RATIO_TOLERANCE * ratio:
+        raise ConfigurationError(
+            f"{name} = {value!r} s is invalid: allowed is a positive integer multiple of {base_name} = {base!r} s"
+        )
+    return int(count)
+
+
+@dataclass(frozen=True)
+class DriveParams:
+    """Motor, friction, tuning and cycle times of one drive axis (all SI).
+
+    Motor defaults are assumptions for a Tecnotion UXX/UM-class ironless linear motor with its "N" winding, not
+    datasheet values; they are reduced to one equivalent phase (``force = K_f i``, power-invariant so that
+    ``K_e = K_f``). Their effect on the closed loop is small because the gains are derived from bandwidths.
+
+    Attributes
+    ----------
+    mass : float
+        Nominal moving mass in kg, which the velocity gain is tuned for (`DriveModel.set_mass` changes the plant's
+        mass, not the tuning). > 0.
+    force_limit : float
+        Current limit of the drive expressed as motor force, N: ``|F_cmd| <= force_limit``. > 0.
+    velocity_limit : float
+        Velocity limit of the drive, m/s: ``|v_cmd| <= velocity_limit``. > 0.
+    force_constant : float
+        Motor force constant ``K_f`` in N/A. Default 90 N/A (assumed).
+    back_emf_constant : float
+        Back-EMF constant ``K_e`` in V s/m. Default 90 V s/m (assumed, equal to ``K_f``).
+    resistance : float
+        Winding resistance ``R`` in ohm. Default 8 ohm (assumed).
+    inductance : float
+        Winding inductance ``L`` in H. Default 4 mH (assumed; electrical time constant L/R = 0.5 ms, typical of
+        ironless coils).
+    viscous_friction : float
+        Viscous friction ``b`` of guide carriages, cables and eddy currents in N s/m. Default 20 N s/m
+        (assumed). >= 0.
+    coulomb_friction : float
+        Coulomb friction ``F_c`` of the profile-rail carriages in N. Default 5 N (assumed). >= 0, and small enough
+        that its response leaves at least half of each limit (checked by `DriveModel`).
+    coulomb_smoothing_velocity : float
+        Velocity ``v_s`` in m/s of the ``tanh`` transition of the Coulomb friction's direction. Default 1 mm/s.
+    current_bandwidth : float
+        Target bandwidth ``f_c`` of the current loop in Hz. Default 1500 Hz.
+    velocity_bandwidth : float
+        Target crossover ``f_v`` of the velocity loop in Hz. Default 120 Hz.
+    velocity_integral_factor : float
+        Ratio ``alpha`` of velocity crossover to PI zero: integral time ``T_n,v = alpha / (2 pi f_v)``. Default 4.
+    position_gain : float
+        Position-loop gain ``K_p`` in 1/s ((m/s) of velocity command per m of following error). Default 120 1/s.
+    current_period, velocity_period, position_period : float
+        Cycle times of the three loops in s: 62.5 µs, 125 µs, 250 µs (AX5000). Each must be an integer multiple of
+        the previous one.
+
+    Notes
+    -----
+    Derivation of the gains (`DriveModel` checks the resulting discrete closed loop's eigenvalues and refuses an
+    unstable one):
+
+    - Current PI, designed in discrete time because ``2 pi f_c`` times the current period ``T`` is not small
+      (0.59). Over one period with the voltage held (back EMF being a slow disturbance that the integrator rejects)
+      the winding is ``i+ = a i + (1 - a) u / R``, ``a = exp(-R T / L)``. The PI ``u = K_i e + q``,
+      ``q+ = q + (K_i T / T_n,i) e`` has its zero at ``1 - T / T_n,i``; ``T_n,i = T / (1 - a)`` puts it on the
+      plant's pole and leaves the loop ``K_i (1 - a) / (R (z - 1))``, and ``K_i = R (1 - exp(-2 pi f_c T)) / (1 - a)``
+      places the closed-loop pole at ``exp(-2 pi f_c T)``: a first-order current response of bandwidth ``f_c``
+      without overshoot. Defaults: 30.3 V/A and 0.53 ms (the continuous-time rules ``L 2 pi f_c`` and ``L / R``
+      would give 37.7 V/A and 0.5 ms, and overshoot at this sampling rate).
+    - Velocity PI ``C_v(s) = K_v (1 + 1 / (s T_n,v))`` on ``1 / (m s)`` (viscous friction ``b << m 2 pi f_v``).
+      ``K_v = m 2 pi f_v`` gives the crossover ``omega_v = 2 pi f_v``; ``T_n,v = alpha / omega_v`` puts the PI zero a
+      factor ``alpha`` below it. The current loop and the sampling act as a delay
+      ``tau = 1 / (2 pi f_c) + current_period / 2 + velocity_period`` (hold: half a period; backward difference:
+      another half), so the phase margin is ``90° - atan(1 / alpha) - omega_v tau``, 65° with the defaults.
+    - Position P on the closed velocity loop ``~ 1 / (1 + s / omega_v)``: ``K_p / s`` gives a second-order loop with
+      damping ``0.5 sqrt(omega_v / K_p)``, 1.25 with the defaults: a 25 µm step settles to 1 % in about 40 ms
+      without overshoot. The velocity feed-forward ``v_set`` removes the following error at constant velocity.
+    """
+
+    mass: float
+    force_limit: float
+    velocity_limit: float
+    force_constant: float = 90.0
+    back_emf_constant: float = 90.0
+    resistance: float = 8.0
+    inductance: float = 4.0e-3
+    viscous_friction: float = 20.0
+    coulomb_friction: float = 5.0
+    coulomb_smoothing_velocity: float = 1.0e-3
+    current_bandwidth: float = 1500.0
+    velocity_bandwidth: float = 120.0
+    velocity_integral_factor: float = 4.0
+    position_gain: float = 120.0
+    current_period: float = 62.5e-6
+    velocity_period: float = 125e-6
+    position_period: float = 250e-6
+
+    def __post_init__(self) -> None:
+        for name, unit in (
+            ("mass", "kg"),
+            ("force_limit", "N"),
+            ("velocity_limit", "m/s"),
+            ("force_constant", "N/A"),
+            ("back_emf_constant", "V s/m"),
+            ("resistance", "ohm"),
+            ("inductance", "H"),
+            ("coulomb_smoothing_velocity", "m/s"),
+            ("current_bandwidth", "Hz"),
+            ("velocity_bandwidth", "Hz"),
+            ("velocity_integral_factor", ""),
+            ("position_gain", "1/s"),
+            ("current_period", "s"),
+            ("velocity_period", "s"),
+            ("position_period", "s"),
+        ):
+            _check_positive(name, getattr(self, name), unit)
+        _check_positive("viscous_friction", self.viscous_friction, "N s/m", allow_zero=True)
+        _check_positive("coulomb_friction", self.coulomb_friction, "N", allow_zero=True)
+        _integer_ratio("velocity_period", self.velocity_period, "current_period", self.current_period)
+        _integer_ratio("position_period", self.position_period, "velocity_period", self.velocity_period)
+        # Sampled at its own rate, a loop is only meaningful well below the Nyquist frequency.
+        for name, bandwidth, period in (
+            ("current_bandwidth", self.current_bandwidth, self.current_period),
+            ("velocity_bandwidth", self.velocity_bandwidth, self.velocity_period),
+        ):
+            if bandwidth * period > 0.25:
+                raise ConfigurationError(
+                    f"{name} = {bandwidth!r} Hz is invalid: allowed is at most a quarter of the loop's sampling "
+                    f"rate, {0.25 / period!r} Hz"
+                )
+
+    @property
+    def current_gain(self) -> float:
+        """Proportional gain ``K_i = R (1 - exp(-2 pi f_c T)) / (1 - exp(-R T / L))`` of the current PI, V/A."""
+        pole = math.exp(-2.0 * math.pi * self.current_bandwidth * self.current_period)
+        return self.resistance * (1.0 - pole) / (1.0 - self._winding_pole)
+
+    @property
+    def current_integral_time(self) -> float:
+        """Integral time ``T_n,i = T / (1 - exp(-R T / L))`` of the current PI, s (close to ``L / R``)."""
+        return self.current_period / (1.0 - self._winding_pole)
+
+    @property
+    def _winding_pole(self) -> float:
+        """Pole ``exp(-R T / L)`` of the winding over one current period."""
+        return math.exp(-self.resistance * self.current_period / self.inductance)
+
+    @property
+    def velocity_gain(self) -> float:
+        """Proportional gain ``K_v = m 2 pi f_v`` of the velocity PI, N s/m."""
+        return self.mass * 2.0 * math.pi * self.velocity_bandwidth
+
+    @property
+    def velocity_integral_time(self) -> float:
+        """Integral time ``T_n,v = alpha / (2 pi f_v)`` of the velocity PI, s."""
+        return self.velocity_integral_factor / (2.0 * math.pi * self.velocity_bandwidth)
+
+
+@dataclass(frozen=True)
+class DriveState:
+    """State of a drive at the end of a frame.
+
+    Attributes
+    ----------
+    position : float
+        True position, m.
+    velocity : float
+        True velocity, m/s.
+    force : float
+        Motor force ``K_f i``, N.
+    measured_position : float
+        Encoder reading, m: ``quantise(position + error(position))``.
+    measured_velocity : float
+        The drive's velocity estimate from its last velocity tick, m/s.
+    saturated : bool
+        Whether the velocity or force limit was active during the last frame.
+    """
+
+    position: float
+    velocity: float
+    force: float
+    measured_position: float
+    measured_velocity: float
+    saturated: bool
+
+
+def _clip(value: Any, limit: float) -> tuple[Any, Any]:
+    """Clip ``value`` (float or array) to ``±limit``; return the clipped value and where the limit was active."""
+    return np.clip(value, -limit, limit), np.abs(value) > limit
+
+
+@dataclass(frozen=True)
+class _Cascade:
+    """The discrete plant and controller for one moving mass; `position_tick` is the one statement of the control law.
+
+    ``plant_a`` (3 x 3) and ``plant_b`` (3 x 2: voltage in V, disturbance force in N) map ``(x, v, i)`` over one
+    current period, held inputs, exact. The integral gains are per tick of their loop.
+    """
+
+    plant_a: tuple[tuple[float, ...], ...]
+    plant_b: tuple[tuple[float, ...], ...]
+    position_gain: float
+    velocity_gain: float
+    velocity_integral_gain: float
+    current_gain: float
+    current_integral_gain: float
+    force_constant: float
+    velocity_period: float
+    velocity_ticks: int
+    current_ticks: int
+
+    @classmethod
+    def build(cls, params: DriveParams, mass: float) -> _Cascade:
+        """Discretise the plant with moving mass ``mass`` (kg) under the controller tuned by ``params``."""
+        a_c = np.array(
+            [
+                [0.0, 1.0, 0.0],
+                [0.0, -params.viscous_friction / mass, params.force_constant / mass],
+                [0.0, -params.back_emf_constant / params.inductance, -params.resistance / params.inductance],
+            ]
+        )
+        b_c = np.array([[0.0, 0.0], [0.0, 1.0 / mass], [1.0 / params.inductance, 0.0]])
+        augmented = np.zeros((5, 5))
+        augmented[:3, :3] = a_c
+        augmented[:3, 3:] = b_c
+        discrete = scipy.linalg.expm(augmented * params.current_period)
+        return cls(
+            plant_a=tuple(tuple(float(a) for a in row) for row in discrete[:3, :3]),
+            plant_b=tuple(tuple(float(b) for b in row) for row in discrete[:3, 3:]),
+            position_gain=params.position_gain,
+            velocity_gain=params.velocity_gain,
+            velocity_integral_gain=params.velocity_gain * params.velocity_period / params.velocity_integral_time,
+            current_gain=params.current_gain,
+            current_integral_gain=params.current_gain * params.current_period / params.current_integral_time,
+            force_constant=params.force_constant,
+            velocity_period=params.velocity_period,
+            velocity_ticks=round(params.position_period / params.velocity_period),
+            current_ticks=round(params.velocity_period / params.current_period),
+        )
+
+    def position_tick(
+        self,
+        state: Sequence[Any],
+        setpoint: Any,
+        coulomb: Any,
+        external_force: Any,
+        encoder_error: Any,
+        velocity_limit: float,
+        force_limit: float,
+    ) -> tuple[list[Any], list[Any], bool]:
+        """Advance the cascade by one position period.
+
+        Every argument but the limits is a float or, to extract the linear map, an array with one column per unit
+        vector (limits then infinite).
+
+        Parameters
+        ----------
+        state : sequence of 7
+            ``x`` m, ``v`` m/s, ``i`` A, velocity integral N, current integral V, position at the previous velocity
+            tick m, velocity estimate m/s.
+        setpoint : float or array
+            ``K_p x_set + v_set`` in m/s: the position loop's reference, both setpoints combined.
+        coulomb : float or array
+            Coulomb friction force in N, signed like the motion it opposes (it is subtracted), held over the tick.
+        external_force : float or array
+            External force in N, positive towards +x.
+        encoder_error : float or array
+            Encoder error in m, held.
+        velocity_limit, force_limit : float
+            Limits in m/s and N.
+
+        Returns
+        -------
+        state : list of 7
+            The state one position period later.
+        commands : list of 1 + velocity_ticks
+            The unclipped velocity command (m/s) and the unclipped force command (N) of each velocity tick.
+        saturated : bool
+            Whether a limit was active.
+        """
+        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = self.plant_a
+        (b00, b01), (b10, b11), (b20, b21) = self.plant_b
+        x, v, i, velocity_integral, current_integral, previous_position, velocity_estimate = state
+        velocity_unclipped = setpoint - self.position_gain * (x + encoder_error)
+        velocity_command, active = _clip(velocity_unclipped, velocity_limit)
+        saturated = bool(np.any(active))
+        commands = [velocity_unclipped]
+        disturbance = external_force - coulomb
+        for _ in range(self.velocity_ticks):
+            velocity_estimate = (x - previous_position) / self.velocity_period
+            previous_position = x
+            velocity_error = velocity_command - velocity_estimate
+            force_unclipped = self.velocity_gain * velocity_error + velocity_integral
+            force_command, active = _clip(force_unclipped, force_limit)
+            saturated = saturated or bool(np.any(active))
+            winding_up = active & (velocity_error * force_unclipped > 0.0)
+            velocity_integral = velocity_integral + np.where(
+                winding_up, 0.0, self.velocity_integral_gain * velocity_error
+            )
+            commands.append(force_unclipped)
+            current_command = force_command / self.force_constant
+            for _ in range(self.current_ticks):
+                current_error = current_command - i
+                voltage = self.current_gain * current_error + current_integral
+                current_integral = current_integral + self.current_integral_gain * current_error
+                x, v, i = (
+                    a00 * x + a01 * v + a02 * i + b00 * voltage + b01 * disturbance,
+                    a10 * x + a11 * v + a12 * i + b10 * voltage + b11 * disturbance,
+                    a20 * x + a21 * v + a22 * i + b20 * voltage + b21 * disturbance,
+                )
+        return [x, v, i, velocity_integral, current_integral, previous_position, velocity_estimate], commands, saturated
+
+
+@dataclass(frozen=True)
+class _FrameMaps:
+    """The cascade for one mass, lifted to a frame of ``N`` position ticks.
+
+    The commands checked against the limits are the unclipped velocity command of each position tick and the
+    unclipped force command of each velocity tick (``C = 1 + velocity ticks`` per position tick), each divided by
+    its headroom: its limit (less a rounding margin) minus the most the Coulomb friction can contribute to it. A
+    frame is free of active limits if every scaled command stays below 1 in magnitude.
+
+    Attributes
+    ----------
+    cascade : _Cascade
+        The per-tick law, for the tick-by-tick path.
+    transition : ndarray, shape (7, 9)
+        ``Phi``: frame end state from the extended start vector (7 states, external force N, encoder error m).
+    input_map : ndarray, shape (7, 2 N)
+        ``Gamma``: frame end state from the stacked inputs ``[setpoint (N) m/s, Coulomb force (N) N]``.
+    free_commands : ndarray, shape (C N, 9)
+        Scaled (dimensionless) commands at every tick from the extended start vector; row ``c N + k`` is command
+        ``c`` at position tick ``k``.
+    setpoint_spectra : ndarray, shape (C, N + 1), complex
+        Real FFT (length ``2 N``, enough for a linear convolution) of the impulse responses from the setpoint
+        sequence to the scaled commands, per m/s.
+    """
+
+    cascade: _Cascade
+    transition: NDArray[np.float64]
+    input_map: NDArray[np.float64]
+    free_commands: NDArray[np.float64]
+    setpoint_spectra: NDArray[np.complex128]
+
+    @classmethod
+    def build(cls, cascade: _Cascade, ticks: int, params: DriveParams, mass: float) -> _FrameMaps:
+        """Lift ``cascade`` (plant mass ``mass``, kg) to ``ticks`` position ticks.
+
+        Raises ConfigurationError if the closed loop is unstable or the Coulomb friction alone could take more than
+        half of a limit.
+        """
+        # Columns: the 7 states, setpoint, Coulomb force, external force, encoder error.
+        basis = np.eye(_STATES + 4)
+        setpoint, coulomb, external_force, encoder_error = basis[_STATES:]
+        state, commands, _ = cascade.position_tick(
+            list(basis[:_STATES]), setpoint, coulomb, external_force, encoder_error, math.inf, math.inf
+        )
+        one_tick = np.array(state)
+        command_rows = np.array(commands)
+        radius = float(np.max(np.abs(np.linalg.eigvals(one_tick[:, :_STATES]))))
+        if radius >= 1.0:
+            raise ConfigurationError(
+                f"mass = {mass!r} kg is invalid for this tuning: the closed loop is unstable (spectral radius "
+                f"{radius:.6f} per position tick, allowed < 1)"
+            )
+        # Extended state: the external force and the encoder error stay constant over a frame.
+        a_ext = np.eye(_EXTENDED)
+        a_ext[:_STATES, :_STATES] = one_tick[:, :_STATES]
+        a_ext[:_STATES, _STATES:] = one_tick[:, _STATES + 2 :]
+        b_ext = np.zeros((_EXTENDED, 2))
+        b_ext[:_STATES] = one_tick[:, _STATES : _STATES + 2]
+        c_ext = np.hstack([command_rows[:, :_STATES], command_rows[:, _STATES + 2 :]])
+        d_ext = command_rows[:, _STATES : _STATES + 2]
+
+        powers = np.empty((ticks + 1, _EXTENDED, _EXTENDED))
+        powers[0] = np.eye(_EXTENDED)
+        for k in range(ticks):
+            powers[k + 1] = a_ext @ powers[k]
+        driven = powers[:ticks] @ b_ext
+        # The input of tick k reaches the frame end through A^(N-1-k) B.
+        input_map = np.transpose(driven[::-1, :_STATES, :], (1, 2, 0)).reshape(_STATES, 2 * ticks)
+        impulse = np.empty((ticks, c_ext.shape[0], 2))
+        impulse[0] = d_ext
+        impulse[1:] = c_ext @ driven[: ticks - 1]
+
+        # |Coulomb force| <= F_c, so its share of a command is at most F_c times the l1 norm of its impulse
+        # response: bounding it spares a second convolution per frame.
+        coulomb_share = params.coulomb_friction * np.abs(impulse[:, :, 1]).sum(axis=0)
+        limits = np.array([params.velocity_limit] + [params.force_limit] * cascade.velocity_ticks)
+        headroom = limits * (1.0 - _LIMIT_MARGIN) - coulomb_share
+        if np.any(headroom <= 0.5 * limits):
+            raise ConfigurationError(
+                f"coulomb_friction = {params.coulomb_friction!r} N is invalid: its response can take more than "
+                f"half of the drive's limits (force_limit = {params.force_limit!r} N); allowed is a friction well "
+                "below the force limit"
+            )
+        free = np.transpose(c_ext @ powers[:ticks], (1, 0, 2)) / headroom[:, None, None]
+        spectra = np.fft.rfft(impulse[:, :, 0].T / headroom[:, None], n=2 * ticks, axis=-1)
+        return cls(
+            cascade=cascade,
+            transition=np.ascontiguousarray(powers[ticks, :_STATES]),
+            input_map=np.ascontiguousarray(input_map),
+            free_commands=np.ascontiguousarray(free.reshape(-1, _EXTENDED)),
+            setpoint_spectra=spectra,
+        )
+
+    def within_limits(self, start: NDArray[np.float64], setpoint: NDArray[np.float64]) -> bool:
+        """Whether no limit can become active in the frame from ``start`` (9,) with the setpoint sequence (N,)."""
+        ticks = setpoint.shape[0]
+        forced = np.fft.irfft(self.setpoint_spectra * np.fft.rfft(setpoint, n=2 * ticks), n=2 * ticks)
+        commands = (self.free_commands @ start).reshape(forced.shape[0], ticks) + forced[:, :ticks]
+        return float(np.max(np.abs(commands))) < 1.0
+
+
+class DriveModel:
+    """One drive axis (motor, guide, encoder, cascaded servo control) stepped one frame at a time.
+
+    Parameters
+    ----------
+    params : DriveParams
+        Motor, friction, tuning and cycle times.
+    encoder : LinearEncoder
+        The axis's scale; the loop sees its error, the published reading is its quantised value.
+    frame_period : float
+        Duration in s of one `step`, an integer multiple of ``params.position_period`` (e.g. 0.05 s = 200 ticks).
+    initial_position : float
+        True position in m at which the axis starts, at rest with zero current and empty integrators. The loop
+        then regulates the *measured* position, so a setpoint equal to ``initial_position`` moves the axis by
+        ``-error(initial_position)`` (at most the accuracy) in the first frames; hold ``state.measured_position``
+        instead to start without motion.
+
+    Raises
+    ------
+    ConfigurationError
+        If ``frame_period`` is not a positive integer multiple of the position period, ``initial_position`` is not
+        finite, the tuned loop is unstable for ``params.mass``, or the Coulomb friction is too large for the limits.
+    """
+
+    def __init__(
+        self, params: DriveParams, encoder: LinearEncoder, frame_period: float, initial_position: float = 0.0
+    ) -> None:
+        _check_positive("frame_period", frame_period, "s")
+        if not math.isfinite(initial_position):
+            raise ConfigurationError(f"initial_position = {initial_position!r} m is invalid: allowed is a finite value")
+        self._params = params
+        self._encoder = encoder
+        self._frame_period = float(frame_period)
+        self._ticks = _integer_ratio("frame_period", frame_period, "position_period", params.position_period)
+        self._maps_by_mass: OrderedDict[float, _FrameMaps] = OrderedDict()
+        self._mass = params.mass
+        self._maps = self._frame_maps(params.mass)
+        self._extended = np.zeros(_EXTENDED)
+        initial = np.zeros(_STATES)
+        initial[[_POSITION, _PREVIOUS_POSITION]] = initial_position
+        self._state = self._publish(initial, saturated=False)
+
+    @property
+    def params(self) -> DriveParams:
+        """The drive's parameters."""
+        return self._params
+
+    @property
+    def encoder(self) -> LinearEncoder:
+        """The axis's encoder."""
+        return self._encoder
+
+    @property
+    def frame_period(self) -> float:
+        """Duration of one `step`, s."""
+        return self._frame_period
+
+    @property
+    def ticks_per_frame(self) -> int:
+        """Position-loop ticks in one frame, ``frame_period / position_period``."""
+        return self._ticks
+
+    @property
+    def mass(self) -> float:
+        """Current moving mass of the plant, kg."""
+        return self._mass
+
+    @property
+    def state(self) -> DriveState:
+        """State at the end of the last frame (at construction: the initial state)."""
+        return self._state
+
+    def set_mass(self, mass: float) -> None:
+        """Change the plant's moving mass, kg, keeping the tuning (the drive's gains stay those for ``params.mass``).
+
+        The lifted frame maps are cached per mass value (the last 64 distinct values), so alternating between a
+        few masses costs no re-discretisation; a new value costs about 2 ms for a 50 ms frame.
+
+        Raises
+        ------
+        ConfigurationError
+            If ``mass`` is not finite and > 0, or the tuned loop is unstable with it.
+        """
+        _check_positive("mass", mass, "kg")
+        self._maps = self._frame_maps(float(mass))
+        self._mass = float(mass)
+
+    def step(
+        self, setpoint_position: ArrayLike, setpoint_velocity: ArrayLike, external_force: float = 0.0
+    ) -> DriveState:
+        """Advance by exactly one frame.
+
+        Parameters
+        ----------
+        setpoint_position : array_like, shape (ticks_per_frame,)
+            Position setpoint in m that the position loop samples at its k-th tick of the frame, at
+            ``t0 + k * position_period``.
+        setpoint_velocity : array_like, shape (ticks_per_frame,)
+            Velocity feed-forward in m/s at the same ticks (normally the setpoint's derivative).
+        external_force : float
+            Force on the moving mass in N, positive towards +x, constant over the frame.
+
+        Returns
+        -------
+        DriveState
+            The state at ``t0 + frame_period``; also stored as `state`.
+        """
+        start, inputs, origin = self._frame_inputs(setpoint_position, setpoint_velocity, external_force)
+        maps = self._maps
+        if maps.within_limits(start, inputs[0]):
+            end = maps.transition @ start + maps.input_map @ inputs.ravel()
+            saturated = False
+        else:
+            end, saturated = self._simulate_ticks(start, inputs)
+        return self._finish(end, origin, saturated)
+
+    def step_tick_by_tick(
+        self, setpoint_position: ArrayLike, setpoint_velocity: ArrayLike, external_force: float = 0.0
+    ) -> DriveState:
+        """Advance by one frame with the exact tick-by-tick simulation, limits applied at every tick.
+
+        The reference that `step` falls back to when a limit is active, and equals otherwise; parameters and
+        result as in `step`. About a hundred times slower than `step`.
+        """
+        start, inputs, origin = self._frame_inputs(setpoint_position, setpoint_velocity, external_force)
+        end, saturated = self._simulate_ticks(start, inputs)
+        return self._finish(end, origin, saturated)
+
+    def _frame_maps(self, mass: float) -> _FrameMaps:
+        maps = self._maps_by_mass.get(mass)
+        if maps is None:
+            maps = _FrameMaps.build(_Cascade.build(self._params, mass), self._ticks, self._params, mass)
+            self._maps_by_mass[mass] = maps
+            if len(self._maps_by_mass) > _MASS_CACHE_SIZE:
+                self._maps_by_mass.popitem(last=False)
+        else:
+            self._maps_by_mass.move_to_end(mass)
+        return maps
+
+    def _frame_inputs(
+        self, setpoint_position: ArrayLike, setpoint_velocity: ArrayLike, external_force: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+        """Validate a frame's inputs; return the extended start vector (9,), the inputs (2, N) and the origin (m).
+
+        Positions in both are relative to the origin, the true position at the frame's start.
+        """
+        position = np.asarray(setpoint_position, dtype=float)
+        velocity = np.asarray(setpoint_velocity, dtype=float)
+        if position.shape != (self._ticks,) or velocity.shape != (self._ticks,):
+            raise ValueError(
+                f"setpoints must have shape ({self._ticks},) (one value per position tick), got "
+                f"{position.shape} and {velocity.shape}"
+            )
+        params = self._params
+        origin = float(self._extended[_POSITION])
+        inputs = np.empty((2, self._ticks))
+        np.multiply(position - origin, params.position_gain, out=inputs[0])
+        inputs[0] += velocity
+        np.tanh(velocity / params.coulomb_smoothing_velocity, out=inputs[1])
+        inputs[1] *= params.coulomb_friction
+        # A non-finite setpoint makes the sum non-finite: one reduction checks both sequences.
+        if not (math.isfinite(float(inputs.sum())) and math.isfinite(external_force)):
+            raise ValueError("setpoints and external_force must be finite")
+        start = self._extended.copy()
+        start[_POSITION] = 0.0
+        start[_PREVIOUS_POSITION] -= origin
+        start[_STATES] = external_force
+        return start, inputs, origin
+
+    def _simulate_ticks(
+        self, start: NDArray[np.float64], inputs: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], bool]:
+        """Tick-by-tick frame with limits; return the end state (7,) and whether a limit was active."""
+        cascade = self._maps.cascade
+        state: list[Any] = [float(value) for value in start[:_STATES]]
+        external_force, encoder_error = float(start[_STATES]), float(start[_STATES + 1])
+        velocity_limit, force_limit = self._params.velocity_limit, self._params.force_limit
+        saturated = False
+        for setpoint, coulomb in zip(inputs[0].tolist(), inputs[1].tolist(), strict=True):
+            state, _, active = cascade.position_tick(
+                state, setpoint, coulomb, external_force, encoder_error, velocity_limit, force_limit
+            )
+            saturated = saturated or active
+        return np.array(state, dtype=float), saturated
+
+    def _finish(self, end: NDArray[np.float64], origin: float, saturated: bool) -> DriveState:
+        end[_POSITION] += origin
+        end[_PREVIOUS_POSITION] += origin
+        return self._publish(end, saturated)
+
+    def _publish(self, states: NDArray[np.float64], saturated: bool) -> DriveState:
+        """Store the absolute state (7,) and the encoder error at its position; return the published state."""
+        position = float(states[_POSITION])
+        error = float(self._encoder.error(position))
+        self._extended[:_STATES] = states
+        self._extended[_STATES + 1] = error
+        self._state = DriveState(
+            position=position,
+            velocity=float(states[_VELOCITY]),
+            force=self._params.force_constant * float(states[_CURRENT]),
+            measured_position=float(self._encoder.quantise(position + error)),
+            measured_velocity=float(states[_VELOCITY_ESTIMATE]),
+            saturated=saturated,
+        )
+        return self._state

@@ -1,0 +1,675 @@
+"""Planar stiffness of compliant joints built from packaged flexible links (paper Section 3, issue 4).
+
+A joint connects a drive unit (ground) to the bridge plate (rigid body) through two or more flexible links. Each link
+is a stack of thin spring-steel sheets clamped at both ends, modelled as a Timoshenko beam in the XY plane. All
+matrices here are planar stiffness matrices ``K`` with ``f = K u``,
+
+- displacement ``u = (u_x, u_y, gamma)`` in (m, m, rad) of a reference point of the rigid body,
+- load ``f = (f_x, f_y, M)`` in (N, N, N*m) acting at that point,
+
+so ``K[:2, :2]`` is in N/m, ``K[:2, 2]`` and ``K[2, :2]`` are in N/rad (= N*m/m) and ``K[2, 2]`` is in N*m/rad.
+Every ``K`` is symmetric and positive definite, shape (3, 3) (or (..., 3, 3) where stated).
+
+The printed equations of the paper are used with the corrections of ``shared/PAPER_NOTES.md``: the third row of the
+transfer matrix of Eq. (9) is (0, 0, 1); the coupling entries of Eq. (12) are ``dx * k_y``; Eq. (13) holds exactly only
+without shear; the global stiffness of a rotated link is ``R K R^T`` (not ``R^T K R``); and at the link centre
+``K_S = diag(EA/L, 12EI/((1+Phi)L^3), EI/L)``.
+
+Conventions
+-----------
+Points are given in the joint frame, in metres, shape (2,). A link's angle ``alpha`` (rad) is the angle from the joint
+frame's x axis to the link's axis (from its ground end to its body end; alpha and alpha + pi give the same stiffness).
+Its local x axis runs along the link, its local y axis is normal to the sheets.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TypeAlias, TypeGuard
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import ArrayLike, NDArray
+
+from flexgantry_ros.core.errors import JointModelError
+
+FloatArray: TypeAlias = NDArray[np.float64]
+
+SHEAR_COEFFICIENT_RECTANGLE = 5.0 / 6.0
+"""Timoshenko shear coefficient kappa of a rectangular cross-section (-)."""
+
+STEEL_YOUNGS_MODULUS = 210e9
+"""Young's modulus of spring steel (Pa); the paper gives no material data."""
+
+STEEL_POISSON_RATIO = 0.3
+"""Poisson's ratio of spring steel (-)."""
+
+DEFAULT_SHEET_WIDTH = 20e-3
+"""Out-of-plane width of a sheet (m). Assumption: not given in the paper; it scales every stiffness linearly."""
+
+DEFAULT_LINK_SPACING = 50e-3
+"""Distance between the centres of the two links of a built-in joint (m). Assumption: not given in the paper."""
+
+RAIL_DISTANCE = 0.770
+"""Distance between the two guide rails (m), paper Section 4.1."""
+
+# Largest accepted condition number of a translational block: beyond it the elastic centre is lost in rounding
+# (a sound joint has about (L/t)^2 ~ 1e4..1e6, a single monolithic link less).
+_MAX_TRANSLATIONAL_CONDITION = 1e12
+
+# Two link axes are taken as parallel when the sine of the angle between them is below this; their intersection
+# would then lie further away than 1e9 times the link spacing.
+_PARALLEL_TOLERANCE = 1e-9
+
+# Distance (m) by which the axes of more than two links may miss their common point: far above rounding of
+# positions in the 0.1..1 m range, far below any machining tolerance.
+_CONCURRENCY_TOLERANCE = 1e-9
+
+
+def shear_parameter(
+    thickness: float,
+    free_length: float,
+    youngs_modulus: float = STEEL_YOUNGS_MODULUS,
+    poisson_ratio: float = STEEL_POISSON_RATIO,
+) -> float:
+    """Timoshenko shear parameter of a rectangular beam.
+
+    ``Phi = 12 E I / (kappa G A L^2)`` with ``I = w h^3 / 12``, ``A = w h``, ``G = E / (2 (1 + nu))`` and
+    ``kappa = 5/6``, which reduces to ``Phi = E h^2 / (kappa G L^2)``: the width cancels.
+
+    Parameters
+    ----------
+    thickness : float
+        In-plane thickness ``h`` of the beam (m).
+    free_length : float
+        Free (deforming) length ``L`` between the clamps (m).
+    youngs_modulus : float
+        ``E`` (Pa).
+    poisson_ratio : float
+        ``nu`` (-).
+
+    Returns
+    -------
+    float
+        ``Phi`` (-): the ratio of shear to bending compliance of a clamped-clamped beam.
+    """
+    shear_modulus = youngs_modulus / (2.0 * (1.0 + poisson_ratio))
+    return youngs_modulus * thickness**2 / (SHEAR_COEFFICIENT_RECTANGLE * shear_modulus * free_length**2)
+
+
+def beam_centre_stiffness(
+    thickness: float,
+    width: float,
+    free_length: float,
+    youngs_modulus: float = STEEL_YOUNGS_MODULUS,
+    poisson_ratio: float = STEEL_POISSON_RATIO,
+    *,
+    shear: bool = True,
+) -> FloatArray:
+    r"""Stiffness of one clamped-clamped rectangular beam at its centre S, in its local axes.
+
+    The beam runs from the ground (x = -L/2) to the rigid body (x = +L/2); S is the point of the rigid body at the
+    centre of the undeformed beam (paper Fig. 3, Eq. 8 corrected)::
+
+        K_S = diag(EA/L, 12 EI / ((1 + Phi) L^3), EI/L),   Phi = 12 EI / (kappa G A L^2)
+
+    Derivation. The planar Timoshenko element with nodal DOFs (u1, v1, th1, u2, v2, th2) has the axial block
+    ``EA/L [[1, -1], [-1, 1]]`` and the bending block, with ``c = EI / ((1 + Phi) L^3)``::
+
+        c [[ 12,  6L,        -12,  6L       ],
+           [ 6L,  (4+Phi)L², -6L,  (2-Phi)L²],
+           [-12, -6L,         12, -6L       ],
+           [ 6L,  (2-Phi)L², -6L,  (4+Phi)L²]]
+
+    Node 1 is clamped, so the body end E keeps the node-2 block ``K_E = [[EA/L, 0, 0], [0, 12c, -6Lc],
+    [0, -6Lc, (4+Phi)L²c]]`` (its compliance gives the cantilever's ``L^3/(3EI) + L/(kappa G A)``). A rigid rotation
+    gamma about S moves E = S + (L/2, 0) by ``v_E = v_S + gamma L/2``, ``th_E = gamma``; with this
+    (:func:`transfer_stiffness` from E to S) the strain energy ``u_E^T K_E u_E / 2`` becomes
+    ``c [12 v^2 + 12 L v gamma + 3 L^2 gamma^2 - 12 L v gamma - 6 L^2 gamma^2 + (4+Phi) L^2 gamma^2] / 2
+    = c [12 v^2 + (1+Phi) L^2 gamma^2] / 2``: the coupling vanishes at S, ``k_y = 12c`` and
+    ``k_gamma = (1+Phi) L^2 c = EI/L`` (shear does not change the rotational stiffness at the centre).
+
+    Parameters
+    ----------
+    thickness : float
+        In-plane thickness ``h`` (m); ``A = w h``, ``I = w h^3 / 12``.
+    width : float
+        Out-of-plane width ``w`` (m).
+    free_length : float
+        Free length ``L`` (m).
+    youngs_modulus : float
+        ``E`` (Pa).
+    poisson_ratio : float
+        ``nu`` (-), for ``G = E / (2 (1 + nu))``.
+    shear : bool
+        False sets ``Phi = 0`` (Euler-Bernoulli beam, the limit G -> infinity).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``K_S``, shape (3, 3), units as in the module docstring.
+    """
+    area = width * thickness
+    second_moment = width * thickness**3 / 12.0
+    phi = shear_parameter(thickness, free_length, youngs_modulus, poisson_ratio) if shear else 0.0
+    bending = youngs_modulus * second_moment
+    return np.diag(
+        [
+            youngs_modulus * area / free_length,
+            12.0 * bending / ((1.0 + phi) * free_length**3),
+            bending / free_length,
+        ]
+    )
+
+
+def _floats(values: ArrayLike) -> FloatArray:
+    """``values`` as a float64 array (no copy when it is one already)."""
+    return np.asarray(values, dtype=np.float64)
+
+
+def _rigid_transfer(offset: FloatArray) -> FloatArray:
+    """Rigid-body map ``u_A = T u_B`` for ``offset = A - B`` (m), shape (..., 2) -> (..., 3, 3)."""
+    t = np.zeros((*offset.shape[:-1], 3, 3))
+    t[..., 0, 0] = t[..., 1, 1] = t[..., 2, 2] = 1.0
+    t[..., 0, 2] = -offset[..., 1]
+    t[..., 1, 2] = offset[..., 0]
+    return t
+
+
+def transfer_stiffness(stiffness: ArrayLike, from_point: ArrayLike, to_point: ArrayLike) -> FloatArray:
+    """Express a stiffness matrix known at one point of a rigid body at another point of the same body.
+
+    With ``d = from_point - to_point`` (the vector from the new point B to the old point A), a small motion
+    ``u_B`` of the body moves A by ``u_A = T u_B`` with ``T = [[1, 0, -d_y], [0, 1, d_x], [0, 0, 1]]``, and a load
+    at A is equivalent to ``f_B = T^T f_A`` (same force, moment about B). Hence ``K_B = T^T K_A T``. This is the
+    paper's Eq. (9)/(10) with the corrected third row (0, 0, 1) and ``(dx, dy_i) = S_i - G``: the offset points from
+    the new reference point G to the point S_i where the stiffness is known. Transferring back (swapping the points)
+    uses ``T^-1`` and restores ``K_A`` exactly.
+
+    Parameters
+    ----------
+    stiffness : array_like
+        ``K_A``, shape (..., 3, 3).
+    from_point : array_like
+        Point A where ``stiffness`` applies (m), shape (..., 2).
+    to_point : array_like
+        Point B where the result applies (m), shape (..., 2).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``K_B``, shape broadcast from the inputs, (..., 3, 3).
+    """
+    t = _rigid_transfer(_floats(from_point) - _floats(to_point))
+    return _floats(np.swapaxes(t, -1, -2) @ _floats(stiffness) @ t)
+
+
+def rotation_matrix(angle: float) -> FloatArray:
+    """Planar ``R = [[c, -s, 0], [s, c, 0], [0, 0, 1]]`` (paper Eq. 14) mapping local components to global.
+
+    Parameters
+    ----------
+    angle : float
+        Angle ``alpha`` from the global x axis to the local x axis (rad).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``R``, shape (3, 3), orthogonal: ``u_global = R u_local``, ``f_global = R f_local``.
+    """
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rotate_stiffness(stiffness: ArrayLike, angle: float) -> FloatArray:
+    """Global components ``R K R^T`` of a stiffness given in local axes rotated by ``angle`` (same point).
+
+    From ``f_l = K u_l``, ``u_l = R^T u_g`` and ``f_g = R f_l`` follows ``K_g = R K R^T`` (PAPER_NOTES item 4: the
+    printed ``R^T K R`` of Eq. 15 is the inverse rotation; its expanded matrix has the s * k_y_gamma signs of
+    ``R K R^T``).
+
+    Parameters
+    ----------
+    stiffness : array_like
+        Local stiffness, shape (3, 3).
+    angle : float
+        Angle from the global to the local x axis (rad).
+
+    Returns
+    -------
+    numpy.ndarray
+        Global stiffness at the same point, shape (3, 3).
+    """
+    r = rotation_matrix(angle)
+    return _floats(r @ _floats(stiffness) @ r.T)
+
+
+def elastic_centre(
+    stiffness: ArrayLike, point: ArrayLike = (0.0, 0.0), *, what: str = "stiffness matrix"
+) -> FloatArray:
+    """Elastic centre: the point where translation and rotation decouple.
+
+    Method. Write ``K`` at ``point`` O as ``[[A, b], [b^T, c]]`` (A the 2x2 translational block, b the coupling
+    column). At P = O + p the coupling column of :func:`transfer_stiffness` is ``A t + b`` with
+    ``t = J (O - P) = -J p``, ``J = [[0, -1], [1, 0]]``. It vanishes for ``J p = A^-1 b``, i.e. ``p = J^T A^-1 b =
+    (q_2, -q_1)`` with ``q = A^-1 b``: one 2x2 linear solve. The result does not depend on O. At P the rotational
+    stiffness is ``c - b^T A^-1 b``, the smallest rotational stiffness about any point.
+
+    Parameters
+    ----------
+    stiffness : array_like
+        ``K`` at ``point``, shape (3, 3).
+    point : array_like
+        Reference point O of ``stiffness`` (m), shape (2,).
+    what : str
+        Name of the structure for the error message.
+
+    Returns
+    -------
+    numpy.ndarray
+        Elastic centre (m), shape (2,), in the frame of ``point``.
+
+    Raises
+    ------
+    JointModelError
+        If the translational block is singular: such a structure can translate freely and has no elastic centre.
+    """
+    k = _floats(stiffness)
+    block = k[:2, :2]
+    condition = np.linalg.cond(block)
+    if not condition < _MAX_TRANSLATIONAL_CONDITION:
+        raise JointModelError(
+            f"{what}: the translational block {block.tolist()} N/m is singular (condition number {condition:.3g}); "
+            "the structure can translate without resistance and has no elastic centre"
+        )
+    q = _floats(scipy.linalg.solve(block, k[:2, 2], assume_a="sym"))
+    return _floats(point) + _floats([q[1], -q[0]])
+
+
+def sheet_offsets(n_sheets: int, sheet_thickness: float) -> FloatArray:
+    """Offsets ``dy_i`` (m) of the mid-planes of N touching sheets from the package axis, shape (N,)."""
+    return _floats((np.arange(n_sheets) - (n_sheets - 1) / 2.0) * sheet_thickness)
+
+
+def _is_finite_number(value: object) -> TypeGuard[numbers.Real]:
+    # bool is an int, but True as a thickness is a mistake in the input, not 1 m.
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _check_positive(owner: str, field: str, value: object, unit: str) -> None:
+    """Raise unless ``value`` is a finite number > 0."""
+    if not _is_finite_number(value) or not float(value) > 0.0:
+        raise JointModelError(f"{owner}: {field} must be a finite number > 0 (in {unit}), got {value!r}")
+
+
+def _check_finite(owner: str, field: str, value: object) -> None:
+    """Raise unless ``value`` is a finite number."""
+    if not _is_finite_number(value):
+        raise JointModelError(f"{owner}: {field} must be a finite number, got {value!r}")
+
+
+@dataclass(frozen=True)
+class Link:
+    """One flexible link: N touching sheets (or one monolithic block of the same total thickness).
+
+    Parameters
+    ----------
+    n_sheets : int
+        Number of sheets N >= 1.
+    sheet_thickness : float
+        In-plane thickness t of one sheet (m); the package is N t thick.
+    free_length : float
+        Free length L between the clamps (m).
+    width : float
+        Out-of-plane width w of the sheets (m). Default: the assumption :data:`DEFAULT_SHEET_WIDTH`.
+    centre : tuple of float
+        Centre S of the link in the joint frame (m), shape (2,).
+    angle : float
+        Angle alpha of the link axis from the joint frame's x axis (rad).
+    youngs_modulus : float
+        E (Pa).
+    poisson_ratio : float
+        nu (-), -1 < nu <= 0.5.
+    monolithic : bool
+        True models one solid block of thickness N t instead of the package.
+    shear : bool
+        False switches off Timoshenko shear (Phi = 0).
+    name : str
+        Label used in messages and reports.
+    """
+
+    n_sheets: int
+    sheet_thickness: float
+    free_length: float
+    width: float = DEFAULT_SHEET_WIDTH
+    centre: tuple[float, float] = (0.0, 0.0)
+    angle: float = 0.0
+    youngs_modulus: float = STEEL_YOUNGS_MODULUS
+    poisson_ratio: float = STEEL_POISSON_RATIO
+    monolithic: bool = False
+    shear: bool = True
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        label = self.label
+        if isinstance(self.n_sheets, bool) or not isinstance(self.n_sheets, int) or self.n_sheets < 1:
+            raise JointModelError(f"{label}: n_sheets must be an integer >= 1, got {self.n_sheets!r}")
+        _check_positive(label, "sheet_thickness", self.sheet_thickness, "m")
+        _check_positive(label, "free_length", self.free_length, "m")
+        _check_positive(label, "width", self.width, "m")
+        _check_positive(label, "youngs_modulus", self.youngs_modulus, "Pa")
+        _check_finite(label, "poisson_ratio", self.poisson_ratio)
+        if not -1.0 < self.poisson_ratio <= 0.5:
+            raise JointModelError(f"{label}: poisson_ratio must lie in (-1, 0.5], got {self.poisson_ratio!r}")
+        _check_finite(label, "angle", self.angle)
+        for flag in ("monolithic", "shear"):
+            if not isinstance(getattr(self, flag), bool):
+                raise JointModelError(f"{label}: {flag} must be true or false, got {getattr(self, flag)!r}")
+        try:
+            centre = tuple(self.centre)
+        except TypeError:
+            centre = ()
+        if len(centre) != 2:
+            raise JointModelError(f"{label}: centre must be a point (x, y) in m, got {self.centre!r}")
+        for axis, value in zip("xy", centre, strict=True):
+            _check_finite(label, f"centre {axis}", value)
+        # Store plain floats so that equal links compare and hash equal whatever sequence type was passed.
+        object.__setattr__(self, "centre", (float(centre[0]), float(centre[1])))
+
+    @property
+    def label(self) -> str:
+        """The link's name for messages: ``link 'A'``, or ``unnamed link``."""
+        return f"link {self.name!r}" if self.name else "unnamed link"
+
+    @property
+    def thickness(self) -> float:
+        """Total in-plane thickness N t of the package or block (m)."""
+        return self.n_sheets * self.sheet_thickness
+
+    def _element(self, thickness: float) -> FloatArray:
+        """Centre stiffness of one beam of this link's material, width and length, shape (3, 3)."""
+        return beam_centre_stiffness(
+            thickness, self.width, self.free_length, self.youngs_modulus, self.poisson_ratio, shear=self.shear
+        )
+
+    def local_stiffness(self) -> FloatArray:
+        """Stiffness at the link centre S in the link's local axes.
+
+        A package is the sum of its N sheets, each a beam of thickness t at the offset ``dy_i`` from the axis,
+        transferred to S (paper Eq. 10, 11 at ``dx = 0``): ``diag(N k_x^e, N k_y^e, N^3 k_gamma^e)``, since
+        ``sum dy_i^2 k_x^e = (N^3 - N) k_gamma^e`` for touching sheets. A monolithic link is one beam of thickness
+        N t. Axial and rotational stiffness are then equal, the bending stiffness of the package is lower by
+        ``N^2 (1 + Phi_e) / (1 + N^2 Phi_e)``.
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (3, 3), diagonal, units as in the module docstring.
+        """
+        if self.monolithic:
+            return self._element(self.thickness)
+        offsets = np.zeros((self.n_sheets, 2))
+        offsets[:, 1] = sheet_offsets(self.n_sheets, self.sheet_thickness)
+        sheets = transfer_stiffness(self._element(self.sheet_thickness), offsets, (0.0, 0.0))
+        return _floats(sheets.sum(axis=0))
+
+    def stiffness(self, point: ArrayLike = (0.0, 0.0)) -> FloatArray:
+        """Stiffness of the link at ``point`` in joint-frame components (rotated, then transferred from S).
+
+        Parameters
+        ----------
+        point : array_like
+            Reference point in the joint frame (m), shape (2,).
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (3, 3).
+        """
+        return transfer_stiffness(rotate_stiffness(self.local_stiffness(), self.angle), self.centre, point)
+
+
+@dataclass(frozen=True)
+class Joint:
+    """A compliant joint: the parallel connection of its links, ``K = sum K_i`` (paper Eq. 14, 15 corrected).
+
+    Parameters
+    ----------
+    links : sequence of Link
+        At least one link; stored as a tuple.
+    name : str
+        Label used in messages and reports.
+    """
+
+    links: tuple[Link, ...]
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        links = tuple(self.links)
+        if not links:
+            raise JointModelError(f"{self._label()}: needs at least one link, got none")
+        for index, link in enumerate(links):
+            if not isinstance(link, Link):
+                raise JointModelError(f"{self._label()}: link {index} must be a Link, got {type(link).__name__}")
+        object.__setattr__(self, "links", links)
+
+    def _label(self) -> str:
+        return f"joint {self.name!r}" if self.name else "joint"
+
+    def _link_label(self, index: int) -> str:
+        name = self.links[index].name
+        return f"link {index} ({name!r})" if name else f"link {index}"
+
+    def stiffness(self, point: ArrayLike = (0.0, 0.0)) -> FloatArray:
+        """Joint stiffness at ``point`` of the rigid body (joint frame, m), shape (3, 3)."""
+        return _floats(sum(link.stiffness(point) for link in self.links))
+
+    def elastic_centre(self) -> FloatArray:
+        """Elastic centre of the joint (m), shape (2,); see :func:`elastic_centre` for the method.
+
+        Raises
+        ------
+        JointModelError
+            If the translational block is singular.
+        """
+        links = ", ".join(self._link_label(i) for i in range(len(self.links)))
+        return elastic_centre(self.stiffness(), what=f"{self._label()} with {links}")
+
+    def rotational_stiffness(self, point: ArrayLike) -> float:
+        """Rotational stiffness about ``point``: moment per rotation with the point held, ``K_P[2, 2]`` (N*m/rad).
+
+        It grows with the square of the distance from the elastic centre, where it is smallest.
+
+        Parameters
+        ----------
+        point : array_like
+            Centre of rotation in the joint frame (m), shape (2,), e.g. the geometric pivot.
+        """
+        return float(self.stiffness(point)[2, 2])
+
+    def geometric_centre(self) -> FloatArray:
+        """Geometric centre G: the point where the extended link axes meet (paper Section 3.1).
+
+        The point p on every axis satisfies ``n_i . (p - S_i) = 0`` with ``n_i = (-sin alpha_i, cos alpha_i)``;
+        the system is solved by least squares, which is exact for two links and lets more than two links be checked
+        for a common point.
+
+        Returns
+        -------
+        numpy.ndarray
+            G in the joint frame (m), shape (2,).
+
+        Raises
+        ------
+        JointModelError
+            For fewer than two links, if all axes are parallel, or if more than two axes do not meet in one point.
+        """
+        if len(self.links) < 2:
+            raise JointModelError(
+                f"{self._label()}: a geometric centre needs at least two links whose axes cross, "
+                f"got {len(self.links)} link"
+            )
+        angles = np.array([link.angle for link in self.links])
+        normals = np.column_stack([-np.sin(angles), np.cos(angles)])
+        centres = np.array([link.centre for link in self.links])
+        # The largest |sin| between the first axis and any other tells whether any pair crosses at all.
+        crossing = np.abs(np.sin(angles[1:] - angles[0]))
+        if crossing.max() < _PARALLEL_TOLERANCE:
+            links = " and ".join(self._link_label(i) for i in range(len(self.links)))
+            degrees = ", ".join(f"{math.degrees(a):.6g} deg" for a in angles)
+            raise JointModelError(
+                f"{self._label()}: {links} are parallel (angles {degrees}); their axes do not meet, "
+                "so the joint has no geometric centre"
+            )
+        point, *_ = np.linalg.lstsq(normals, np.einsum("ij,ij->i", normals, centres), rcond=None)
+        miss = np.abs(normals @ point - np.einsum("ij,ij->i", normals, centres))
+        worst = int(np.argmax(miss))
+        if miss[worst] > _CONCURRENCY_TOLERANCE:
+            raise JointModelError(
+                f"{self._label()}: the link axes do not meet in one point; {self._link_label(worst)} misses the "
+                f"best common point {point.tolist()} m by {miss[worst]:.3g} m"
+            )
+        return _floats(point)
+
+    def with_monolithic(self, monolithic: bool = True) -> Joint:
+        """The same joint with every link made monolithic (True) or packaged (False)."""
+        return dataclasses.replace(
+            self, links=tuple(dataclasses.replace(link, monolithic=monolithic) for link in self.links)
+        )
+
+
+LINK_TYPES: dict[str, Link] = {
+    "A": Link(n_sheets=8, sheet_thickness=0.2e-3, free_length=11.7e-3, name="A"),
+    "B": Link(n_sheets=8, sheet_thickness=0.2e-3, free_length=25.0e-3, name="B"),
+}
+"""The flexible links of Table 1, centred at the origin along x; the other fields are the module's defaults."""
+
+
+@dataclass(frozen=True)
+class Configuration:
+    """A row of Table 1: link types (first, second), design pivot distance d_G (m) and pivot offset l_G (m)."""
+
+    links: tuple[str, str]
+    pivot_distance: float
+    pivot_offset: float
+
+    def __post_init__(self) -> None:
+        for link_type in self.links:
+            if link_type not in LINK_TYPES:
+                raise JointModelError(f"configuration: unknown link type {link_type!r}, known: {sorted(LINK_TYPES)}")
+        _check_positive("configuration", "pivot_distance", self.pivot_distance, "m")
+        _check_finite("configuration", "pivot_offset", self.pivot_offset)
+
+
+CONFIGURATIONS: dict[str, Configuration] = {
+    "1a": Configuration(links=("A", "A"), pivot_distance=709.6e-3, pivot_offset=0.0),
+    "1b": Configuration(links=("A", "A"), pivot_distance=600.4e-3, pivot_offset=0.0),
+    "2a": Configuration(links=("B", "A"), pivot_distance=753.2e-3, pivot_offset=60.0e-3),
+    "2b": Configuration(links=("B", "A"), pivot_distance=556.8e-3, pivot_offset=60.0e-3),
+}
+"""The joint configurations of Table 1 (design values)."""
+
+
+def _axis_angle(centre: Sequence[float], target: Sequence[float]) -> float:
+    """Angle (rad, in (-pi/2, pi/2]) of the line from ``centre`` through ``target``."""
+    angle = math.atan2(target[1] - centre[1], target[0] - centre[0])
+    if angle <= -math.pi / 2:
+        return angle + math.pi
+    if angle > math.pi / 2:
+        return angle - math.pi
+    return angle
+
+
+def configuration_joints(
+    name: str,
+    *,
+    monolithic: bool = False,
+    width: float = DEFAULT_SHEET_WIDTH,
+    link_spacing: float = DEFAULT_LINK_SPACING,
+    rail_distance: float = RAIL_DISTANCE,
+    youngs_modulus: float = STEEL_YOUNGS_MODULUS,
+    poisson_ratio: float = STEEL_POISSON_RATIO,
+) -> tuple[Joint, Joint]:
+    """The two joints of a configuration of Table 1, with the layout assumed below.
+
+    Joint frames. Each joint has its own frame, parallel to the gantry frame (x along the bridge, y along the rails),
+    with its origin where the bridge's centre line (y of the stage centre C) crosses the joint's rail axis. The joint
+    of drive 1 sits on the rail at X = +rail_distance/2 of the gantry frame, that of drive 2 at X = -rail_distance/2
+    (drive 1 is on the +X side, as ``phi = (x1 - x2) / d_G`` of Eq. 1 requires).
+
+    Pivots. The pivots lie at X = +-d_G/2, Y = l_G of the gantry frame (Section 2), so in its own frame the joint of
+    drive 1 has its geometric centre at ``G = (-(rail_distance - d_G)/2, l_G)``: for all four configurations inside
+    the rail span, 30.2 mm (1a), 84.8 mm (1b), 8.4 mm (2a) and 106.6 mm (2b) towards the stage centre. The joint of
+    drive 2 is its mirror image (x -> -x, alpha -> -alpha).
+
+    Links (assumption; the paper gives no drawing dimensions). Both link centres lie on the joint's rail axis
+    (x = 0), ``link_spacing`` apart in y, and each link axis passes through G:
+
+    - configurations 1a, 1b (links A, A): centres at ``y = l_G +- link_spacing/2``, symmetric about the pivot line;
+    - configurations 2a, 2b (links B, A): link B lies on the pivot line ``y = l_G`` along the bridge (alpha = 0), so
+      that the B links of the two joints share one axis as Section 5.2 describes; link A is centred at
+      ``y = l_G - link_spacing``.
+
+    Parameters
+    ----------
+    name : str
+        "1a", "1b", "2a" or "2b".
+    monolithic : bool
+        True gives the variant with monolithic blocks of the same total thickness.
+    width : float
+        Out-of-plane sheet width (m).
+    link_spacing : float
+        Distance between the centres of a joint's two links (m).
+    rail_distance : float
+        Distance between the rails (m).
+    youngs_modulus : float
+        E (Pa).
+    poisson_ratio : float
+        nu (-).
+
+    Returns
+    -------
+    tuple of Joint
+        (joint of drive 1, joint of drive 2), each in its own frame; their geometric centres are the pivots.
+
+    Raises
+    ------
+    JointModelError
+        For an unknown name (the message lists the valid ones) or invalid dimensions.
+    """
+    if name not in CONFIGURATIONS:
+        raise JointModelError(
+            f"unknown joint configuration {name!r}; valid configurations are {', '.join(sorted(CONFIGURATIONS))}"
+        )
+    _check_positive(f"configuration {name!r}", "link_spacing", link_spacing, "m")
+    _check_positive(f"configuration {name!r}", "rail_distance", rail_distance, "m")
+    config = CONFIGURATIONS[name]
+    pivot = (-(rail_distance - config.pivot_distance) / 2.0, config.pivot_offset)
+    if config.links == ("A", "A"):
+        centres = ((0.0, pivot[1] + link_spacing / 2.0), (0.0, pivot[1] - link_spacing / 2.0))
+    else:
+        centres = ((0.0, pivot[1]), (0.0, pivot[1] - link_spacing))
+
+    def build(side: float, drive: int) -> Joint:
+        links = []
+        for index, (link_type, centre) in enumerate(zip(config.links, centres, strict=True)):
+            mirrored = (side * centre[0], centre[1])
+            links.append(
+                dataclasses.replace(
+                    LINK_TYPES[link_type],
+                    width=width,
+                    centre=mirrored,
+                    angle=_axis_angle(mirrored, (side * pivot[0], pivot[1])),
+                    youngs_modulus=youngs_modulus,
+                    poisson_ratio=poisson_ratio,
+                    monolithic=monolithic,
+                    name=f"{link_type}{index + 1}",
+                )
+            )
+        return Joint(links=tuple(links), name=f"{name} drive {drive}")
+
+    return build(1.0, 1), build(-1.0, 2)

@@ -1,0 +1,174 @@
+"""Stamped sample series and the interpolation the nodes use to read them by time.
+
+Every stream in the suite is read *by stamp*, never by arrival: a node computes its output at time ``t`` only
+from input samples whose stamps bracket ``t``. That makes a run's result independent of message latency and of
+how loaded the machine is. Stamps are integer nanoseconds (``builtin_interfaces/Time`` as one int), so grid
+comparisons are exact.
+"""
+
+from __future__ import annotations
+
+import bisect
+from collections.abc import Sequence
+
+import numpy as np
+
+NS_PER_S = 1_000_000_000
+
+
+def seconds_to_ns(t: float) -> int:
+    """Convert seconds to integer nanoseconds, rounding to the nearest nanosecond."""
+    return int(round(t * NS_PER_S))
+
+
+def grid_points_ns(after_ns: int, until_ns: int, period_ns: int) -> np.ndarray:
+    """Multiples of ``period_ns`` in the half-open interval ``(after_ns, until_ns]``.
+
+    Parameters
+    ----------
+    after_ns, until_ns : int
+        Interval bounds, ns.
+    period_ns : int
+        Grid period, ns (> 0). The grid is absolute: its points are ``k * period_ns``.
+
+    Returns
+    -------
+    numpy.ndarray of int64, shape (n,)
+        The grid points, ns, increasing.
+    """
+    first = after_ns // period_ns + 1
+    last = until_ns // period_ns
+    if last < first:
+        return np.empty(0, dtype=np.int64)
+    return np.arange(first, last + 1, dtype=np.int64) * period_ns
+
+
+class StampedSeries:
+    """Samples of a fixed number of channels, appended in strictly increasing stamp order.
+
+    Parameters
+    ----------
+    width : int
+        Number of channels per sample (e.g. position, velocity, effort).
+    """
+
+    def __init__(self, width: int) -> None:
+        self.width = width
+        self._stamps: list[int] = []
+        self._values: list[Sequence[float]] = []
+
+    def __len__(self) -> int:
+        return len(self._stamps)
+
+    @property
+    def horizon_ns(self) -> int | None:
+        """Stamp of the newest sample, ns, or None while empty."""
+        return self._stamps[-1] if self._stamps else None
+
+    @property
+    def first_ns(self) -> int | None:
+        """Stamp of the oldest sample kept, ns, or None while empty."""
+        return self._stamps[0] if self._stamps else None
+
+    def append(self, stamp_ns: int, values: Sequence[float]) -> bool:
+        """Add a sample; refuse (return False) one that is not newer than the newest."""
+        if len(values) != self.width:
+            raise ValueError(f"sample has {len(values)} channels, this series has {self.width}")
+        if self._stamps and stamp_ns <= self._stamps[-1]:
+            return False
+        self._stamps.append(int(stamp_ns))
+        self._values.append(tuple(float(v) for v in values))
+        return True
+
+    def latest(self) -> tuple[int, np.ndarray] | None:
+        """The newest sample as (stamp ns, values (width,)), or None while empty."""
+        if not self._stamps:
+            return None
+        return self._stamps[-1], np.asarray(self._values[-1])
+
+    def next_after(self, stamp_ns: int) -> tuple[int, np.ndarray] | None:
+        """The oldest sample newer than ``stamp_ns`` as (stamp ns, values (width,)), or None."""
+        i = bisect.bisect_right(self._stamps, stamp_ns)
+        if i == len(self._stamps):
+            return None
+        return self._stamps[i], np.asarray(self._values[i])
+
+    def discard_before(self, stamp_ns: int) -> None:
+        """Drop samples older than ``stamp_ns``, keeping the newest one at or before it for bracketing."""
+        keep_from = max(bisect.bisect_right(self._stamps, stamp_ns) - 1, 0)
+        if keep_from:
+            del self._stamps[:keep_from]
+            del self._values[:keep_from]
+
+    def covers(self, stamp_ns: int) -> bool:
+        """True when a sample at or after ``stamp_ns`` has arrived, so interpolation at it is possible."""
+        return bool(self._stamps) and self._stamps[-1] >= stamp_ns
+
+    def _arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.asarray(self._stamps, dtype=np.int64), np.asarray(self._values, dtype=float)
+
+    def interpolate(self, stamps_ns: np.ndarray) -> np.ndarray:
+        """Linear interpolation of all channels at ``stamps_ns``.
+
+        Stamps before the oldest sample take the oldest sample's values; stamps after the newest take the
+        newest's (hold). Callers check :meth:`covers` first where holding would be wrong.
+
+        Parameters
+        ----------
+        stamps_ns : numpy.ndarray of int, shape (n,)
+
+        Returns
+        -------
+        numpy.ndarray, shape (n, width)
+        """
+        if not self._stamps:
+            raise ValueError("cannot interpolate an empty series")
+        t, v = self._arrays()
+        q = np.asarray(stamps_ns, dtype=np.int64)
+        if len(t) == 1:
+            return np.repeat(v[:1], len(q), axis=0)
+        i = np.clip(np.searchsorted(t, q, side="right") - 1, 0, len(t) - 2)
+        span = (t[i + 1] - t[i]).astype(float)
+        s = np.clip((q - t[i]).astype(float) / span, 0.0, 1.0)[:, None]
+        return v[i] * (1.0 - s) + v[i + 1] * s
+
+    def hermite(self, stamps_ns: np.ndarray, position: int = 0, velocity: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """Cubic Hermite interpolation of a position channel using its velocity channel as the slopes.
+
+        Exact for motion that is cubic between samples, so a setpoint stream sampled at a coarse period still
+        reproduces the planned moves closely. Outside the samples the position is held with zero velocity.
+
+        Parameters
+        ----------
+        stamps_ns : numpy.ndarray of int, shape (n,)
+        position, velocity : int
+            Channel indices of the position (m) and velocity (m/s).
+
+        Returns
+        -------
+        (numpy.ndarray, numpy.ndarray), each shape (n,)
+            Position (m) and velocity (m/s) at the stamps.
+        """
+        if not self._stamps:
+            raise ValueError("cannot interpolate an empty series")
+        t, v = self._arrays()
+        q = np.asarray(stamps_ns, dtype=np.int64)
+        p_out = np.empty(len(q))
+        v_out = np.zeros(len(q))
+        before = q <= t[0]
+        after = q >= t[-1]
+        p_out[before] = v[0, position]
+        p_out[after] = v[-1, position]
+        inside = ~(before | after)
+        if np.any(inside):
+            qi = q[inside]
+            i = np.searchsorted(t, qi, side="right") - 1
+            h = (t[i + 1] - t[i]).astype(float) / NS_PER_S
+            s = (qi - t[i]).astype(float) / NS_PER_S / h
+            p0, p1 = v[i, position], v[i + 1, position]
+            m0, m1 = v[i, velocity] * h, v[i + 1, velocity] * h
+            s2, s3 = s * s, s * s * s
+            p_out[inside] = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * m1
+            dp = (6 * s2 - 6 * s) * p0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * p1 + (3 * s2 - 2 * s) * m1
+            v_out[inside] = dp / h
+        return p_out, v_out

@@ -1,0 +1,298 @@
+"""What every node of the suite shares: typed parameters, stamped inputs, progress reports, the Jazzy main().
+
+Time model (README "Time"): each node emits outputs on an absolute grid of its clock (multiples of its period)
+and computes the output at a stamp only from input samples whose stamps bracket it. While an input's publisher
+is alive and its data has not reached the needed stamp yet, the node waits; so results depend on the seed and
+the parameters only, not on message latency or machine load. Under sim time every node reports how far it has
+computed on ``/sim_progress``, and the ``sim_clock`` never runs further ahead of the slowest node than its
+``lag`` parameter, so no stream overruns its history.
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    ParameterException,
+)
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
+
+from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.timeseries import StampedSeries
+from flexgantry_ros.core.validation import joint_state_problem
+from flexgantry_ros.nodes import qos
+
+#: Topic on which nodes report, under sim time, the stamp up to which their outputs are complete.
+PROGRESS_TOPIC = "/sim_progress"
+
+#: The gantry's joints, as named in every JointState of the suite.
+GANTRY_JOINTS = ("y1", "y2", "x3")
+
+#: Seconds between repeated warnings about the same kind of bad input.
+WARN_THROTTLE_S = 5.0
+
+
+class StartupError(RuntimeError):
+    """A node cannot start (bad parameter): the message names the parameter and what is allowed."""
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: its name, default (which fixes its type), description with unit, and allowed range."""
+
+    name: str
+    default: Any
+    description: str
+    unit: str = ""
+    low: float | None = None
+    high: float | None = None
+    choices: tuple[str, ...] = ()
+    read_only: bool = True
+
+    def allowed(self) -> str:
+        """Human-readable statement of the allowed values."""
+        if self.choices:
+            return "one of " + ", ".join(self.choices)
+        if self.low is not None and self.high is not None:
+            return f"[{self.low}, {self.high}] {self.unit}".strip()
+        return f"any {type(self.default).__name__}" + (f" in {self.unit}" if self.unit else "")
+
+
+def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    text = spec.description + (f" [{spec.unit}]" if spec.unit else "")
+    d = ParameterDescriptor(description=text, read_only=spec.read_only)
+    if spec.choices:
+        d.additional_constraints = "one of: " + ", ".join(spec.choices)
+    if spec.low is not None and spec.high is not None:
+        if isinstance(spec.default, bool):
+            pass
+        elif isinstance(spec.default, int):
+            d.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=0)]
+        elif isinstance(spec.default, float):
+            d.floating_point_range = [FloatingPointRange(from_value=float(spec.low), to_value=float(spec.high),
+                                                         step=0.0)]
+    return d
+
+
+_TYPE_HINT = {
+    ParameterType.PARAMETER_DOUBLE: "a floating-point number (write 4.0, not 4)",
+    ParameterType.PARAMETER_INTEGER: "an integer",
+    ParameterType.PARAMETER_STRING: "a string",
+    ParameterType.PARAMETER_BOOL: "true or false",
+    ParameterType.PARAMETER_STRING_ARRAY: "a list of strings",
+    ParameterType.PARAMETER_DOUBLE_ARRAY: "a list of floating-point numbers",
+}
+
+
+class GantryNode(Node):
+    """Base of the suite's nodes (see module docstring). ``**kwargs`` go to rclpy's Node."""
+
+    def __init__(self, node_name: str, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self._dropped: collections.Counter[str] = collections.Counter()
+        self._published: collections.Counter[str] = collections.Counter()
+        self._received: collections.Counter[str] = collections.Counter()
+        self._sim_time = bool(self.get_parameter("use_sim_time").value)
+        self._progress_pub = self.create_publisher(Header, PROGRESS_TOPIC, qos.PROGRESS) if self._sim_time else None
+        self._progress_ns = -1
+
+    # -- parameters ---------------------------------------------------------------------------------------
+    def declare(self, specs: Sequence[ParamSpec]) -> dict[str, Any]:
+        """Declare parameters with descriptors and ranges; return their values by name.
+
+        Raises
+        ------
+        StartupError
+            A value is of the wrong type or outside its range; the message names the parameter.
+        """
+        values: dict[str, Any] = {}
+        for spec in specs:
+            descriptor = _descriptor(spec)
+            try:
+                value = self.declare_parameter(spec.name, spec.default, descriptor).value
+            except InvalidParameterTypeException as exc:
+                expected = _TYPE_HINT.get(descriptor.type, type(spec.default).__name__)
+                raise StartupError(f"parameter '{spec.name}' must be {expected}: {exc}") from None
+            except (InvalidParameterValueException, ParameterException) as exc:
+                raise StartupError(f"parameter '{spec.name}' is outside its allowed range {spec.allowed()}: "
+                                   f"{exc}") from None
+            if spec.choices and value not in spec.choices:
+                raise StartupError(f"parameter '{spec.name}' = {value!r} is not allowed: expected {spec.allowed()}")
+            values[spec.name] = value
+        return values
+
+    def build(self, factory: Callable[..., Any], **fields: Any) -> Any:
+        """Build a core parameter object, turning its ConfigurationError into a StartupError."""
+        try:
+            return factory(**fields)
+        except ConfigurationError as exc:
+            raise StartupError(str(exc)) from None
+
+    # -- time -----------------------------------------------------------------------------------------------
+    def now_ns(self) -> int:
+        """The node's clock (sim or wall time), integer ns."""
+        return self.get_clock().now().nanoseconds
+
+    def report_progress(self, stamp_ns: int) -> None:
+        """Tell the sim_clock that this node's outputs are complete up to ``stamp_ns`` (sim time only)."""
+        if self._progress_pub is None or stamp_ns <= self._progress_ns:
+            return
+        self._progress_ns = stamp_ns
+        msg = Header(frame_id=self.get_fully_qualified_name())
+        msg.stamp.sec, msg.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+        self._progress_pub.publish(msg)
+
+    # -- bookkeeping ------------------------------------------------------------------------------------------
+    def drop(self, topic: str, reason: str) -> None:
+        """Count a dropped input message and warn, throttled per topic."""
+        self._dropped[topic] += 1
+        self.get_logger().warning(
+            f"dropped message on {topic} ({self._dropped[topic]} so far): {reason}",
+            throttle_duration_sec=WARN_THROTTLE_S,
+            throttle_time_source_type=self.get_clock(),
+        )
+
+    @property
+    def dropped(self) -> dict[str, int]:
+        """Dropped input messages by topic."""
+        return dict(self._dropped)
+
+    def count_published(self, topic: str, n: int = 1) -> None:
+        self._published[topic] += n
+
+    def count_received(self, topic: str, n: int = 1) -> None:
+        self._received[topic] += n
+
+    def message_counts(self) -> str:
+        """One line with the messages this node published and received, by topic (read by the benchmark)."""
+        return (f"message counts: published {dict(self._published)} received {dict(self._received)} "
+                f"dropped {dict(self._dropped)}")
+
+    def destroy_node(self) -> None:
+        self.get_logger().info(self.message_counts())
+        super().destroy_node()
+
+
+class JointStateInput:
+    """A JointState subscription read by stamp: one StampedSeries (position, velocity, effort) per joint.
+
+    Parameters
+    ----------
+    node : GantryNode
+    topic : str
+    joints : sequence of str
+        Joints to keep. Samples naming joints outside ``GANTRY_JOINTS`` are dropped; joints that are known but
+        not wanted are ignored.
+    on_sample : callable, optional
+        Called after each accepted message (a node uses it to continue a computation that waited for data).
+    """
+
+    def __init__(self, node: GantryNode, topic: str, joints: Sequence[str],
+                 on_sample: Callable[[], None] | None = None) -> None:
+        self.node = node
+        self.topic = topic
+        self.series = {j: StampedSeries(3) for j in joints}
+        self._on_sample = on_sample
+        self.subscription = node.create_subscription(JointState, topic, self._callback, qos.SENSOR_STREAM)
+
+    def covers(self, stamp_ns: int) -> bool:
+        """True when every wanted joint has data at or after ``stamp_ns``."""
+        return all(s.covers(stamp_ns) for s in self.series.values())
+
+    def positions_at(self, stamps_ns: np.ndarray) -> dict[str, np.ndarray]:
+        """Positions (m) of the wanted joints at ``stamps_ns`` (linear interpolation), by joint name."""
+        return {name: s.interpolate(stamps_ns)[:, 0] for name, s in self.series.items()}
+
+    def discard_before(self, stamp_ns: int) -> None:
+        """Forget samples no longer needed for interpolation at or after ``stamp_ns``."""
+        for s in self.series.values():
+            s.discard_before(stamp_ns)
+
+    @property
+    def alive(self) -> bool:
+        """True while a publisher is matched, so waiting for its data is worthwhile."""
+        return self.subscription.get_publisher_count() > 0
+
+    @property
+    def horizon_ns(self) -> int | None:
+        """Stamp up to which every wanted joint has data, ns (None until all have some)."""
+        horizons = [s.horizon_ns for s in self.series.values()]
+        return None if any(h is None for h in horizons) else min(h for h in horizons if h is not None)
+
+    def _callback(self, msg: JointState) -> None:
+        self.node.count_received(self.topic)
+        problem = joint_state_problem(msg.name, msg.position, msg.velocity, msg.effort, GANTRY_JOINTS)
+        if problem is not None:
+            self.node.drop(self.topic, problem)
+            return
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        accepted = False
+        for i, name in enumerate(msg.name):
+            series = self.series.get(name)
+            if series is None:
+                continue
+            velocity = msg.velocity[i] if msg.velocity else 0.0
+            effort = msg.effort[i] if msg.effort else 0.0
+            if not series.append(stamp, (msg.position[i], velocity, effort)):
+                self.node.drop(self.topic, f"stamp {stamp} ns of joint {name} is not newer than {series.horizon_ns}")
+                return
+            accepted = True
+        if accepted and self._on_sample is not None:
+            self._on_sample()
+
+
+def stamp_to_ns(stamp: Any) -> int:
+    """builtin_interfaces/Time as integer ns."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def set_stamp(stamp: Any, t_ns: int) -> None:
+    """Write integer ns into a builtin_interfaces/Time."""
+    stamp.sec, stamp.nanosec = divmod(int(t_ns), 1_000_000_000)
+
+
+def default_ros_environment() -> None:
+    """Keep DDS on this machine unless the user chose otherwise (Fast DDS multicasts out of the NIC by default)."""
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+
+def run_node(factory: Callable[..., Node], args: Sequence[str] | None = None) -> int:
+    """The Jazzy main(): init, build the node, spin a SingleThreadedExecutor, shut down cleanly.
+
+    Returns the process exit code: 0 after a normal stop (SIGINT/SIGTERM), 2 when the node refused to start.
+    """
+    default_ros_environment()
+    rclpy.init(args=list(args) if args is not None else None)
+    node = None
+    try:
+        node = factory()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except StartupError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except rclpy._rclpy_pybind11.RCLError:
+        # A signal that lands inside rcl's wait comes back as RCLError instead of KeyboardInterrupt.
+        if rclpy.ok():
+            raise
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

@@ -1,0 +1,169 @@
+"""drive_emulator: one linear-motor axis with its servo drive and linear encoder (y1, y2 or x3, by ``axis``).
+
+Start it once per axis in the axis's namespace::
+
+    ros2 run flexgantry_ros drive_emulator --ros-args -r __ns:=/y1 --params-file <config>/1a.yaml
+
+Reads its joint's setpoint from ``/setpoint`` (sensor_msgs/JointState, position m, velocity m/s as feed-forward;
+other gantry joints in the same message are allowed), steps its P-PI-PI cascade and plant in frames of
+``publish_period`` and publishes, at each frame end, ``joint_states`` (encoder position m, the drive's velocity
+estimate m/s, motor force N as effort) and, every ``ground_truth_period``, ``ground_truth`` (true position,
+velocity, force: emulator only, what the laser sees). A frame is computed once the setpoint stream has reached
+its end (cubic Hermite interpolation of position and velocity to the position-loop ticks), so the result does not
+depend on message timing. Without a setpoint publisher the drive holds its last setpoint.
+
+The Y drives carry their own mass, half of the bridge and a share of the X slide that depends on where it is:
+(1/2 ± x3/rail_distance), + for y1, taken from the x3 entry of the setpoint when there is one.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from sensor_msgs.msg import JointState
+
+from flexgantry_ros.core.drive import DriveModel, DriveParams
+from flexgantry_ros.core.encoder import EncoderParams, LinearEncoder
+from flexgantry_ros.core.timeseries import grid_points_ns, seconds_to_ns
+from flexgantry_ros.nodes import qos
+from flexgantry_ros.nodes.base import GANTRY_JOINTS, GantryNode, JointStateInput, ParamSpec, run_node, set_stamp
+
+#: Granularity of the X-slide position used for the Y drives' mass share: each value is one discretisation.
+MASS_SHARE_QUANTUM = 1.0e-3
+
+PARAMETERS = (
+    ParamSpec("axis", "", "which axis this drive is", choices=GANTRY_JOINTS),
+    ParamSpec("publish_period", 0.05, "frame length: period of joint_states", "s", 1.0e-3, 1.0),
+    ParamSpec("ground_truth_period", 0.1, "period of ground_truth, a whole multiple of publish_period", "s",
+              1.0e-3, 10.0),
+    ParamSpec("initial_position", 0.0, "true position at start", "m", -2.0, 2.0),
+    ParamSpec("seed", 0, "seed of the encoder's error curve", "", 0, 2**31 - 1),
+    ParamSpec("mass", 10.0, "the axis's own moving mass (Y: carriage and motor; X: slide)", "kg", 0.01, 1000.0),
+    ParamSpec("bridge_mass", 0.0, "Y axes: mass of the bridge plate, half carried by each Y drive", "kg", 0.0,
+              1000.0),
+    ParamSpec("slide_mass", 0.0, "Y axes: mass of the X slide, shared by the Y drives by its position", "kg", 0.0,
+              1000.0),
+    ParamSpec("rail_distance", 0.77, "Y axes: distance between the two Y rails", "m", 0.01, 10.0),
+    ParamSpec("force_limit", 1000.0, "peak force of motor and amplifier", "N", 1.0, 1.0e5),
+    ParamSpec("velocity_limit", 2.0, "limit of the velocity command", "m/s", 1.0e-3, 100.0),
+    ParamSpec("force_constant", 90.0, "motor force constant", "N/A", 0.1, 1.0e4),
+    ParamSpec("back_emf_constant", 90.0, "motor back-EMF constant", "V s/m", 0.0, 1.0e4),
+    ParamSpec("resistance", 8.0, "motor winding resistance", "ohm", 1.0e-3, 1.0e3),
+    ParamSpec("inductance", 4.0e-3, "motor winding inductance", "H", 1.0e-6, 10.0),
+    ParamSpec("viscous_friction", 20.0, "viscous friction of the guides", "N s/m", 0.0, 1.0e5),
+    ParamSpec("coulomb_friction", 5.0, "Coulomb friction of the guides", "N", 0.0, 1.0e4),
+    ParamSpec("coulomb_smoothing_velocity", 1.0e-3, "velocity scale of the smoothed friction sign", "m/s", 1.0e-9,
+              1.0),
+    ParamSpec("current_bandwidth", 1500.0, "current loop bandwidth", "Hz", 1.0, 1.0e5),
+    ParamSpec("velocity_bandwidth", 120.0, "velocity loop bandwidth", "Hz", 0.1, 1.0e4),
+    ParamSpec("velocity_integral_factor", 4.0, "velocity PI integral time times the loop's angular bandwidth", "1",
+              0.1, 100.0),
+    ParamSpec("position_gain", 120.0, "position loop gain K_v", "1/s", 0.1, 1.0e4),
+    ParamSpec("current_period", 62.5e-6, "current loop cycle", "s", 1.0e-6, 1.0e-2),
+    ParamSpec("velocity_period", 125e-6, "velocity loop cycle", "s", 1.0e-6, 1.0e-2),
+    ParamSpec("position_period", 250e-6, "position loop cycle", "s", 1.0e-6, 1.0e-2),
+    ParamSpec("encoder.resolution", 1.0e-9, "encoder resolution", "m", 1.0e-12, 1.0e-3),
+    ParamSpec("encoder.travel_min", -0.35, "start of the scale", "m", -10.0, 10.0),
+    ParamSpec("encoder.travel_max", 0.35, "end of the scale", "m", -10.0, 10.0),
+    ParamSpec("truth.encoder_accuracy", 5.0e-6, "EMULATED MACHINE TRUTH: bound of the scale's error", "m", 0.0,
+              1.0e-3),
+    ParamSpec("truth.encoder_max_error_slope", 5.0e-6, "EMULATED MACHINE TRUTH: bound of the error's slope", "m/m",
+              0.0, 1.0e-2),
+)
+
+_DRIVE_FIELDS = ("force_limit", "velocity_limit", "force_constant", "back_emf_constant", "resistance",
+                 "inductance", "viscous_friction", "coulomb_friction", "coulomb_smoothing_velocity",
+                 "current_bandwidth", "velocity_bandwidth", "velocity_integral_factor", "position_gain",
+                 "current_period", "velocity_period", "position_period")
+
+
+class DriveEmulatorNode(GantryNode):
+    """One emulated axis (see module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("drive_emulator", **kwargs)
+        p = self.declare(PARAMETERS)
+        self._axis = p["axis"]
+        self._p = p
+        self._frame_ns = seconds_to_ns(p["publish_period"])
+        self._truth_every = max(round(p["ground_truth_period"] / p["publish_period"]), 1)
+        encoder = LinearEncoder(
+            self.build(EncoderParams, resolution=p["encoder.resolution"], accuracy=p["truth.encoder_accuracy"],
+                       travel_min=p["encoder.travel_min"], travel_max=p["encoder.travel_max"],
+                       max_error_slope=p["truth.encoder_max_error_slope"]),
+            np.random.default_rng(p["seed"]),
+        )
+        self._x3_share = self._axis != "x3" and p["slide_mass"] > 0.0
+        self._x3 = 0.0
+        params = self.build(DriveParams, mass=self._mass(0.0), **{k: p[k] for k in _DRIVE_FIELDS})
+        self._model = self.build(DriveModel, params=params, encoder=encoder, frame_period=p["publish_period"],
+                                 initial_position=p["initial_position"])
+        self._tick_offsets = (np.arange(self._model.ticks_per_frame, dtype=np.int64)
+                              * seconds_to_ns(p["position_period"]))
+        self._last_ns = (self.now_ns() // self._frame_ns) * self._frame_ns
+        self._hold = (p["initial_position"], 0.0)
+        wanted = [self._axis] + (["x3"] if self._x3_share else [])
+        self._setpoint = JointStateInput(self, "/setpoint", wanted, self._catch_up)
+        self._state_pub = self.create_publisher(JointState, "joint_states", qos.SENSOR_STREAM)
+        self._truth_pub = self.create_publisher(JointState, "ground_truth", qos.SENSOR_STREAM)
+        self.create_timer(p["publish_period"], self._catch_up)
+        self._catch_up()
+
+    def _mass(self, x3: float) -> float:
+        """Moving mass of this axis with the X slide at x3, kg."""
+        p = self._p
+        if self._axis == "x3":
+            return float(p["mass"])
+        side = 1.0 if self._axis == "y1" else -1.0
+        share = 0.5 + side * x3 / p["rail_distance"]
+        return float(p["mass"] + 0.5 * p["bridge_mass"] + share * p["slide_mass"])
+
+    def _frame_ends(self) -> np.ndarray:
+        """Frame ends that can be computed now: up to the clock, and up to the setpoints while they come."""
+        until = self.now_ns()
+        series = self._setpoint.series[self._axis]
+        if self._setpoint.alive:
+            horizon = series.horizon_ns
+            last_tick = int(self._tick_offsets[-1])
+            # A frame's last position tick needs a setpoint at or after it.
+            until = min(until, self._last_ns if horizon is None else horizon + self._frame_ns - last_tick)
+        return grid_points_ns(self._last_ns, until, self._frame_ns)
+
+    def _catch_up(self) -> None:
+        ends = self._frame_ends()
+        series = self._setpoint.series[self._axis]
+        for end in ends:
+            start = int(end) - self._frame_ns
+            ticks = start + self._tick_offsets
+            if len(series):
+                sp_pos, sp_vel = series.hermite(ticks)
+            else:
+                sp_pos, sp_vel = np.full(len(ticks), self._hold[0]), np.full(len(ticks), self._hold[1])
+            if self._x3_share and len(self._setpoint.series["x3"]):
+                x3 = float(self._setpoint.series["x3"].interpolate(np.array([start]))[0, 0])
+                x3 = round(x3 / MASS_SHARE_QUANTUM) * MASS_SHARE_QUANTUM
+                if x3 != self._x3:
+                    self._x3 = x3
+                    self._model.set_mass(self._mass(x3))
+            state = self._model.step(sp_pos, sp_vel)
+            self._publish(self._state_pub, int(end), state.measured_position, state.measured_velocity, state.force)
+            if (int(end) // self._frame_ns) % self._truth_every == 0 and self._truth_pub.get_subscription_count():
+                self._publish(self._truth_pub, int(end), state.position, state.velocity, state.force)
+        if len(ends):
+            self._last_ns = int(ends[-1])
+            series.discard_before(self._last_ns - self._frame_ns)
+            if "x3" in self._setpoint.series:
+                self._setpoint.series["x3"].discard_before(self._last_ns - self._frame_ns)
+        self.report_progress(self._last_ns)
+
+    def _publish(self, publisher: Any, stamp_ns: int, position: float, velocity: float, effort: float) -> None:
+        msg = JointState(name=[self._axis], position=[float(position)], velocity=[float(velocity)],
+                         effort=[float(effort)])
+        set_stamp(msg.header.stamp, stamp_ns)
+        publisher.publish(msg)
+        self.count_published(publisher.topic_name)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(DriveEmulatorNode, args)

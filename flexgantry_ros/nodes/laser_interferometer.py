@@ -1,0 +1,83 @@
+"""laser_interferometer: emulated API XD laser measuring the yaw of the X slide (ISO 230-1: E_CY of the gantry).
+
+Samples on an absolute grid of ``sample_period`` of the node clock. The sample at stamp t uses the Y drives'
+ground truth at t (interpolated between their ground-truth samples), so it waits until both drives have
+published past t. Publishes geometry_msgs/Vector3Stamped on ``~/yaw``: ``vector.z`` is the yaw in rad; x and y
+(roll, pitch) are not measured and are NaN.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import Vector3Stamped
+
+from flexgantry_ros.core.laser import BridgeTruth, LaserInterferometer, LaserParams
+from flexgantry_ros.core.timeseries import grid_points_ns, seconds_to_ns
+from flexgantry_ros.nodes import qos
+from flexgantry_ros.nodes.base import GantryNode, JointStateInput, ParamSpec, run_node, set_stamp
+
+PARAMETERS = (
+    ParamSpec("sample_period", 0.1, "interval between readings", "s", 1.0e-3, 10.0),
+    ParamSpec("noise_std", 0.25e-6, "short-term noise of one reading", "rad", 0.0, 1.0e-3),
+    ParamSpec("resolution", 0.01e-6, "angular resolution", "rad", 1.0e-12, 1.0e-3),
+    ParamSpec("frame_id", "laser", "frame_id of the published readings"),
+    ParamSpec("seed", 0, "seed of the noise", "", 0, 2**31 - 1),
+    ParamSpec("truth.pivot_distance", 0.7096, "EMULATED MACHINE TRUTH: effective pivot distance d_G", "m",
+              0.01, 10.0),
+    ParamSpec("truth.yaw_jitter_std", 0.0, "EMULATED MACHINE TRUTH: structural yaw fluctuation the encoders do "
+              "not see", "rad", 0.0, 1.0e-3),
+    ParamSpec("truth.mounting_offset", 0.0, "EMULATED MACHINE TRUTH: laser mounting offset", "rad", -0.1, 0.1),
+)
+
+
+class LaserInterferometerNode(GantryNode):
+    """Emulated laser interferometer (see module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("laser_interferometer", **kwargs)
+        p = self.declare(PARAMETERS)
+        params = self.build(LaserParams, noise_std=p["noise_std"], resolution=p["resolution"])
+        truth = self.build(BridgeTruth, pivot_distance=p["truth.pivot_distance"],
+                           yaw_jitter_std=p["truth.yaw_jitter_std"], mounting_offset=p["truth.mounting_offset"])
+        self._laser = LaserInterferometer(params, truth, np.random.default_rng(p["seed"]))
+        self._frame_id = p["frame_id"]
+        self._period_ns = seconds_to_ns(p["sample_period"])
+        self._last_ns = (self.now_ns() // self._period_ns) * self._period_ns
+        self._truth = [JointStateInput(self, f"/{axis}/ground_truth", [axis], self._catch_up) for axis in ("y1", "y2")]
+        self._pub = self.create_publisher(Vector3Stamped, "~/yaw", qos.SENSOR_STREAM)
+        self._topic = self._pub.topic_name
+        self.create_timer(p["sample_period"], self._catch_up)
+        self._catch_up()
+
+    def _catch_up(self) -> None:
+        now = self.now_ns()
+        until = now
+        for stream in self._truth:
+            if stream.alive:  # wait for a drive that is up; one that is gone holds its last position
+                horizon = stream.horizon_ns
+                until = min(until, self._last_ns if horizon is None else horizon)
+        stamps = grid_points_ns(self._last_ns, until, self._period_ns)
+        if len(stamps) and all(s.horizon_ns is not None for s in self._truth):
+            x1 = self._truth[0].series["y1"].interpolate(stamps)[:, 0]
+            x2 = self._truth[1].series["y2"].interpolate(stamps)[:, 0]
+            for stamp, yaw in zip(stamps, self._laser.measure(x1, x2)):
+                msg = Vector3Stamped()
+                set_stamp(msg.header.stamp, int(stamp))
+                msg.header.frame_id = self._frame_id
+                msg.vector.x = msg.vector.y = float("nan")
+                msg.vector.z = float(yaw)
+                self._pub.publish(msg)
+            self.count_published(self._topic, len(stamps))
+            for stream in self._truth:
+                for series in stream.series.values():
+                    series.discard_before(int(stamps[-1]))
+        elif len(stamps):
+            self.get_logger().warning("no ground truth from the Y drives: no readings", throttle_duration_sec=5.0)
+        self._last_ns = max(self._last_ns, until)
+        self.report_progress(self._last_ns)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(LaserInterferometerNode, args)

@@ -1,0 +1,53 @@
+"""The QoS profiles of the whole suite, one per kind of traffic (README: topic table).
+
+Streams are read by stamp and must not lose samples, so they are reliable with a history deep enough for the
+bursts a node produces when it catches up after a clock step. Results and the phase schedule are transient
+local, so a subscriber that joins late still gets them.
+"""
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+#: Sensor and state streams (JointState, yaw): reliable, volatile, depth 500.
+SENSOR_STREAM = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=500,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+#: Setpoint commands to the drives: reliable, volatile, depth 500 (a stream read by stamp like the sensors).
+COMMAND_STREAM = SENSOR_STREAM
+
+#: The experiment's phase schedule: every event matters and a late subscriber needs the ones it missed.
+EVENTS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+#: Results that late joiners need (identified d_G, full result): reliable, transient local, depth 1.
+LATCHED = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+#: /clock as the sim_clock publishes it; rclpy's time source subscribes best effort, depth 1.
+CLOCK = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+#: Progress reports of the nodes to the sim_clock. Only the latest per node counts, but with depth 1 Fast DDS
+#: (2.14, rmw_fastrtps 8) was seen to hold back the newest sample for seconds after a burst of updates; a deeper
+#: history delivers every report in order. Transient local: the first report is made before the clock matches.
+PROGRESS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=100,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)

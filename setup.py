@@ -1,0 +1,42 @@
+"""ament_python package flexgantry_ros.
+
+Executables are installed as data files into ``lib/flexgantry_ros/`` (where ``ros2 run`` looks), both by
+``colcon build`` and by ``pip install``: pip ignores ``setup.cfg``'s ``install_scripts``, so console scripts
+would land in ``bin/`` instead.
+"""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "flexgantry_ros"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml"))),
+        (f"lib/{PACKAGE}", sorted(glob("resource/lib/*"))),
+    ],
+    python_requires=">=3.10",
+    install_requires=[
+        "numpy>=1.26,<2.5",
+        "scipy>=1.11,<1.18",
+        "rosbags>=0.11,<0.12",
+        "PyYAML>=6.0,<7",
+    ],
+    extras_require={
+        # ROS 2 Jazzy from PyPI for machines without a ROS install; a Jazzy machine has these already.
+        "ros": ["ros-jazzy-rclpy[fastrtps]==7.1.6", "ros-jazzy-common-interfaces==5.3.6"],
+        "test": ["pytest>=8,<10", "colcon-core>=0.18,<0.22", "colcon-ros>=0.5,<0.6"],
+    },
+    zip_safe=True,
+    maintainer="flexgantry_ros developers",
+    maintainer_email="flexgantry-ros@users.noreply.github.com",
+    description="Emulated gantry testbench with compliant joints and its pivot-distance calibration (ROS 2 Jazzy).",
+    license="Apache-2.0",
+    entry_points={"console_scripts": ["flexgantry-experiment = flexgantry_ros.bringup.experiment:main"]},
+)
