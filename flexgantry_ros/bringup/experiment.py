@@ -9,6 +9,7 @@ parameters beside the paper's Table 2. Run ``flexgantry-experiment --help`` (or
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -17,11 +18,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 
 from flexgantry_ros.bringup.processes import ProcessGroup, package_executable, package_share, suite_environment
 from flexgantry_ros.core.paper import CONFIGURATIONS, TABLE2
+from flexgantry_ros.core.seeds import source_seeds
 
 #: Publishers and subscribers each topic has once the whole suite is up (the runner's own subscription included).
 EXPECTED_GRAPH = {
@@ -35,6 +36,9 @@ EXPECTED_GRAPH = {
     "/sim_progress": (6, 1),
     "/clock": (1, 6),
 }
+
+#: How long a given ROS domain may stay busy (nodes of ended processes fade from discovery) before giving up.
+DOMAIN_WAIT_S = 10.0
 
 #: Fully qualified node names, as the sim_clock waits for them.
 NODE_NAMES = {
@@ -75,12 +79,6 @@ class RunResult:
     exit_codes: dict[str, int]
 
 
-def node_seeds(seed: int) -> dict[str, int]:
-    """Independent seeds for the nodes that draw noise, derived from one run seed."""
-    children = np.random.SeedSequence(seed).spawn(4)
-    return {name: int(c.generate_state(1)[0] & 0x7FFFFFFF) for name, c in zip(("y1", "y2", "x3", "laser"), children)}
-
-
 def _ros_args(params: Sequence[Path], extra: Sequence[str] = (), namespace: str | None = None) -> list[str]:
     args = ["--ros-args"]
     if namespace:
@@ -94,7 +92,7 @@ def _ros_args(params: Sequence[Path], extra: Sequence[str] = (), namespace: str 
 
 def command_lines(opts: RunOptions, env: dict[str, str], result_dir: Path) -> dict[str, list[str]]:
     """The command line of every process of the run, by label."""
-    seeds = node_seeds(opts.seed)
+    seeds = source_seeds(opts.seed)
     emulator_files = [opts.design] + ([opts.truth] if opts.truth else [])
     sim = "use_sim_time:=true"
     participants = "participants:=[" + ",".join(f"'{n}'" for n in NODE_NAMES.values()) + "]"
@@ -121,7 +119,7 @@ class _Watcher:
     def __init__(self, env: dict[str, str]) -> None:
         import os
 
-        os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
@@ -132,15 +130,22 @@ class _Watcher:
         self._rclpy = rclpy
         self._PhaseEvent = PhaseEvent
         self.context = rclpy.Context()
-        rclpy.init(context=self.context)
+        rclpy.init(context=self.context, domain_id=int(env["ROS_DOMAIN_ID"]))
         self.node = rclpy.create_node("experiment_runner", context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.phase: Any = None
-        self.first_phase_wall: float | None = None
         self.result: dict[str, Any] | None = None
         self.node.create_subscription(DiagnosticArray, "/trajectory_generator/phase", self._on_phase, qos.EVENTS)
         self.node.create_subscription(DiagnosticArray, "/calibration/result", self._on_result, qos.LATCHED)
+
+    def foreign_nodes(self, settle: float) -> list[str]:
+        """Nodes of other runs already on this ROS domain (after ``settle`` s of discovery)."""
+        deadline = time.monotonic() + settle
+        while time.monotonic() < deadline:
+            self.spin_once(0.05)
+        names = [f"{ns.rstrip('/')}/{n}" for n, ns in self.node.get_node_names_and_namespaces()]
+        return [n for n in names if n != "/experiment_runner"]
 
     def graph_missing(self, expected: dict[str, tuple[int, int]]) -> list[str]:
         """Topics whose publishers or subscribers are not all discovered yet."""
@@ -166,8 +171,6 @@ class _Watcher:
     def _on_phase(self, msg: Any) -> None:
         for status in msg.status:
             self.phase = self._PhaseEvent.from_fields({kv.key: kv.value for kv in status.values})
-            if self.first_phase_wall is None:
-                self.first_phase_wall = time.monotonic()
 
     def _on_result(self, msg: Any) -> None:
         values = {kv.key: kv.value for kv in msg.status[0].values}
@@ -193,13 +196,35 @@ def _progress_line(phase: Any, wall: float) -> str:
     return f"phase {phase.index + 1:4d}/{phase.count:<4d} {phase.kind:6s} sim {sim:7.1f} s  wall {wall:6.1f} s  {ratio}"
 
 
+def _claim_domain(domain_id: int | None, log_dir: Path) -> tuple[dict[str, str], _Watcher]:
+    """Environment and watcher on a ROS domain no other run is using.
+
+    A domain given (option or ROS_DOMAIN_ID) must be free: nodes of a process that has just ended can linger in
+    discovery for a few seconds, so they are waited out first. Otherwise a random free domain is taken.
+    """
+    chosen = domain_id is not None or "ROS_DOMAIN_ID" in os.environ
+    for _ in range(5):
+        env = suite_environment(domain_id, log_dir)
+        watcher = _Watcher(env)
+        foreign = watcher.foreign_nodes(settle=1.0)
+        deadline = time.monotonic() + (DOMAIN_WAIT_S if chosen else 0.0)
+        while foreign and time.monotonic() < deadline:
+            foreign = watcher.foreign_nodes(settle=0.5)
+        if not foreign:
+            return env, watcher
+        watcher.close()
+        if chosen:
+            raise RuntimeError(f"ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']} is in use by {foreign[:6]}: two runs on one "
+                               "domain would mix their data; choose another with --domain-id")
+    raise RuntimeError("found no free ROS domain in 5 tries")
+
+
 def run(opts: RunOptions) -> RunResult:
     """Run the experiment once and return the calibration's result (raises RuntimeError on failure)."""
     opts.output_dir.mkdir(parents=True, exist_ok=True)
     log_dir = Path(tempfile.mkdtemp(prefix="run_", dir=opts.output_dir))
-    env = suite_environment(opts.domain_id, log_dir / "ros")
+    env, watcher = _claim_domain(opts.domain_id, log_dir / "ros")
     lines = command_lines(opts, env, opts.output_dir / "results")
-    watcher = _Watcher(env)
     tty = opts.progress and sys.stdout.isatty()
     last_print = 0.0
     try:
@@ -217,6 +242,7 @@ def run(opts: RunOptions) -> RunResult:
                     raise RuntimeError(f"the suite did not come up; missing {missing}{detail}")
             time.sleep(0.5)
             watcher.start_clock(10.0)
+            clock_started = time.monotonic()
             while watcher.result is None:
                 watcher.spin_once(0.1)
                 failed = group.failed()
@@ -227,11 +253,10 @@ def run(opts: RunOptions) -> RunResult:
                     raise RuntimeError(f"no result after {opts.timeout} s of wall time; logs in {log_dir}")
                 now = time.monotonic()
                 if opts.progress and (tty or now - last_print > 5.0):
-                    wall = now - watcher.first_phase_wall if watcher.first_phase_wall else 0.0
-                    line = _progress_line(watcher.phase, wall)
+                    line = _progress_line(watcher.phase, now - clock_started)
                     print(("\r" + line) if tty else line, end="" if tty else "\n", flush=True)
                     last_print = now
-            wall_time = time.monotonic() - (watcher.first_phase_wall or started)
+            wall_time = time.monotonic() - clock_started
             sim_time = float(watcher.phase.start_ns) / 1e9 if watcher.phase is not None else 0.0
             if tty:
                 print()
@@ -246,7 +271,8 @@ def run(opts: RunOptions) -> RunResult:
 
 def comparison_table(configuration: str, result: dict[str, Any], truth_d: float | None) -> str:
     """The identified parameters beside the paper's Table 2 (and the emulated machine's truth, if known)."""
-    r = {k: float(v) for k, v in result.items() if k.endswith(("_m", "_rad", "_rad_per_m", "_1")) and _is_float(v)}
+    r = {k: float(v) for k, v in result.items() if k.endswith(("_m", "_rad", "_rad_per_m", "_fraction"))
+         and _is_float(v)}
     paper = TABLE2.get(configuration)
     rows = [
         ("gradient p1 (rad/m)", paper.p1 if paper else None, r.get("p1_rad_per_m"), r.get("p1_stderr_rad_per_m"),
@@ -256,8 +282,8 @@ def comparison_table(configuration: str, result: dict[str, Any], truth_d: float 
          "{:.3f}", None),
         ("identified d_G (mm)", paper.pivot_distance if paper else None, r.get("pivot_distance_m"),
          r.get("pivot_distance_stderr_m"), 1e3, "{:.2f}", truth_d),
-        ("(d_G - design)/design (%)", paper.deviation if paper else None, r.get("deviation_1"),
-         r.get("deviation_stderr_1"), 1e2, "{:+.3f}", None),
+        ("(d_G - design)/design (%)", paper.deviation if paper else None, r.get("deviation_fraction"),
+         _ratio(r.get("pivot_distance_stderr_m"), r.get("design_pivot_distance_m")), 1e2, "{:+.3f}", None),
     ]
     out = [f"Configuration {configuration}: identified parameters beside the paper's Table 2",
            f"{'quantity':28s}{'paper':>10s}{'this run':>12s}{'std err':>10s}{'truth':>10s}"]
@@ -269,6 +295,10 @@ def comparison_table(configuration: str, result: dict[str, Any], truth_d: float 
                    f"{r['pivot_distance_ci_high_m'] * 1e3:.2f}]")
     out.append(f"{result.get('n_samples', '?')} samples in {result.get('n_dwells', '?')} dwells")
     return "\n".join(out)
+
+
+def _ratio(a: float | None, b: float | None) -> float | None:
+    return None if a is None or not b else a / b
 
 
 def _is_float(v: Any) -> bool:
@@ -304,6 +334,8 @@ def parse_args(argv: Sequence[str] | None) -> RunOptions:
     parser.add_argument("--rate", type=float, default=0.0,
                         help="real-time factor of the sim clock; 0 (default) runs as fast as the machine allows")
     parser.add_argument("--step", type=float, default=0.1, help="sim clock step in s (default 0.1)")
+    parser.add_argument("--lag", type=float, default=0.5,
+                        help="how far (s) the sim clock may run ahead of the slowest node (default 0.5)")
     parser.add_argument("--output-dir", type=Path, default=Path("flexgantry_output"),
                         help="where result files and logs go (default ./flexgantry_output)")
     parser.add_argument("--timeout", type=float, default=600.0, help="give up after this many wall seconds")
@@ -317,7 +349,7 @@ def parse_args(argv: Sequence[str] | None) -> RunOptions:
     design = a.params or config_dir / f"{a.config}.yaml"
     truth = a.truth or (None if a.params else config_dir / f"{a.config}_truth.yaml")
     label = a.config if a.params is None else a.params.stem
-    return RunOptions(design=design, truth=truth, configuration=label, seed=a.seed, rate=a.rate, step=a.step,
+    return RunOptions(design=design, truth=truth, configuration=label, seed=a.seed, rate=a.rate, step=a.step, lag=a.lag,
                       output_dir=a.output_dir, timeout=a.timeout, domain_id=a.domain_id, progress=not a.no_progress)
 
 

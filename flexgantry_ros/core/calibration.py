@@ -205,7 +205,7 @@ def fit_pivot_distance(
     if n_levels < min_distinct:
         raise CalibrationError(
             f"needs at least {min_distinct} distinct x_rel levels, got {n_levels}: values within "
-            f"{distinct_tolerance!r} m count as one level, x_rel spans [{x.min()!r}, {x.max()!r}] m"
+            f"{distinct_tolerance!r} m count as one level, x_rel spans [{float(x.min()):.6g}, {float(x.max()):.6g}] m"
         )
 
     # polyfit scales the covariance by the residual sum of squares over n - 2 dof, taken from its least-squares
@@ -219,7 +219,7 @@ def fit_pivot_distance(
     if p1_low <= 0.0:
         raise CalibrationError(
             f"slope p1 = {p1!r} rad/m is not significantly greater than zero at confidence {confidence} "
-            f"(interval [{p1_low!r}, {p1_high!r}] rad/m); expected phi to grow with x_rel"
+            f"(interval [{float(p1_low):.6g}, {float(p1_high):.6g}] rad/m); expected phi to grow with x_rel"
         )
 
     residuals = y - (p1 * x + p0)

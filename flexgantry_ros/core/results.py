@@ -21,13 +21,18 @@ def write_new_yaml(directory: str | os.PathLike[str], stem: str, document: Mappi
     folder.mkdir(parents=True, exist_ok=True)
     base = f"{stem}_{_dt.datetime.now(_dt.timezone.utc).strftime('%Y%m%dT%H%M%SZ')}"
     text = yaml.safe_dump(dict(document), sort_keys=False)
-    for n in range(1, 10_000):
-        path = folder / (f"{base}.yaml" if n == 1 else f"{base}_{n}.yaml")
-        try:
-            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-        except FileExistsError:
-            continue
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-        return path
+    # Written in full under a temporary name, then hard-linked to the final one: a reader never sees a partial
+    # file, and link() fails rather than replace an existing result.
+    tmp = folder / f".{base}.{os.getpid()}.tmp"
+    tmp.write_text(text, encoding="utf-8")
+    try:
+        for n in range(1, 10_000):
+            path = folder / (f"{base}.yaml" if n == 1 else f"{base}_{n}.yaml")
+            try:
+                os.link(tmp, path)
+            except FileExistsError:
+                continue
+            return path
+    finally:
+        tmp.unlink()
     raise FileExistsError(f"no free file name for {base} in {folder}")

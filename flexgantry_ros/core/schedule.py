@@ -50,6 +50,14 @@ class PhaseEvent:
         if self.end_ns < self.start_ns:
             raise ValueError(f"phase ends ({self.end_ns} ns) before it starts ({self.start_ns} ns)")
 
+    def admits(self, stamp_ns: int, settling_ns: int) -> bool:
+        """True when a sample at ``stamp_ns`` belongs to this dwell's calibration window.
+
+        The window is ``[start + settling, end)``: the first ``settling_ns`` of a dwell are excluded, and a sample
+        at the planned end already belongs to the next move.
+        """
+        return self.kind == "dwell" and self.start_ns + settling_ns <= stamp_ns < self.end_ns
+
     def to_fields(self) -> dict[str, str]:
         """The event as key/value strings (stamps exact as integer ns, positions in m)."""
         return {

@@ -107,7 +107,7 @@ class StampedSeries:
     def _arrays(self) -> tuple[np.ndarray, np.ndarray]:
         return np.asarray(self._stamps, dtype=np.int64), np.asarray(self._values, dtype=float)
 
-    def interpolate(self, stamps_ns: np.ndarray) -> np.ndarray:
+    def interpolate(self, stamps_ns: np.ndarray, max_gap_ns: int | None = None) -> np.ndarray:
         """Linear interpolation of all channels at ``stamps_ns``.
 
         Stamps before the oldest sample take the oldest sample's values; stamps after the newest take the
@@ -116,6 +116,9 @@ class StampedSeries:
         Parameters
         ----------
         stamps_ns : numpy.ndarray of int, shape (n,)
+        max_gap_ns : int, optional
+            When given, a stamp whose bracketing samples lie more than this apart (or that lies outside the
+            samples, unless it hits one exactly) gets NaN: a lost sample must not be bridged silently.
 
         Returns
         -------
@@ -126,11 +129,19 @@ class StampedSeries:
         t, v = self._arrays()
         q = np.asarray(stamps_ns, dtype=np.int64)
         if len(t) == 1:
-            return np.repeat(v[:1], len(q), axis=0)
+            out = np.repeat(v[:1], len(q), axis=0)
+            if max_gap_ns is not None:
+                out[q != t[0]] = np.nan
+            return out
         i = np.clip(np.searchsorted(t, q, side="right") - 1, 0, len(t) - 2)
         span = (t[i + 1] - t[i]).astype(float)
         s = np.clip((q - t[i]).astype(float) / span, 0.0, 1.0)[:, None]
-        return v[i] * (1.0 - s) + v[i + 1] * s
+        out = v[i] * (1.0 - s) + v[i + 1] * s
+        if max_gap_ns is not None:
+            exact = (q == t[i]) | (q == t[i + 1])
+            bridged = (q > t[i]) & (q < t[i + 1]) & (t[i + 1] - t[i] <= max_gap_ns)
+            out[~(exact | bridged)] = np.nan
+        return out
 
     def hermite(self, stamps_ns: np.ndarray, position: int = 0, velocity: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """Cubic Hermite interpolation of a position channel using its velocity channel as the slopes.

@@ -15,7 +15,7 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 import rclpy
@@ -25,6 +25,8 @@ from rclpy.exceptions import (
     InvalidParameterValueException,
     ParameterException,
 )
+from rclpy.clock import Clock, ClockType, JumpThreshold
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -108,8 +110,17 @@ class GantryNode(Node):
         self._sim_time = bool(self.get_parameter("use_sim_time").value)
         self._progress_pub = self.create_publisher(Header, PROGRESS_TOPIC, qos.PROGRESS) if self._sim_time else None
         self._progress_ns = -1
+        self._pending_progress_ns = -1
+        self._jump_handles: list[Any] = []
+        self._required: list[Any] = []
+        self._readiness_timer: Any = None
 
     # -- parameters ---------------------------------------------------------------------------------------
+    def refuse(self, message: str) -> NoReturn:
+        """Give up starting: release the node (a caller never gets it to destroy) and raise StartupError."""
+        Node.destroy_node(self)  # not our override: a node that never ran has no message counts to report
+        raise StartupError(message)
+
     def declare(self, specs: Sequence[ParamSpec]) -> dict[str, Any]:
         """Declare parameters with descriptors and ranges; return their values by name.
 
@@ -125,12 +136,11 @@ class GantryNode(Node):
                 value = self.declare_parameter(spec.name, spec.default, descriptor).value
             except InvalidParameterTypeException as exc:
                 expected = _TYPE_HINT.get(descriptor.type, type(spec.default).__name__)
-                raise StartupError(f"parameter '{spec.name}' must be {expected}: {exc}") from None
+                self.refuse(f"parameter '{spec.name}' must be {expected}: {exc}")
             except (InvalidParameterValueException, ParameterException) as exc:
-                raise StartupError(f"parameter '{spec.name}' is outside its allowed range {spec.allowed()}: "
-                                   f"{exc}") from None
+                self.refuse(f"parameter '{spec.name}' is outside its allowed range {spec.allowed()}: {exc}")
             if spec.choices and value not in spec.choices:
-                raise StartupError(f"parameter '{spec.name}' = {value!r} is not allowed: expected {spec.allowed()}")
+                self.refuse(f"parameter '{spec.name}' = {value!r} is not allowed: expected {spec.allowed()}")
             values[spec.name] = value
         return values
 
@@ -139,16 +149,82 @@ class GantryNode(Node):
         try:
             return factory(**fields)
         except ConfigurationError as exc:
-            raise StartupError(str(exc)) from None
+            self.refuse(str(exc))
+
+    def subscribe(self, msg_type: Any, topic: str, on_message: Callable[[Any], None], qos_profile: Any,
+                  after_batch: Callable[[], None] | None = None, required: bool = True) -> Any:
+        """A subscription that, once woken, takes every message already queued, then calls ``after_batch``.
+
+        rclpy's executor rebuilds its wait set and waits once per message; the suite's messages come in bursts
+        (one clock step's worth), and taking the rest of a burst directly from the subscription costs about 70
+        instead of 170 µs of CPU per message (measured with rclpy 7.1.6, bursts of 10 JointStates). Messages are
+        still handed to ``on_message`` one by one in arrival order; ``after_batch`` (e.g. a catch-up that waited
+        for the data) runs once per burst instead of once per message.
+        """
+        subscription: Any = None
+
+        def drain(first: Any) -> None:
+            on_message(first)
+            with subscription.handle:
+                while (taken := subscription.handle.take_message(subscription.msg_type, subscription.raw)) is not None:
+                    on_message(taken[0])
+            if after_batch is not None:
+                after_batch()
+
+        subscription = self.create_subscription(msg_type, topic, drain, qos_profile)
+        if required:
+            self.require(subscription)
+        return subscription
 
     # -- time -----------------------------------------------------------------------------------------------
     def now_ns(self) -> int:
         """The node's clock (sim or wall time), integer ns."""
         return self.get_clock().now().nanoseconds
 
+    def every(self, period: float, callback: Callable[[], None]) -> None:
+        """Call ``callback`` as the node clock advances: every ``period`` s of wall time, or on every /clock step.
+
+        Under sim time a timer is not enough: rclpy fires a timer once per period crossed, but a node must also
+        report its progress when the clock moves while no data arrives, or the sim_clock would wait for it
+        forever. A clock jump callback runs on every /clock update; the catch-up it calls is idempotent.
+        """
+        if self._sim_time:
+            threshold = JumpThreshold(min_forward=Duration(nanoseconds=1), min_backward=None, on_clock_change=False)
+            self._jump_handles.append(
+                self.get_clock().create_jump_callback(threshold, post_callback=lambda _jump: callback()))
+        else:
+            self.create_timer(period, callback)
+
+    def require(self, subscription: Any) -> None:
+        """Count a subscription among the inputs that must be connected before this node reports progress.
+
+        Under sim time the first progress report is what lets the sim_clock start. Discovery completes at
+        different moments in different processes, so a node whose readers were not matched yet would miss the
+        first samples of a stream; it therefore reports only once every required input has a publisher.
+        """
+        self._required.append(subscription)
+        if self._sim_time and self._readiness_timer is None:
+            self._readiness_timer = self.create_timer(0.05, self._check_ready, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    @property
+    def inputs_connected(self) -> bool:
+        """True when every required input has at least one matched publisher."""
+        return all(sub.get_publisher_count() > 0 for sub in self._required)
+
+    def _check_ready(self) -> None:
+        if self.inputs_connected and self._readiness_timer is not None:
+            self._readiness_timer.cancel()
+            self.destroy_timer(self._readiness_timer)
+            self._readiness_timer = None
+            self.report_progress(self._pending_progress_ns)
+
     def report_progress(self, stamp_ns: int) -> None:
         """Tell the sim_clock that this node's outputs are complete up to ``stamp_ns`` (sim time only)."""
-        if self._progress_pub is None or stamp_ns <= self._progress_ns:
+        self._pending_progress_ns = max(self._pending_progress_ns, stamp_ns)
+        if self._progress_pub is None or self._readiness_timer is not None:
+            return
+        stamp_ns = self._pending_progress_ns
+        if stamp_ns <= self._progress_ns:
             return
         self._progress_ns = stamp_ns
         msg = Header(frame_id=self.get_fully_qualified_name())
@@ -197,7 +273,7 @@ class JointStateInput:
         Joints to keep. Samples naming joints outside ``GANTRY_JOINTS`` are dropped; joints that are known but
         not wanted are ignored.
     on_sample : callable, optional
-        Called after each accepted message (a node uses it to continue a computation that waited for data).
+        Called after each burst of messages (a node uses it to continue a computation that waited for data).
     """
 
     def __init__(self, node: GantryNode, topic: str, joints: Sequence[str],
@@ -205,16 +281,18 @@ class JointStateInput:
         self.node = node
         self.topic = topic
         self.series = {j: StampedSeries(3) for j in joints}
-        self._on_sample = on_sample
-        self.subscription = node.create_subscription(JointState, topic, self._callback, qos.SENSOR_STREAM)
+        self.subscription = node.subscribe(JointState, topic, self._callback, qos.SENSOR_STREAM, on_sample)
 
     def covers(self, stamp_ns: int) -> bool:
         """True when every wanted joint has data at or after ``stamp_ns``."""
         return all(s.covers(stamp_ns) for s in self.series.values())
 
-    def positions_at(self, stamps_ns: np.ndarray) -> dict[str, np.ndarray]:
-        """Positions (m) of the wanted joints at ``stamps_ns`` (linear interpolation), by joint name."""
-        return {name: s.interpolate(stamps_ns)[:, 0] for name, s in self.series.items()}
+    def positions_at(self, stamps_ns: np.ndarray, max_gap_ns: int | None = None) -> dict[str, np.ndarray]:
+        """Positions (m) of the wanted joints at ``stamps_ns`` (linear interpolation), by joint name.
+
+        With ``max_gap_ns``, positions that would bridge a larger gap between samples are NaN.
+        """
+        return {name: s.interpolate(stamps_ns, max_gap_ns)[:, 0] for name, s in self.series.items()}
 
     def discard_before(self, stamp_ns: int) -> None:
         """Forget samples no longer needed for interpolation at or after ``stamp_ns``."""
@@ -239,7 +317,6 @@ class JointStateInput:
             self.node.drop(self.topic, problem)
             return
         stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        accepted = False
         for i, name in enumerate(msg.name):
             series = self.series.get(name)
             if series is None:
@@ -249,9 +326,6 @@ class JointStateInput:
             if not series.append(stamp, (msg.position[i], velocity, effort)):
                 self.node.drop(self.topic, f"stamp {stamp} ns of joint {name} is not newer than {series.horizon_ns}")
                 return
-            accepted = True
-        if accepted and self._on_sample is not None:
-            self._on_sample()
 
 
 def stamp_to_ns(stamp: Any) -> int:
@@ -287,8 +361,10 @@ def run_node(factory: Callable[..., Node], args: Sequence[str] | None = None) ->
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except rclpy._rclpy_pybind11.RCLError:
-        # A signal that lands inside rcl's wait comes back as RCLError instead of KeyboardInterrupt.
+    except RuntimeError:
+        # A signal that lands inside rcl's wait comes back as RCLError (a RuntimeError) instead of
+        # KeyboardInterrupt, and a take after the signal handler shut the context down fails in pybind: both
+        # are a normal stop once the context is no longer ok.
         if rclpy.ok():
             raise
     finally:

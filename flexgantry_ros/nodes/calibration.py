@@ -39,6 +39,8 @@ PARAMETERS = (
     ParamSpec("min_distinct_levels", 3, "fewest distinct x_rel levels a fit needs", "", 2, 100000),
     ParamSpec("distinct_tolerance", 1.0e-6, "x_rel values closer than this count as one level", "m", 1.0e-12,
               1.0e-3),
+    ParamSpec("max_encoder_gap", 0.1, "encoder samples bracketing a laser sample may be at most this far apart; "
+              "a laser sample without such samples is not used (and counted)", "s", 1.0e-6, 10.0),
     ParamSpec("output_dir", "~/.ros/flexgantry_ros/results", "directory of the result files (never overwritten)"),
 )
 
@@ -53,16 +55,17 @@ class CalibrationNode(GantryNode):
         super().__init__("calibration", **kwargs)
         self._p = self.declare(PARAMETERS)
         self._settle_ns = seconds_to_ns(self._p["settling_time"])
+        self._max_gap_ns = seconds_to_ns(self._p["max_encoder_gap"])
         self._encoders = [JointStateInput(self, f"/{axis}/joint_states", [axis], self._process)
                           for axis in ("y1", "y2")]
         self._yaw = StampedSeries(1)
-        self._yaw_sub = self.create_subscription(Vector3Stamped, YAW_TOPIC, self._on_yaw, qos.SENSOR_STREAM)
-        self._phase_sub = self.create_subscription(DiagnosticArray, PHASE_TOPIC, self._on_phase, qos.EVENTS)
+        self._yaw_sub = self.subscribe(Vector3Stamped, YAW_TOPIC, self._on_yaw, qos.SENSOR_STREAM, self._process)
+        self._phase_sub = self.subscribe(DiagnosticArray, PHASE_TOPIC, self._on_phase, qos.EVENTS, self._process)
         self._d_pub = self.create_publisher(Float64, "~/pivot_distance", qos.LATCHED)
         self._result_pub = self.create_publisher(DiagnosticArray, "~/result", qos.LATCHED)
         self.create_service(Trigger, "~/fit", self._on_fit)
         self.create_service(Trigger, "~/reset", self._on_reset)
-        self.create_timer(1.0, self._process)
+        self.every(1.0, self._process)
         self._reset()
         self._process()
 
@@ -83,8 +86,6 @@ class CalibrationNode(GantryNode):
             return
         if not self._yaw.append(stamp_to_ns(msg.header.stamp), (msg.vector.z,)):
             self.drop(YAW_TOPIC, f"stamp not newer than {self._yaw.horizon_ns} ns")
-            return
-        self._process()
 
     def _on_phase(self, msg: DiagnosticArray) -> None:
         self.count_received(PHASE_TOPIC)
@@ -104,7 +105,6 @@ class CalibrationNode(GantryNode):
                 self._done = event
             self._phases.append(event)
             self._starts.append(event.start_ns)
-        self._process()
 
     # -- processing -------------------------------------------------------------------------------------------
     def _phase_at(self, stamp_ns: int) -> PhaseEvent | None:
@@ -128,18 +128,27 @@ class CalibrationNode(GantryNode):
                 blocked_at = stamp
                 break
             phase = self._phase_at(stamp)
-            if (phase is not None and phase.kind == "dwell"
-                    and phase.start_ns + self._settle_ns <= stamp < phase.end_ns):
+            if phase is not None and phase.admits(stamp, self._settle_ns):
                 if all(e.covers(stamp) for e in self._encoders):
                     at = np.array([stamp])
-                    x1 = self._encoders[0].positions_at(at)["y1"][0]
-                    x2 = self._encoders[1].positions_at(at)["y2"][0]
-                    self._samples.append((stamp, float(x1 - x2), float(yaw), phase.dwell_index))
+                    x1 = self._encoders[0].positions_at(at, self._max_gap_ns)["y1"][0]
+                    x2 = self._encoders[1].positions_at(at, self._max_gap_ns)["y2"][0]
+                    if np.isfinite(x1) and np.isfinite(x2):
+                        self._samples.append((stamp, float(x1 - x2), float(yaw), phase.dwell_index))
+                    else:
+                        self._missing_encoder += 1
+                        self.get_logger().warning(
+                            f"no encoder samples within {self._p['max_encoder_gap']} s around the laser sample at "
+                            f"{stamp / 1e9:.3f} s: sample not used ({self._missing_encoder} so far)",
+                            throttle_duration_sec=5.0)
                 elif any(e.alive for e in self._encoders):
                     blocked_at = stamp
                     break
                 else:
                     self._missing_encoder += 1
+                    self.get_logger().warning(
+                        f"laser sample at {stamp / 1e9:.3f} s in a dwell, but no encoder stream is published: sample "
+                        f"not used ({self._missing_encoder} so far)", throttle_duration_sec=5.0)
             self._processed_ns = stamp
             for e in self._encoders:
                 e.discard_before(stamp)
@@ -174,6 +183,12 @@ class CalibrationNode(GantryNode):
         return document, None
 
     def _publish_result(self, document: dict[str, Any], error: str | None) -> str:
+        # The file first: whoever reacts to the published result (and stops the suite) finds it complete.
+        path = write_new_yaml(self._p["output_dir"], f"pivot_distance_{self._p['configuration'] or 'run'}", document)
+        document = {**document, "result_file": str(path)}
+        if error is None:
+            self._d_pub.publish(Float64(data=float(document["pivot_distance_m"])))
+            self.count_published(self._d_pub.topic_name)
         status = DiagnosticStatus(name=self.get_fully_qualified_name(), hardware_id="flexgantry")
         status.level = DiagnosticStatus.ERROR if error else DiagnosticStatus.OK
         status.message = error or "pivot distance identified"
@@ -182,13 +197,10 @@ class CalibrationNode(GantryNode):
         set_stamp(array.header.stamp, self.now_ns())
         self._result_pub.publish(array)
         self.count_published(self._result_pub.topic_name)
-        path = write_new_yaml(self._p["output_dir"], f"pivot_distance_{self._p['configuration'] or 'run'}", document)
         if error:
             self.get_logger().error(f"calibration failed: {error} (written to {path})")
             return f"calibration failed: {error}"
         d = document["pivot_distance_m"]
-        self._d_pub.publish(Float64(data=float(d)))
-        self.count_published(self._d_pub.topic_name)
         self.get_logger().info(f"identified d_G = {d * 1e3:.3f} mm from {document['n_samples']} samples "
                                f"(written to {path})")
         return f"d_G = {d!r} m; result in {path}"

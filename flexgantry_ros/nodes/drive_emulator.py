@@ -107,7 +107,7 @@ class DriveEmulatorNode(GantryNode):
         self._setpoint = JointStateInput(self, "/setpoint", wanted, self._catch_up)
         self._state_pub = self.create_publisher(JointState, "joint_states", qos.SENSOR_STREAM)
         self._truth_pub = self.create_publisher(JointState, "ground_truth", qos.SENSOR_STREAM)
-        self.create_timer(p["publish_period"], self._catch_up)
+        self.every(p["publish_period"], self._catch_up)
         self._catch_up()
 
     def _mass(self, x3: float) -> float:
@@ -148,7 +148,9 @@ class DriveEmulatorNode(GantryNode):
                     self._model.set_mass(self._mass(x3))
             state = self._model.step(sp_pos, sp_vel)
             self._publish(self._state_pub, int(end), state.measured_position, state.measured_velocity, state.force)
-            if (int(end) // self._frame_ns) % self._truth_every == 0 and self._truth_pub.get_subscription_count():
+            # Always published: skipping it while no reader is matched would lose samples that a reader which
+            # has already matched this writer (matching is not simultaneous on both sides) waits for.
+            if (int(end) // self._frame_ns) % self._truth_every == 0:
                 self._publish(self._truth_pub, int(end), state.position, state.velocity, state.force)
         if len(ends):
             self._last_ns = int(ends[-1])

@@ -48,7 +48,7 @@ class LaserInterferometerNode(GantryNode):
         self._truth = [JointStateInput(self, f"/{axis}/ground_truth", [axis], self._catch_up) for axis in ("y1", "y2")]
         self._pub = self.create_publisher(Vector3Stamped, "~/yaw", qos.SENSOR_STREAM)
         self._topic = self._pub.topic_name
-        self.create_timer(p["sample_period"], self._catch_up)
+        self.every(p["sample_period"], self._catch_up)
         self._catch_up()
 
     def _catch_up(self) -> None:

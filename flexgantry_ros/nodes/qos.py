@@ -1,21 +1,23 @@
 """The QoS profiles of the whole suite, one per kind of traffic (README: topic table).
 
-Streams are read by stamp and must not lose samples, so they are reliable with a history deep enough for the
-bursts a node produces when it catches up after a clock step. Results and the phase schedule are transient
+Streams are read by stamp and must not lose samples, so they are reliable with a deep history. The depth is
+what a writer can resend when a delivery is lost: Fast DDS repairs lost samples on its heartbeats, and at 40x
+real time a stream of 20 Hz produces 800 samples per wall second. A depth of 500 was seen to lose samples under
+load; 10000 did not (a JointState sample is about 100 bytes, so the history stays under a few MB). Results and the phase schedule are transient
 local, so a subscriber that joins late still gets them.
 """
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-#: Sensor and state streams (JointState, yaw): reliable, volatile, depth 500.
+#: Sensor and state streams (JointState, yaw): reliable, volatile, depth 10000.
 SENSOR_STREAM = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=500,
+    depth=10000,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
 
-#: Setpoint commands to the drives: reliable, volatile, depth 500 (a stream read by stamp like the sensors).
+#: Setpoint commands to the drives: reliable, volatile, depth 10000 (a stream read by stamp like the sensors).
 COMMAND_STREAM = SENSOR_STREAM
 
 #: The experiment's phase schedule: every event matters and a late subscriber needs the ones it missed.

@@ -18,10 +18,10 @@ from std_srvs.srv import Trigger
 
 from flexgantry_ros.core.timeseries import seconds_to_ns
 from flexgantry_ros.nodes import qos
-from flexgantry_ros.nodes.base import PROGRESS_TOPIC, GantryNode, ParamSpec, StartupError, run_node, set_stamp, stamp_to_ns
+from flexgantry_ros.nodes.base import PROGRESS_TOPIC, GantryNode, ParamSpec, run_node, set_stamp, stamp_to_ns
 
 #: Wall time after which an unchanged /clock is published again.
-HEARTBEAT_S = 0.02
+HEARTBEAT_S = 0.1
 
 PARAMETERS = (
     ParamSpec("rate", 0.0, "real-time factor; 0 runs as fast as the slowest participant allows", "1", 0.0, 1.0e4),
@@ -44,12 +44,12 @@ class SimClock(GantryNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("sim_clock", **kwargs)
         if self._sim_time:
-            raise StartupError("parameter 'use_sim_time' must be false for sim_clock: it is the clock source")
+            self.refuse("parameter 'use_sim_time' must be false for sim_clock: it is the clock source")
         p = self.declare(PARAMETERS)
         self._step_ns = seconds_to_ns(p["step"])
         self._lag_ns = seconds_to_ns(p["lag"])
         if self._lag_ns < self._step_ns:
-            raise StartupError(f"parameter 'lag' = {p['lag']} s must be >= 'step' = {p['step']} s")
+            self.refuse(f"parameter 'lag' = {p['lag']} s must be >= 'step' = {p['step']} s")
         self._rate = float(p["rate"])
         self._expected = {name for name in p["participants"] if name}
         self._end_ns = seconds_to_ns(p["end_time"])
@@ -63,7 +63,7 @@ class SimClock(GantryNode):
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_publish = 0.0
         self._clock_pub = self.create_publisher(ClockMsg, "/clock", qos.CLOCK)
-        self.create_subscription(Header, PROGRESS_TOPIC, self._on_progress, qos.PROGRESS)
+        self.subscribe(Header, PROGRESS_TOPIC, self._on_progress, qos.PROGRESS, self._advance, required=False)
         self.create_service(Trigger, "~/start", self._on_start)
         pace = self._step_ns / 1e9 / self._rate if self._rate > 0 else 0.5
         self.create_timer(pace, self._advance, clock=self._wall)
@@ -92,7 +92,6 @@ class SimClock(GantryNode):
         if stamp > self._progress.get(name, -1):
             self._progress[name] = stamp
             self._last_advance[name] = time.monotonic()
-        self._advance()
 
     def _on_start(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self._started = True
@@ -133,6 +132,9 @@ class SimClock(GantryNode):
             self._publish()
 
     def _watchdog(self) -> None:
+        if self.count_publishers("/clock") > 1:
+            self.get_logger().error("another node publishes /clock on this ROS domain: two clocks mix two runs; "
+                                    "give each run its own ROS_DOMAIN_ID", throttle_duration_sec=10.0)
         if not self._progress or self._wall_start is None:
             return
         now = time.monotonic()

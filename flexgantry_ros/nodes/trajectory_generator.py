@@ -67,7 +67,7 @@ class TrajectoryGeneratorNode(GantryNode):
         self._next_event = 0
         self._setpoint_pub = self.create_publisher(JointState, "/setpoint", qos.COMMAND_STREAM)
         self._phase_pub = self.create_publisher(DiagnosticArray, "~/phase", qos.EVENTS)
-        self.create_timer(p["grid"], self._catch_up)
+        self.every(p["grid"], self._catch_up)
         self._catch_up()
         self.get_logger().info(f"{len(self._plan.dwells)} dwells, {self._plan.duration:.1f} s of machine time, "
                                f"starting at {t0 / 1e9:.3f} s")

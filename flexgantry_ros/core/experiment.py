@@ -1,0 +1,618 @@
+"""The Section 5.1 experiment without ROS: the node suite's arithmetic in one process, for tests and seed sweeps.
+
+`simulate_pivot_experiment` reads the same parameter files as the nodes and runs the same core objects in the
+same order on the same stamps, so for one configuration and run seed it identifies the same d̄_G as the suite of
+separate processes (README "Time": every node computes by stamp, never by arrival, so the suite's result does not
+depend on message timing and can be reproduced offline). What each node does, and how it is reproduced here:
+
+- ``trajectory_generator``: `~flexgantry_ros.core.trajectory.plan_step_profile` evaluated on the absolute grid
+  ``k * grid`` from ``t0 = 0`` (the sim clock's start), and the phase events of `experiment_phase_events`.
+- ``drive_emulator`` (y1, y2): a `~flexgantry_ros.core.drive.DriveModel` stepped in frames of
+  ``publish_period``; the setpoints at the frame's position-loop ticks are the cubic Hermite interpolation
+  (`StampedSeries.hermite`) of the setpoint samples. The node interpolates each frame from the samples it holds
+  then; the bracketing samples of every tick are the same ones, so interpolating all ticks of the run at once gives
+  the same numbers. The encoder reading at each frame end and the true position every ``ground_truth_period``
+  are kept. The X drive is not emulated: nothing of the calibration depends on it (the Y drives' mass share
+  depends on the X *setpoint*, and the laser and the calibration read only the Y drives).
+- ``laser_interferometer``: samples at ``k * sample_period``, k >= 1, true positions linearly interpolated
+  (`StampedSeries.interpolate`) from the ground truth, one `LaserInterferometer.measure` call for all samples
+  (its draws do not depend on the batching).
+- ``calibration``: each laser sample, in stamp order, in the phase in force at its stamp, kept when
+  `PhaseEvent.admits` it and encoder readings at most ``max_encoder_gap`` apart bracket its stamp, with ``x_rel``
+  from the encoder readings interpolated at its stamp; then `fit_pivot_distance`. It sees only the design file, as the node does.
+
+Parameters missing from the files take the nodes' defaults, kept here (the core never imports the node layer)
+and checked against the nodes' declarations by the tests. Files are merged as ``--params-file`` arguments are:
+see `load_params_files` and `node_parameters`.
+"""
+
+from __future__ import annotations
+
+import bisect
+import inspect
+import math
+import os
+import re
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import MISSING, dataclass, fields
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from flexgantry_ros.core.calibration import PivotFit, fit_pivot_distance
+from flexgantry_ros.core.drive import DriveModel, DriveParams
+from flexgantry_ros.core.encoder import EncoderParams, LinearEncoder
+from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.laser import BridgeTruth, LaserInterferometer, LaserParams
+from flexgantry_ros.core.paper import TABLE2, TABLE2_HALF_UNIT
+from flexgantry_ros.core.schedule import PhaseEvent
+from flexgantry_ros.core.seeds import source_seeds
+from flexgantry_ros.core.timeseries import StampedSeries, grid_points_ns, seconds_to_ns
+from flexgantry_ros.core.trajectory import StepProfileParams, Trajectory, plan_step_profile
+
+PathLike = str | os.PathLike[str]
+
+#: Fully qualified names of the nodes whose parameters the experiment reads.
+TRAJECTORY_NODE = "/trajectory_generator"
+LASER_NODE = "/laser_interferometer"
+CALIBRATION_NODE = "/calibration"
+Y_DRIVE_NODES = {"y1": "/y1/drive_emulator", "y2": "/y2/drive_emulator"}
+
+#: Granularity of the X-slide position used for the Y drives' mass share, m (the drive_emulator's).
+MASS_SHARE_QUANTUM = 1.0e-3
+
+
+def _field_defaults(cls: type) -> dict[str, Any]:
+    return {f.name: f.default for f in fields(cls) if f.default is not MISSING}
+
+
+def _argument_defaults(function: Any, names: Sequence[str]) -> list[Any]:
+    parameters = inspect.signature(function).parameters
+    return [parameters[name].default for name in names]
+
+
+_DRIVE_FIELD_DEFAULTS = _field_defaults(DriveParams)
+_FIT_CONFIDENCE, _FIT_MIN_DISTINCT, _FIT_TOLERANCE = _argument_defaults(
+    fit_pivot_distance, ("confidence", "min_distinct", "distinct_tolerance")
+)
+
+#: trajectory_generator parameters: the fields of StepProfileParams, with its defaults.
+TRAJECTORY_DEFAULTS: Mapping[str, Any] = MappingProxyType(_field_defaults(StepProfileParams))
+
+#: drive_emulator parameters the Y drives use, with the node's defaults (the tuning ones are DriveParams').
+DRIVE_DEFAULTS: Mapping[str, Any] = MappingProxyType(
+    {
+        "publish_period": 0.05,
+        "ground_truth_period": 0.1,
+        "initial_position": 0.0,
+        "mass": 10.0,
+        "bridge_mass": 0.0,
+        "slide_mass": 0.0,
+        "rail_distance": 0.77,
+        "force_limit": 1000.0,
+        "velocity_limit": 2.0,
+        **_DRIVE_FIELD_DEFAULTS,
+        "encoder.resolution": 1.0e-9,
+        "encoder.travel_min": -0.35,
+        "encoder.travel_max": 0.35,
+        "truth.encoder_accuracy": 5.0e-6,
+        "truth.encoder_max_error_slope": _field_defaults(EncoderParams)["max_error_slope"],
+    }
+)
+
+#: laser_interferometer parameters, with the node's defaults.
+LASER_DEFAULTS: Mapping[str, Any] = MappingProxyType(
+    {
+        "sample_period": 0.1,
+        **_field_defaults(LaserParams),
+        "truth.pivot_distance": 0.7096,
+        **{f"truth.{name}": value for name, value in _field_defaults(BridgeTruth).items()},
+    }
+)
+
+#: calibration parameters, with the node's defaults (the fit's are fit_pivot_distance's).
+CALIBRATION_DEFAULTS: Mapping[str, Any] = MappingProxyType(
+    {
+        "configuration": "",
+        "design.pivot_distance": 0.7096,
+        "settling_time": 0.5,
+        "confidence": _FIT_CONFIDENCE,
+        "min_distinct_levels": _FIT_MIN_DISTINCT,
+        "distinct_tolerance": _FIT_TOLERANCE,
+        "max_encoder_gap": 0.1,
+    }
+)
+
+#: Band of Table 2's mean error column (mean absolute residual) that an emulation must fall in, rad.
+MEAN_ERROR_BAND = (0.3e-6, 1.5e-6)
+
+
+# -- parameter files ------------------------------------------------------------------------------------------------
+class _ParamsLoader(yaml.SafeLoader):
+    """YAML as rcl reads a params file: ``1e-9`` (no decimal point) is a double, not the string YAML 1.1 makes it."""
+
+
+# Copy the resolver lists before adding to them: PyYAML's add_implicit_resolver would append to SafeLoader's own.
+_ParamsLoader.yaml_implicit_resolvers = {k: list(v) for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+_ParamsLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float", re.compile(r"^[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+$"), list("-+0123456789")
+)
+
+
+def _flatten(params: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested dicts as dotted names (``design: {pivot_distance: x}`` is ``design.pivot_distance``)."""
+    out: dict[str, Any] = {}
+    for key, value in params.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.update(_flatten(value, f"{name}."))
+        else:
+            out[name] = value
+    return out
+
+
+def _sections(document: Mapping[str, Any], namespace: str, path: str) -> dict[str, dict[str, Any]]:
+    """The ``ros__parameters`` sections of a params document by node name (nested keys are namespaces)."""
+    found: dict[str, dict[str, Any]] = {}
+    for key, value in document.items():
+        name = f"{namespace}/{str(key).strip('/')}"
+        if not isinstance(value, Mapping):
+            raise ConfigurationError(f"{path}: entry {name!r} must be a mapping with 'ros__parameters', got {value!r}")
+        if "ros__parameters" in value:
+            params = value["ros__parameters"]
+            if not isinstance(params, Mapping):
+                raise ConfigurationError(f"{path}: {name}/ros__parameters must be a mapping, got {params!r}")
+            found.setdefault(name, {}).update(_flatten(params))
+        else:
+            for inner, params in _sections(value, name, path).items():
+                found.setdefault(inner, {}).update(params)
+    return found
+
+
+def load_params_files(paths: Sequence[PathLike]) -> dict[str, dict[str, Any]]:
+    """Read ROS 2 params files, merged as one node's ``--params-file`` arguments are.
+
+    Parameters
+    ----------
+    paths : sequence of path-like
+        Params files (``/node_fqn: ros__parameters: {...}``), in command-line order.
+
+    Returns
+    -------
+    dict
+        ``{node name: {parameter name: value}}`` with node names as written (wildcards such as ``/**`` kept, a
+        leading ``/`` added, nested keys joined as namespaces), ordered by first appearance, and nested parameter
+        dicts flattened to dotted names. A parameter set again for the same node name in a later file replaces the
+        earlier value. Resolve the values for one node with `node_parameters`.
+
+    Raises
+    ------
+    ConfigurationError
+        A file is not a mapping of node names to ``ros__parameters`` mappings.
+    """
+    merged: dict[str, dict[str, Any]] = {}
+    for path in paths:
+        with open(path, encoding="utf-8") as handle:
+            document = yaml.load(handle, Loader=_ParamsLoader)
+        if document is None:
+            continue
+        if not isinstance(document, Mapping):
+            raise ConfigurationError(
+                f"{path}: a params file must map node names to 'ros__parameters', got {type(document).__name__}"
+            )
+        for name, params in _sections(document, "", os.fspath(path)).items():
+            merged.setdefault(name, {}).update(params)
+    return merged
+
+
+def _name_pattern(name: str) -> re.Pattern[str]:
+    """A node-name pattern of a params file as a regex: ``/**`` is any number of tokens, ``*`` one token."""
+    parts = re.split(r"(/\*\*|\*)", name)
+    regex = "".join("(/[^/]+)*" if p == "/**" else "[^/]+" if p == "*" else re.escape(p) for p in parts)
+    return re.compile(regex)
+
+
+def node_parameters(sections: Mapping[str, Mapping[str, Any]], node_fqn: str) -> dict[str, Any]:
+    """The parameter values a node gets from `load_params_files` output.
+
+    Every section whose name matches ``node_fqn`` (exactly or by wildcard: ``/**`` any namespace, ``*`` one name)
+    contributes, in the sections' order, later ones replacing earlier values, as rclpy applies them.
+    """
+    values: dict[str, Any] = {}
+    for name, params in sections.items():
+        if _name_pattern(name).fullmatch(node_fqn):
+            values.update(params)
+    return values
+
+
+def _snapshot(values: Mapping[str, Any], defaults: Mapping[str, Any], node: str) -> dict[str, Any]:
+    """The values of ``defaults``' parameters for ``node``; a value of another type than its default is refused.
+
+    rclpy refuses such a value too (an integer for a double parameter, for example), so the node would not start.
+    """
+    out: dict[str, Any] = {}
+    for name, default in defaults.items():
+        value = values.get(name, default)
+        if type(value) is not type(default):
+            raise ConfigurationError(
+                f"parameter '{name}' of {node} = {value!r} is invalid: expected a {type(default).__name__} like its "
+                f"default {default!r} (write 4.0, not 4, for a floating-point parameter)"
+            )
+        out[name] = value
+    return out
+
+
+# -- what the nodes compute ------------------------------------------------------------------------------------------
+def experiment_phase_events(plan: Trajectory, t0_ns: int) -> list[PhaseEvent]:
+    """The experiment's phases as the trajectory_generator announces them: an opening hold, the plan's phases, done.
+
+    Parameters
+    ----------
+    plan : Trajectory
+        The step profile.
+    t0_ns : int
+        Absolute start of the plan, ns of the node clock.
+    """
+    first = plan.phases[0].start_ns if plan.phases else 0
+    count = len(plan.phases) + 2
+    events = [PhaseEvent("hold", t0_ns, t0_ns + first, 0, count=count)]
+    for i, phase in enumerate(plan.phases, start=1):
+        meta = phase.metadata
+        events.append(
+            PhaseEvent(
+                kind=phase.kind,
+                start_ns=t0_ns + phase.start_ns,
+                end_ns=t0_ns + phase.end_ns,
+                index=i,
+                dwell_index=int(meta.get("dwell_index", -1)) if phase.kind == "dwell" else -1,
+                repetition=int(meta.get("repetition", -1)),
+                x_rel_target=float(meta.get("x_rel_m", float("nan"))),
+                count=count,
+            )
+        )
+    end = t0_ns + plan.end_ns
+    events.append(PhaseEvent("done", end, end, count - 1, count=count))
+    return events
+
+
+def y_drive_mass(axis: str, params: Mapping[str, Any], x3: float) -> float:
+    """Moving mass of Y drive ``axis`` with the X slide at ``x3`` (m), kg: own mass, half the bridge, slide share.
+
+    The share of the slide is ``1/2 ± x3 / rail_distance``, + for y1.
+    """
+    side = 1.0 if axis == "y1" else -1.0
+    share = 0.5 + side * x3 / params["rail_distance"]
+    return float(params["mass"] + 0.5 * params["bridge_mass"] + share * params["slide_mass"])
+
+
+@dataclass(frozen=True)
+class DriveRecord:
+    """What one emulated Y drive published.
+
+    Attributes
+    ----------
+    frame_ends_ns : ndarray of int64, shape (n_frames,)
+        Stamps of ``joint_states``, ns.
+    measured_position : ndarray, shape (n_frames,)
+        Encoder readings at those stamps, m.
+    ground_truth_ns : ndarray of int64, shape (n_truth,)
+        Stamps of ``ground_truth``, ns.
+    true_position : ndarray, shape (n_truth,)
+        True positions at those stamps, m.
+    saturated_frames : int
+        Frames in which a velocity or force limit was active.
+    """
+
+    frame_ends_ns: NDArray[np.int64]
+    measured_position: NDArray[np.float64]
+    ground_truth_ns: NDArray[np.int64]
+    true_position: NDArray[np.float64]
+    saturated_frames: int
+
+
+def _series(stamps_ns: NDArray[np.int64], *channels: NDArray[np.float64]) -> StampedSeries:
+    series = StampedSeries(len(channels))
+    for k, stamp in enumerate(stamps_ns.tolist()):
+        series.append(stamp, [float(c[k]) for c in channels])
+    return series
+
+
+def simulate_y_drive(
+    axis: str,
+    params: Mapping[str, Any],
+    seed: int,
+    setpoints: StampedSeries,
+    x3_setpoints: StampedSeries,
+    until_ns: int,
+) -> DriveRecord:
+    """Run one Y drive_emulator from stamp 0 until the first ground-truth stamp at or after ``until_ns``.
+
+    Parameters
+    ----------
+    axis : {"y1", "y2"}
+    params : mapping
+        The node's parameters (`DRIVE_DEFAULTS` names).
+    seed : int
+        Seed of the encoder's error curve.
+    setpoints : StampedSeries
+        The axis's setpoint samples (position m, velocity m/s, effort), reaching past the last position tick of the
+        last frame.
+    x3_setpoints : StampedSeries
+        The X slide's setpoint samples (for the mass share).
+    until_ns : int
+        Stamp up to which the drive's outputs are needed, ns.
+    """
+    encoder = LinearEncoder(
+        EncoderParams(
+            resolution=params["encoder.resolution"],
+            accuracy=params["truth.encoder_accuracy"],
+            travel_min=params["encoder.travel_min"],
+            travel_max=params["encoder.travel_max"],
+            max_error_slope=params["truth.encoder_max_error_slope"],
+        ),
+        np.random.default_rng(seed),
+    )
+    drive_params = DriveParams(
+        mass=y_drive_mass(axis, params, 0.0),
+        **{name: params[name] for name in ("force_limit", "velocity_limit", *_DRIVE_FIELD_DEFAULTS)},
+    )
+    model = DriveModel(drive_params, encoder, params["publish_period"], params["initial_position"])
+    frame_ns = seconds_to_ns(params["publish_period"])
+    truth_every = max(round(params["ground_truth_period"] / params["publish_period"]), 1)
+    truth_ns = truth_every * frame_ns
+    ends = grid_points_ns(0, -(-until_ns // truth_ns) * truth_ns, frame_ns)
+    starts = ends - frame_ns
+    offsets = np.arange(model.ticks_per_frame, dtype=np.int64) * seconds_to_ns(params["position_period"])
+    position, velocity = setpoints.hermite((starts[:, None] + offsets).ravel())
+    position = position.reshape(len(ends), -1)
+    velocity = velocity.reshape(len(ends), -1)
+
+    shares_mass = params["slide_mass"] > 0.0
+    x3_at_start = x3_setpoints.interpolate(starts)[:, 0] if shares_mass else np.zeros(len(ends))
+    x3_now = 0.0
+    measured = np.empty(len(ends))
+    truth_frames = (ends // frame_ns) % truth_every == 0
+    true_position = []
+    saturated = 0
+    for k, (is_truth, x3) in enumerate(zip(truth_frames.tolist(), x3_at_start.tolist(), strict=True)):
+        if shares_mass:
+            x3 = round(x3 / MASS_SHARE_QUANTUM) * MASS_SHARE_QUANTUM
+            if x3 != x3_now:
+                x3_now = x3
+                model.set_mass(y_drive_mass(axis, params, x3))
+        state = model.step(position[k], velocity[k])
+        measured[k] = state.measured_position
+        saturated += state.saturated
+        if is_truth:
+            true_position.append(state.position)
+    return DriveRecord(ends, measured, ends[truth_frames], np.array(true_position), saturated)
+
+
+# -- the experiment ---------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PivotSamples:
+    """The laser samples the calibration kept, in stamp order.
+
+    Attributes
+    ----------
+    stamps_ns : ndarray of int64, shape (n,)
+        Sample stamps, ns.
+    x_rel : ndarray, shape (n,)
+        ``x1 - x2`` of the encoder readings at the stamps, m.
+    phi : ndarray, shape (n,)
+        Laser yaw readings, rad.
+    dwell_index : ndarray of int, shape (n,)
+        Dwell each sample belongs to.
+    """
+
+    stamps_ns: NDArray[np.int64]
+    x_rel: NDArray[np.float64]
+    phi: NDArray[np.float64]
+    dwell_index: NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """One emulated run of the Section 5.1 experiment.
+
+    Attributes
+    ----------
+    fit : PivotFit
+        The calibration's result.
+    samples : PivotSamples
+        The samples it fitted.
+    truth_pivot_distance : float
+        The emulated machine's effective d_G, m (unknown to the calibration).
+    configuration : str
+        The configuration label of the design file (its ``configuration`` parameter).
+    seed : int
+        The run seed.
+    source_seeds : mapping of str to int
+        Seeds of the noise sources derived from it (`flexgantry_ros.core.seeds.source_seeds`).
+    saturated_frames : int
+        Frames of the Y drives in which a limit was active (0 for the paper's protocol).
+    wall_time : float
+        Wall-clock time of the simulation, s.
+    """
+
+    fit: PivotFit
+    samples: PivotSamples
+    truth_pivot_distance: float
+    configuration: str
+    seed: int
+    source_seeds: Mapping[str, int]
+    saturated_frames: int
+    wall_time: float
+
+
+def simulate_pivot_experiment(
+    design_file: PathLike, truth_file: PathLike | None = None, seed: int = 0
+) -> SimulationResult:
+    """Emulate the Section 5.1 pivot-distance experiment as the node suite runs it (see module docstring).
+
+    Parameters
+    ----------
+    design_file : path-like
+        Design params file (``config/<cfg>.yaml``): the trajectory generator and the calibration read only it.
+    truth_file : path-like, optional
+        The emulated machine's truth (``config/<cfg>_truth.yaml``), read after the design file by the drives and
+        the laser. Without it, the nodes' truth defaults apply.
+    seed : int
+        Run seed; the same seed gives the same result.
+
+    Returns
+    -------
+    SimulationResult
+
+    Raises
+    ------
+    ConfigurationError
+        A parameter has the wrong type or an invalid value.
+    CalibrationError
+        The samples do not allow a fit.
+    """
+    started = time.perf_counter()
+    design = load_params_files([design_file])
+    emulated = load_params_files([design_file, *([truth_file] if truth_file is not None else [])])
+    seeds = source_seeds(seed)
+
+    trajectory = _snapshot(node_parameters(design, TRAJECTORY_NODE), TRAJECTORY_DEFAULTS, TRAJECTORY_NODE)
+    plan = plan_step_profile(StepProfileParams(**trajectory))
+    events = experiment_phase_events(plan, 0)
+    end_ns = events[-1].start_ns
+
+    drives = {
+        axis: _snapshot(node_parameters(emulated, fqn), DRIVE_DEFAULTS, fqn) for axis, fqn in Y_DRIVE_NODES.items()
+    }
+    # Setpoints past the last frame any drive computes, so every position tick lies between two samples.
+    grid_ns = seconds_to_ns(trajectory["grid"])
+    margin_ns = max(
+        seconds_to_ns(p["ground_truth_period"]) + 2 * seconds_to_ns(p["publish_period"]) for p in drives.values()
+    )
+    stamps = grid_points_ns(-grid_ns, end_ns + margin_ns + grid_ns, grid_ns)
+    positions, velocities = plan.evaluate(stamps / 1e9)
+    efforts = np.zeros(len(stamps))
+    x3_setpoints = _series(stamps, positions[2], velocities[2], efforts)
+    records = {
+        axis: simulate_y_drive(
+            axis, drives[axis], seeds[axis], _series(stamps, positions[i], velocities[i], efforts), x3_setpoints, end_ns
+        )
+        for i, axis in enumerate(Y_DRIVE_NODES)
+    }
+
+    laser_p = _snapshot(node_parameters(emulated, LASER_NODE), LASER_DEFAULTS, LASER_NODE)
+    truth = BridgeTruth(
+        pivot_distance=laser_p["truth.pivot_distance"],
+        yaw_jitter_std=laser_p["truth.yaw_jitter_std"],
+        mounting_offset=laser_p["truth.mounting_offset"],
+    )
+    laser = LaserInterferometer(
+        LaserParams(noise_std=laser_p["noise_std"], resolution=laser_p["resolution"]),
+        truth,
+        np.random.default_rng(seeds["laser"]),
+    )
+    laser_ns = grid_points_ns(0, end_ns, seconds_to_ns(laser_p["sample_period"]))
+    true_positions = [_series(r.ground_truth_ns, r.true_position).interpolate(laser_ns)[:, 0] for r in records.values()]
+    phi = laser.measure(*true_positions)
+
+    calibration = _snapshot(node_parameters(design, CALIBRATION_NODE), CALIBRATION_DEFAULTS, CALIBRATION_NODE)
+    settling_ns = seconds_to_ns(calibration["settling_time"])
+    starts = [e.start_ns for e in events]
+    phases = [events[bisect.bisect_right(starts, stamp) - 1] for stamp in laser_ns.tolist()]
+    keep = np.array([p.admits(stamp, settling_ns) for p, stamp in zip(phases, laser_ns.tolist(), strict=True)])
+    # Encoder positions that would bridge a gap between samples wider than max_encoder_gap are NaN, and the node
+    # does not use such a laser sample.
+    max_gap_ns = seconds_to_ns(calibration["max_encoder_gap"])
+    x1, x2 = (
+        _series(r.frame_ends_ns, r.measured_position).interpolate(laser_ns, max_gap_ns)[:, 0] for r in records.values()
+    )
+    keep &= np.isfinite(x1) & np.isfinite(x2)
+    samples = PivotSamples(
+        stamps_ns=laser_ns[keep],
+        x_rel=x1[keep] - x2[keep],
+        phi=phi[keep],
+        dwell_index=np.array([p.dwell_index for p, k in zip(phases, keep, strict=True) if k], dtype=np.int64),
+    )
+    fit = fit_pivot_distance(
+        samples.x_rel,
+        samples.phi,
+        calibration["design.pivot_distance"],
+        confidence=calibration["confidence"],
+        min_distinct=calibration["min_distinct_levels"],
+        distinct_tolerance=calibration["distinct_tolerance"],
+    )
+    return SimulationResult(
+        fit=fit,
+        samples=samples,
+        truth_pivot_distance=truth.pivot_distance,
+        configuration=str(calibration["configuration"]),
+        seed=seed,
+        source_seeds=MappingProxyType(seeds),
+        saturated_frames=sum(r.saturated_frames for r in records.values()),
+        wall_time=time.perf_counter() - started,
+    )
+
+
+# -- comparison with the paper -----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Table2Check:
+    """One Table 2 quantity of a run beside the paper's value.
+
+    Attributes
+    ----------
+    quantity : str
+        Field name of `flexgantry_ros.core.paper.Table2Row`.
+    value : float
+        The run's value (SI: rad/m, rad, m, or a fraction).
+    paper : float
+        Table 2's value, same unit.
+    low, high : float
+        The accepted interval, same unit.
+    stderr : float
+        The run's standard error of ``value`` (nan where the check does not use one).
+    """
+
+    quantity: str
+    value: float
+    paper: float
+    low: float
+    high: float
+    stderr: float
+
+    @property
+    def within(self) -> bool:
+        """Whether ``value`` lies in ``[low, high]``."""
+        return self.low <= self.value <= self.high
+
+
+def table2_checks(fit: PivotFit, configuration: str, n_stderr: float = 3.0) -> tuple[Table2Check, ...]:
+    """Compare a fit with Table 2's row for ``configuration``.
+
+    p1, φ_max, d̄_G and the deviation from the design are accepted within half a unit of Table 2's last printed
+    digit or ``n_stderr`` standard errors of the fit, whichever is larger: SE(φ_max) = x_span·SE(p1),
+    SE(deviation) = SE(d̄_G)/d_design. The mean error (mean absolute residual) is accepted in `MEAN_ERROR_BAND`.
+
+    Raises
+    ------
+    KeyError
+        ``configuration`` is not one of Table 2's.
+    """
+    paper, half = TABLE2[configuration], TABLE2_HALF_UNIT
+    x_span = fit.phi_max / fit.p1
+    rows = (
+        ("p1", fit.p1, fit.p1_stderr),
+        ("phi_max", fit.phi_max, x_span * fit.p1_stderr),
+        ("pivot_distance", fit.pivot_distance, fit.pivot_distance_stderr),
+        ("deviation", fit.deviation, fit.pivot_distance_stderr / fit.design_pivot_distance),
+    )
+    checks = []
+    for name, value, stderr in rows:
+        reference = float(getattr(paper, name))
+        tolerance = max(float(getattr(half, name)), n_stderr * stderr)
+        checks.append(Table2Check(name, value, reference, reference - tolerance, reference + tolerance, stderr))
+    checks.append(Table2Check("mean_error", fit.residual_mean_abs, paper.mean_error, *MEAN_ERROR_BAND, math.nan))
+    return tuple(checks)

@@ -1,0 +1,25 @@
+"""Isolation of every test run: its own DDS domain, on this machine only, with its logs in a temporary folder.
+
+Set at import time, before any test module imports rclpy or initialises a context, so that in-process nodes,
+the runner's own node and every child process (which inherits the environment) see the same settings.
+"""
+
+import os
+import shutil
+import tempfile
+
+# A domain of this pytest process (1..100): two runs started at the same time on one machine do not talk.
+os.environ.setdefault("ROS_DOMAIN_ID", str(os.getpid() % 100 + 1))
+# Fast DDS multicasts discovery out of the network interface otherwise; here only loopback traffic is allowed.
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+_LOG_DIR = tempfile.mkdtemp(prefix="flexgantry_test_ros_log_")
+os.environ["ROS_LOG_DIR"] = _LOG_DIR
+
+
+def pytest_report_header() -> str:
+    return (f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST "
+            f"ROS_LOG_DIR={_LOG_DIR}")
+
+
+def pytest_unconfigure() -> None:
+    shutil.rmtree(_LOG_DIR, ignore_errors=True)

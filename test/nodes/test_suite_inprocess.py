@@ -1,0 +1,89 @@
+"""The whole suite in one process at accelerated sim time: a short Section 5.1 experiment identifies d_G."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray
+from ros_harness import Ros, config_parameters, level_of, overrides
+
+from flexgantry_ros.nodes import qos
+from flexgantry_ros.nodes.calibration import CalibrationNode
+from flexgantry_ros.nodes.drive_emulator import DriveEmulatorNode
+from flexgantry_ros.nodes.laser_interferometer import LaserInterferometerNode
+from flexgantry_ros.nodes.sim_clock import SimClock
+from flexgantry_ros.nodes.trajectory_generator import TrajectoryGeneratorNode
+
+TRUE_D = 0.7157867  # m, config/1a_truth.yaml
+SHORT_PROFILE = {"x_rel_max": 1.0e-4, "repetitions": 1, "dwell": 1.0}  # 5 dwells, 6.2 s of machine time
+PARTICIPANTS = ["/trajectory_generator", "/y1/drive_emulator", "/y2/drive_emulator", "/x3/drive_emulator",
+                "/laser_interferometer", "/calibration"]
+# Publishers and subscribers of the suite's streams (the probe's result subscription not counted).
+GRAPH = {"/setpoint": (1, 3), "/y1/joint_states": (1, 1), "/y2/joint_states": (1, 1), "/y1/ground_truth": (1, 1),
+         "/y2/ground_truth": (1, 1), "/laser_interferometer/yaw": (1, 1), "/trajectory_generator/phase": (1, 1)}
+
+
+def _parameters(key: str, files: tuple[str, ...], **extra: Any) -> list:
+    values = config_parameters(key, *files)
+    if key != "/calibration":
+        values.pop("configuration", None)
+    values.update(use_sim_time=True, **extra)
+    return overrides(**{k.replace(".", "__"): v for k, v in values.items()})
+
+
+def run_suite(ros: Ros, output_dir: Path, seeds: dict[str, int], timeout: float = 30.0) -> dict[str, str]:
+    """Build every node in ``ros``'s context, start the clock once all streams are matched, return the result."""
+    design, truth = "1a.yaml", "1a_truth.yaml"
+    c = ros.context
+    ros.add(TrajectoryGeneratorNode(context=c, parameter_overrides=_parameters(
+        "/trajectory_generator", (design,), **SHORT_PROFILE)))
+    ros.add(LaserInterferometerNode(context=c, parameter_overrides=_parameters(
+        "/laser_interferometer", (design, truth), seed=seeds["laser"])))
+    calibration = ros.add(CalibrationNode(context=c, parameter_overrides=_parameters(
+        "/calibration", (design,), output_dir=str(output_dir))))
+    for axis in ("y1", "y2", "x3"):
+        ros.add(DriveEmulatorNode(context=c, namespace=axis, parameter_overrides=_parameters(
+            f"/{axis}/drive_emulator", (design, truth), seed=seeds[axis])))
+    results: list[DiagnosticArray] = []
+    ros.probe.create_subscription(DiagnosticArray, "/calibration/result", results.append, qos.LATCHED)
+    ros.spin_until(lambda: all(ros.probe.count_publishers(t) >= p and ros.probe.count_subscribers(t) >= s
+                               for t, (p, s) in GRAPH.items()), what="the suite's graph")
+    clock = ros.add(SimClock(context=c, parameter_overrides=overrides(step=0.1, lag=0.5, participants=PARTICIPANTS)))
+    ros.spin_until(lambda: bool(results), timeout=timeout, what="the calibration result")
+    assert clock.time_ns >= 6_200_000_000
+    assert calibration.dropped == {}
+    status = results[0].status[0]
+    values = {kv.key: kv.value for kv in status.values}
+    assert level_of(status) == 0, status.message
+    return values
+
+
+SEEDS = {"y1": 11, "y2": 12, "x3": 13, "laser": 14}
+
+
+def test_short_experiment_identifies_d_g_near_the_truth(ros: Ros, tmp_path: Path) -> None:
+    result = run_suite(ros, tmp_path, SEEDS)
+    d, se = float(result["pivot_distance_m"]), float(result["pivot_distance_stderr_m"])
+    assert int(result["n_samples"]) == 5 * 5  # 0.5 s .. 0.9 s into each 1 s dwell, at 0.1 s
+    assert int(result["n_dwells"]) == 5
+    assert int(result["samples_without_encoder_data"]) == 0
+    assert 0 < se < 5e-3
+    assert abs(d - TRUE_D) < 4 * se
+    assert list(tmp_path.glob("*.yaml"))
+
+
+def _run_fresh(tmp_path: Path, seeds: dict[str, int]) -> str:
+    harness = Ros()
+    try:
+        return run_suite(harness, tmp_path, seeds)["pivot_distance_m"]
+    finally:
+        harness.close()
+
+
+def test_same_seeds_give_the_same_d_g(tmp_path: Path) -> None:
+    first = _run_fresh(tmp_path / "a", SEEDS)
+    second = _run_fresh(tmp_path / "b", SEEDS)
+    assert first == second  # as printed by repr: bit for bit
+    # The seeds do reach the noise sources: another laser seed gives another d_G.
+    assert float(_run_fresh(tmp_path / "c", {**SEEDS, "laser": 15})) != float(first)

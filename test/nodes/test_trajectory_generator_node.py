@@ -1,0 +1,86 @@
+"""trajectory_generator at sim time: setpoints on the grid, phases announced in order on a transient-local topic."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from numpy.testing import assert_allclose
+from ros_harness import Ros, overrides, stamp_ns
+from sensor_msgs.msg import JointState
+
+from flexgantry_ros.core.schedule import PhaseEvent
+from flexgantry_ros.nodes import qos
+from flexgantry_ros.nodes.trajectory_generator import TrajectoryGeneratorNode
+
+GRID_NS = 50_000_000
+STEP = 5.0e-5  # m
+CLOCK_STEP_NS = 250_000_000
+PHASE_TOPIC = "/trajectory_generator/phase"
+
+
+def _events(messages: list[DiagnosticArray]) -> list[tuple[int, PhaseEvent]]:
+    return [(stamp_ns(m.header.stamp), PhaseEvent.from_fields({kv.key: kv.value for kv in s.values}))
+            for m in messages for s in m.status]
+
+
+def test_setpoints_on_the_grid_and_phases_in_order(ros: Ros) -> None:
+    generator = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=overrides(
+        use_sim_time=True, step=STEP, x_rel_max=2 * STEP, repetitions=1, dwell=0.5, start_delay=0.5)))
+    setpoints: list[JointState] = []
+    phases: list[DiagnosticArray] = []
+    ros.probe.create_subscription(JointState, "/setpoint", setpoints.append, qos.COMMAND_STREAM)
+    ros.probe.create_subscription(DiagnosticArray, PHASE_TOPIC, phases.append, qos.EVENTS)
+    ros.wait_for_clock_subscribers(1)
+    ros.spin_until(lambda: ros.probe.count_publishers("/setpoint") >= 1 and bool(phases), what="discovery")
+
+    # Lockstep clock: the next step only once the setpoints up to the current one have arrived.
+    t = 0
+    while not any(e.kind == "done" for _, e in _events(phases)):
+        t += CLOCK_STEP_NS
+        assert t < 20 * 1_000_000_000, "no 'done' event after 20 s of sim time"
+        ros.set_clock(t)
+        ros.spin_until(lambda: bool(setpoints) and stamp_ns(setpoints[-1].header.stamp) >= t,  # noqa: B023
+                       what=f"setpoints up to {t} ns")
+
+    # Setpoints: every grid point k * 50 ms, none twice, none missing (the one at 0 s may precede discovery).
+    stamps = [stamp_ns(m.header.stamp) for m in setpoints]
+    first = stamps[0] // GRID_NS
+    assert first <= 1
+    assert stamps == [k * GRID_NS for k in range(first, first + len(stamps))]
+    assert all(m.name == ["y1", "y2", "x3"] and len(m.position) == 3 and len(m.velocity) == 3 for m in setpoints)
+
+    events = _events(phases)
+    kinds = [e.kind for _, e in events]
+    assert kinds[0] == "hold" and kinds[-1] == "done"
+    assert kinds[1:-1] == ["dwell", "move"] * 4 + ["dwell"]
+    assert [e.index for _, e in events] == list(range(len(events)))
+    assert all(e.count == len(events) for _, e in events)
+    # Each event is stamped with its start; phases follow each other without gaps, on the grid.
+    assert all(stamp == e.start_ns for stamp, e in events)
+    assert all(a.end_ns == b.start_ns for (_, a), (_, b) in zip(events, events[1:]))
+    assert all(e.start_ns % GRID_NS == 0 for _, e in events)
+    assert events[0][1].start_ns == 0 and events[1][1].start_ns == 500_000_000
+    dwells = [e for _, e in events if e.kind == "dwell"]
+    assert [e.dwell_index for e in dwells] == list(range(5))
+    assert_allclose([e.x_rel_target for e in dwells], np.array([0, 1, 2, 1, 0]) * STEP, rtol=0, atol=1e-15)
+    assert all(e.end_ns - e.start_ns == 500_000_000 for e in dwells)
+    # Setpoints inside each dwell hold its x_rel = y1 - y2 at rest; the last setpoint is at the end of the plan.
+    by_stamp = {stamp_ns(m.header.stamp): m for m in setpoints}
+    for dwell in dwells:
+        for t_ns in range(dwell.start_ns, dwell.end_ns, GRID_NS):
+            if t_ns in by_stamp:
+                y1, y2, _ = by_stamp[t_ns].position
+                assert math.isclose(y1 - y2, dwell.x_rel_target, abs_tol=1e-12)
+                assert list(by_stamp[t_ns].velocity) == [0.0, 0.0, 0.0]
+    assert events[-1][1].start_ns == dwells[-1].end_ns <= stamps[-1]
+
+    # A subscriber that joins after the events still gets every one of them, in order.
+    late: list[DiagnosticArray] = []
+    ros.probe.create_subscription(DiagnosticArray, PHASE_TOPIC, late.append, qos.EVENTS)
+    ros.spin_until(lambda: len(late) >= len(phases), what="the events on a late subscription")
+    ros.spin_for(0.2)
+    # Compared as wire fields: x_rel_target is nan outside dwells, and nan != nan.
+    assert [(t, e.to_fields()) for t, e in _events(late)] == [(t, e.to_fields()) for t, e in events]
+    assert generator.dropped == {}

@@ -1,0 +1,116 @@
+"""The installed package as ``ros2 run`` finds it through the ament index, and its executables start and stop."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import rclpy
+from ament_index_python.packages import get_package_prefix, get_package_share_directory
+from rclpy.executors import SingleThreadedExecutor
+
+from flexgantry_ros.bringup.processes import ament_environment, package_executable
+
+PACKAGE = "flexgantry_ros"
+NODES = ("drive_emulator", "laser_interferometer", "trajectory_generator", "calibration", "sim_clock")
+CONFIGURATIONS = ("1a", "1b", "2a", "2b")
+PREFIX = Path(sys.prefix)  # the venv, an ament prefix
+
+
+@pytest.fixture
+def ament_prefix(monkeypatch: pytest.MonkeyPatch) -> Path:
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(PREFIX))
+    return PREFIX
+
+
+def test_ament_index_resolves_the_package(ament_prefix: Path) -> None:
+    assert Path(get_package_prefix(PACKAGE)) == ament_prefix
+    share = Path(get_package_share_directory(PACKAGE))
+    assert share == ament_prefix / "share" / PACKAGE
+    assert (ament_prefix / "share" / "ament_index" / "resource_index" / "packages" / PACKAGE).is_file()
+    assert (share / "package.xml").is_file()
+    for config in CONFIGURATIONS:
+        assert (share / "config" / f"{config}.yaml").is_file()
+        assert (share / "config" / f"{config}_truth.yaml").is_file()
+
+
+@pytest.mark.parametrize("name", (*NODES, "experiment"))
+def test_executable_is_installed_where_ros2_run_looks(ament_prefix: Path, name: str) -> None:
+    path = Path(get_package_prefix(PACKAGE)) / "lib" / PACKAGE / name
+    assert path.is_file() and os.access(path, os.X_OK)
+    assert package_executable(name) == path
+
+
+def test_experiment_executable_runs() -> None:
+    env = ament_environment()
+    proc = subprocess.run([str(package_executable("experiment", env)), "--help"], env=env, capture_output=True,
+                          text=True, timeout=30, stdin=subprocess.DEVNULL)
+    assert proc.returncode == 0, proc.stderr
+    assert "--seed" in proc.stdout and "--config" in proc.stdout
+
+
+@pytest.fixture(scope="module")
+def probe() -> Iterator[tuple[rclpy.node.Node, SingleThreadedExecutor]]:
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("test_probe", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        yield node, executor
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def _end(proc: subprocess.Popen) -> None:
+    """SIGINT, then SIGKILL, to a process that is still running."""
+    for sig, wait in ((signal.SIGINT, 10.0), (signal.SIGKILL, 5.0)):
+        if proc.poll() is not None:
+            return
+        proc.send_signal(sig)
+        try:
+            proc.wait(wait)
+        except subprocess.TimeoutExpired:
+            pass
+
+
+STARTS = {
+    "sim_clock": (["-p", "step:=0.1"], "/", "sim_clock"),
+    "drive_emulator": (["-r", "__ns:=/y1", "-p", "axis:=y1"], "/y1", "drive_emulator"),
+    "laser_interferometer": ([], "/", "laser_interferometer"),
+    "trajectory_generator": ([], "/", "trajectory_generator"),
+    "calibration": (["-p", "output_dir:={tmp}"], "/", "calibration"),
+}
+
+
+@pytest.mark.parametrize("name", STARTS)
+def test_node_executable_starts_and_stops_on_sigint(probe: tuple, tmp_path: Path, name: str) -> None:
+    node, executor = probe
+    args, namespace, node_name = STARTS[name]
+    env = ament_environment()
+    argv = [str(package_executable(name, env)), "--ros-args", *(a.format(tmp=tmp_path) for a in args)]
+    log = tmp_path / "out.log"
+    with open(log, "wb") as out:
+        proc = subprocess.Popen(argv, env=env, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True)
+    try:
+        deadline = time.monotonic() + 15.0
+        while (node_name, namespace) not in node.get_node_names_and_namespaces():
+            assert proc.poll() is None, f"{name} exited with {proc.returncode}:\n{log.read_text()}"
+            assert time.monotonic() < deadline, f"{name} did not appear in the graph:\n{log.read_text()}"
+            executor.spin_once(timeout_sec=0.05)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(10.0)
+    finally:
+        _end(proc)
+    output = log.read_text()
+    assert proc.returncode == 0, output
+    assert "Traceback" not in output
