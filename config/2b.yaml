@@ -16,7 +16,10 @@
     start_delay: 1.0
     max_velocity: 0.005     # per drive; not given in the paper
     max_acceleration: 0.05  # per drive; not given in the paper
-    grid: 0.05              # setpoint period
+    # The protocol measures every 0.1 s; setpoints, encoder readings and ground truth use the same interval, so
+    # every laser sample has encoder readings of the same instant. The servo loops run at 4/8/16 kHz inside
+    # each 0.1 s frame; each 0.05 mm step move lasts one interval (cubic Hermite setpoint interpolation).
+    grid: 0.1               # setpoint period
 
 /calibration:
   ros__parameters:
@@ -37,6 +40,8 @@
 /y1/drive_emulator:
   ros__parameters:
     axis: "y1"
+    publish_period: 0.1
+    ground_truth_period: 0.1
     mass: 7.5
     bridge_mass: 17.7
     slide_mass: 12.3
@@ -50,6 +55,8 @@
 /y2/drive_emulator:
   ros__parameters:
     axis: "y2"
+    publish_period: 0.1
+    ground_truth_period: 0.1
     mass: 7.5
     bridge_mass: 17.7
     slide_mass: 12.3
@@ -64,6 +71,8 @@
 /x3/drive_emulator:
   ros__parameters:
     axis: "x3"
+    publish_period: 0.1
+    ground_truth_period: 0.1
     mass: 12.3
     force_limit: 500.0
     encoder:

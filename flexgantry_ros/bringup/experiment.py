@@ -60,8 +60,8 @@ class RunOptions:
     configuration: str
     seed: int = 0
     rate: float = 0.0
-    step: float = 0.1
-    lag: float = 0.5
+    step: float = 0.5
+    lag: float = 2.0
     output_dir: Path = field(default_factory=lambda: Path("flexgantry_output"))
     timeout: float = 600.0
     domain_id: int | None = None
@@ -77,6 +77,7 @@ class RunResult:
     sim_time: float
     log_dir: Path
     exit_codes: dict[str, int]
+    cpu_seconds: dict[str, float]
 
 
 def _ros_args(params: Sequence[Path], extra: Sequence[str] = (), namespace: str | None = None) -> list[str]:
@@ -260,13 +261,14 @@ def run(opts: RunOptions) -> RunResult:
             sim_time = float(watcher.phase.start_ns) / 1e9 if watcher.phase is not None else 0.0
             if tty:
                 print()
+            cpu = group.cpu_seconds()
             exit_codes = group.stop()
     finally:
         watcher.close()
     result = watcher.result
     if result.get("_level", 0) != 0:
         raise RuntimeError(f"calibration failed: {result.get('_message')}")
-    return RunResult(result, wall_time, sim_time, log_dir, exit_codes)
+    return RunResult(result, wall_time, sim_time, log_dir, exit_codes, cpu)
 
 
 def comparison_table(configuration: str, result: dict[str, Any], truth_d: float | None) -> str:
@@ -333,9 +335,9 @@ def parse_args(argv: Sequence[str] | None) -> RunOptions:
     parser.add_argument("--seed", type=int, default=0, help="run seed; the same seed gives the same result")
     parser.add_argument("--rate", type=float, default=0.0,
                         help="real-time factor of the sim clock; 0 (default) runs as fast as the machine allows")
-    parser.add_argument("--step", type=float, default=0.1, help="sim clock step in s (default 0.1)")
-    parser.add_argument("--lag", type=float, default=0.5,
-                        help="how far (s) the sim clock may run ahead of the slowest node (default 0.5)")
+    parser.add_argument("--step", type=float, default=0.5, help="sim clock step in s (default 0.5)")
+    parser.add_argument("--lag", type=float, default=2.0,
+                        help="how far (s) the sim clock may run ahead of the slowest node (default 2.0)")
     parser.add_argument("--output-dir", type=Path, default=Path("flexgantry_output"),
                         help="where result files and logs go (default ./flexgantry_output)")
     parser.add_argument("--timeout", type=float, default=600.0, help="give up after this many wall seconds")

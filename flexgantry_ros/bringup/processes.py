@@ -104,6 +104,18 @@ class ProcessGroup:
         """Processes that have already exited, with their exit codes."""
         return {label: p.returncode for label, p in self.processes.items() if p.poll() is not None}
 
+    def cpu_seconds(self) -> dict[str, float]:
+        """CPU time (user + system, s) each live process has used so far, read from /proc (Linux)."""
+        ticks = os.sysconf("SC_CLK_TCK")
+        out = {}
+        for label, p in self.processes.items():
+            try:
+                fields = Path(f"/proc/{p.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            out[label] = (int(fields[11]) + int(fields[12])) / ticks
+        return out
+
     def log(self, label: str) -> str:
         """What a process has printed so far."""
         return (self.log_dir / f"{label}.log").read_text(errors="replace")

@@ -1,0 +1,149 @@
+"""Benchmark of the Section 5.1 protocol with all nodes as separate processes (README "Speed").
+
+Runs the experiment once as fast as the machine allows and once slowly (2x real time by default) with the same
+seed, and reports the ratio to real time, CPU per process, whether both runs gave the same result, and how many
+messages per second the suite moved, beside what a bare rclpy publisher/subscriber pair moves on this machine::
+
+    python -m flexgantry_ros.bringup.benchmark [--config 1a] [--seed 0] [--slow-rate 2] [--skip-slow]
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import os
+import platform
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from flexgantry_ros.bringup.experiment import RunOptions, RunResult, run
+from flexgantry_ros.bringup.processes import package_share, suite_environment
+
+#: Messages the bare pair sends: no more than the stream history holds (qos.SENSOR_STREAM), so none can be lost.
+PAIR_MESSAGES = 10000
+
+_PAIR = r'''
+import sys, time
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from sensor_msgs.msg import JointState
+from flexgantry_ros.nodes import qos
+role, n = sys.argv[1], int(sys.argv[2])
+rclpy.init()
+node = rclpy.create_node("bench_" + role)
+ex = SingleThreadedExecutor(); ex.add_node(node)
+if role == "sub":
+    got = []
+    node.create_subscription(JointState, "/bench", lambda m: got.append(time.perf_counter()), qos.SENSOR_STREAM)
+    deadline = time.monotonic() + 120
+    while len(got) < n and time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.1)
+    print(len(got), got[-1] - got[0] if len(got) > 1 else 0.0)
+else:
+    pub = node.create_publisher(JointState, "/bench", qos.SENSOR_STREAM)
+    while pub.get_subscription_count() == 0:
+        ex.spin_once(timeout_sec=0.05)
+    time.sleep(1.0)
+    msg = JointState(name=["y1"], position=[0.0], velocity=[0.0], effort=[0.0])
+    for i in range(n):
+        msg.header.stamp.nanosec = i
+        pub.publish(msg)
+    time.sleep(30)
+'''
+
+
+def bare_pair_rate(n: int = PAIR_MESSAGES) -> float:
+    """Messages per second a plain rclpy subscriber (SingleThreadedExecutor) takes from a plain publisher in
+    another process, JointState on the suite's stream QoS, publisher sending as fast as it can."""
+    env = suite_environment()
+    with tempfile.TemporaryDirectory() as tmp:
+        env["ROS_LOG_DIR"] = tmp
+        sub = subprocess.Popen([sys.executable, "-c", _PAIR, "sub", str(n)], env=env, stdout=subprocess.PIPE, text=True)
+        time.sleep(1.0)
+        pub = subprocess.Popen([sys.executable, "-c", _PAIR, "pub", str(n)], env=env, stdout=subprocess.DEVNULL)
+        try:
+            out, _ = sub.communicate(timeout=150)
+        finally:
+            pub.kill()
+            pub.wait()
+    received, seconds = out.split()
+    if int(received) != n:
+        raise RuntimeError(f"the bare pair lost messages: {received} of {n}")
+    return (n - 1) / float(seconds)
+
+
+def message_counts(log_dir: Path) -> tuple[int, int]:
+    """Messages published and received by all nodes of a run, from their 'message counts' log lines."""
+    published = received = 0
+    pattern = re.compile(r"message counts: published (\{.*?\}) received (\{.*?\}) dropped")
+    for log in log_dir.glob("*.log"):
+        for match in pattern.finditer(log.read_text(errors="replace")):
+            published += sum(ast.literal_eval(match.group(1)).values())
+            received += sum(ast.literal_eval(match.group(2)).values())
+    return published, received
+
+
+def machine() -> str:
+    """CPU model, core count and software versions of this machine."""
+    model = "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    from importlib.metadata import version
+
+    return (f"{model}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, Python "
+            f"{platform.python_version()}, rclpy {version('ros-jazzy-rclpy')}")
+
+
+def _run(opts: RunOptions) -> tuple[RunResult, int, int]:
+    result = run(opts)
+    published, received = message_counts(result.log_dir)
+    return result, published, received
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", default="1a")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--slow-rate", type=float, default=2.0, help="real-time factor of the slow run")
+    parser.add_argument("--skip-slow", action="store_true", help="only the fast run")
+    parser.add_argument("--output-dir", type=Path, default=Path("flexgantry_benchmark"))
+    a = parser.parse_args(argv)
+    config = package_share() / "config"
+    base = dict(design=config / f"{a.config}.yaml", truth=config / f"{a.config}_truth.yaml", configuration=a.config,
+                seed=a.seed, output_dir=a.output_dir, progress=False)
+    print(f"machine: {machine()}")
+    print(f"command: python -m flexgantry_ros.bringup.benchmark {' '.join(argv or sys.argv[1:])}".rstrip())
+    pair = bare_pair_rate()
+    print(f"bare rclpy publisher/subscriber pair: {pair:,.0f} messages/s")
+    fast, pub, rec = _run(RunOptions(**base))
+    cpu = sum(fast.cpu_seconds.values())
+    print(f"fast run: {fast.sim_time:.1f} s of machine time in {fast.wall_time:.2f} s of wall time = "
+          f"{fast.sim_time / fast.wall_time:.1f}x real time; CPU {cpu:.1f} s "
+          f"({', '.join(f'{k} {v:.1f}' for k, v in fast.cpu_seconds.items())})")
+    print(f"  messages: {pub:,} published, {rec:,} received = {rec / fast.wall_time:,.0f} received/s "
+          f"({rec / fast.wall_time / pair:.2f} of the bare pair's rate)")
+    d_fast = fast.result["pivot_distance_m"]
+    print(f"  identified d_G = {d_fast} m from {fast.result['n_samples']} samples")
+    if a.skip_slow:
+        return 0
+    slow, _, _ = _run(RunOptions(**base, rate=a.slow_rate))
+    d_slow = slow.result["pivot_distance_m"]
+    print(f"slow run at {a.slow_rate}x: {slow.sim_time:.1f} s in {slow.wall_time:.1f} s = "
+          f"{slow.sim_time / slow.wall_time:.2f}x real time; d_G = {d_slow} m")
+    same = d_fast == d_slow and fast.result["n_samples"] == slow.result["n_samples"]
+    print(f"same result fast and slow: {'yes' if same else 'NO'}")
+    return 0 if same else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

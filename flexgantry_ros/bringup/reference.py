@@ -1,0 +1,684 @@
+"""The README's reference tables (nodes, topics, QoS, services, parameters, files), generated from the code.
+
+``python -m flexgantry_ros.bringup.reference`` prints the Markdown; ``--write README.md`` replaces the README's
+section between ``<!-- reference:begin -->`` and ``<!-- reference:end -->`` with it (and nothing else).
+
+What the tables say is read from the code, not restated:
+
+- every node module of :mod:`flexgantry_ros.nodes` (a module with ``PARAMETERS`` and ``main``) is instantiated
+  in-process, as the suite runs it (:data:`INSTANCES`), and its publishers, subscriptions, services and declared
+  parameter descriptors are read back; each QoS profile object is named after its variable in
+  :mod:`flexgantry_ros.nodes.qos`;
+- the parameters' defaults, units and descriptions come from the modules' ``ParamSpec`` tuples;
+- the result file's name and keys come from a real ``~/fit`` call of a calibration node writing into a
+  temporary directory, and from the core fit on a few synthetic samples;
+- the configuration files are read and every parameter they set is checked against the node that declares it.
+
+What the code cannot say (what a message's fields mean, and in which units; what a service does) is written down
+once here, in :data:`TOPIC_FIELDS` and :data:`SERVICE_EFFECTS`. A topic, service or parameter the tables cannot
+document, or an entry here that no longer has its topic or service, raises :class:`ReferenceDocsError`, so the
+tables cannot silently fall behind the code.
+
+The nodes are created in their own rclpy context with DDS discovery off (``ROS_AUTOMATIC_DISCOVERY_RANGE=OFF``
+while the context is initialised): generating the docs next to a running suite must not put a second /clock or
+extra progress reports on its domain.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import inspect
+import os
+import pkgutil
+import re
+import sys
+import tempfile
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+import rclpy
+import yaml
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.logging import LoggingSeverity, set_logger_level
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile
+from rclpy.time_source import TimeSource
+from std_srvs.srv import Trigger
+
+import flexgantry_ros.nodes
+from flexgantry_ros.core.calibration import fit_pivot_distance
+from flexgantry_ros.core.results import write_new_yaml
+from flexgantry_ros.core.schedule import KINDS, PhaseEvent
+from flexgantry_ros.nodes import qos
+from flexgantry_ros.nodes.base import GANTRY_JOINTS, GantryNode
+from flexgantry_ros.nodes.calibration import CalibrationNode
+
+#: Where the generated section goes in the README.
+BEGIN_MARKER = "<!-- reference:begin -->"
+END_MARKER = "<!-- reference:end -->"
+
+COMMAND = "python -m flexgantry_ros.bringup.reference --write README.md"
+GENERATED_NOTE = f"<!-- Generated from the code by `{COMMAND}`: edit the code, then regenerate. -->"
+
+#: Parameters every rclpy node declares by itself; documented in one sentence instead of per node.
+RCLPY_PARAMETERS = ("use_sim_time", "start_type_description_service")
+
+#: rclpy's own topics, left out of the topic table.
+RCLPY_TOPICS = ("/parameter_events", "/rosout")
+
+#: Packages of rclpy's own services (parameters, type descriptions), left out of the service table.
+RCLPY_SERVICE_PACKAGES = ("rcl_interfaces", "type_description_interfaces")
+
+
+class ReferenceDocsError(ValueError):
+    """The code has something the reference tables cannot document, or the tables document what is gone."""
+
+
+@dataclass(frozen=True)
+class Instance:
+    """How the suite runs one node: namespace, parameter overrides, and whether on sim time."""
+
+    namespace: str = ""
+    overrides: Mapping[str, Any] = field(default_factory=dict)
+    sim_time: bool = True
+
+
+#: The suite as ``flexgantry-experiment`` starts it, where a node is not simply one instance on sim time.
+#: The sim_clock is the clock source (it refuses sim time); the drive emulator runs once per axis.
+INSTANCES: dict[str, tuple[Instance, ...]] = {
+    "sim_clock": (Instance(sim_time=False),),
+    "drive_emulator": tuple(Instance(namespace=f"/{axis}", overrides={"axis": axis}) for axis in GANTRY_JOINTS),
+}
+
+_JOINT_FIELDS = "`name`: [`{axis}`]<br>`position`: {position}, m<br>`velocity`: {velocity}, m/s<br>`effort`: {effort}, N"
+
+#: What each topic's fields mean, with units. ``{phase_fields}`` and ``{kinds}`` are filled in from the code.
+TOPIC_FIELDS: dict[str, str] = {
+    "/clock": "`clock`: the suite's sim time",
+    "/sim_progress": ("`header.stamp`: sim time up to which the sender's outputs are complete<br>"
+                      "`header.frame_id`: the sender's fully qualified node name"),
+    "/setpoint": ("`name`: [`y1`, `y2`, `x3`]<br>`position`: setpoint, m<br>`velocity`: feed-forward, m/s<br>"
+                  "`effort`: empty<br>`header.stamp`: on the grid of `grid`"),
+    "/trajectory_generator/phase": ("one `status` per phase, sent when it begins<br>`header.stamp`: start of the "
+                                    "phase<br>`status.message`: its kind ({kinds})<br>`status.values` (strings): "
+                                    "{phase_fields}"),
+    "/laser_interferometer/yaw": ("`vector.z`: yaw of the X slide, rad<br>`vector.x`, `vector.y`: NaN (roll and "
+                                  "pitch are not measured)<br>`header.frame_id`: parameter `frame_id`"),
+    "/calibration/pivot_distance": "`data`: identified pivot distance d_G, m (sent only when the fit succeeds)",
+    "/calibration/result": ("one `status`: `level` OK or ERROR, `message`<br>`status.values` (strings): the keys of "
+                            "the result file (see Files) and `result_file`, the path written"),
+}
+for _axis in GANTRY_JOINTS:
+    TOPIC_FIELDS[f"/{_axis}/joint_states"] = _JOINT_FIELDS.format(
+        axis=_axis, position="encoder reading", velocity="the drive's velocity estimate", effort="motor force")
+    TOPIC_FIELDS[f"/{_axis}/ground_truth"] = _JOINT_FIELDS.format(
+        axis=_axis, position="true position", velocity="true velocity", effort="motor force") + (
+        "<br>emulator only: what the laser sees")
+
+#: What each of the suite's own services does (all std_srvs/Trigger: the response says what happened).
+SERVICE_EFFECTS: dict[str, str] = {
+    "/calibration/fit": ("fit now with the samples collected so far; publish and write the result (response: d_G "
+                         "or why the fit failed)"),
+    "/calibration/reset": "discard the samples collected so far",
+    "/sim_clock/start": "start the clock (with `autostart` false)",
+}
+
+#: Configuration label of the calibration node that shows how the label enters a result file's name.
+PROBE_LABEL = "LABEL"
+
+#: Key of a result document whose fit failed, with the reason.
+FAILURE_KEY = "error"
+
+_TYPE_NAMES = {1: "bool", 2: "integer", 3: "double", 4: "string", 5: "byte[]", 6: "bool[]", 7: "integer[]",
+               8: "double[]", 9: "string[]"}
+
+
+# -- what the code says -------------------------------------------------------------------------------------------
+@dataclass
+class Endpoint:
+    """One publisher or subscription of a node."""
+
+    node: str
+    msg_type: str
+    qos: str
+
+
+@dataclass
+class ParamRow:
+    """One parameter: the ParamSpec and the descriptor the node declared for it."""
+
+    spec: Any
+    descriptor: Any
+
+
+@dataclass
+class NodeInfo:
+    """One node module and its instances in the suite."""
+
+    module: ModuleType
+    name: str
+    fqns: list[str]
+    purpose: str
+    params: list[ParamRow]
+
+
+@dataclass
+class Suite:
+    """Everything the tables show."""
+
+    nodes: list[NodeInfo]
+    publishers: dict[str, list[Endpoint]]
+    subscribers: dict[str, list[Endpoint]]
+    services: list[tuple[str, str, str]]  # name, type, node
+    profiles: dict[str, Any]  # canonical name -> QoSProfile
+    aliases: dict[str, list[str]]  # canonical name -> every name of that profile in qos.py
+    result_names: dict[str, str]  # file name written by ~/fit, by configuration label
+    result_keys: list[str]  # keys of a result file whose fit failed
+    fit_keys: list[str]  # keys of a successful fit
+
+
+def node_modules() -> list[ModuleType]:
+    """The modules of flexgantry_ros.nodes that are nodes (they define ``PARAMETERS`` and ``main``), by name."""
+    package = flexgantry_ros.nodes
+    modules = [importlib.import_module(f"{package.__name__}.{info.name}")
+               for info in sorted(pkgutil.iter_modules(package.__path__), key=lambda i: i.name)]
+    return [m for m in modules if hasattr(m, "PARAMETERS") and callable(getattr(m, "main", None))]
+
+
+def node_class(module: ModuleType) -> type:
+    """The one GantryNode subclass a node module defines."""
+    classes = [c for c in vars(module).values()
+               if inspect.isclass(c) and issubclass(c, GantryNode) and c.__module__ == module.__name__]
+    if len(classes) != 1:
+        raise ReferenceDocsError(f"{module.__name__} must define exactly one GantryNode subclass, found "
+                                 f"{[c.__name__ for c in classes]}")
+    return classes[0]
+
+
+def _short(module: ModuleType) -> str:
+    return module.__name__.rsplit(".", 1)[-1]
+
+
+def _purpose(module: ModuleType) -> str:
+    """First line of the module docstring, without the leading ``name:``."""
+    first = (module.__doc__ or "").strip().splitlines()[0] if module.__doc__ else ""
+    if not first:
+        raise ReferenceDocsError(f"{module.__name__} has no docstring: its first line is the node's purpose")
+    prefix = f"{_short(module)}:"
+    return first[len(prefix):].strip() if first.startswith(prefix) else first
+
+
+def _type_name(cls: type) -> str:
+    """``sensor_msgs.msg._joint_state.JointState`` -> ``sensor_msgs/msg/JointState``."""
+    package, kind = cls.__module__.split(".")[:2]
+    return f"{package}/{kind}/{cls.__name__}"
+
+
+def _qos_names() -> dict[int, list[str]]:
+    """Names of the QoS profile objects of qos.py by object id, in definition order (aliases share an object)."""
+    names: dict[int, list[str]] = {}
+    for name, value in vars(qos).items():
+        if isinstance(value, QoSProfile) and name.isupper():
+            names.setdefault(id(value), []).append(name)
+    return names
+
+
+def _policy(profile: Any) -> tuple[str, str, str]:
+    """Reliability, durability and history of a QoS profile as words."""
+    history = profile.history.name.lower().replace("_", " ")
+    if profile.history.name == "KEEP_LAST":
+        history += f", depth {profile.depth}"
+    return (profile.reliability.name.lower().replace("_", " "), profile.durability.name.lower().replace("_", " "),
+            history)
+
+
+@contextmanager
+def _quiet(logger_names: Sequence[str]) -> Iterator[None]:
+    """Silence the nodes' loggers (their start-up and fit messages are not the docs); restore them afterwards."""
+    for name in logger_names:
+        set_logger_level(name, LoggingSeverity.FATAL)
+    try:
+        yield
+    finally:
+        for name in logger_names:
+            set_logger_level(name, LoggingSeverity.UNSET)
+
+
+@contextmanager
+def _isolated_context() -> Iterator[Any]:
+    """An initialised rclpy context that discovers nobody; shut down on exit."""
+    key = "ROS_AUTOMATIC_DISCOVERY_RANGE"
+    saved = os.environ.get(key)
+    os.environ[key] = "OFF"  # read by rcl when the context is initialised
+    context = rclpy.Context()
+    try:
+        rclpy.init(args=[], context=context)
+    finally:
+        if saved is None:
+            del os.environ[key]
+        else:
+            os.environ[key] = saved
+    try:
+        yield context
+    finally:
+        context.try_shutdown()
+
+
+def _logger_name(namespace: str, name: str) -> str:
+    return ".".join([part for part in namespace.split("/") if part] + [name])
+
+
+def _build(cls: type, context: Any, namespace: str, overrides: Mapping[str, Any]) -> Any:
+    return cls(context=context, namespace=namespace,
+               parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
+
+
+def _fit_keys() -> list[str]:
+    """Keys the core's fit adds to a result document, from a fit of a few synthetic samples."""
+    x_rel = np.repeat(np.arange(4) * 1.0e-4, 2)
+    phi = x_rel / 0.7 + np.tile([1.0e-7, -1.0e-7], 4)
+    return list(fit_pivot_distance(x_rel, phi, 0.7).to_dict())
+
+
+def _result_files(context: Any, labels: Sequence[str]) -> tuple[dict[str, str], list[str]]:
+    """Call ``~/fit`` on calibration nodes (no samples: the fit fails) and read back the files they write.
+
+    Returns the file names (one per configuration label) and the keys of the first document.
+    """
+    names: dict[str, str] = {}
+    keys: list[str] = []
+    executor = SingleThreadedExecutor(context=context)
+    with tempfile.TemporaryDirectory(prefix="flexgantry_reference_") as tmp:
+        for i, label in enumerate(labels):
+            folder = Path(tmp) / str(i)
+            namespace = f"/reference_probe_{i}"
+            with _quiet([_logger_name(namespace, "calibration")]):
+                node = _build(CalibrationNode, context, namespace,
+                              {"use_sim_time": True, "output_dir": str(folder), "configuration": label})
+                client = node.create_client(Trigger, f"{namespace}/calibration/fit")
+                executor.add_node(node)
+                try:
+                    if not client.wait_for_service(timeout_sec=5.0):
+                        raise ReferenceDocsError("the calibration node's ~/fit service did not come up")
+                    future = client.call_async(Trigger.Request())
+                    executor.spin_until_future_complete(future, timeout_sec=5.0)
+                    if future.result() is None:
+                        raise ReferenceDocsError("the calibration node's ~/fit service did not answer")
+                finally:
+                    executor.remove_node(node)
+                    node.destroy_node()
+            files = sorted(folder.glob("*.yaml"))
+            if len(files) != 1:
+                raise ReferenceDocsError(f"~/fit was expected to write one result file, wrote {files}")
+            names[label] = files[0].name
+            if not keys:
+                keys = list(yaml.safe_load(files[0].read_text(encoding="utf-8")))
+    executor.shutdown()
+    return names, keys
+
+
+def inspect_suite() -> Suite:
+    """Instantiate every node as the suite runs it and read back what it offers."""
+    qos_names = _qos_names()
+    modules = node_modules()
+    publishers: dict[str, list[Endpoint]] = {}
+    subscribers: dict[str, list[Endpoint]] = {}
+    services: list[tuple[str, str, str]] = []
+    profiles: dict[str, Any] = {}
+    infos: list[NodeInfo] = []
+
+    def qos_name(profile: Any, topic: str, node: str) -> str:
+        names = qos_names.get(id(profile))
+        if names is None:
+            raise ReferenceDocsError(f"{node} uses a QoS profile on {topic} that is not one of flexgantry_ros.nodes."
+                                     f"qos ({profile}): the suite has one QoS module")
+        profiles[names[0]] = profile
+        return names[0]
+
+    with _isolated_context() as context:
+        plan = [(m, inst) for m in modules for inst in INSTANCES.get(_short(m), (Instance(),))]
+        nodes: list[Any] = []
+        with _quiet([_logger_name(inst.namespace, _short(m)) for m, inst in plan]):
+            try:
+                for module, inst in plan:
+                    nodes.append(_build(node_class(module), context, inst.namespace,
+                                        {"use_sim_time": inst.sim_time, **inst.overrides}))
+                for module in modules:
+                    mine = [n for (m, _), n in zip(plan, nodes) if m is module]
+                    infos.append(_node_info(module, mine))
+                for node in nodes:
+                    fqn = node.get_fully_qualified_name()
+                    for pub in node.publishers:
+                        if pub.topic_name not in RCLPY_TOPICS:
+                            publishers.setdefault(pub.topic_name, []).append(
+                                Endpoint(fqn, _type_name(pub.msg_type), qos_name(pub.qos_profile, pub.topic_name, fqn)))
+                    for sub in node.subscriptions:
+                        if sub.topic_name in RCLPY_TOPICS:
+                            continue
+                        if isinstance(getattr(sub.callback, "__self__", None), TimeSource):
+                            rel, dur, hist = _policy(sub.qos_profile)
+                            name = f"rclpy time source ({rel}, {dur}, {hist})"
+                        else:
+                            name = qos_name(sub.qos_profile, sub.topic_name, fqn)
+                        subscribers.setdefault(sub.topic_name, []).append(
+                            Endpoint(fqn, _type_name(sub.msg_type), name))
+                    for srv in node.services:
+                        if srv.srv_type.__module__.split(".")[0] not in RCLPY_SERVICE_PACKAGES:
+                            services.append((node.resolve_service_name(srv.srv_name), _type_name(srv.srv_type), fqn))
+            finally:
+                for node in nodes:
+                    node.destroy_node()
+        result_names, result_keys = _result_files(context, ("", PROBE_LABEL))
+    aliases = {names[0]: names for names in qos_names.values()}
+    return Suite(infos, publishers, subscribers, sorted(services), profiles, aliases, result_names, result_keys,
+                 _fit_keys())
+
+
+def _node_info(module: ModuleType, nodes: list[Any]) -> NodeInfo:
+    name = _short(module)
+    first = nodes[0]
+    if first.get_name() != name:
+        raise ReferenceDocsError(f"node {first.get_name()!r} of module {module.__name__} must be named like its "
+                                 f"module and executable, {name!r}")
+    specs = list(module.PARAMETERS)
+    declared = set(first.list_parameters([], 0).names) - set(RCLPY_PARAMETERS)
+    extra = declared - {s.name for s in specs}
+    if extra:
+        raise ReferenceDocsError(f"{name} declares parameters outside its PARAMETERS: {sorted(extra)}")
+    descriptors = first.describe_parameters([s.name for s in specs])
+    return NodeInfo(module, name, [n.get_fully_qualified_name() for n in nodes], _purpose(module),
+                    [ParamRow(s, d) for s, d in zip(specs, descriptors)])
+
+
+# -- Markdown -----------------------------------------------------------------------------------------------------
+def _cell(text: object) -> str:
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(_cell(c) for c in row) + " |" for row in rows]
+    return lines
+
+
+def _value(value: Any) -> str:
+    """A parameter value as it is written in a parameter file."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return f'"{value}"'
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_value(v) for v in value) + "]"
+    return repr(value)
+
+
+def _allowed(descriptor: Any) -> str:
+    if descriptor.floating_point_range:
+        r = descriptor.floating_point_range[0]
+        return f"[{r.from_value!r}, {r.to_value!r}]"
+    if descriptor.integer_range:
+        r = descriptor.integer_range[0]
+        return f"[{r.from_value}, {r.to_value}]"
+    return descriptor.additional_constraints or "—"
+
+
+def _names(items: Sequence[str]) -> str:
+    return "<br>".join(f"`{i}`" for i in items) if items else "—"
+
+
+def _nodes_section(suite: Suite) -> list[str]:
+    lines = ["### Nodes", "",
+             "Each is started with `ros2 run flexgantry_ros <executable>`. Node names are those of the suite's "
+             "run (`flexgantry-experiment`): the drive emulator runs once per axis, in the axis's namespace, with "
+             "`axis` set.", ""]
+    rows = [(f"`{n.name}`", _names(n.fqns), n.purpose) for n in suite.nodes]
+    return lines + _table(("Executable", "Node", "Purpose"), rows)
+
+
+def _topics_section(suite: Suite) -> list[str]:
+    topics = sorted(set(suite.publishers) | set(suite.subscribers))
+    missing = [t for t in topics if t not in TOPIC_FIELDS]
+    stale = [t for t in TOPIC_FIELDS if t not in topics]
+    if missing or stale:
+        raise ReferenceDocsError(f"TOPIC_FIELDS in {__name__} does not match the nodes' topics: undocumented "
+                                 f"{missing}, no longer used {stale}")
+    fill = {"phase_fields": ", ".join(f"`{k}`" for k in PhaseEvent("hold", 0, 0, 0).to_fields()),
+            "kinds": ", ".join(KINDS)}
+    rows = []
+    for topic in topics:
+        pubs, subs = suite.publishers.get(topic, []), suite.subscribers.get(topic, [])
+        types = sorted({e.msg_type for e in pubs + subs})
+        if len(types) != 1:
+            raise ReferenceDocsError(f"topic {topic} is used with different message types: {types}")
+        pub_qos, sub_qos = sorted({e.qos for e in pubs}), sorted({e.qos for e in subs})
+        if len(set(pub_qos) | set(sub_qos)) == 1:
+            qos_text = _code_unless_rclpy((pub_qos or sub_qos)[0])
+        else:
+            qos_text = "<br>".join([*(f"pub: `{q}`" for q in pub_qos), *(f"sub: {_code_unless_rclpy(q)}"
+                                                                          for q in sub_qos)])
+        rows.append((f"`{topic}`", f"`{types[0]}`", qos_text, _names(sorted({e.node for e in pubs})),
+                     _names(sorted({e.node for e in subs})), TOPIC_FIELDS[topic].format(**fill)))
+    lines = ["### Topics", "",
+             "Every node except `sim_clock` runs on sim time (`use_sim_time:=true`) and then subscribes to `/clock` "
+             "through rclpy's time source and reports its progress on `/sim_progress`. Stamps are sim time. QoS "
+             "profiles are those of `flexgantry_ros/nodes/qos.py` (next table).", ""]
+    return lines + _table(("Topic", "Type", "QoS", "Published by", "Subscribed by", "Fields and units"), rows)
+
+
+def _code_unless_rclpy(name: str) -> str:
+    return name if name.startswith("rclpy") else f"`{name}`"
+
+
+def _qos_section(suite: Suite) -> list[str]:
+    used: dict[str, set[str]] = {}
+    for topic, endpoints in [*suite.publishers.items(), *suite.subscribers.items()]:
+        for e in endpoints:
+            used.setdefault(e.qos, set()).add(topic)
+    rows = []
+    for name in suite.aliases:
+        if name not in suite.profiles:
+            continue
+        rel, dur, hist = _policy(suite.profiles[name])
+        label = " = ".join(f"`{n}`" for n in suite.aliases[name])
+        rows.append((label, rel, dur, hist, ", ".join(f"`{t}`" for t in sorted(used.get(name, ())))))
+    unused = [n for n in suite.aliases if n not in suite.profiles]
+    lines = ["### QoS profiles", "",
+             "From `flexgantry_ros/nodes/qos.py`; names joined by `=` are one profile object.", ""]
+    lines += _table(("Profile", "Reliability", "Durability", "History", "Topics"), rows)
+    if unused:
+        lines += ["", "Defined but not used by any node: " + ", ".join(f"`{n}`" for n in unused) + "."]
+    return lines
+
+
+def _services_section(suite: Suite) -> list[str]:
+    names = [s[0] for s in suite.services]
+    missing = [n for n in names if n not in SERVICE_EFFECTS]
+    stale = [n for n in SERVICE_EFFECTS if n not in names]
+    if missing or stale:
+        raise ReferenceDocsError(f"SERVICE_EFFECTS in {__name__} does not match the nodes' services: undocumented "
+                                 f"{missing}, no longer offered {stale}")
+    rows = [(f"`{name}`", f"`{srv_type}`", f"`{node}`", SERVICE_EFFECTS[name]) for name, srv_type, node in
+            suite.services]
+    lines = ["### Services", "",
+             "Besides rclpy's parameter services, which every node offers.", ""]
+    return lines + _table(("Service", "Type", "Node", "Effect"), rows)
+
+
+def _parameters_section(suite: Suite) -> list[str]:
+    lines = ["### Parameters", "",
+             "Declared with a `ParameterDescriptor` each (`ros2 param describe` shows the same). Every node also "
+             "has rclpy's own " + ", ".join(f"`{p}`" for p in RCLPY_PARAMETERS) + ".", ""]
+    for info in suite.nodes:
+        rows = [(f"`{r.spec.name}`", _TYPE_NAMES.get(r.descriptor.type, str(r.descriptor.type)),
+                 f"`{_value(r.spec.default)}`", r.spec.unit or "—", _allowed(r.descriptor),
+                 "yes" if r.descriptor.read_only else "no", r.spec.description) for r in info.params]
+        lines += [f"#### {info.name}", ""]
+        lines += _table(("Parameter", "Type", "Default", "Unit", "Allowed", "Read-only", "Description"), rows)
+        lines.append("")
+    return lines[:-1]
+
+
+def _flatten(params: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in params.items():
+        if isinstance(value, Mapping):
+            out.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def _read_config(path: Path) -> tuple[str, dict[str, dict[str, Any]]]:
+    """First comment line and the parameters by node section of one parameter file."""
+    text = path.read_text(encoding="utf-8")
+    first = next((line.lstrip("#").strip() for line in text.splitlines() if line.startswith("#")), "")
+    document = yaml.safe_load(text) or {}
+    sections = {}
+    for section, body in document.items():
+        if not isinstance(body, Mapping) or "ros__parameters" not in body:
+            raise ReferenceDocsError(f"{path.name}: section {section!r} has no ros__parameters")
+        sections[section] = _flatten(body["ros__parameters"])
+    return first, sections
+
+
+def _files_section(suite: Suite, config_dir: Path) -> list[str]:
+    specs_by_node = {fqn: {s.name: s for s in info.module.PARAMETERS} for info in suite.nodes for fqn in info.fqns}
+    all_specs = {s.name: s for info in suite.nodes for s in info.module.PARAMETERS}
+    files = sorted(config_dir.glob("*.yaml"))
+    if not files:
+        raise ReferenceDocsError(f"no parameter files in {config_dir}")
+    configurations = [p.stem for p in files if not p.stem.endswith("_truth")]
+    values: dict[tuple[str, str], dict[str, Any]] = {}
+    file_rows = []
+    for path in files:
+        summary, sections = _read_config(path)
+        summary = re.sub(r"^Configuration \S+: ", "", summary)
+        configuration = path.stem.removesuffix("_truth")
+        for section, params in sections.items():
+            known = all_specs if section == "/**" else specs_by_node.get(section)
+            if known is None:
+                raise ReferenceDocsError(f"{path.name}: section {section!r} is no node of the suite "
+                                         f"(nodes: {sorted(specs_by_node)})")
+            unknown = sorted(set(params) - set(known))
+            if unknown:
+                raise ReferenceDocsError(f"{path.name}: {section} sets parameters its node does not declare: {unknown}")
+            for name, value in params.items():
+                values.setdefault((section, name), {})[configuration] = value
+        file_rows.append((f"`config/{path.name}`", summary, ", ".join(f"`{s}`" for s in sections)))
+
+    def unit(section: str, name: str) -> str:
+        spec = (all_specs if section == "/**" else specs_by_node[section])[name]
+        return f" {spec.unit}" if spec.unit and spec.unit != "1" else ""
+
+    differ: list[tuple[str, str, dict[str, Any]]] = []
+    shared: dict[str, list[str]] = {}
+    for (section, name), by_config in values.items():
+        if set(by_config) == set(configurations) and len({_value(v) for v in by_config.values()}) == 1:
+            shared.setdefault(section, []).append(f"`{name}` = {_value(next(iter(by_config.values())))}"
+                                                  f"{unit(section, name)}")
+        else:
+            differ.append((section, name, by_config))
+    lines = ["### Files", "",
+             "Parameter files in `config/` (installed in `share/flexgantry_ros/config/`), one pair per "
+             "configuration of the paper's Table 1: `<configuration>.yaml` holds the DESIGN values and the "
+             "experiment's protocol, all a real machine's operator knows and all the calibration reads; "
+             "`<configuration>_truth.yaml` holds the EMULATED MACHINE TRUTH (`truth.*` parameters), read by the "
+             "emulators only.", ""]
+    lines += _table(("File", "Holds", "Node sections"), file_rows)
+    lines += ["", "Values that differ between the configurations:", ""]
+    lines += _table(("Node section", "Parameter", "Unit", *configurations),
+                    [(f"`{s}`", f"`{n}`", all_specs[n].unit or "—", *(_value(v[c]) if c in v else "—"
+                                                                       for c in configurations))
+                     for s, n, v in differ])
+    lines += ["", "Values set alike in every configuration:", ""]
+    lines += _table(("Node section", "Parameters"), [(f"`{s}`", ", ".join(p)) for s, p in shared.items()])
+
+    pattern = _literal(write_new_yaml.__doc__ or "")
+    stems = {label: re.sub(r"_\d{8}T\d{6}Z(_\d+)?\.yaml$", "", name) for label, name in suite.result_names.items()}
+    stem = stems[PROBE_LABEL].replace(PROBE_LABEL, "<configuration>")
+    if FAILURE_KEY not in suite.result_keys:
+        raise ReferenceDocsError(f"a failed fit's result file has no key {FAILURE_KEY!r}: {suite.result_keys}")
+    always = [k for k in suite.result_keys if k != FAILURE_KEY]
+    fit_only = [k for k in suite.fit_keys if k not in always]
+    output_dir = next(r.spec.default for info in suite.nodes for r in info.params
+                      if info.module is sys.modules[CalibrationNode.__module__] and r.spec.name == "output_dir")
+    lines += ["", "Result files, written by `calibration` into its `output_dir` (default `" + output_dir + "`) when "
+              "the experiment is done and on every `~/fit`; each result is a new file, never written over an "
+              "earlier one:", ""]
+    lines += _table(("File", "Content"), [(
+        f"`<output_dir>/{pattern}`<br>`<stem>` = `{stem}` (`{stems['']}` when `configuration` is empty)",
+        "YAML mapping, each key with its unit as suffix. Always: " + ", ".join(f"`{k}`" for k in always)
+        + ".<br>After a successful fit also: " + ", ".join(f"`{k}`" for k in fit_only)
+        + f".<br>After a failed fit: `{FAILURE_KEY}` (why).")])
+    return lines
+
+
+def _literal(doc: str) -> str:
+    """The first ``literal`` of a docstring."""
+    match = re.search(r"``(.+?)``", doc)
+    if match is None:
+        raise ReferenceDocsError("write_new_yaml's docstring no longer names its file pattern as a ``literal``")
+    return match.group(1)
+
+
+def generate(root: Path | str = ".") -> str:
+    """The reference section (without the markers) for the source tree at ``root`` (the README's directory)."""
+    suite = inspect_suite()
+    lines = [GENERATED_NOTE]
+    for part in (_nodes_section(suite), _topics_section(suite), _qos_section(suite), _services_section(suite),
+                 _parameters_section(suite), _files_section(suite, Path(root) / "config")):
+        lines += ["", *part]
+    return "\n".join(lines) + "\n"
+
+
+def _bounds(text: str) -> tuple[int, int]:
+    begin, end = text.find(BEGIN_MARKER), text.find(END_MARKER)
+    if begin < 0 or end < begin or text.count(BEGIN_MARKER) != 1 or text.count(END_MARKER) != 1:
+        raise ReferenceDocsError(f"the README needs one line {BEGIN_MARKER} followed by one line {END_MARKER}")
+    return begin + len(BEGIN_MARKER), end
+
+
+def section_of(text: str) -> str:
+    """What the README holds between the markers (without the newlines that frame it)."""
+    begin, end = _bounds(text)
+    return text[begin:end].removeprefix("\n").removesuffix("\n")
+
+
+def with_section(text: str, section: str) -> str:
+    """``text`` with the part between the markers replaced by ``section``."""
+    begin, end = _bounds(text)
+    return text[:begin] + "\n" + section.removesuffix("\n") + "\n" + text[end:]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m flexgantry_ros.bringup.reference", description=__doc__.split(
+        "\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--write", type=Path, metavar="README", help="replace the reference section of this file")
+    parser.add_argument("--root", type=Path, help="the package's source tree, where config/ is (default: the "
+                        "README's directory with --write, else the current directory)")
+    args = parser.parse_args(argv)
+    root = args.root or (args.write.resolve().parent if args.write else Path.cwd())
+    try:
+        section = generate(root)
+        if args.write:
+            text = args.write.read_text(encoding="utf-8")
+            updated = with_section(text, section)
+            if updated != text:
+                args.write.write_text(updated, encoding="utf-8")
+            print(f"{args.write}: reference section {'updated' if updated != text else 'already up to date'}")
+        else:
+            sys.stdout.write(section)
+    except (ReferenceDocsError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
