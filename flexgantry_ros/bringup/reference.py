@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 import rclpy
 import yaml
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.logging import LoggingSeverity, set_logger_level
 from rclpy.parameter import Parameter
@@ -56,7 +57,7 @@ from flexgantry_ros.core.calibration import fit_pivot_distance
 from flexgantry_ros.core.results import write_new_yaml
 from flexgantry_ros.core.schedule import KINDS, PhaseEvent
 from flexgantry_ros.nodes import qos
-from flexgantry_ros.nodes.base import GANTRY_JOINTS, GantryNode
+from flexgantry_ros.nodes.base import GANTRY_JOINTS, GantryNode, ParamSpec, StartupError
 from flexgantry_ros.nodes.calibration import CalibrationNode
 
 #: Where the generated section goes in the README.
@@ -96,7 +97,8 @@ INSTANCES: dict[str, tuple[Instance, ...]] = {
     "drive_emulator": tuple(Instance(namespace=f"/{axis}", overrides={"axis": axis}) for axis in GANTRY_JOINTS),
 }
 
-_JOINT_FIELDS = "`name`: [`{axis}`]<br>`position`: {position}, m<br>`velocity`: {velocity}, m/s<br>`effort`: {effort}, N"
+_JOINT_FIELDS = ("`name`: [`{axis}`]<br>`position`: {position}, m<br>`velocity`: {velocity}, m/s<br>"
+                 "`effort`: {effort}, N")
 
 #: What each topic's fields mean, with units. ``{phase_fields}`` and ``{kinds}`` are filled in from the code.
 TOPIC_FIELDS: dict[str, str] = {
@@ -129,14 +131,22 @@ SERVICE_EFFECTS: dict[str, str] = {
     "/sim_clock/start": "start the clock (with `autostart` false)",
 }
 
+#: Name prefix of the parameters that are the emulated machine's truth, kept in the *_truth.yaml files.
+TRUTH_PREFIX = "truth."
+
 #: Configuration label of the calibration node that shows how the label enters a result file's name.
 PROBE_LABEL = "LABEL"
 
 #: Key of a result document whose fit failed, with the reason.
 FAILURE_KEY = "error"
 
-_TYPE_NAMES = {1: "bool", 2: "integer", 3: "double", 4: "string", 5: "byte[]", 6: "bool[]", 7: "integer[]",
-               8: "double[]", 9: "string[]"}
+_TYPE_NAMES = {
+    ParameterType.PARAMETER_BOOL: "bool", ParameterType.PARAMETER_INTEGER: "integer",
+    ParameterType.PARAMETER_DOUBLE: "double", ParameterType.PARAMETER_STRING: "string",
+    ParameterType.PARAMETER_BYTE_ARRAY: "byte[]", ParameterType.PARAMETER_BOOL_ARRAY: "bool[]",
+    ParameterType.PARAMETER_INTEGER_ARRAY: "integer[]", ParameterType.PARAMETER_DOUBLE_ARRAY: "double[]",
+    ParameterType.PARAMETER_STRING_ARRAY: "string[]",
+}
 
 
 # -- what the code says -------------------------------------------------------------------------------------------
@@ -153,8 +163,8 @@ class Endpoint:
 class ParamRow:
     """One parameter: the ParamSpec and the descriptor the node declared for it."""
 
-    spec: Any
-    descriptor: Any
+    spec: ParamSpec
+    descriptor: ParameterDescriptor
 
 
 @dataclass
@@ -176,7 +186,7 @@ class Suite:
     publishers: dict[str, list[Endpoint]]
     subscribers: dict[str, list[Endpoint]]
     services: list[tuple[str, str, str]]  # name, type, node
-    profiles: dict[str, Any]  # canonical name -> QoSProfile
+    profiles: dict[str, QoSProfile]  # canonical name -> profile
     aliases: dict[str, list[str]]  # canonical name -> every name of that profile in qos.py
     result_names: dict[str, str]  # file name written by ~/fit, by configuration label
     result_keys: list[str]  # keys of a result file whose fit failed
@@ -201,16 +211,22 @@ def node_class(module: ModuleType) -> type:
     return classes[0]
 
 
-def _short(module: ModuleType) -> str:
+def module_name(module: ModuleType) -> str:
+    """The node's module name, which is also its executable's and its node's name."""
     return module.__name__.rsplit(".", 1)[-1]
+
+
+def node_plan() -> list[tuple[ModuleType, Instance]]:
+    """Every node module with each of its instances in the suite."""
+    return [(m, inst) for m in node_modules() for inst in INSTANCES.get(module_name(m), (Instance(),))]
 
 
 def _purpose(module: ModuleType) -> str:
     """First line of the module docstring, without the leading ``name:``."""
-    first = (module.__doc__ or "").strip().splitlines()[0] if module.__doc__ else ""
-    if not first:
+    lines = (module.__doc__ or "").strip().splitlines()
+    if not lines:
         raise ReferenceDocsError(f"{module.__name__} has no docstring: its first line is the node's purpose")
-    prefix = f"{_short(module)}:"
+    first, prefix = lines[0], f"{module_name(module)}:"
     return first[len(prefix):].strip() if first.startswith(prefix) else first
 
 
@@ -325,63 +341,71 @@ def _result_files(context: Any, labels: Sequence[str]) -> tuple[dict[str, str], 
 
 def inspect_suite() -> Suite:
     """Instantiate every node as the suite runs it and read back what it offers."""
-    qos_names = _qos_names()
-    modules = node_modules()
-    publishers: dict[str, list[Endpoint]] = {}
-    subscribers: dict[str, list[Endpoint]] = {}
-    services: list[tuple[str, str, str]] = []
-    profiles: dict[str, Any] = {}
+    inventory = _Inventory()
+    plan = node_plan()
     infos: list[NodeInfo] = []
-
-    def qos_name(profile: Any, topic: str, node: str) -> str:
-        names = qos_names.get(id(profile))
-        if names is None:
-            raise ReferenceDocsError(f"{node} uses a QoS profile on {topic} that is not one of flexgantry_ros.nodes."
-                                     f"qos ({profile}): the suite has one QoS module")
-        profiles[names[0]] = profile
-        return names[0]
-
     with _isolated_context() as context:
-        plan = [(m, inst) for m in modules for inst in INSTANCES.get(_short(m), (Instance(),))]
         nodes: list[Any] = []
-        with _quiet([_logger_name(inst.namespace, _short(m)) for m, inst in plan]):
+        with _quiet([_logger_name(inst.namespace, module_name(m)) for m, inst in plan]):
             try:
                 for module, inst in plan:
-                    nodes.append(_build(node_class(module), context, inst.namespace,
-                                        {"use_sim_time": inst.sim_time, **inst.overrides}))
-                for module in modules:
-                    mine = [n for (m, _), n in zip(plan, nodes) if m is module]
-                    infos.append(_node_info(module, mine))
+                    try:
+                        nodes.append(_build(node_class(module), context, inst.namespace,
+                                            {"use_sim_time": inst.sim_time, **inst.overrides}))
+                    except StartupError as exc:
+                        raise ReferenceDocsError(f"{module_name(module)} does not start as {inst}: {exc} (INSTANCES "
+                                                 f"in {__name__} says how the suite runs a node)") from exc
+                for module in dict.fromkeys(m for m, _ in plan):
+                    infos.append(_node_info(module, [n for (m, _), n in zip(plan, nodes) if m is module]))
                 for node in nodes:
-                    fqn = node.get_fully_qualified_name()
-                    for pub in node.publishers:
-                        if pub.topic_name not in RCLPY_TOPICS:
-                            publishers.setdefault(pub.topic_name, []).append(
-                                Endpoint(fqn, _type_name(pub.msg_type), qos_name(pub.qos_profile, pub.topic_name, fqn)))
-                    for sub in node.subscriptions:
-                        if sub.topic_name in RCLPY_TOPICS:
-                            continue
-                        if isinstance(getattr(sub.callback, "__self__", None), TimeSource):
-                            rel, dur, hist = _policy(sub.qos_profile)
-                            name = f"rclpy time source ({rel}, {dur}, {hist})"
-                        else:
-                            name = qos_name(sub.qos_profile, sub.topic_name, fqn)
-                        subscribers.setdefault(sub.topic_name, []).append(
-                            Endpoint(fqn, _type_name(sub.msg_type), name))
-                    for srv in node.services:
-                        if srv.srv_type.__module__.split(".")[0] not in RCLPY_SERVICE_PACKAGES:
-                            services.append((node.resolve_service_name(srv.srv_name), _type_name(srv.srv_type), fqn))
+                    inventory.add(node)
             finally:
                 for node in nodes:
                     node.destroy_node()
         result_names, result_keys = _result_files(context, ("", PROBE_LABEL))
-    aliases = {names[0]: names for names in qos_names.values()}
-    return Suite(infos, publishers, subscribers, sorted(services), profiles, aliases, result_names, result_keys,
-                 _fit_keys())
+    return Suite(infos, inventory.publishers, inventory.subscribers, sorted(inventory.services), inventory.profiles,
+                 {names[0]: names for names in inventory.qos_names.values()}, result_names, result_keys, _fit_keys())
+
+
+class _Inventory:
+    """The suite's own topics and services, collected node by node (rclpy's own entities left out)."""
+
+    def __init__(self) -> None:
+        self.qos_names = _qos_names()
+        self.publishers: dict[str, list[Endpoint]] = {}
+        self.subscribers: dict[str, list[Endpoint]] = {}
+        self.services: list[tuple[str, str, str]] = []
+        self.profiles: dict[str, QoSProfile] = {}
+
+    def add(self, node: Any) -> None:
+        fqn = node.get_fully_qualified_name()
+        for pub in node.publishers:
+            if pub.topic_name not in RCLPY_TOPICS:
+                self.publishers.setdefault(pub.topic_name, []).append(
+                    Endpoint(fqn, _type_name(pub.msg_type), self._qos_name(pub.qos_profile, pub.topic_name, fqn)))
+        for sub in node.subscriptions:
+            if sub.topic_name in RCLPY_TOPICS:
+                continue
+            if isinstance(getattr(sub.callback, "__self__", None), TimeSource):
+                name = "rclpy time source ({}, {}, {})".format(*_policy(sub.qos_profile))
+            else:
+                name = self._qos_name(sub.qos_profile, sub.topic_name, fqn)
+            self.subscribers.setdefault(sub.topic_name, []).append(Endpoint(fqn, _type_name(sub.msg_type), name))
+        for srv in node.services:
+            if srv.srv_type.__module__.split(".")[0] not in RCLPY_SERVICE_PACKAGES:
+                self.services.append((node.resolve_service_name(srv.srv_name), _type_name(srv.srv_type), fqn))
+
+    def _qos_name(self, profile: QoSProfile, topic: str, node: str) -> str:
+        names = self.qos_names.get(id(profile))
+        if names is None:
+            raise ReferenceDocsError(f"{node} uses a QoS profile on {topic} that is not one of {qos.__name__} "
+                                     f"({profile}): the suite has one QoS module")
+        self.profiles[names[0]] = profile
+        return names[0]
 
 
 def _node_info(module: ModuleType, nodes: list[Any]) -> NodeInfo:
-    name = _short(module)
+    name = module_name(module)
     first = nodes[0]
     if first.get_name() != name:
         raise ReferenceDocsError(f"node {first.get_name()!r} of module {module.__name__} must be named like its "
@@ -432,11 +456,16 @@ def _names(items: Sequence[str]) -> str:
     return "<br>".join(f"`{i}`" for i in items) if items else "—"
 
 
-def _nodes_section(suite: Suite) -> list[str]:
+def _nodes_section(suite: Suite, root: Path) -> list[str]:
+    for info in suite.nodes:
+        executable = root / "resource" / "lib" / info.name
+        if not executable.is_file() or f"from {info.module.__name__} import main" not in executable.read_text():
+            raise ReferenceDocsError(f"node {info.name} has no executable {executable} that runs "
+                                     f"{info.module.__name__}.main (setup.py installs resource/lib/*)")
     lines = ["### Nodes", "",
-             "Each is started with `ros2 run flexgantry_ros <executable>`. Node names are those of the suite's "
+             ("Each is started with `ros2 run flexgantry_ros <executable>`. Node names are those of the suite's "
              "run (`flexgantry-experiment`): the drive emulator runs once per axis, in the axis's namespace, with "
-             "`axis` set.", ""]
+             "`axis` set."), ""]
     rows = [(f"`{n.name}`", _names(n.fqns), n.purpose) for n in suite.nodes]
     return lines + _table(("Executable", "Node", "Purpose"), rows)
 
@@ -465,9 +494,9 @@ def _topics_section(suite: Suite) -> list[str]:
         rows.append((f"`{topic}`", f"`{types[0]}`", qos_text, _names(sorted({e.node for e in pubs})),
                      _names(sorted({e.node for e in subs})), TOPIC_FIELDS[topic].format(**fill)))
     lines = ["### Topics", "",
-             "Every node except `sim_clock` runs on sim time (`use_sim_time:=true`) and then subscribes to `/clock` "
+             ("Every node except `sim_clock` runs on sim time (`use_sim_time:=true`) and then subscribes to `/clock` "
              "through rclpy's time source and reports its progress on `/sim_progress`. Stamps are sim time. QoS "
-             "profiles are those of `flexgantry_ros/nodes/qos.py` (next table).", ""]
+             "profiles are those of `flexgantry_ros/nodes/qos.py` (next table)."), ""]
     return lines + _table(("Topic", "Type", "QoS", "Published by", "Subscribed by", "Fields and units"), rows)
 
 
@@ -534,11 +563,24 @@ def _flatten(params: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
+class _ParameterFileLoader(yaml.SafeLoader):
+    """YAML as ROS's parameter-file parser reads it: ``5e-06`` is a double.
+
+    PyYAML follows YAML 1.1, where a float needs a decimal point, and reads ``5e-06`` as a string; rcl's parser
+    tries integer, then double (strtod) before it settles for a string.
+    """
+
+
+_ParameterFileLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float", re.compile(r"^[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)[eE][-+]?[0-9]+$"),
+    list("-+.0123456789"))
+
+
 def _read_config(path: Path) -> tuple[str, dict[str, dict[str, Any]]]:
     """First comment line and the parameters by node section of one parameter file."""
     text = path.read_text(encoding="utf-8")
     first = next((line.lstrip("#").strip() for line in text.splitlines() if line.startswith("#")), "")
-    document = yaml.safe_load(text) or {}
+    document = yaml.load(text, Loader=_ParameterFileLoader) or {}
     sections = {}
     for section, body in document.items():
         if not isinstance(body, Mapping) or "ros__parameters" not in body:
@@ -548,56 +590,72 @@ def _read_config(path: Path) -> tuple[str, dict[str, dict[str, Any]]]:
 
 
 def _files_section(suite: Suite, config_dir: Path) -> list[str]:
+    calibration = _calibration(suite)
     specs_by_node = {fqn: {s.name: s for s in info.module.PARAMETERS} for info in suite.nodes for fqn in info.fqns}
-    all_specs = {s.name: s for info in suite.nodes for s in info.module.PARAMETERS}
+    # A parameter in the /** section reaches every node; it is known when some node declares it.
+    any_node: dict[str, ParamSpec] = {}
+    for info in suite.nodes:
+        for spec in info.module.PARAMETERS:
+            any_node.setdefault(spec.name, spec)
+    specs_by_node["/**"] = any_node
     files = sorted(config_dir.glob("*.yaml"))
     if not files:
         raise ReferenceDocsError(f"no parameter files in {config_dir}")
     configurations = [p.stem for p in files if not p.stem.endswith("_truth")]
     values: dict[tuple[str, str], dict[str, Any]] = {}
-    file_rows = []
+    groups: dict[tuple[str, tuple[str, ...]], list[str]] = {}
     for path in files:
         summary, sections = _read_config(path)
         summary = re.sub(r"^Configuration \S+: ", "", summary)
+        summary = summary[:1].upper() + summary[1:]
         configuration = path.stem.removesuffix("_truth")
+        truth_file = path.stem.endswith("_truth")
         for section, params in sections.items():
-            known = all_specs if section == "/**" else specs_by_node.get(section)
+            known = specs_by_node.get(section)
             if known is None:
                 raise ReferenceDocsError(f"{path.name}: section {section!r} is no node of the suite "
                                          f"(nodes: {sorted(specs_by_node)})")
             unknown = sorted(set(params) - set(known))
             if unknown:
                 raise ReferenceDocsError(f"{path.name}: {section} sets parameters its node does not declare: {unknown}")
+            misplaced = sorted(n for n in params if n.startswith(TRUTH_PREFIX) != truth_file)
+            if misplaced or (truth_file and section in ("/**", *calibration.fqns)):
+                raise ReferenceDocsError(
+                    f"{path.name}: {section} {misplaced or 'section'}: the emulated machine's truth (parameters "
+                    f"{TRUTH_PREFIX}*) belongs in the <configuration>_truth.yaml files, which hold nothing else and "
+                    "are never read by the calibration")
             for name, value in params.items():
                 values.setdefault((section, name), {})[configuration] = value
-        file_rows.append((f"`config/{path.name}`", summary, ", ".join(f"`{s}`" for s in sections)))
+        groups.setdefault((summary, tuple(sections)), []).append(f"`config/{path.name}`")
+    file_rows = [(", ".join(names), summary, ", ".join(_section(s) for s in sections))
+                 for (summary, sections), names in groups.items()]
 
     def unit(section: str, name: str) -> str:
-        spec = (all_specs if section == "/**" else specs_by_node[section])[name]
-        return f" {spec.unit}" if spec.unit and spec.unit != "1" else ""
+        return specs_by_node[section][name].unit
 
     differ: list[tuple[str, str, dict[str, Any]]] = []
     shared: dict[str, list[str]] = {}
     for (section, name), by_config in values.items():
         if set(by_config) == set(configurations) and len({_value(v) for v in by_config.values()}) == 1:
+            quantity = unit(section, name)
             shared.setdefault(section, []).append(f"`{name}` = {_value(next(iter(by_config.values())))}"
-                                                  f"{unit(section, name)}")
+                                                  + (f" {quantity}" if quantity not in ("", "1") else ""))
         else:
             differ.append((section, name, by_config))
     lines = ["### Files", "",
-             "Parameter files in `config/` (installed in `share/flexgantry_ros/config/`), one pair per "
+             ("Parameter files in `config/` (installed in `share/flexgantry_ros/config/`), one pair per "
              "configuration of the paper's Table 1: `<configuration>.yaml` holds the DESIGN values and the "
              "experiment's protocol, all a real machine's operator knows and all the calibration reads; "
              "`<configuration>_truth.yaml` holds the EMULATED MACHINE TRUTH (`truth.*` parameters), read by the "
-             "emulators only.", ""]
+             "emulators only."), ""]
     lines += _table(("File", "Holds", "Node sections"), file_rows)
     lines += ["", "Values that differ between the configurations:", ""]
     lines += _table(("Node section", "Parameter", "Unit", *configurations),
-                    [(f"`{s}`", f"`{n}`", all_specs[n].unit or "—", *(_value(v[c]) if c in v else "—"
+                    [(_section(s), f"`{n}`", unit(s, n) or "—", *(_value(v[c]) if c in v else "—"
                                                                        for c in configurations))
                      for s, n, v in differ])
     lines += ["", "Values set alike in every configuration:", ""]
-    lines += _table(("Node section", "Parameters"), [(f"`{s}`", ", ".join(p)) for s, p in shared.items()])
+    lines += _table(("Node section", "Parameters"), [(_section(s), ", ".join(p)) for s, p in shared.items()])
 
     pattern = _literal(write_new_yaml.__doc__ or "")
     stems = {label: re.sub(r"_\d{8}T\d{6}Z(_\d+)?\.yaml$", "", name) for label, name in suite.result_names.items()}
@@ -606,33 +664,47 @@ def _files_section(suite: Suite, config_dir: Path) -> list[str]:
         raise ReferenceDocsError(f"a failed fit's result file has no key {FAILURE_KEY!r}: {suite.result_keys}")
     always = [k for k in suite.result_keys if k != FAILURE_KEY]
     fit_only = [k for k in suite.fit_keys if k not in always]
-    output_dir = next(r.spec.default for info in suite.nodes for r in info.params
-                      if info.module is sys.modules[CalibrationNode.__module__] and r.spec.name == "output_dir")
+    output_dir = next(r.spec.default for r in calibration.params if r.spec.name == "output_dir")
     lines += ["", "Result files, written by `calibration` into its `output_dir` (default `" + output_dir + "`) when "
               "the experiment is done and on every `~/fit`; each result is a new file, never written over an "
               "earlier one:", ""]
     lines += _table(("File", "Content"), [(
         f"`<output_dir>/{pattern}`<br>`<stem>` = `{stem}` (`{stems['']}` when `configuration` is empty)",
-        "YAML mapping, each key with its unit as suffix. Always: " + ", ".join(f"`{k}`" for k in always)
+        "YAML mapping; a quantity's key ends in its unit. Always: " + ", ".join(f"`{k}`" for k in always)
         + ".<br>After a successful fit also: " + ", ".join(f"`{k}`" for k in fit_only)
         + f".<br>After a failed fit: `{FAILURE_KEY}` (why).")])
     return lines
 
 
+def _calibration(suite: Suite) -> NodeInfo:
+    return next(info for info in suite.nodes if node_class(info.module) is CalibrationNode)
+
+
+def _section(name: str) -> str:
+    return "`/**` (every node)" if name == "/**" else f"`{name}`"
+
+
 def _literal(doc: str) -> str:
-    """The first ``literal`` of a docstring."""
-    match = re.search(r"``(.+?)``", doc)
+    """The first ``literal`` file name (``*.yaml``) of a docstring."""
+    match = re.search(r"``([^`]+\.yaml)``", doc)
     if match is None:
         raise ReferenceDocsError("write_new_yaml's docstring no longer names its file pattern as a ``literal``")
     return match.group(1)
 
 
 def generate(root: Path | str = ".") -> str:
-    """The reference section (without the markers) for the source tree at ``root`` (the README's directory)."""
+    """The reference section (without the markers) for the source tree at ``root`` (the README's directory).
+
+    Raises
+    ------
+    ReferenceDocsError
+        The code and what this module documents about it disagree (the message says where).
+    """
     suite = inspect_suite()
     lines = [GENERATED_NOTE]
-    for part in (_nodes_section(suite), _topics_section(suite), _qos_section(suite), _services_section(suite),
-                 _parameters_section(suite), _files_section(suite, Path(root) / "config")):
+    root = Path(root)
+    for part in (_nodes_section(suite, root), _topics_section(suite), _qos_section(suite), _services_section(suite),
+                 _parameters_section(suite), _files_section(suite, root / "config")):
         lines += ["", *part]
     return "\n".join(lines) + "\n"
 

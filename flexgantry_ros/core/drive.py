@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -697,3 +697,17 @@ class DriveModel:
             saturated=saturated,
         )
         return self._state
+
+
+#: Granularity of the X-slide position used for the Y drives' mass share (m): each value is one discretisation.
+MASS_SHARE_QUANTUM = 1.0e-3
+
+
+def y_drive_mass(axis: str, params: Mapping[str, Any], x3: float) -> float:
+    """Moving mass of Y drive ``axis`` with the X slide at ``x3`` (m), kg: own mass, half the bridge, slide share.
+
+    The share of the slide is ``1/2 ± x3 / rail_distance``, + for y1.
+    """
+    side = 1.0 if axis == "y1" else -1.0
+    share = 0.5 + side * x3 / params["rail_distance"]
+    return float(params["mass"] + 0.5 * params["bridge_mass"] + share * params["slide_mass"])

@@ -6,7 +6,7 @@ separate processes (README "Time": every node computes by stamp, never by arriva
 depend on message timing and can be reproduced offline). What each node does, and how it is reproduced here:
 
 - ``trajectory_generator``: `~flexgantry_ros.core.trajectory.plan_step_profile` evaluated on the absolute grid
-  ``k * grid`` from ``t0 = 0`` (the sim clock's start), and the phase events of `experiment_phase_events`.
+  ``k * grid`` from ``t0 = 0`` (the sim clock's start), and the phase events of `flexgantry_ros.core.schedule.phase_events`.
 - ``drive_emulator`` (y1, y2): a `~flexgantry_ros.core.drive.DriveModel` stepped in frames of
   ``publish_period``; the setpoints at the frame's position-loop ticks are the cubic Hermite interpolation
   (`StampedSeries.hermite`) of the setpoint samples. The node interpolates each frame from the samples it holds
@@ -44,12 +44,12 @@ import yaml
 from numpy.typing import NDArray
 
 from flexgantry_ros.core.calibration import PivotFit, fit_pivot_distance
-from flexgantry_ros.core.drive import DriveModel, DriveParams
+from flexgantry_ros.core.drive import MASS_SHARE_QUANTUM, DriveModel, DriveParams, y_drive_mass
 from flexgantry_ros.core.encoder import EncoderParams, LinearEncoder
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.laser import BridgeTruth, LaserInterferometer, LaserParams
 from flexgantry_ros.core.paper import TABLE2, TABLE2_HALF_UNIT
-from flexgantry_ros.core.schedule import PhaseEvent
+from flexgantry_ros.core.schedule import PhaseEvent, phase_events
 from flexgantry_ros.core.seeds import source_seeds
 from flexgantry_ros.core.timeseries import StampedSeries, grid_points_ns, seconds_to_ns
 from flexgantry_ros.core.trajectory import StepProfileParams, Trajectory, plan_step_profile
@@ -62,8 +62,6 @@ LASER_NODE = "/laser_interferometer"
 CALIBRATION_NODE = "/calibration"
 Y_DRIVE_NODES = {"y1": "/y1/drive_emulator", "y2": "/y2/drive_emulator"}
 
-#: Granularity of the X-slide position used for the Y drives' mass share, m (the drive_emulator's).
-MASS_SHARE_QUANTUM = 1.0e-3
 
 
 def _field_defaults(cls: type) -> dict[str, Any]:
@@ -247,48 +245,6 @@ def _snapshot(values: Mapping[str, Any], defaults: Mapping[str, Any], node: str)
 
 
 # -- what the nodes compute ------------------------------------------------------------------------------------------
-def experiment_phase_events(plan: Trajectory, t0_ns: int) -> list[PhaseEvent]:
-    """The experiment's phases as the trajectory_generator announces them: an opening hold, the plan's phases, done.
-
-    Parameters
-    ----------
-    plan : Trajectory
-        The step profile.
-    t0_ns : int
-        Absolute start of the plan, ns of the node clock.
-    """
-    first = plan.phases[0].start_ns if plan.phases else 0
-    count = len(plan.phases) + 2
-    events = [PhaseEvent("hold", t0_ns, t0_ns + first, 0, count=count)]
-    for i, phase in enumerate(plan.phases, start=1):
-        meta = phase.metadata
-        events.append(
-            PhaseEvent(
-                kind=phase.kind,
-                start_ns=t0_ns + phase.start_ns,
-                end_ns=t0_ns + phase.end_ns,
-                index=i,
-                dwell_index=int(meta.get("dwell_index", -1)) if phase.kind == "dwell" else -1,
-                repetition=int(meta.get("repetition", -1)),
-                x_rel_target=float(meta.get("x_rel_m", float("nan"))),
-                count=count,
-            )
-        )
-    end = t0_ns + plan.end_ns
-    events.append(PhaseEvent("done", end, end, count - 1, count=count))
-    return events
-
-
-def y_drive_mass(axis: str, params: Mapping[str, Any], x3: float) -> float:
-    """Moving mass of Y drive ``axis`` with the X slide at ``x3`` (m), kg: own mass, half the bridge, slide share.
-
-    The share of the slide is ``1/2 ± x3 / rail_distance``, + for y1.
-    """
-    side = 1.0 if axis == "y1" else -1.0
-    share = 0.5 + side * x3 / params["rail_distance"]
-    return float(params["mass"] + 0.5 * params["bridge_mass"] + share * params["slide_mass"])
-
-
 @dataclass(frozen=True)
 class DriveRecord:
     """What one emulated Y drive published.
@@ -482,7 +438,7 @@ def simulate_pivot_experiment(
 
     trajectory = _snapshot(node_parameters(design, TRAJECTORY_NODE), TRAJECTORY_DEFAULTS, TRAJECTORY_NODE)
     plan = plan_step_profile(StepProfileParams(**trajectory))
-    events = experiment_phase_events(plan, 0)
+    events = phase_events(plan, 0)
     end_ns = events[-1].start_ns
 
     drives = {

@@ -10,6 +10,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+from flexgantry_ros.core.trajectory import Trajectory
+
 KINDS = ("hold", "move", "dwell", "done")
 
 
@@ -87,3 +89,35 @@ class PhaseEvent:
             )
         except KeyError as exc:
             raise ValueError(f"phase event lacks field {exc.args[0]!r}") from None
+
+
+def phase_events(plan: Trajectory, t0_ns: int) -> list[PhaseEvent]:
+    """The experiment's phases as the trajectory_generator announces them: an opening hold, the plan's phases, done.
+
+    Parameters
+    ----------
+    plan : Trajectory
+        The step profile.
+    t0_ns : int
+        Absolute start of the plan, ns of the node clock.
+    """
+    first = plan.phases[0].start_ns if plan.phases else 0
+    count = len(plan.phases) + 2
+    events = [PhaseEvent("hold", t0_ns, t0_ns + first, 0, count=count)]
+    for i, phase in enumerate(plan.phases, start=1):
+        meta = phase.metadata
+        events.append(
+            PhaseEvent(
+                kind=phase.kind,
+                start_ns=t0_ns + phase.start_ns,
+                end_ns=t0_ns + phase.end_ns,
+                index=i,
+                dwell_index=int(meta.get("dwell_index", -1)) if phase.kind == "dwell" else -1,
+                repetition=int(meta.get("repetition", -1)),
+                x_rel_target=float(meta.get("x_rel_m", float("nan"))),
+                count=count,
+            )
+        )
+    end = t0_ns + plan.end_ns
+    events.append(PhaseEvent("done", end, end, count - 1, count=count))
+    return events

@@ -23,14 +23,11 @@ from typing import Any
 import numpy as np
 from sensor_msgs.msg import JointState
 
-from flexgantry_ros.core.drive import DriveModel, DriveParams
+from flexgantry_ros.core.drive import MASS_SHARE_QUANTUM, DriveModel, DriveParams, y_drive_mass
 from flexgantry_ros.core.encoder import EncoderParams, LinearEncoder
 from flexgantry_ros.core.timeseries import grid_points_ns, seconds_to_ns
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import GANTRY_JOINTS, GantryNode, JointStateInput, ParamSpec, run_node, set_stamp
-
-#: Granularity of the X-slide position used for the Y drives' mass share: each value is one discretisation.
-MASS_SHARE_QUANTUM = 1.0e-3
 
 PARAMETERS = (
     ParamSpec("axis", "", "which axis this drive is", choices=GANTRY_JOINTS),
@@ -112,12 +109,7 @@ class DriveEmulatorNode(GantryNode):
 
     def _mass(self, x3: float) -> float:
         """Moving mass of this axis with the X slide at x3, kg."""
-        p = self._p
-        if self._axis == "x3":
-            return float(p["mass"])
-        side = 1.0 if self._axis == "y1" else -1.0
-        share = 0.5 + side * x3 / p["rail_distance"]
-        return float(p["mass"] + 0.5 * p["bridge_mass"] + share * p["slide_mass"])
+        return float(self._p["mass"]) if self._axis == "x3" else y_drive_mass(self._axis, self._p, x3)
 
     def _frame_ends(self) -> np.ndarray:
         """Frame ends that can be computed now: up to the clock, and up to the setpoints while they come."""

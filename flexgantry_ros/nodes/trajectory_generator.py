@@ -14,9 +14,9 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 
-from flexgantry_ros.core.schedule import PhaseEvent
+from flexgantry_ros.core.schedule import PhaseEvent, phase_events
 from flexgantry_ros.core.timeseries import grid_points_ns, seconds_to_ns
-from flexgantry_ros.core.trajectory import StepProfileParams, Trajectory, plan_step_profile
+from flexgantry_ros.core.trajectory import StepProfileParams, plan_step_profile
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import GANTRY_JOINTS, GantryNode, ParamSpec, run_node, set_stamp
 
@@ -32,23 +32,6 @@ PARAMETERS = (
     ParamSpec("max_acceleration", 0.05, "acceleration limit of every drive", "m/s^2", 1.0e-6, 100.0),
     ParamSpec("grid", 0.05, "setpoint period; every phase boundary lies on this grid", "s", 1.0e-3, 1.0),
 )
-
-
-def phase_events(plan: Trajectory, t0_ns: int) -> list[PhaseEvent]:
-    """The experiment's phases as absolute events: an opening hold, the plan's phases, and done."""
-    first = plan.phases[0].start_ns if plan.phases else 0
-    count = len(plan.phases) + 2
-    events = [PhaseEvent("hold", t0_ns, t0_ns + first, 0, count=count)]
-    for i, phase in enumerate(plan.phases, start=1):
-        meta = phase.metadata
-        events.append(PhaseEvent(
-            kind=phase.kind, start_ns=t0_ns + phase.start_ns, end_ns=t0_ns + phase.end_ns, index=i,
-            dwell_index=int(meta.get("dwell_index", -1)) if phase.kind == "dwell" else -1,
-            repetition=int(meta.get("repetition", -1)), x_rel_target=float(meta.get("x_rel_m", float("nan"))),
-            count=count))
-    end = t0_ns + plan.end_ns
-    events.append(PhaseEvent("done", end, end, count - 1, count=count))
-    return events
 
 
 class TrajectoryGeneratorNode(GantryNode):

@@ -156,14 +156,10 @@ def test_the_core_keeps_the_nodes_parameter_defaults(module_name: str, core_defa
         assert node[name] == default, name
 
 
-def test_the_core_does_what_the_nodes_do() -> None:
+def test_the_node_builds_every_drive_parameter_but_the_mass_from_its_parameters() -> None:
     pytest.importorskip("rclpy")
-    from flexgantry_ros.nodes import drive_emulator, trajectory_generator
+    from flexgantry_ros.nodes import drive_emulator
 
-    plan = plan_step_profile(StepProfileParams())
-    for t0_ns in (0, 150_000_000):
-        assert experiment.experiment_phase_events(plan, t0_ns) == trajectory_generator.phase_events(plan, t0_ns)
-    assert experiment.MASS_SHARE_QUANTUM == drive_emulator.MASS_SHARE_QUANTUM
     # The node builds DriveParams from the mass share and every other field from its parameters, as the core does.
     assert set(drive_emulator._DRIVE_FIELDS) == {f.name for f in dataclasses.fields(DriveParams)} - {"mass"}
 

@@ -22,7 +22,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -212,13 +212,15 @@ def _in_graph(probe: tuple, name: str, namespace: str) -> bool:
     return (name, namespace) in node.get_node_names_and_namespaces()
 
 
-def _spin_until(probe: tuple, condition, timeout: float, failure) -> None:
+def _spin_until(probe: tuple, condition: Callable[[], bool], timeout: float,
+                failure: Callable[[], str | None]) -> None:
+    """Spin the probe until ``condition()`` (its docstring says what it waits for); fail on ``failure()``."""
     _, executor = probe
     deadline = time.monotonic() + timeout
     while not condition():
         failure_now = failure()
         assert failure_now is None, failure_now
-        assert time.monotonic() < deadline, f"timed out after {timeout} s: {condition.__doc__}"
+        assert time.monotonic() < deadline, f"timed out after {timeout} s waiting until {condition.__doc__}"
         executor.spin_once(timeout_sec=0.05)
 
 

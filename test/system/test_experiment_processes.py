@@ -9,12 +9,12 @@ import pytest
 import yaml
 
 from flexgantry_ros.bringup.experiment import NODE_NAMES, RunOptions, RunResult, run
+from flexgantry_ros.core.trajectory import StepProfileParams, plan_step_profile
 
 CONFIG = Path(__file__).resolve().parents[2] / "config"
 TRUE_D = 0.7157867  # m, config/1a_truth.yaml
 N_DWELLS = 9  # x_rel 0, 0.05, ..., 0.2, ..., 0 mm
 SAMPLES_PER_DWELL = 5  # 0.5 s .. 0.9 s into each 1 s dwell, at 0.1 s
-PLAN_END_S = 10.4  # 1 s start delay, 9 dwells of 1 s, 8 moves of 0.05 s
 
 
 def _short_design(path: Path) -> Path:
@@ -54,7 +54,10 @@ def test_identifies_d_g_near_the_truth(runs: tuple[Run, Run]) -> None:
     assert result["dropped_messages"] == "{}"
     assert 0 < se < 3e-3
     assert abs(d - TRUE_D) < 4 * se
-    assert runs[0].outcome.sim_time == pytest.approx(PLAN_END_S)
+    # The run ends with the plan: the last phase event is the 'done' at the plan's end.
+    design = yaml.safe_load(_short_design(runs[0].output_dir.parent / "check.yaml").read_text())
+    plan = plan_step_profile(StepProfileParams(**design["/trajectory_generator"]["ros__parameters"]))
+    assert runs[0].outcome.sim_time == pytest.approx(plan.duration)
 
 
 def test_every_process_exited_cleanly(runs: tuple[Run, Run]) -> None:
