@@ -13,7 +13,7 @@
     truth:
       pivot_distance: 0.5975959
       yaw_jitter_std: 7.701e-07
-      mounting_offset: -8e-06
+      mounting_offset: -8.0e-06
 
 # Scale errors: LIC4117 accuracy +-5 um, LAK11 +-3 um, smooth over the travel with a bounded slope.
 /y1/drive_emulator:

@@ -13,7 +13,7 @@
     truth:
       pivot_distance: 0.7600972
       yaw_jitter_std: 7.661e-07
-      mounting_offset: 2e-05
+      mounting_offset: 2.0e-05
 
 # Scale errors: LIC4117 accuracy +-5 um, LAK11 +-3 um, smooth over the travel with a bounded slope.
 /y1/drive_emulator:

@@ -13,7 +13,7 @@
     truth:
       pivot_distance: 0.5535013
       yaw_jitter_std: 9.917e-07
-      mounting_offset: 5e-06
+      mounting_offset: 5.0e-06
 
 # Scale errors: LIC4117 accuracy +-5 um, LAK11 +-3 um, smooth over the travel with a bounded slope.
 /y1/drive_emulator:

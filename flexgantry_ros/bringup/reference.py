@@ -54,6 +54,8 @@ from std_srvs.srv import Trigger
 
 import flexgantry_ros.nodes
 from flexgantry_ros.core.calibration import fit_pivot_distance
+from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.experiment import load_params_files
 from flexgantry_ros.core.results import write_new_yaml
 from flexgantry_ros.core.schedule import KINDS, PhaseEvent
 from flexgantry_ros.nodes import qos
@@ -553,40 +555,14 @@ def _parameters_section(suite: Suite) -> list[str]:
     return lines[:-1]
 
 
-def _flatten(params: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in params.items():
-        if isinstance(value, Mapping):
-            out.update(_flatten(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
-
-
-class _ParameterFileLoader(yaml.SafeLoader):
-    """YAML as ROS's parameter-file parser reads it: ``5e-06`` is a double.
-
-    PyYAML follows YAML 1.1, where a float needs a decimal point, and reads ``5e-06`` as a string; rcl's parser
-    tries integer, then double (strtod) before it settles for a string.
-    """
-
-
-_ParameterFileLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float", re.compile(r"^[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)[eE][-+]?[0-9]+$"),
-    list("-+.0123456789"))
-
-
 def _read_config(path: Path) -> tuple[str, dict[str, dict[str, Any]]]:
-    """First comment line and the parameters by node section of one parameter file."""
-    text = path.read_text(encoding="utf-8")
-    first = next((line.lstrip("#").strip() for line in text.splitlines() if line.startswith("#")), "")
-    document = yaml.load(text, Loader=_ParameterFileLoader) or {}
-    sections = {}
-    for section, body in document.items():
-        if not isinstance(body, Mapping) or "ros__parameters" not in body:
-            raise ReferenceDocsError(f"{path.name}: section {section!r} has no ros__parameters")
-        sections[section] = _flatten(body["ros__parameters"])
-    return first, sections
+    """First comment line and the parameters by node section of one parameter file (read as rcl reads it)."""
+    first = next((line.lstrip("#").strip() for line in path.read_text(encoding="utf-8").splitlines()
+                  if line.startswith("#")), "")
+    try:
+        return first, load_params_files([path])
+    except ConfigurationError as exc:
+        raise ReferenceDocsError(str(exc)) from exc
 
 
 def _files_section(suite: Suite, config_dir: Path) -> list[str]:

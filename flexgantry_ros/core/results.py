@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
+import re
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,8 @@ def write_new_yaml(directory: str | os.PathLike[str], stem: str, document: Mappi
     concurrent writer; ``_2``, ``_3`` … are appended on a name clash. Returns the path written.
     """
     folder = Path(directory).expanduser()
+    # A label typed by a user must not name another directory.
+    stem = re.sub(r"[^A-Za-z0-9._-]+", "_", stem) or "result"
     folder.mkdir(parents=True, exist_ok=True)
     base = f"{stem}_{_dt.datetime.now(_dt.timezone.utc).strftime('%Y%m%dT%H%M%SZ')}"
     text = yaml.safe_dump(dict(document), sort_keys=False)

@@ -44,7 +44,7 @@ PARAMETERS = (
     ParamSpec("rail_distance", 0.77, "Y axes: distance between the two Y rails", "m", 0.01, 10.0),
     ParamSpec("force_limit", 1000.0, "peak force of motor and amplifier", "N", 1.0, 1.0e5),
     ParamSpec("velocity_limit", 2.0, "limit of the velocity command", "m/s", 1.0e-3, 100.0),
-    ParamSpec("force_constant", 90.0, "motor force constant", "N/A", 0.1, 1.0e4),
+    ParamSpec("force_constant", 90.0, "motor force constant", "N per A", 0.1, 1.0e4),
     ParamSpec("back_emf_constant", 90.0, "motor back-EMF constant", "V s/m", 0.0, 1.0e4),
     ParamSpec("resistance", 8.0, "motor winding resistance", "ohm", 1.0e-3, 1.0e3),
     ParamSpec("inductance", 4.0e-3, "motor winding inductance", "H", 1.0e-6, 10.0),
@@ -84,7 +84,11 @@ class DriveEmulatorNode(GantryNode):
         self._axis = p["axis"]
         self._p = p
         self._frame_ns = seconds_to_ns(p["publish_period"])
-        self._truth_every = max(round(p["ground_truth_period"] / p["publish_period"]), 1)
+        ratio = p["ground_truth_period"] / p["publish_period"]
+        if round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-9 * ratio:
+            self.refuse(f"parameter 'ground_truth_period' = {p['ground_truth_period']} s must be a whole multiple of "
+                        f"'publish_period' = {p['publish_period']} s")
+        self._truth_every = round(ratio)
         encoder = LinearEncoder(
             self.build(EncoderParams, resolution=p["encoder.resolution"], accuracy=p["truth.encoder_accuracy"],
                        travel_min=p["encoder.travel_min"], travel_max=p["encoder.travel_max"],

@@ -29,7 +29,7 @@ PARAMETERS = (
     ParamSpec("lag", 0.5, "how far the clock may run ahead of the slowest participant's progress (>= step)", "s",
               1.0e-4, 100.0),
     ParamSpec("participants", [""], "fully qualified names of the nodes to wait for before the first step and to "
-              "hold back for (empty: every node that reports progress)"),
+              "hold back for; [''] (ROS cannot type an empty list) means every node that reports progress"),
     ParamSpec("start_time", 0.0, "sim time of the first /clock message", "s", 0.0, 1.0e9),
     ParamSpec("end_time", 0.0, "stop advancing at this sim time (0: never)", "s", 0.0, 1.0e9),
     ParamSpec("autostart", True, "start as soon as the participants are present; false: wait for ~/start"),

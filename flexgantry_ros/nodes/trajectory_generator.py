@@ -25,7 +25,7 @@ PARAMETERS = (
     ParamSpec("x3", 0.0, "X slide position during the profile", "m", -1.0, 1.0),
     ParamSpec("step", 0.05e-3, "increment of x_rel = x1 - x2 between dwells", "m", 1.0e-9, 0.01),
     ParamSpec("x_rel_max", 0.8e-3, "largest x_rel, a whole multiple of step", "m", 1.0e-9, 0.05),
-    ParamSpec("dwell", 4.0, "hold at each step, a whole multiple of grid", "s", 0.0, 3600.0),
+    ParamSpec("dwell", 4.0, "hold at each step, a whole multiple of grid", "s", 1.0e-3, 3600.0),
     ParamSpec("repetitions", 3, "number of up-and-down runs of the profile", "", 1, 1000),
     ParamSpec("start_delay", 1.0, "hold before the first dwell, a whole multiple of grid", "s", 0.0, 3600.0),
     ParamSpec("max_velocity", 5.0e-3, "velocity limit of every drive", "m/s", 1.0e-6, 10.0),
