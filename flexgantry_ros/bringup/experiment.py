@@ -278,7 +278,7 @@ def comparison_table(configuration: str, result: dict[str, Any], truth_d: float 
     paper = TABLE2.get(configuration)
     rows = [
         ("gradient p1 (rad/m)", paper.p1 if paper else None, r.get("p1_rad_per_m"), r.get("p1_stderr_rad_per_m"),
-         1.0, "{:.4f}", 1 / truth_d if truth_d else None),
+         1.0, "{:.5f}", 1 / truth_d if truth_d else None),
         ("phi_max (1e-3 rad)", paper.phi_max if paper else None, r.get("phi_max_rad"), None, 1e3, "{:.4f}", None),
         ("mean error (1e-6 rad)", paper.mean_error if paper else None, r.get("residual_mean_abs_rad"), None, 1e6,
          "{:.3f}", None),
@@ -291,6 +291,8 @@ def comparison_table(configuration: str, result: dict[str, Any], truth_d: float 
            f"{'quantity':28s}{'paper':>10s}{'this run':>12s}{'std err':>10s}{'truth':>10s}"]
     for name, p, v, se, scale, fmt, truth in rows:
         cells = [("" if x is None else fmt.format(x * scale)) for x in (p, v, se, truth)]
+        if se is not None:
+            cells[2] = fmt.replace("+", "").format(se * scale)
         out.append(f"{name:28s}{cells[0]:>10s}{cells[1]:>12s}{cells[2]:>10s}{cells[3]:>10s}")
     if "pivot_distance_ci_low_m" in r:
         out.append(f"{'confidence interval d_G (mm)':28s}{'':10s}  [{r['pivot_distance_ci_low_m'] * 1e3:.2f}, "

@@ -115,3 +115,12 @@ def level_of(status: Any) -> int:
     """DiagnosticStatus.level as an int (rclpy gives it as one byte)."""
     level = status.level
     return int.from_bytes(level, "little") if isinstance(level, bytes) else int(level)
+
+
+def suite_parameters(key: str, files: tuple[str, ...], sim_time: bool, **extra: Any) -> list[Parameter]:
+    """Overrides for node ``key`` of the suite from config ``files``, on sim or wall time, plus ``extra``."""
+    values = config_parameters(key, *files)
+    if key != "/calibration":
+        values.pop("configuration", None)
+    values.update(use_sim_time=sim_time, **extra)
+    return overrides(**{k.replace(".", "__"): v for k, v in values.items()})

@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
-from ros_harness import Ros, config_parameters, level_of, overrides
+from ros_harness import Ros, level_of, overrides, suite_parameters
 
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.calibration import CalibrationNode
@@ -25,11 +25,7 @@ GRAPH = {"/setpoint": (1, 3), "/y1/joint_states": (1, 1), "/y2/joint_states": (1
 
 
 def _parameters(key: str, files: tuple[str, ...], **extra: Any) -> list:
-    values = config_parameters(key, *files)
-    if key != "/calibration":
-        values.pop("configuration", None)
-    values.update(use_sim_time=True, **extra)
-    return overrides(**{k.replace(".", "__"): v for k, v in values.items()})
+    return suite_parameters(key, files, sim_time=True, **extra)
 
 
 def run_suite(ros: Ros, output_dir: Path, seeds: dict[str, int], timeout: float = 30.0) -> dict[str, str]:

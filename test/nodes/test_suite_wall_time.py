@@ -14,7 +14,7 @@ from flexgantry_ros.nodes.drive_emulator import DriveEmulatorNode
 from flexgantry_ros.nodes.laser_interferometer import LaserInterferometerNode
 from flexgantry_ros.nodes.trajectory_generator import TrajectoryGeneratorNode
 
-from ros_harness import Ros, config_parameters, level_of, overrides, stamp_ns
+from ros_harness import Ros, level_of, stamp_ns, suite_parameters
 
 TRUE_D = 0.7157867  # m, config/1a_truth.yaml
 # 5 dwells of 1 s (x_rel 0, 1, 2, 1, 0 steps), 4 moves of 0.1 s, 0.5 s start delay: 5.9 s of wall time.
@@ -22,11 +22,7 @@ SHORT_PROFILE = {"x_rel_max": 1.0e-4, "repetitions": 1, "dwell": 1.0, "start_del
 
 
 def _parameters(key: str, files: tuple[str, ...], **extra: Any) -> list:
-    values = config_parameters(key, *files)
-    if key != "/calibration":
-        values.pop("configuration", None)
-    values.update(use_sim_time=False, **extra)
-    return overrides(**{k.replace(".", "__"): v for k, v in values.items()})
+    return suite_parameters(key, files, sim_time=False, **extra)
 
 
 def test_suite_runs_on_wall_time(ros: Ros, tmp_path: Path) -> None:
