@@ -29,6 +29,8 @@
   <exec_depend>python3-rosbags-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-colcon-core</test_depend>
+  <test_depend>python3-colcon-ros</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -22,9 +22,10 @@ setup(
         (f"lib/{PACKAGE}", sorted(glob("resource/lib/*"))),
     ],
     python_requires=">=3.10",
+    # The minor versions the test suite runs against (numpy 2.4, scipy 1.17, rosbags 0.11, PyYAML 6.0).
     install_requires=[
-        "numpy>=1.26,<2.5",
-        "scipy>=1.11,<1.18",
+        "numpy>=2.4,<2.5",
+        "scipy>=1.17,<1.18",
         "rosbags>=0.11,<0.12",
         "PyYAML>=6.0,<7",
     ],
