@@ -358,7 +358,7 @@ def inspect_suite() -> Suite:
                         raise ReferenceDocsError(f"{module_name(module)} does not start as {inst}: {exc} (INSTANCES "
                                                  f"in {__name__} says how the suite runs a node)") from exc
                 for module in dict.fromkeys(m for m, _ in plan):
-                    infos.append(_node_info(module, [n for (m, _), n in zip(plan, nodes) if m is module]))
+                    infos.append(_node_info(module, [n for (m, _), n in zip(plan, nodes, strict=True) if m is module]))
                 for node in nodes:
                     inventory.add(node)
             finally:
@@ -419,7 +419,7 @@ def _node_info(module: ModuleType, nodes: list[Any]) -> NodeInfo:
         raise ReferenceDocsError(f"{name} declares parameters outside its PARAMETERS: {sorted(extra)}")
     descriptors = first.describe_parameters([s.name for s in specs])
     return NodeInfo(module, name, [n.get_fully_qualified_name() for n in nodes], _purpose(module),
-                    [ParamRow(s, d) for s, d in zip(specs, descriptors)])
+                    [ParamRow(s, d) for s, d in zip(specs, descriptors, strict=True)])
 
 
 # -- Markdown -----------------------------------------------------------------------------------------------------

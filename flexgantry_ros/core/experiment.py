@@ -6,7 +6,8 @@ separate processes (README "Time": every node computes by stamp, never by arriva
 depend on message timing and can be reproduced offline). What each node does, and how it is reproduced here:
 
 - ``trajectory_generator``: `~flexgantry_ros.core.trajectory.plan_step_profile` evaluated on the absolute grid
-  ``k * grid`` from ``t0 = 0`` (the sim clock's start), and the phase events of `flexgantry_ros.core.schedule.phase_events`.
+  ``k * grid`` from ``t0 = 0`` (the sim clock's start), and the phase events of
+  `flexgantry_ros.core.schedule.phase_events`.
 - ``drive_emulator`` (y1, y2): a `~flexgantry_ros.core.drive.DriveModel` stepped in frames of
   ``publish_period``; the setpoints at the frame's position-loop ticks are the cubic Hermite interpolation
   (`StampedSeries.hermite`) of the setpoint samples. The node interpolates each frame from the samples it holds
@@ -19,7 +20,8 @@ depend on message timing and can be reproduced offline). What each node does, an
   (its draws do not depend on the batching).
 - ``calibration``: each laser sample, in stamp order, in the phase in force at its stamp, kept when
   `PhaseEvent.admits` it and encoder readings at most ``max_encoder_gap`` apart bracket its stamp, with ``x_rel``
-  from the encoder readings interpolated at its stamp; then `fit_pivot_distance`. It sees only the design file, as the node does.
+  from the encoder readings interpolated at its stamp; then `fit_pivot_distance`. It sees only the design file, as
+  the node does.
 
 Parameters missing from the files take the nodes' defaults, kept here (the core never imports the node layer)
 and checked against the nodes' declarations by the tests. Files are merged as ``--params-file`` arguments are:
@@ -49,10 +51,10 @@ from flexgantry_ros.core.encoder import EncoderParams, LinearEncoder
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.laser import BridgeTruth, LaserInterferometer, LaserParams
 from flexgantry_ros.core.paper import TABLE2, TABLE2_HALF_UNIT
-from flexgantry_ros.core.schedule import PhaseEvent, phase_events
+from flexgantry_ros.core.schedule import phase_events
 from flexgantry_ros.core.seeds import source_seeds
 from flexgantry_ros.core.timeseries import StampedSeries, grid_points_ns, seconds_to_ns
-from flexgantry_ros.core.trajectory import StepProfileParams, Trajectory, plan_step_profile
+from flexgantry_ros.core.trajectory import StepProfileParams, plan_step_profile
 
 PathLike = str | os.PathLike[str]
 

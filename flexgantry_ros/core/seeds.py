@@ -11,4 +11,4 @@ SOURCES = ("y1", "y2", "x3", "laser")
 def source_seeds(seed: int) -> dict[str, int]:
     """Independent 31-bit seeds for each of ``SOURCES`` (numpy SeedSequence spawning) from one run seed."""
     children = np.random.SeedSequence(seed).spawn(len(SOURCES))
-    return {name: int(c.generate_state(1)[0] & 0x7FFFFFFF) for name, c in zip(SOURCES, children)}
+    return {name: int(c.generate_state(1)[0] & 0x7FFFFFFF) for name, c in zip(SOURCES, children, strict=True)}

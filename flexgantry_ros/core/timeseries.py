@@ -179,7 +179,8 @@ class StampedSeries:
             p0, p1 = v[i, position], v[i + 1, position]
             m0, m1 = v[i, velocity] * h, v[i + 1, velocity] * h
             s2, s3 = s * s, s * s * s
-            p_out[inside] = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * m1
+            p_out[inside] = ((2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1
+                             + (s3 - s2) * m1)
             dp = (6 * s2 - 6 * s) * p0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * p1 + (3 * s2 - 2 * s) * m1
             v_out[inside] = dp / h
         return p_out, v_out

@@ -20,13 +20,13 @@ from typing import Any, NoReturn
 import numpy as np
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy.clock import Clock, ClockType, JumpThreshold
+from rclpy.duration import Duration
 from rclpy.exceptions import (
     InvalidParameterTypeException,
     InvalidParameterValueException,
     ParameterException,
 )
-from rclpy.clock import Clock, ClockType, JumpThreshold
-from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -204,7 +204,8 @@ class GantryNode(Node):
         """
         self._required.append(subscription)
         if self._sim_time and self._readiness_timer is None:
-            self._readiness_timer = self.create_timer(0.05, self._check_ready, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            wall = Clock(clock_type=ClockType.STEADY_TIME)
+            self._readiness_timer = self.create_timer(0.05, self._check_ready, clock=wall)
 
     @property
     def inputs_connected(self) -> bool:

@@ -62,7 +62,7 @@ class LaserInterferometerNode(GantryNode):
         if len(stamps) and all(s.horizon_ns is not None for s in self._truth):
             x1 = self._truth[0].series["y1"].interpolate(stamps)[:, 0]
             x2 = self._truth[1].series["y2"].interpolate(stamps)[:, 0]
-            for stamp, yaw in zip(stamps, self._laser.measure(x1, x2)):
+            for stamp, yaw in zip(stamps, self._laser.measure(x1, x2), strict=True):
                 msg = Vector3Stamped()
                 set_stamp(msg.header.stamp, int(stamp))
                 msg.header.frame_id = self._frame_id

@@ -1,10 +1,10 @@
 """The QoS profiles of the whole suite, one per kind of traffic (README: topic table).
 
-Streams are read by stamp and must not lose samples, so they are reliable with a deep history. The depth is
-what a writer can resend when a delivery is lost: Fast DDS repairs lost samples on its heartbeats, and at 40x
-real time a stream of 20 Hz produces 800 samples per wall second. A depth of 500 was seen to lose samples under
-load; 10000 did not (a JointState sample is about 100 bytes, so the history stays under a few MB). Results and the phase schedule are transient
-local, so a subscriber that joins late still gets them.
+Streams are read by stamp and must not lose samples, so they are reliable with a deep history: the depth bounds
+what a writer can still resend when a delivery is lost, and what a reader can hold while it is busy. The
+sim_clock keeps every stream within its ``lag`` of its readers, so 10000 samples (1000 s at 10 Hz) leave a wide
+margin; a JointState sample is about 100 bytes, so the history stays within a few MB. Results and the phase
+schedule are transient local, so a subscriber that joins late still gets them.
 """
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy

@@ -40,7 +40,8 @@ class TrajectoryGeneratorNode(GantryNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("trajectory_generator", **kwargs)
         p = self.declare(PARAMETERS)
-        self._plan = plan_step_profile(self.build(StepProfileParams, **{spec.name: p[spec.name] for spec in PARAMETERS}))
+        profile = self.build(StepProfileParams, **{spec.name: p[spec.name] for spec in PARAMETERS})
+        self._plan = plan_step_profile(profile)
         self._grid_ns = seconds_to_ns(p["grid"])
         # The experiment starts on the first grid point of the node clock (0 under the suite's sim clock).
         t0 = -(-self.now_ns() // self._grid_ns) * self._grid_ns

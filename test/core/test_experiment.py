@@ -22,7 +22,7 @@ from flexgantry_ros.core.experiment import (
 )
 from flexgantry_ros.core.laser import BridgeTruth, LaserInterferometer, LaserParams
 from flexgantry_ros.core.paper import CONFIGURATIONS
-from flexgantry_ros.core.trajectory import StepProfileParams, plan_step_profile
+from flexgantry_ros.core.trajectory import StepProfileParams
 
 CONFIG = Path(__file__).resolve().parents[2] / "config"
 

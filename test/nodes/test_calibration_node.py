@@ -109,7 +109,7 @@ class Inputs:
         at = np.searchsorted(enc_t, yaw_t)  # every yaw stamp is an encoder stamp
         measured = y1[at] - y2[at]
         phi = measured / TRUE_D + OFFSET + rng.normal(0.0, NOISE, len(yaw_t))
-        for t, value in zip(yaw_t, phi):
+        for t, value in zip(yaw_t, phi, strict=True):
             msg = Vector3Stamped()
             set_stamp(msg.header.stamp, int(t))
             msg.vector.x = msg.vector.y = float("nan")

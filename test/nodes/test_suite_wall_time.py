@@ -7,14 +7,13 @@ from pathlib import Path
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
+from ros_harness import Ros, level_of, stamp_ns, suite_parameters
 
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.calibration import CalibrationNode
 from flexgantry_ros.nodes.drive_emulator import DriveEmulatorNode
 from flexgantry_ros.nodes.laser_interferometer import LaserInterferometerNode
 from flexgantry_ros.nodes.trajectory_generator import TrajectoryGeneratorNode
-
-from ros_harness import Ros, level_of, stamp_ns, suite_parameters
 
 TRUE_D = 0.7157867  # m, config/1a_truth.yaml
 # 5 dwells of 1 s (x_rel 0, 1, 2, 1, 0 steps), 4 moves of 0.1 s, 0.5 s start delay: 5.9 s of wall time.

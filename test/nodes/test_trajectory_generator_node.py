@@ -59,7 +59,7 @@ def test_setpoints_on_the_grid_and_phases_in_order(ros: Ros) -> None:
     assert all(e.count == len(events) for _, e in events)
     # Each event is stamped with its start; phases follow each other without gaps, on the grid.
     assert all(stamp == e.start_ns for stamp, e in events)
-    assert all(a.end_ns == b.start_ns for (_, a), (_, b) in zip(events, events[1:]))
+    assert all(a.end_ns == b.start_ns for (_, a), (_, b) in zip(events, events[1:], strict=False))
     assert all(e.start_ns % GRID_NS == 0 for _, e in events)
     assert events[0][1].start_ns == 0 and events[1][1].start_ns == 500_000_000
     dwells = [e for _, e in events if e.kind == "dwell"]

@@ -64,7 +64,6 @@ from rclpy.parameter import parameter_value_to_python  # noqa: E402
 
 from flexgantry_ros.nodes import drive_emulator, trajectory_generator  # noqa: E402  (defaults of the parameters)
 
-
 # --------------------------------------------------------------------------------------------------- helpers
 
 
@@ -406,7 +405,7 @@ def _get_parameters(probe: tuple, node_name: str, names: Sequence[str]) -> dict[
         future = client.call_async(GetParameters.Request(names=list(names)))
         executor.spin_until_future_complete(future, timeout_sec=10.0)
         assert future.done(), f"get_parameters of {node_name} did not answer"
-        return dict(zip(names, (parameter_value_to_python(v) for v in future.result().values)))
+        return dict(zip(names, (parameter_value_to_python(v) for v in future.result().values), strict=True))
     finally:
         node.destroy_client(client)
 
