@@ -57,9 +57,7 @@ if _MISSING:
         pytest.fail(_REASON, pytrace=False)
     pytest.skip(_REASON, allow_module_level=True)
 
-import rclpy  # noqa: E402  (after the skip: the module is skipped as a whole when colcon is missing)
 from rcl_interfaces.srv import GetParameters  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import parameter_value_to_python  # noqa: E402
 
 from flexgantry_ros.nodes import drive_emulator, trajectory_generator  # noqa: E402  (defaults of the parameters)
@@ -166,21 +164,6 @@ def workspace(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathF
     assert proc.returncode == 0, f"colcon {' '.join(args)} failed ({proc.returncode}):\n{_transcript(proc)}"
     sourced = _sourced_env(root / "install" / "setup.sh", env, root)
     return Workspace(mode, root, proc, seconds, sources_before, sourced)
-
-
-@pytest.fixture(scope="module")
-def probe() -> Iterator[tuple[rclpy.node.Node, SingleThreadedExecutor]]:
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node("test_colcon_probe", context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    try:
-        yield node, executor
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
 
 
 @dataclass

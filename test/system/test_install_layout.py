@@ -7,13 +7,10 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-import rclpy
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
-from rclpy.executors import SingleThreadedExecutor
 
 from flexgantry_ros.bringup.processes import ament_environment, package_executable
 
@@ -53,21 +50,6 @@ def test_experiment_executable_runs() -> None:
                           text=True, timeout=30, stdin=subprocess.DEVNULL)
     assert proc.returncode == 0, proc.stderr
     assert "--seed" in proc.stdout and "--config" in proc.stdout
-
-
-@pytest.fixture(scope="module")
-def probe() -> Iterator[tuple[rclpy.node.Node, SingleThreadedExecutor]]:
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node("test_probe", context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    try:
-        yield node, executor
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
 
 
 def _end(proc: subprocess.Popen) -> None:
