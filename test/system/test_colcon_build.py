@@ -57,6 +57,7 @@ if _MISSING:
         pytest.fail(_REASON, pytrace=False)
     pytest.skip(_REASON, allow_module_level=True)
 
+from process_helpers import end_process  # noqa: E402
 from rcl_interfaces.srv import GetParameters  # noqa: E402
 from rclpy.parameter import parameter_value_to_python  # noqa: E402
 
@@ -177,17 +178,6 @@ class Started:
         return self.log.read_text(errors="replace")
 
 
-def _end(proc: subprocess.Popen[bytes]) -> None:
-    """SIGINT, then SIGKILL, to a process that is still running."""
-    for sig, wait in ((signal.SIGINT, 5.0), (signal.SIGKILL, 5.0)):
-        if proc.poll() is not None:
-            return
-        proc.send_signal(sig)
-        try:
-            proc.wait(wait)
-        except subprocess.TimeoutExpired:
-            pass
-
 
 def _in_graph(probe: tuple, name: str, namespace: str) -> bool:
     node, _ = probe
@@ -225,7 +215,7 @@ def _nodes(probe: tuple, ws: Workspace, log_dir: Path, runs: Sequence[tuple[str,
                 proc = subprocess.Popen([str(ws.executable(exe)), "--ros-args", *ros_args], cwd=ws.root,
                                         env=dict(ws.env if env is None else env), stdout=out,
                                         stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
-            stack.callback(_end, proc)
+            stack.callback(end_process, proc, 5.0)
             started.append(Started(proc, log, name, namespace))
         for s in started:
             def present(s: Started = s) -> bool:

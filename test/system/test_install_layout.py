@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
+from process_helpers import end_process
 
 from flexgantry_ros.bringup.processes import ament_environment, package_executable
 
@@ -52,17 +53,6 @@ def test_experiment_executable_runs() -> None:
     assert "--seed" in proc.stdout and "--config" in proc.stdout
 
 
-def _end(proc: subprocess.Popen) -> None:
-    """SIGINT, then SIGKILL, to a process that is still running."""
-    for sig, wait in ((signal.SIGINT, 10.0), (signal.SIGKILL, 5.0)):
-        if proc.poll() is not None:
-            return
-        proc.send_signal(sig)
-        try:
-            proc.wait(wait)
-        except subprocess.TimeoutExpired:
-            pass
-
 
 STARTS = {
     "sim_clock": (["-p", "step:=0.1"], "/", "sim_clock"),
@@ -92,7 +82,7 @@ def test_node_executable_starts_and_stops_on_sigint(probe: tuple, tmp_path: Path
         proc.send_signal(signal.SIGINT)
         proc.wait(10.0)
     finally:
-        _end(proc)
+        end_process(proc)
     output = log.read_text()
     assert proc.returncode == 0, output
     assert "Traceback" not in output
