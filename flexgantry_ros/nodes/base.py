@@ -213,7 +213,12 @@ class GantryNode(Node):
         return all(sub.get_publisher_count() > 0 for sub in self._required)
 
     def _check_ready(self) -> None:
-        if self.inputs_connected and self._readiness_timer is not None:
+        if not self.inputs_connected:
+            waiting = [sub.topic_name for sub in self._required if sub.get_publisher_count() == 0]
+            self.get_logger().info(f"sim time: waiting for publishers on {waiting} before reporting progress to the "
+                                   "sim_clock", throttle_duration_sec=10.0)
+            return
+        if self._readiness_timer is not None:
             self._readiness_timer.cancel()
             self.destroy_timer(self._readiness_timer)
             self._readiness_timer = None
