@@ -1,0 +1,388 @@
+"""ROS-free rosbag2 recording and reading on top of rosbags (Jazzy metadata version 9, MCAP by default).
+
+`BagWriter` stores serialized CDR bytes exactly as they arrived (a subscription with ``raw=True`` can go straight
+to disk), together with each topic's message definition and offered QoS, so ``ros2 bag play`` and other readers
+can use the bag. `read_messages` decodes a bag with the Jazzy typestore; a damaged bag raises `BagError`, which
+names the file and the problem.
+
+Crash behaviour of MCAP bags. rosbags' MCAP writer keeps the current chunk in memory and writes it as one record
+when it is full; the summary (index, statistics) and ``metadata.yaml`` are written only on close. `BagWriter`
+flushes every finished chunk to the operating system, so a SIGKILL of the recording process loses at most the
+chunk in progress (``chunk_size`` bytes of messages). Such a bag, or one cut short on disk, cannot be opened by an
+indexed reader; ``read_messages(path, salvage=True)`` scans the ``.mcap`` files record by record instead and yields
+
+- every message of every chunk that is complete in the file, and
+- every complete unchunked message record,
+
+in file order (the order they were written), stopping at the first incomplete or invalid record. The chunk that
+was being written when the file ended is dropped entirely, even where part of it is on disk. ``metadata.yaml`` is
+not needed. Salvage applies to MCAP storage only; sqlite3 bags are read through their database.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+import struct
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.interfaces import Connection, Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.rosbag2 import ReaderError, StoragePlugin, Writer, WriterError
+from rosbags.rosbag2.storage_mcap import decompress  # rosbags' chunk decompressor: none, lz4, zstd, CRC check
+from rosbags.serde import SerdeError
+from rosbags.typesys import Stores, TypesysError, get_types_from_msg, get_typestore
+from rosbags.typesys.store import Typestore
+
+__all__ = [
+    "BagError",
+    "BagMessage",
+    "BagWriter",
+    "JAZZY",
+    "diagnostic_array",
+    "joint_state",
+    "offered_qos",
+    "read_messages",
+    "serialize",
+    "vector3_stamped",
+]
+
+JAZZY: Typestore = get_typestore(Stores.ROS2_JAZZY)
+"""The ROS 2 Jazzy message types, used to write message definitions and to decode."""
+
+DEFAULT_CHUNK_SIZE = 2**20
+"""rosbags' MCAP chunk size, bytes of uncompressed message records."""
+
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+_OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_DATA_END = 2, 3, 4, 5, 6, 15
+
+# Everything rosbags (and the sqlite3 and struct modules under it) raises for a bag that is not what it claims to be.
+_DAMAGED = (AnyReaderError, ReaderError, SerdeError, TypesysError, sqlite3.Error, struct.error, EOFError,
+            UnicodeDecodeError)
+
+
+class BagError(ValueError):
+    """A bag cannot be written or read as asked: the message names the file and what is wrong."""
+
+
+@dataclass(frozen=True)
+class BagMessage:
+    """One message read from a bag; unpacks as ``topic, t_ns, msgtype, message``."""
+
+    topic: str
+    t_ns: int
+    msgtype: str
+    message: Any
+
+    def __iter__(self) -> Iterator[Any]:
+        return iter((self.topic, self.t_ns, self.msgtype, self.message))
+
+
+def offered_qos(*, depth: int, reliable: bool = True, transient_local: bool = False) -> Qos:
+    """A keep-last QoS profile as rosbag2 stores it (no deadline, lifespan or lease: ROS's "infinite")."""
+    infinite = QosTime(sec=0x7FFFFFFF, nsec=0xFFFFFFFF)
+    return Qos(
+        history=QosHistory.KEEP_LAST,
+        depth=depth,
+        reliability=QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
+        durability=QosDurability.TRANSIENT_LOCAL if transient_local else QosDurability.VOLATILE,
+        deadline=infinite,
+        lifespan=infinite,
+        liveliness=QosLiveliness.AUTOMATIC,
+        liveliness_lease_duration=infinite,
+        avoid_ros_namespace_conventions=False,
+    )
+
+
+class BagWriter:
+    """Write a new rosbag2 bag of serialized messages; use as a context manager.
+
+    Parameters
+    ----------
+    path : str or Path
+        The bag directory to create; it must not exist.
+    storage : {"mcap", "sqlite3"}
+        Storage plugin; MCAP is Jazzy's default.
+    chunk_size : int
+        MCAP only: a chunk is written (and flushed) once its message records exceed this many bytes, which bounds
+        what a crash of the recorder loses. Ignored for sqlite3.
+
+    Leaving the ``with`` block normally writes the summary and ``metadata.yaml``: a complete bag. On an exception
+    no summary is written: an MCAP bag keeps its finished chunks (readable with ``salvage=True``), a sqlite3 bag
+    rolls back to empty.
+    """
+
+    def __init__(self, path: str | Path, *, storage: Literal["mcap", "sqlite3"] = "mcap",
+                 chunk_size: int = DEFAULT_CHUNK_SIZE) -> None:
+        self.path = Path(path)
+        if self.path.exists():
+            raise FileExistsError(f"{self.path} exists already; a bag is always written to a new path")
+        plugins = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
+        if storage not in plugins:
+            raise BagError(f"storage {storage!r} is not supported; expected 'mcap' or 'sqlite3'")
+        if chunk_size <= 0:
+            raise BagError(f"chunk_size must be a positive number of bytes, got {chunk_size}")
+        self.storage = storage
+        self.chunk_size = chunk_size
+        self._writer = Writer(self.path, version=9, storage_plugin=plugins[storage])
+        self._connections: dict[str, Connection] = {}
+        self._open = False
+
+    def open(self) -> None:
+        """Create the bag directory and its storage file."""
+        try:
+            self._writer.open()
+        except WriterError as err:
+            raise FileExistsError(f"{self.path} exists already; a bag is always written to a new path") from err
+        self._open = True
+
+    def close(self) -> None:
+        """Write the remaining chunk, the summary and ``metadata.yaml``."""
+        if self._open:
+            self._open = False
+            self._writer.close()
+
+    def __enter__(self) -> BagWriter:
+        self.open()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self._open = False
+            self._writer.abort()
+
+    def add_topic(self, topic: str, msgtype: str, *, qos_profiles: Sequence[Qos] = ()) -> None:
+        """Register ``topic`` of ``msgtype`` (e.g. ``"sensor_msgs/msg/JointState"``) with its offered QoS."""
+        if not self._open:
+            raise BagError(f"{self.path}: the bag is not open; use BagWriter as a context manager")
+        if topic in self._connections:
+            raise BagError(f"{self.path}: topic {topic!r} was added already")
+        if msgtype not in JAZZY.fielddefs:
+            raise BagError(f"{self.path}: message type {msgtype!r} of {topic!r} is not a ROS 2 Jazzy type")
+        self._connections[topic] = self._writer.add_connection(
+            topic, msgtype, typestore=JAZZY, offered_qos_profiles=list(qos_profiles))
+
+    def write(self, topic: str, t_ns: int, data: bytes | memoryview) -> None:
+        """Append the serialized CDR message ``data`` received on ``topic`` at time ``t_ns`` (ns since epoch)."""
+        connection = self._connections.get(topic)
+        if not self._open:
+            raise BagError(f"{self.path}: the bag is not open; use BagWriter as a context manager")
+        if connection is None:
+            raise BagError(f"{self.path}: topic {topic!r} was not added; call add_topic first")
+        self._writer.write(connection, t_ns, data)
+        storage = self._writer.storage
+        # rosbags closes a chunk only at 1 MiB; closing it here makes the size configurable, and flushing the
+        # finished chunk to the OS is what bounds the loss on a crash to the chunk in progress.
+        if self.storage == "mcap" and storage is not None and storage.chunk.bio.tell() >= self.chunk_size:
+            storage.close_chunk()
+            storage.bio.flush()
+
+
+def read_messages(path: str | Path, topics: Iterable[str] | None = None, *,
+                  salvage: bool = False) -> Iterator[BagMessage]:
+    """Decode the messages of a rosbag2 bag in time order.
+
+    Parameters
+    ----------
+    path : str or Path
+        The bag directory.
+    topics : iterable of str, optional
+        Only these topics; all when None.
+    salvage : bool
+        Scan the MCAP files record by record instead of using their index, for bags whose recorder was killed or
+        whose file was cut short; yields in file order what is complete (see the module docstring) and then stops.
+
+    Yields
+    ------
+    BagMessage
+        ``(topic, t_ns, msgtype, message)``, with ``t_ns`` the receive time in ns and ``message`` a rosbags
+        message object of the Jazzy type.
+
+    Raises
+    ------
+    BagError
+        The bag directory is missing (on the call), or the bag is truncated or corrupt (while iterating); the
+        message says which file and what is wrong.
+    """
+    path = Path(path)
+    wanted = None if topics is None else set(topics)
+    if not path.is_dir():
+        raise BagError(f"{path}: no such bag directory")
+    return _salvage(path, wanted) if salvage else _read(path, wanted)
+
+
+def _read(path: Path, wanted: set[str] | None) -> Iterator[BagMessage]:
+    where = _describe(path)
+    if not (path / "metadata.yaml").is_file():
+        raise BagError(f"{path}: has no metadata.yaml, so the recorder did not close it; "
+                       "read what was saved with salvage=True")
+    try:
+        with AnyReader([path], default_typestore=JAZZY) as reader:
+            connections = [c for c in reader.connections if wanted is None or c.topic in wanted]
+            if not connections:
+                return
+            count = 0
+            for connection, t_ns, data in reader.messages(connections=connections):
+                count += 1
+                yield BagMessage(connection.topic, t_ns, connection.msgtype,
+                                 reader.deserialize(data, connection.msgtype))
+            listed = sum(c.msgcount for c in connections)
+    except _DAMAGED as err:
+        raise BagError(f"{where}: cannot be read, the bag is truncated or corrupt ({_reason(err)})") from err
+    # An index or summary that was overwritten can read as "no messages"; metadata.yaml is the independent count.
+    if count != listed:
+        raise BagError(f"{where}: holds {count} messages on the topics read but metadata.yaml lists {listed}; "
+                       "the bag is truncated or corrupt")
+
+
+def _describe(path: Path) -> str:
+    """The bag's storage file when there is one, else the directory, for error messages."""
+    files = sorted(path.glob("*.mcap")) + sorted(path.glob("*.db3"))
+    return str(files[0]) if len(files) == 1 else str(path)
+
+
+def _reason(err: BaseException) -> str:
+    return f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
+
+
+def _salvage(path: Path, wanted: set[str] | None) -> Iterator[BagMessage]:
+    files = sorted(path.glob("*.mcap"))
+    if not files:
+        raise BagError(f"{path}: salvage reads MCAP files and there is no *.mcap file in the bag")
+    for file in files:
+        yield from _salvage_file(file, wanted)
+
+
+def _salvage_file(file: Path, wanted: set[str] | None) -> Iterator[BagMessage]:
+    data = file.read_bytes()
+    if not data.startswith(_MCAP_MAGIC):
+        raise BagError(f"{file}: not an MCAP file (the magic bytes are missing)")
+    schemas: dict[int, tuple[str, str, str]] = {}
+    channels: dict[int, tuple[str, str]] = {}
+    types: dict[str, Any] = {}
+    store: Typestore | None = None
+    for op, record in _records(data, len(_MCAP_MAGIC)):
+        if op in (_OP_FOOTER, _OP_DATA_END):
+            return
+        if op != _OP_CHUNK:
+            inner = [(op, record)]
+        else:
+            try:
+                _, _, size, crc = struct.unpack_from("<QQQI", record)
+                (n,) = struct.unpack_from("<I", record, 28)
+                compression = record[32:32 + n].decode()
+                (length,) = struct.unpack_from("<Q", record, 32 + n)
+                body = decompress(record[40 + n:40 + n + length], compression, size, crc)
+            except (ReaderError, struct.error, UnicodeDecodeError, RuntimeError, ValueError):
+                return  # a damaged chunk ends what can be trusted
+            inner = list(_records(body, 0))
+        for iop, irec in inner:
+            try:
+                if iop == _OP_SCHEMA:
+                    sid, name, encoding, text = _parse_schema(irec)
+                    schemas[sid] = (name, encoding, text)
+                    if encoding == "ros2msg":
+                        types.update(get_types_from_msg(text, name))
+                        store = None
+                elif iop == _OP_CHANNEL:
+                    cid, sid, topic = _parse_channel(irec)
+                    channels[cid] = (topic, schemas[sid][0] if sid in schemas else "")
+                elif iop == _OP_MESSAGE:
+                    cid, t_ns = struct.unpack_from("<H4xQ", irec)
+            except (struct.error, UnicodeDecodeError, TypesysError):
+                return  # an invalid record ends what can be trusted
+            if iop == _OP_MESSAGE:
+                topic, msgtype = channels.get(cid, ("", ""))
+                if not msgtype or (wanted is not None and topic not in wanted):
+                    continue
+                if store is None:
+                    store = get_typestore(Stores.EMPTY)
+                    store.register({**JAZZY.fielddefs, **types})
+                try:
+                    message = store.deserialize_cdr(irec[22:], msgtype)
+                except _DAMAGED as err:
+                    raise BagError(f"{file}: message on {topic!r} at t = {t_ns} ns does not decode as {msgtype} "
+                                   f"({_reason(err)})") from err
+                yield BagMessage(topic, t_ns, msgtype, message)
+
+
+def _records(data: bytes, offset: int) -> Iterator[tuple[int, bytes]]:
+    """The complete ``(opcode, content)`` records of an MCAP byte stream from ``offset``, up to the first cut one."""
+    while offset + 9 <= len(data):
+        op, length = struct.unpack_from("<BQ", data, offset)
+        if offset + 9 + length > len(data):
+            return
+        yield op, data[offset + 9:offset + 9 + length]
+        offset += 9 + length
+
+
+def _string(record: bytes, offset: int) -> tuple[str, int]:
+    (n,) = struct.unpack_from("<I", record, offset)
+    return record[offset + 4:offset + 4 + n].decode(), offset + 4 + n
+
+
+def _parse_schema(record: bytes) -> tuple[int, str, str, str]:
+    (sid,) = struct.unpack_from("<H", record)
+    name, offset = _string(record, 2)
+    encoding, offset = _string(record, offset)
+    text, _ = _string(record, offset)
+    return sid, name, encoding, text
+
+
+def _parse_channel(record: bytes) -> tuple[int, int, str]:
+    cid, sid = struct.unpack_from("<HH", record)
+    topic, _ = _string(record, 4)
+    return cid, sid, topic
+
+
+def serialize(message: Any) -> bytes:
+    """CDR bytes of a rosbags message object, as a publisher would send them."""
+    return bytes(JAZZY.serialize_cdr(message, message.__msgtype__))
+
+
+def _header(t_ns: int, frame_id: str) -> Any:
+    time = JAZZY.types["builtin_interfaces/msg/Time"]
+    header = JAZZY.types["std_msgs/msg/Header"]
+    return header(stamp=time(sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000), frame_id=frame_id)
+
+
+def joint_state(t_ns: int, names: Sequence[str], position: ArrayLike, velocity: ArrayLike = (),
+                effort: ArrayLike = ()) -> Any:
+    """``sensor_msgs/msg/JointState`` stamped ``t_ns`` (ns): positions in m or rad, velocities per s, efforts N or N m.
+
+    Each array is empty or of shape ``(len(names),)``.
+    """
+    return JAZZY.types["sensor_msgs/msg/JointState"](
+        header=_header(t_ns, ""), name=list(names),
+        position=np.asarray(position, dtype=np.float64).reshape(-1),
+        velocity=np.asarray(velocity, dtype=np.float64).reshape(-1),
+        effort=np.asarray(effort, dtype=np.float64).reshape(-1))
+
+
+def vector3_stamped(t_ns: int, frame_id: str, vector: ArrayLike) -> Any:
+    """``geometry_msgs/msg/Vector3Stamped`` stamped ``t_ns`` (ns); ``vector`` of shape ``(3,)``."""
+    x, y, z = (float(v) for v in np.asarray(vector, dtype=np.float64).reshape(3))
+    return JAZZY.types["geometry_msgs/msg/Vector3Stamped"](
+        header=_header(t_ns, frame_id), vector=JAZZY.types["geometry_msgs/msg/Vector3"](x=x, y=y, z=z))
+
+
+def diagnostic_array(t_ns: int, statuses: Sequence[tuple[int, str, str, str, dict[str, str]]]) -> Any:
+    """``diagnostic_msgs/msg/DiagnosticArray`` stamped ``t_ns`` (ns).
+
+    ``statuses`` holds ``(level, name, message, hardware_id, values)``, ``level`` 0 OK, 1 WARN, 2 ERROR, 3 STALE.
+    """
+    status = JAZZY.types["diagnostic_msgs/msg/DiagnosticStatus"]
+    key_value = JAZZY.types["diagnostic_msgs/msg/KeyValue"]
+    return JAZZY.types["diagnostic_msgs/msg/DiagnosticArray"](
+        header=_header(t_ns, ""),
+        status=[status(level=level, name=name, message=message, hardware_id=hardware_id,
+                       values=[key_value(key=k, value=v) for k, v in values.items()])
+                for level, name, message, hardware_id, values in statuses])
