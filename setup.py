@@ -32,7 +32,8 @@ setup(
     extras_require={
         # ROS 2 Jazzy from PyPI for machines without a ROS install; a Jazzy machine has these already.
         "ros": ["ros-jazzy-rclpy[fastrtps]==7.1.6", "ros-jazzy-common-interfaces==5.3.6"],
-        "test": ["pytest>=8,<10", "colcon-core>=0.18,<0.22", "colcon-ros>=0.5,<0.6", "ruff>=0.17,<0.18"],
+        "test": ["pytest>=8,<10", "colcon-core>=0.18,<0.22", "colcon-ros>=0.5,<0.6", "ruff>=0.17,<0.18",
+                 "mypy>=1.20,<1.21"],
     },
     zip_safe=True,
     maintainer="flexgantry_ros developers",

@@ -178,9 +178,10 @@ class BagWriter:
         if connection is None:
             raise BagError(f"{self.path}: topic {topic!r} was not added; call add_topic first")
         self._writer.write(connection, t_ns, data)
-        storage = self._writer.storage
         # rosbags closes a chunk only at 1 MiB; closing it here makes the size configurable, and flushing the
-        # finished chunk to the OS is what bounds the loss on a crash to the chunk in progress.
+        # finished chunk to the OS is what bounds the loss on a crash to the chunk in progress. The MCAP storage
+        # writer's chunk attributes are internal to rosbags 0.11 (pinned), hence untyped here.
+        storage: Any = self._writer.storage
         if self.storage == "mcap" and storage is not None and storage.chunk.bio.tell() >= self.chunk_size:
             storage.close_chunk()
             storage.bio.flush()

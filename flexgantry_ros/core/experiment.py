@@ -132,7 +132,7 @@ MEAN_ERROR_BAND = (0.3e-6, 1.5e-6)
 
 
 # -- parameter files ------------------------------------------------------------------------------------------------
-class _ParamsLoader(yaml.SafeLoader):
+class _ParamsLoader(yaml.SafeLoader):  # type: ignore[misc]  # PyYAML ships no type information
     """YAML as rcl reads a params file: ``1e-9`` (no decimal point) is a double, not the string YAML 1.1 makes it."""
 
 

@@ -58,7 +58,8 @@ def bridge_yaw(x1: ArrayLike, x2: ArrayLike, truth: BridgeTruth) -> np.ndarray:
     x1, x2 : array_like, shape (n,)
         True positions of the two Y drives, m.
     """
-    return (np.asarray(x1, dtype=float) - np.asarray(x2, dtype=float)) / truth.pivot_distance
+    yaw: np.ndarray = (np.asarray(x1, dtype=float) - np.asarray(x2, dtype=float)) / truth.pivot_distance
+    return yaw
 
 
 @dataclass(frozen=True)

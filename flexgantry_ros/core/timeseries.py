@@ -129,14 +129,14 @@ class StampedSeries:
         t, v = self._arrays()
         q = np.asarray(stamps_ns, dtype=np.int64)
         if len(t) == 1:
-            out = np.repeat(v[:1], len(q), axis=0)
+            held: np.ndarray = np.repeat(v[:1], len(q), axis=0)
             if max_gap_ns is not None:
-                out[q != t[0]] = np.nan
-            return out
+                held[q != t[0]] = np.nan
+            return held
         i = np.clip(np.searchsorted(t, q, side="right") - 1, 0, len(t) - 2)
         span = (t[i + 1] - t[i]).astype(float)
         s = np.clip((q - t[i]).astype(float) / span, 0.0, 1.0)[:, None]
-        out = v[i] * (1.0 - s) + v[i + 1] * s
+        out: np.ndarray = v[i] * (1.0 - s) + v[i + 1] * s
         if max_gap_ns is not None:
             exact = (q == t[i]) | (q == t[i + 1])
             bridged = (q > t[i]) & (q < t[i + 1]) & (t[i + 1] - t[i] <= max_gap_ns)

@@ -1,4 +1,5 @@
-"""Lint (CONVENTIONS: ruff), with the repository's .ruff.toml; CI installs ruff with the test extra."""
+"""Lint and types (CONVENTIONS: ruff on everything, mypy on the core), with the repository's .ruff.toml and
+setup.cfg's [mypy]; CI installs both with the test extra."""
 
 from __future__ import annotations
 
@@ -12,13 +13,22 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_ruff_finds_nothing() -> None:
+def _tool(module: str, *args: str) -> subprocess.CompletedProcess[str]:
     try:
-        import ruff  # noqa: F401
+        __import__(module)
     except ImportError:
         if os.environ.get("CI"):
             raise
-        pytest.skip("ruff is not installed (pip install '.[test]')")
-    done = subprocess.run([sys.executable, "-m", "ruff", "check", "flexgantry_ros", "test"], cwd=ROOT,
-                          capture_output=True, text=True, timeout=120)
+        pytest.skip(f"{module} is not installed (pip install '.[test]')")
+    return subprocess.run([sys.executable, "-m", module, *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=300)
+
+
+def test_ruff_finds_nothing() -> None:
+    done = _tool("ruff", "check", "flexgantry_ros", "test")
+    assert done.returncode == 0, done.stdout + done.stderr
+
+
+def test_mypy_finds_nothing_in_the_core() -> None:
+    done = _tool("mypy", "flexgantry_ros/core")
     assert done.returncode == 0, done.stdout + done.stderr
