@@ -18,9 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from flexgantry_ros.bringup.processes import ProcessGroup, package_executable, package_share, suite_environment
+from flexgantry_ros.core.experiment import load_params_files, node_parameters
 from flexgantry_ros.core.paper import CONFIGURATIONS, TABLE2
 from flexgantry_ros.core.seeds import source_seeds
 
@@ -317,14 +316,8 @@ def truth_pivot_distance(truth: Path | None) -> float | None:
     """The emulated machine's effective d_G from a truth params file, if it has one."""
     if truth is None:
         return None
-    data = yaml.safe_load(truth.read_text()) or {}
-    for key, section in data.items():
-        params = (section or {}).get("ros__parameters", {})
-        value = params.get("truth", {}).get("pivot_distance") if isinstance(params.get("truth"), dict) else \
-            params.get("truth.pivot_distance")
-        if "laser_interferometer" in key and value is not None:
-            return float(value)
-    return None
+    value = node_parameters(load_params_files([truth]), "/laser_interferometer").get("truth.pivot_distance")
+    return None if value is None else float(value)
 
 
 def parse_args(argv: Sequence[str] | None) -> RunOptions:

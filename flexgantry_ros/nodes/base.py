@@ -234,7 +234,7 @@ class GantryNode(Node):
             return
         self._progress_ns = stamp_ns
         msg = Header(frame_id=self.get_fully_qualified_name())
-        msg.stamp.sec, msg.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+        set_stamp(msg.stamp, stamp_ns)
         self._progress_pub.publish(msg)
 
     # -- bookkeeping ------------------------------------------------------------------------------------------
@@ -322,7 +322,7 @@ class JointStateInput:
         if problem is not None:
             self.node.drop(self.topic, problem)
             return
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        stamp = stamp_to_ns(msg.header.stamp)
         for i, name in enumerate(msg.name):
             series = self.series.get(name)
             if series is None:

@@ -103,7 +103,6 @@ class DriveEmulatorNode(GantryNode):
         self._tick_offsets = (np.arange(self._model.ticks_per_frame, dtype=np.int64)
                               * seconds_to_ns(p["position_period"]))
         self._last_ns = (self.now_ns() // self._frame_ns) * self._frame_ns
-        self._hold = (p["initial_position"], 0.0)
         wanted = [self._axis] + (["x3"] if self._x3_share else [])
         self._setpoint = JointStateInput(self, "/setpoint", wanted, self._catch_up)
         self._state_pub = self.create_publisher(JointState, "joint_states", qos.SENSOR_STREAM)
@@ -135,7 +134,8 @@ class DriveEmulatorNode(GantryNode):
             if len(series):
                 sp_pos, sp_vel = series.hermite(ticks)
             else:
-                sp_pos, sp_vel = np.full(len(ticks), self._hold[0]), np.full(len(ticks), self._hold[1])
+                # No setpoint yet: hold the initial position.
+                sp_pos, sp_vel = np.full(len(ticks), self._p["initial_position"]), np.zeros(len(ticks))
             if self._x3_share and len(self._setpoint.series["x3"]):
                 x3 = float(self._setpoint.series["x3"].interpolate(np.array([start]))[0, 0])
                 x3 = round(x3 / MASS_SHARE_QUANTUM) * MASS_SHARE_QUANTUM

@@ -60,8 +60,8 @@ class LaserInterferometerNode(GantryNode):
                 until = min(until, self._last_ns if horizon is None else horizon)
         stamps = grid_points_ns(self._last_ns, until, self._period_ns)
         if len(stamps) and all(s.horizon_ns is not None for s in self._truth):
-            x1 = self._truth[0].series["y1"].interpolate(stamps)[:, 0]
-            x2 = self._truth[1].series["y2"].interpolate(stamps)[:, 0]
+            x1 = self._truth[0].positions_at(stamps)["y1"]
+            x2 = self._truth[1].positions_at(stamps)["y2"]
             for stamp, yaw in zip(stamps, self._laser.measure(x1, x2), strict=True):
                 msg = Vector3Stamped()
                 set_stamp(msg.header.stamp, int(stamp))
@@ -71,8 +71,7 @@ class LaserInterferometerNode(GantryNode):
                 self._pub.publish(msg)
             self.count_published(self._topic, len(stamps))
             for stream in self._truth:
-                for series in stream.series.values():
-                    series.discard_before(int(stamps[-1]))
+                stream.discard_before(int(stamps[-1]))
         elif len(stamps):
             self.get_logger().warning("no ground truth from the Y drives: no readings", throttle_duration_sec=5.0)
         self._last_ns = max(self._last_ns, until)
