@@ -45,7 +45,6 @@
     mass: 7.5
     bridge_mass: 17.7
     slide_mass: 12.3
-    rail_distance: 0.77
     force_limit: 1000.0
     encoder:
       resolution: 1.0e-09
@@ -60,7 +59,6 @@
     mass: 7.5
     bridge_mass: 17.7
     slide_mass: 12.3
-    rail_distance: 0.77
     force_limit: 1000.0
     encoder:
       resolution: 1.0e-09

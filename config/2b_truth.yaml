@@ -8,10 +8,16 @@
 #   laser's 0.25 urad noise the regression's mean absolute error matches Table 2 (0.816 urad):
 #   sqrt((0.816 * sqrt(pi/2))^2 - 0.25^2) urad.
 # truth.mounting_offset: the laser's mounting offset (arbitrary; the regression's p0 absorbs it).
-/laser_interferometer:
+# The effective pivot distance is the whole machine's: the laser sees the yaw it gives, the Y drives the share of
+# the X slide's mass and the joints' spring k_rot/d_G^2 (every node that declares truth.pivot_distance reads it).
+/**:
   ros__parameters:
     truth:
       pivot_distance: 0.5535013
+
+/laser_interferometer:
+  ros__parameters:
+    truth:
       yaw_jitter_std: 9.917e-07
       mounting_offset: 5.0e-06
 

@@ -4,6 +4,7 @@ Usage::
 
     python -m flexgantry_ros.cli.joint_stiffness --config 1a [--point X Y] [--monolithic]
     python -m flexgantry_ros.cli.joint_stiffness --params joint.yaml [--point X Y] [--monolithic]
+    python -m flexgantry_ros.cli.joint_stiffness --reactions [1a 1b 2a 2b] [--config-dir DIR] [--seed N]
 
 ``--config`` takes one of the built-in configurations of Table 1 (both joints are reported, see
 :func:`flexgantry_ros.core.joints.configuration_joints` for the assumed layout); ``--params`` reads one joint from a
@@ -14,6 +15,13 @@ comparison is printed either way.
 For each joint the command prints the 3x3 stiffness matrix at the point (N/m, N/rad, N*m/rad), the elastic centre,
 the geometric centre, the rotational stiffness about the pivot, and for each link its axial, bending and rotational
 stiffness at the link centre as package and as monolithic block with their ratio.
+
+``--reactions`` runs the emulated Section 5.1 experiment (`flexgantry_ros.core.experiment`, the node suite's
+arithmetic) for each configuration twice, with packaged and with monolithic links (``config/monolithic.yaml``), and
+prints a table of the joints' rotational stiffness about their pivots, the coupling spring it gives the Y drives,
+the peak reaction force of the joints on a Y drive and the peak motor force over the profile, and the identified
+pivot distance. ``--config-dir`` holds ``<cfg>.yaml``, ``<cfg>_truth.yaml`` and ``monolithic.yaml`` (default:
+the installed package's ``share/flexgantry_ros/config``).
 
 Parameter file schema (SI units; keys not listed are rejected so that typos do not pass silently)::
 
@@ -40,132 +48,26 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from flexgantry_ros.core.errors import JointModelError
-from flexgantry_ros.core.joints import CONFIGURATIONS, Joint, Link, configuration_joints
+from flexgantry_ros.core.errors import CalibrationError, ConfigurationError, JointModelError
+from flexgantry_ros.core.experiment import simulate_pivot_experiment
+from flexgantry_ros.core.joints import (
+    CONFIGURATIONS,
+    Joint,
+    Point,
+    bridge_yaw_stiffness,
+    configuration_joints,
+    load_joint,
+)
 
 PROG = "joint_stiffness"
-
-Point = tuple[float, float]
-
-
-def _number(where: str, key: str, value: object) -> float:
-    # YAML 1.1 reads 210e9 (no dot) and 2e-4 (no dot) as strings: accept any text that Python reads as a float.
-    if isinstance(value, int | float) and not isinstance(value, bool):
-        return float(value)
-    if isinstance(value, str):
-        try:
-            return float(value)
-        except ValueError:
-            pass
-    raise JointModelError(f"{where}: {key} must be a number, got {value!r}")
-
-
-def _integer(where: str, key: str, value: object) -> int:
-    if isinstance(value, int) and not isinstance(value, bool):
-        return value
-    raise JointModelError(f"{where}: {key} must be an integer, got {value!r}")
-
-
-def _flag(where: str, key: str, value: object) -> bool:
-    if isinstance(value, bool):
-        return value
-    raise JointModelError(f"{where}: {key} must be true or false, got {value!r}")
-
-
-def _text(where: str, key: str, value: object) -> str:
-    if isinstance(value, str):
-        return value
-    raise JointModelError(f"{where}: {key} must be text, got {value!r}")
-
-
-def _point(where: str, key: str, value: object) -> Point:
-    if not isinstance(value, list) or len(value) != 2:
-        raise JointModelError(f"{where}: {key} must be a list [x, y] in m, got {value!r}")
-    return (_number(where, f"{key} x", value[0]), _number(where, f"{key} y", value[1]))
-
-
-_LINK_FIELDS: dict[str, Callable[[str, str, object], object]] = {
-    "name": _text,
-    "n_sheets": _integer,
-    "sheet_thickness": _number,
-    "free_length": _number,
-    "width": _number,
-    "centre": _point,
-    "angle": _number,
-    "youngs_modulus": _number,
-    "poisson_ratio": _number,
-    "monolithic": _flag,
-    "shear": _flag,
-}
-_REQUIRED_LINK_FIELDS = ("n_sheets", "sheet_thickness", "free_length")
-_TOP_KEYS = ("name", "pivot", "links")
-
-
-def _unknown_keys(where: str, mapping: dict[object, object], allowed: Sequence[str]) -> None:
-    unknown = sorted(str(key) for key in mapping if key not in allowed)
-    if unknown:
-        raise JointModelError(f"{where}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(allowed)}")
-
-
-def _parse_link(source: str, index: int, entry: object) -> Link:
-    where = f"{source}: link {index}"
-    if not isinstance(entry, dict):
-        raise JointModelError(f"{where}: must be a mapping of link parameters, got {entry!r}")
-    _unknown_keys(where, entry, tuple(_LINK_FIELDS))
-    missing = [key for key in _REQUIRED_LINK_FIELDS if key not in entry]
-    if missing:
-        raise JointModelError(f"{where}: missing required key(s) {', '.join(missing)}")
-    fields = {key: _LINK_FIELDS[key](where, key, value) for key, value in entry.items()}
-    try:
-        # Each value has passed its field's parser above, so the types match Link's fields.
-        return Link(**fields)  # type: ignore[arg-type]
-    except JointModelError as error:
-        # Link names itself only by its name; the index locates it in the file.
-        raise JointModelError(f"{where}: {error}") from None
-
-
-def load_joint(path: Path) -> tuple[Joint, Point | None]:
-    """Read a joint from a YAML parameter file (schema in the module docstring).
-
-    Parameters
-    ----------
-    path : pathlib.Path
-        The file.
-
-    Returns
-    -------
-    tuple
-        The joint, and the pivot (m, joint frame) if the file gives one, else None.
-
-    Raises
-    ------
-    OSError
-        If the file cannot be read.
-    yaml.YAMLError
-        If it is not YAML.
-    JointModelError
-        If it does not describe a valid joint; the message names the link index and the problem.
-    """
-    with path.open(encoding="utf-8") as stream:
-        document = yaml.safe_load(stream)
-    where = f"{PROG}: {path}"
-    if not isinstance(document, dict):
-        raise JointModelError(f"{where}: expected a mapping with a 'links' list, got {document!r}")
-    _unknown_keys(where, document, _TOP_KEYS)
-    entries = document.get("links")
-    if not isinstance(entries, list) or not entries:
-        raise JointModelError(f"{where}: 'links' must be a non-empty list of links, got {entries!r}")
-    name = _text(where, "name", document.get("name", path.stem))
-    pivot = _point(where, "pivot", document["pivot"]) if "pivot" in document else None
-    links = tuple(_parse_link(where, index, entry) for index, entry in enumerate(entries))
-    return Joint(links=links, name=name), pivot
 
 
 def _mm(point: NDArray[np.float64] | Sequence[float]) -> str:
@@ -236,6 +138,79 @@ def format_report(joint: Joint, point: Point | None = None, pivot: Point | None 
     return "\n".join(lines) + "\n"
 
 
+@dataclass(frozen=True)
+class ReactionRow:
+    """One configuration's joints and what they do to the emulated machine over the Section 5.1 profile.
+
+    Attributes
+    ----------
+    configuration : str
+    monolithic : bool
+        Monolithic links in place of the sheet packages.
+    joint_stiffness : float
+        Rotational stiffness of one joint about its pivot, N*m/rad (both joints are mirror images).
+    coupling_stiffness : float
+        The spring between the Y drives, both joints' stiffness over d_G^2, N/m.
+    peak_joint_force : float
+        Largest force of the joints on either Y drive at a frame end, N.
+    peak_motor_force : float
+        Largest motor force of either Y drive at a frame end, N.
+    pivot_distance : float
+        The calibration's identified d_G, m.
+    """
+
+    configuration: str
+    monolithic: bool
+    joint_stiffness: float
+    coupling_stiffness: float
+    peak_joint_force: float
+    peak_motor_force: float
+    pivot_distance: float
+
+
+def reaction_rows(configurations: Sequence[str], config_dir: Path, seed: int = 0) -> list[ReactionRow]:
+    """Emulate the Section 5.1 experiment of each configuration with packaged and with monolithic links."""
+    rows = []
+    for name in configurations:
+        for monolithic in (False, True):
+            extra = [config_dir / "monolithic.yaml"] if monolithic else []
+            run = simulate_pivot_experiment(config_dir / f"{name}.yaml", config_dir / f"{name}_truth.yaml", seed,
+                                            extra)
+            joint = configuration_joints(name, monolithic=monolithic)[0]
+            rows.append(ReactionRow(
+                configuration=name,
+                monolithic=monolithic,
+                joint_stiffness=joint.rotational_stiffness(joint.geometric_centre()),
+                coupling_stiffness=bridge_yaw_stiffness(name, monolithic=monolithic) / run.truth_pivot_distance**2,
+                peak_joint_force=max(float(np.abs(r.joint_force).max()) for r in run.drives.values()),
+                peak_motor_force=max(float(np.abs(r.motor_force).max()) for r in run.drives.values()),
+                pivot_distance=run.fit.pivot_distance,
+            ))
+    return rows
+
+
+def format_reactions(rows: Sequence[ReactionRow]) -> str:
+    """The reaction-force table as Markdown (the README carries the same table)."""
+    lines = [
+        "| config | links | k_rot per joint about its pivot (N·m/rad) | coupling k_rot,1+2 / d_G² (N/m) "
+        "| peak joint force on a Y drive (N) | peak Y motor force at frame ends (N) | identified d_G (mm) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        lines.append(
+            f"| {row.configuration} | {'monolithic' if row.monolithic else 'packaged'} | {row.joint_stiffness:,.0f} "
+            f"| {row.coupling_stiffness:,.0f} | {row.peak_joint_force:.2f} | {row.peak_motor_force:.2f} "
+            f"| {row.pivot_distance * 1e3:.4f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _default_config_dir() -> Path:
+    from flexgantry_ros.bringup.processes import package_share
+
+    return package_share() / "config"
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=PROG, description="Planar stiffness of a compliant joint built from flexible links (SI units)."
@@ -243,6 +218,11 @@ def _parser() -> argparse.ArgumentParser:
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--config", choices=sorted(CONFIGURATIONS), help="built-in configuration of Table 1")
     source.add_argument("--params", type=Path, metavar="FILE", help="YAML file describing the links of a joint")
+    source.add_argument("--reactions", nargs="*", choices=sorted(CONFIGURATIONS), metavar="CONFIG",
+                        help="table of reaction forces over the emulated Section 5.1 profile, packaged vs "
+                             "monolithic, for these configurations (default all)")
+    parser.add_argument("--config-dir", type=Path, help="with --reactions: directory of the params files")
+    parser.add_argument("--seed", type=int, default=0, help="with --reactions: run seed (default 0)")
     parser.add_argument(
         "--point", nargs=2, type=float, metavar=("X", "Y"), help="reference point of the matrix (m); default the pivot"
     )
@@ -255,6 +235,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     point: Point | None = (args.point[0], args.point[1]) if args.point is not None else None
     joints: list[tuple[Joint, Point | None]]
+    if args.reactions is not None:
+        try:
+            config_dir = args.config_dir or _default_config_dir()
+            report = format_reactions(reaction_rows(args.reactions or sorted(CONFIGURATIONS), config_dir, args.seed))
+        except (OSError, ConfigurationError, CalibrationError) as error:
+            print(f"{PROG}: error: {error}", file=sys.stderr)
+            return 2
+        sys.stdout.write(report)
+        return 0
     try:
         if args.config is not None:
             joints = [(joint, None) for joint in configuration_joints(args.config)]

@@ -2,7 +2,8 @@
 
 Plant (state ``x`` m, ``v`` m/s, ``i`` A)::
 
-    m dv/dt = K_f i - b v + F_ext - F_c tanh(v_set / v_s),    dx/dt = v,    L di/dt = u - R i - K_e v
+    m dv/dt = K_f i - b v - k_j (x - x_anchor) + F_ext - F_c tanh(v_set / v_s),    dx/dt = v,
+    L di/dt = u - R i - K_e v
 
 Controller, as in a Beckhoff AX5000 servo drive, each loop running at its own cycle and holding its output between
 updates: position P every 250 µs, velocity PI every 125 µs, current PI every 62.5 µs (a loop's output takes effect
@@ -26,17 +27,21 @@ Modelling choices, each keeping the frame map exactly linear:
   position tick, so it is a known input sequence instead of a state nonlinearity. While moving, the drive tracks its
   setpoint and both velocities have the same sign; at standstill the force is 0 and the integrators hold whatever
   static force the axis needs (stiction is not modelled).
-- Viscous friction is part of the linear plant. An external force (N, positive towards +x, constant over a frame)
-  carries reaction forces of the mechanism and test disturbances.
+- Viscous friction is part of the linear plant, and so is the coupling spring ``k_j`` (``coupling_stiffness``):
+  the compliant joints resist the bridge's yaw, which pulls each Y drive towards the other one's position with
+  ``k_rot / d_G^2`` (README "Compliant joints"). Its anchor ``x_anchor`` (the other drive's position, m) and an
+  external force ``F_ext`` (N, positive towards +x: reaction loads of the mechanism, test disturbances) are input
+  sequences, one value per position tick, held over the tick.
 
-Stepping: the setpoints enter only as ``K_p x_set[k] + v_set[k]``, so with the Coulomb force the cascade over one
-position tick is linear in ``(state, setpoint[k], coulomb[k], F_ext, encoder error)`` whenever no limit is active.
-That one-tick map is obtained by evaluating the control law (the same code that the tick-by-tick simulation runs)
-on unit vectors, and is lifted once to a whole frame: ``state_end = Phi @ start + Gamma @ inputs``. Each frame, the
-unclipped velocity and force commands at every tick are predicted: free response plus an FFT convolution of the
-setpoint sequence with the precomputed impulse responses, plus a bound on what the Coulomb force (at most ``F_c``)
-can add. Only if one of them can reach its limit is the frame simulated tick by tick with clipping. Positions are
-handled relative to the frame's start position, which keeps the large absolute positions out of the products.
+Stepping: the setpoints enter only as ``K_p x_set[k] + v_set[k]`` and every force as their sum
+``F[k] = F_ext[k] + k_j x_anchor[k] - F_c tanh(v_set[k] / v_s)``, so the cascade over one position tick is linear
+in ``(state, setpoint[k], F[k], encoder error)`` whenever no limit is active. That one-tick map is obtained by
+evaluating the control law (the same code that the tick-by-tick simulation runs) on unit vectors, and is lifted once
+to a whole frame: ``state_end = Phi @ start + Gamma @ inputs``. Each frame, the unclipped velocity and force
+commands at every tick are predicted: free response plus FFT convolutions of the two input sequences with the
+precomputed impulse responses. Only if one of them can reach its limit is the frame simulated tick by tick with
+clipping. Positions are handled relative to the frame's start position, which keeps the large absolute positions
+out of the products (the anchor too: ``k_j (x_anchor - origin)`` enters ``F``).
 """
 
 from __future__ import annotations
@@ -53,6 +58,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from flexgantry_ros.core.encoder import LinearEncoder
 from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.joints import bridge_yaw_stiffness
 
 # Relative tolerance for "integer multiple" checks of cycle times given as decimal fractions (62.5e-6, 0.05, ...).
 _RATIO_TOLERANCE = 1e-9
@@ -62,10 +68,10 @@ _LIMIT_MARGIN = 1e-9
 # Frame maps are kept for this many distinct masses (least recently used are dropped).
 _MASS_CACHE_SIZE = 64
 # The state vector: x, v, i, velocity integral, current integral, position at the last velocity tick, velocity
-# estimate. Extended by the external force and the held encoder error (constant over a frame), it is the frame's
-# start vector; extended further by the two per-tick inputs (setpoint, Coulomb force) it spans one position tick.
+# estimate. Extended by the held encoder error (constant over a frame), it is the frame's start vector; extended
+# further by the two per-tick inputs (setpoint, force) it spans one position tick.
 _STATES = 7
-_EXTENDED = _STATES + 2
+_EXTENDED = _STATES + 1
 _POSITION, _VELOCITY, _CURRENT, _PREVIOUS_POSITION, _VELOCITY_ESTIMATE = 0, 1, 2, 5, 6
 
 
@@ -118,10 +124,12 @@ class DriveParams:
         Viscous friction ``b`` of guide carriages, cables and eddy currents in N s/m. Default 20 N s/m
         (assumed). >= 0.
     coulomb_friction : float
-        Coulomb friction ``F_c`` of the profile-rail carriages in N. Default 5 N (assumed). >= 0, and small enough
-        that its response leaves at least half of each limit (checked by `DriveModel`).
+        Coulomb friction ``F_c`` of the profile-rail carriages in N. Default 5 N (assumed). >= 0.
     coulomb_smoothing_velocity : float
         Velocity ``v_s`` in m/s of the ``tanh`` transition of the Coulomb friction's direction. Default 1 mm/s.
+    coupling_stiffness : float
+        Stiffness ``k_j`` in N/m of the spring that pulls the axis towards its anchor (for a Y drive, the other Y
+        drive): the joints' rotational stiffness about their pivots over ``d_G^2``. Default 0 (no coupling). >= 0.
     current_bandwidth : float
         Target bandwidth ``f_c`` of the current loop in Hz. Default 1500 Hz.
     velocity_bandwidth : float
@@ -167,6 +175,7 @@ class DriveParams:
     viscous_friction: float = 20.0
     coulomb_friction: float = 5.0
     coulomb_smoothing_velocity: float = 1.0e-3
+    coupling_stiffness: float = 0.0
     current_bandwidth: float = 1500.0
     velocity_bandwidth: float = 120.0
     velocity_integral_factor: float = 4.0
@@ -196,6 +205,7 @@ class DriveParams:
             _check_positive(name, getattr(self, name), unit)
         _check_positive("viscous_friction", self.viscous_friction, "N s/m", allow_zero=True)
         _check_positive("coulomb_friction", self.coulomb_friction, "N", allow_zero=True)
+        _check_positive("coupling_stiffness", self.coupling_stiffness, "N/m", allow_zero=True)
         _integer_ratio("velocity_period", self.velocity_period, "current_period", self.current_period)
         _integer_ratio("position_period", self.position_period, "velocity_period", self.velocity_period)
         # Sampled at its own rate, a loop is only meaningful well below the Nyquist frequency.
@@ -273,8 +283,9 @@ def _clip(value: Any, limit: float) -> tuple[Any, Any]:
 class _Cascade:
     """The discrete plant and controller for one moving mass; `position_tick` is the one statement of the control law.
 
-    ``plant_a`` (3 x 3) and ``plant_b`` (3 x 2: voltage in V, disturbance force in N) map ``(x, v, i)`` over one
-    current period, held inputs, exact. The integral gains are per tick of their loop.
+    ``plant_a`` (3 x 3) and ``plant_b`` (3 x 2: voltage in V, force in N) map ``(x, v, i)`` over one current
+    period, held inputs, exact; the coupling spring is part of ``plant_a``. The integral gains are per tick of
+    their loop.
     """
 
     plant_a: tuple[tuple[float, ...], ...]
@@ -295,7 +306,7 @@ class _Cascade:
         a_c = np.array(
             [
                 [0.0, 1.0, 0.0],
-                [0.0, -params.viscous_friction / mass, params.force_constant / mass],
+                [-params.coupling_stiffness / mass, -params.viscous_friction / mass, params.force_constant / mass],
                 [0.0, -params.back_emf_constant / params.inductance, -params.resistance / params.inductance],
             ]
         )
@@ -322,8 +333,7 @@ class _Cascade:
         self,
         state: Sequence[Any],
         setpoint: Any,
-        coulomb: Any,
-        external_force: Any,
+        force: Any,
         encoder_error: Any,
         velocity_limit: float,
         force_limit: float,
@@ -340,10 +350,9 @@ class _Cascade:
             tick m, velocity estimate m/s.
         setpoint : float or array
             ``K_p x_set + v_set`` in m/s: the position loop's reference, both setpoints combined.
-        coulomb : float or array
-            Coulomb friction force in N, signed like the motion it opposes (it is subtracted), held over the tick.
-        external_force : float or array
-            External force in N, positive towards +x.
+        force : float or array
+            Sum of the forces on the moving mass that are inputs (external force, anchor term of the coupling
+            spring, Coulomb friction) in N, positive towards +x, held over the tick.
         encoder_error : float or array
             Encoder error in m, held.
         velocity_limit, force_limit : float
@@ -365,7 +374,6 @@ class _Cascade:
         velocity_command, active = _clip(velocity_unclipped, velocity_limit)
         saturated = bool(np.any(active))
         commands = [velocity_unclipped]
-        disturbance = external_force - coulomb
         for _ in range(self.velocity_ticks):
             velocity_estimate = (x - previous_position) / self.velocity_period
             previous_position = x
@@ -384,9 +392,9 @@ class _Cascade:
                 voltage = self.current_gain * current_error + current_integral
                 current_integral = current_integral + self.current_integral_gain * current_error
                 x, v, i = (
-                    a00 * x + a01 * v + a02 * i + b00 * voltage + b01 * disturbance,
-                    a10 * x + a11 * v + a12 * i + b10 * voltage + b11 * disturbance,
-                    a20 * x + a21 * v + a22 * i + b20 * voltage + b21 * disturbance,
+                    a00 * x + a01 * v + a02 * i + b00 * voltage + b01 * force,
+                    a10 * x + a11 * v + a12 * i + b10 * voltage + b11 * force,
+                    a20 * x + a21 * v + a22 * i + b20 * voltage + b21 * force,
                 )
         return [x, v, i, velocity_integral, current_integral, previous_position, velocity_estimate], commands, saturated
 
@@ -397,43 +405,42 @@ class _FrameMaps:
 
     The commands checked against the limits are the unclipped velocity command of each position tick and the
     unclipped force command of each velocity tick (``C = 1 + velocity ticks`` per position tick), each divided by
-    its headroom: its limit (less a rounding margin) minus the most the Coulomb friction can contribute to it. A
-    frame is free of active limits if every scaled command stays below 1 in magnitude.
+    its limit (less a rounding margin). A frame is free of active limits if every scaled command stays below 1 in
+    magnitude.
 
     Attributes
     ----------
     cascade : _Cascade
         The per-tick law, for the tick-by-tick path.
-    transition : ndarray, shape (7, 9)
-        ``Phi``: frame end state from the extended start vector (7 states, external force N, encoder error m).
+    transition : ndarray, shape (7, 8)
+        ``Phi``: frame end state from the extended start vector (7 states, encoder error m).
     input_map : ndarray, shape (7, 2 N)
-        ``Gamma``: frame end state from the stacked inputs ``[setpoint (N) m/s, Coulomb force (N) N]``.
-    free_commands : ndarray, shape (C N, 9)
+        ``Gamma``: frame end state from the stacked inputs ``[setpoint (N) m/s, force (N) N]``.
+    free_commands : ndarray, shape (C N, 8)
         Scaled (dimensionless) commands at every tick from the extended start vector; row ``c N + k`` is command
         ``c`` at position tick ``k``.
-    setpoint_spectra : ndarray, shape (C, N + 1), complex
-        Real FFT (length ``2 N``, enough for a linear convolution) of the impulse responses from the setpoint
-        sequence to the scaled commands, per m/s.
+    input_spectra : ndarray, shape (2, C, N + 1), complex
+        Real FFT (length ``2 N``, enough for a linear convolution) of the impulse responses from the two input
+        sequences to the scaled commands, per m/s and per N.
     """
 
     cascade: _Cascade
     transition: NDArray[np.float64]
     input_map: NDArray[np.float64]
     free_commands: NDArray[np.float64]
-    setpoint_spectra: NDArray[np.complex128]
+    input_spectra: NDArray[np.complex128]
 
     @classmethod
     def build(cls, cascade: _Cascade, ticks: int, params: DriveParams, mass: float) -> _FrameMaps:
         """Lift ``cascade`` (plant mass ``mass``, kg) to ``ticks`` position ticks.
 
-        Raises ConfigurationError if the closed loop is unstable or the Coulomb friction alone could take more than
-        half of a limit.
+        Raises ConfigurationError if the closed loop is unstable.
         """
-        # Columns: the 7 states, setpoint, Coulomb force, external force, encoder error.
-        basis = np.eye(_STATES + 4)
-        setpoint, coulomb, external_force, encoder_error = basis[_STATES:]
+        # Columns: the 7 states, setpoint, force, encoder error.
+        basis = np.eye(_STATES + 3)
+        setpoint, force, encoder_error = basis[_STATES:]
         state, commands, _ = cascade.position_tick(
-            list(basis[:_STATES]), setpoint, coulomb, external_force, encoder_error, math.inf, math.inf
+            list(basis[:_STATES]), setpoint, force, encoder_error, math.inf, math.inf
         )
         one_tick = np.array(state)
         command_rows = np.array(commands)
@@ -443,7 +450,7 @@ class _FrameMaps:
                 f"mass = {mass!r} kg is invalid for this tuning: the closed loop is unstable (spectral radius "
                 f"{radius:.6f} per position tick, allowed < 1)"
             )
-        # Extended state: the external force and the encoder error stay constant over a frame.
+        # Extended state: the encoder error stays constant over a frame.
         a_ext = np.eye(_EXTENDED)
         a_ext[:_STATES, :_STATES] = one_tick[:, :_STATES]
         a_ext[:_STATES, _STATES:] = one_tick[:, _STATES + 2 :]
@@ -463,31 +470,23 @@ class _FrameMaps:
         impulse[0] = d_ext
         impulse[1:] = c_ext @ driven[: ticks - 1]
 
-        # |Coulomb force| <= F_c, so its share of a command is at most F_c times the l1 norm of its impulse
-        # response: bounding it spares a second convolution per frame.
-        coulomb_share = params.coulomb_friction * np.abs(impulse[:, :, 1]).sum(axis=0)
         limits = np.array([params.velocity_limit] + [params.force_limit] * cascade.velocity_ticks)
-        headroom = limits * (1.0 - _LIMIT_MARGIN) - coulomb_share
-        if np.any(headroom <= 0.5 * limits):
-            raise ConfigurationError(
-                f"coulomb_friction = {params.coulomb_friction!r} N is invalid: its response can take more than "
-                f"half of the drive's limits (force_limit = {params.force_limit!r} N); allowed is a friction well "
-                "below the force limit"
-            )
+        headroom = limits * (1.0 - _LIMIT_MARGIN)
         free = np.transpose(c_ext @ powers[:ticks], (1, 0, 2)) / headroom[:, None, None]
-        spectra = np.fft.rfft(impulse[:, :, 0].T / headroom[:, None], n=2 * ticks, axis=-1)
+        spectra = np.fft.rfft(np.transpose(impulse, (2, 1, 0)) / headroom[:, None], n=2 * ticks, axis=-1)
         return cls(
             cascade=cascade,
             transition=np.ascontiguousarray(powers[ticks, :_STATES]),
             input_map=np.ascontiguousarray(input_map),
             free_commands=np.ascontiguousarray(free.reshape(-1, _EXTENDED)),
-            setpoint_spectra=spectra,
+            input_spectra=spectra,
         )
 
-    def within_limits(self, start: NDArray[np.float64], setpoint: NDArray[np.float64]) -> bool:
-        """Whether no limit can become active in the frame from ``start`` (9,) with the setpoint sequence (N,)."""
-        ticks = setpoint.shape[0]
-        forced = np.fft.irfft(self.setpoint_spectra * np.fft.rfft(setpoint, n=2 * ticks), n=2 * ticks)
+    def within_limits(self, start: NDArray[np.float64], inputs: NDArray[np.float64]) -> bool:
+        """Whether no limit can become active in the frame from ``start`` (8,) with the inputs (2, N)."""
+        ticks = inputs.shape[1]
+        spectra = np.fft.rfft(inputs, n=2 * ticks, axis=-1)
+        forced = np.fft.irfft(np.einsum("icf,if->cf", self.input_spectra, spectra), n=2 * ticks)
         commands = (self.free_commands @ start).reshape(forced.shape[0], ticks) + forced[:, :ticks]
         return float(np.max(np.abs(commands))) < 1.0
 
@@ -513,7 +512,7 @@ class DriveModel:
     ------
     ConfigurationError
         If ``frame_period`` is not a positive integer multiple of the position period, ``initial_position`` is not
-        finite, the tuned loop is unstable for ``params.mass``, or the Coulomb friction is too large for the limits.
+        finite, or the tuned loop is unstable for ``params.mass``.
     """
 
     def __init__(
@@ -580,7 +579,11 @@ class DriveModel:
         self._mass = float(mass)
 
     def step(
-        self, setpoint_position: ArrayLike, setpoint_velocity: ArrayLike, external_force: float = 0.0
+        self,
+        setpoint_position: ArrayLike,
+        setpoint_velocity: ArrayLike,
+        external_force: ArrayLike = 0.0,
+        anchor: ArrayLike | None = None,
     ) -> DriveState:
         """Advance by exactly one frame.
 
@@ -591,17 +594,26 @@ class DriveModel:
             ``t0 + k * position_period``.
         setpoint_velocity : array_like, shape (ticks_per_frame,)
             Velocity feed-forward in m/s at the same ticks (normally the setpoint's derivative).
-        external_force : float
-            Force on the moving mass in N, positive towards +x, constant over the frame.
+        external_force : float or array_like, shape (ticks_per_frame,)
+            Force on the moving mass in N, positive towards +x, held over each position tick (a float: over the
+            frame).
+        anchor : float or array_like, shape (ticks_per_frame,), optional
+            Position in m the coupling spring pulls towards, held over each tick; required when
+            ``params.coupling_stiffness > 0``.
 
         Returns
         -------
         DriveState
             The state at ``t0 + frame_period``; also stored as `state`.
+
+        Raises
+        ------
+        ValueError
+            Inputs of the wrong shape, not finite, or no anchor for a coupled drive.
         """
-        start, inputs, origin = self._frame_inputs(setpoint_position, setpoint_velocity, external_force)
+        start, inputs, origin = self._frame_inputs(setpoint_position, setpoint_velocity, external_force, anchor)
         maps = self._maps
-        if maps.within_limits(start, inputs[0]):
+        if maps.within_limits(start, inputs):
             end = maps.transition @ start + maps.input_map @ inputs.ravel()
             saturated = False
         else:
@@ -609,14 +621,18 @@ class DriveModel:
         return self._finish(end, origin, saturated)
 
     def step_tick_by_tick(
-        self, setpoint_position: ArrayLike, setpoint_velocity: ArrayLike, external_force: float = 0.0
+        self,
+        setpoint_position: ArrayLike,
+        setpoint_velocity: ArrayLike,
+        external_force: ArrayLike = 0.0,
+        anchor: ArrayLike | None = None,
     ) -> DriveState:
         """Advance by one frame with the exact tick-by-tick simulation, limits applied at every tick.
 
         The reference that `step` falls back to when a limit is active, and equals otherwise; parameters and
         result as in `step`. About a hundred times slower than `step`.
         """
-        start, inputs, origin = self._frame_inputs(setpoint_position, setpoint_velocity, external_force)
+        start, inputs, origin = self._frame_inputs(setpoint_position, setpoint_velocity, external_force, anchor)
         end, saturated = self._simulate_ticks(start, inputs)
         return self._finish(end, origin, saturated)
 
@@ -632,9 +648,13 @@ class DriveModel:
         return maps
 
     def _frame_inputs(
-        self, setpoint_position: ArrayLike, setpoint_velocity: ArrayLike, external_force: float
+        self,
+        setpoint_position: ArrayLike,
+        setpoint_velocity: ArrayLike,
+        external_force: ArrayLike,
+        anchor: ArrayLike | None,
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
-        """Validate a frame's inputs; return the extended start vector (9,), the inputs (2, N) and the origin (m).
+        """Validate a frame's inputs; return the extended start vector (8,), the inputs (2, N) and the origin (m).
 
         Positions in both are relative to the origin, the true position at the frame's start.
         """
@@ -651,15 +671,30 @@ class DriveModel:
         np.multiply(position - origin, params.position_gain, out=inputs[0])
         inputs[0] += velocity
         np.tanh(velocity / params.coulomb_smoothing_velocity, out=inputs[1])
-        inputs[1] *= params.coulomb_friction
-        # A non-finite setpoint makes the sum non-finite: one reduction checks both sequences.
-        if not (math.isfinite(float(inputs.sum())) and math.isfinite(external_force)):
-            raise ValueError("setpoints and external_force must be finite")
+        inputs[1] *= -params.coulomb_friction
+        inputs[1] += self._per_tick("external_force", external_force)
+        if params.coupling_stiffness > 0.0:
+            if anchor is None:
+                raise ValueError(
+                    f"an anchor position is required: coupling_stiffness = {params.coupling_stiffness!r} N/m"
+                )
+            inputs[1] += params.coupling_stiffness * (self._per_tick("anchor", anchor) - origin)
+        # A non-finite input makes the sum non-finite: one reduction checks all sequences.
+        if not math.isfinite(float(inputs.sum())):
+            raise ValueError("setpoints, external_force and anchor must be finite")
         start = self._extended.copy()
         start[_POSITION] = 0.0
         start[_PREVIOUS_POSITION] -= origin
-        start[_STATES] = external_force
         return start, inputs, origin
+
+    def _per_tick(self, name: str, value: ArrayLike) -> NDArray[np.float64]:
+        """``value`` as one float per position tick (a scalar is held over the frame)."""
+        values = np.asarray(value, dtype=float)
+        if values.ndim == 0:
+            values = np.full(self._ticks, float(values))
+        if values.shape != (self._ticks,):
+            raise ValueError(f"{name} must be a float or have shape ({self._ticks},), got shape {values.shape}")
+        return values
 
     def _simulate_ticks(
         self, start: NDArray[np.float64], inputs: NDArray[np.float64]
@@ -667,12 +702,12 @@ class DriveModel:
         """Tick-by-tick frame with limits; return the end state (7,) and whether a limit was active."""
         cascade = self._maps.cascade
         state: list[Any] = [float(value) for value in start[:_STATES]]
-        external_force, encoder_error = float(start[_STATES]), float(start[_STATES + 1])
+        encoder_error = float(start[_STATES])
         velocity_limit, force_limit = self._params.velocity_limit, self._params.force_limit
         saturated = False
-        for setpoint, coulomb in zip(inputs[0].tolist(), inputs[1].tolist(), strict=True):
+        for setpoint, force in zip(inputs[0].tolist(), inputs[1].tolist(), strict=True):
             state, _, active = cascade.position_tick(
-                state, setpoint, coulomb, external_force, encoder_error, velocity_limit, force_limit
+                state, setpoint, force, encoder_error, velocity_limit, force_limit
             )
             saturated = saturated or active
         return np.array(state, dtype=float), saturated
@@ -687,7 +722,7 @@ class DriveModel:
         position = float(states[_POSITION])
         error = float(self._encoder.error(position))
         self._extended[:_STATES] = states
-        self._extended[_STATES + 1] = error
+        self._extended[_STATES] = error
         self._state = DriveState(
             position=position,
             velocity=float(states[_VELOCITY]),
@@ -706,8 +741,34 @@ MASS_SHARE_QUANTUM = 1.0e-3
 def y_drive_mass(axis: str, params: Mapping[str, Any], x3: float) -> float:
     """Moving mass of Y drive ``axis`` with the X slide at ``x3`` (m), kg: own mass, half the bridge, slide share.
 
-    The share of the slide is ``1/2 ± x3 / rail_distance``, + for y1.
+    The share of the slide is ``1/2 ± x3 / d_G``, + for y1: the slide's inertial force passes to the drives
+    through the two pivots, ``d_G = params["truth.pivot_distance"]`` apart (Eq. 6, second row of ``J^T``).
     """
     side = 1.0 if axis == "y1" else -1.0
-    share = 0.5 + side * x3 / params["rail_distance"]
+    share = 0.5 + side * x3 / params["truth.pivot_distance"]
     return float(params["mass"] + 0.5 * params["bridge_mass"] + share * params["slide_mass"])
+
+
+def other_y_axis(axis: str) -> str:
+    """The Y drive that ``axis`` ("y1" or "y2") is coupled to through the bridge."""
+    return {"y1": "y2", "y2": "y1"}[axis]
+
+
+def coupling_stiffness(axis: str, params: Mapping[str, Any]) -> float:
+    """Stiffness of the spring between the two Y drives that the joints' resistance to yaw makes, N/m.
+
+    ``bridge_yaw_stiffness / d_G^2`` (see `flexgantry_ros.core.joints.bridge_yaw_stiffness`) for a Y axis with
+    the joints of ``params["configuration"]`` or ``params["joints.file"]`` (monolithic links with
+    ``params["joints.monolithic"]``) and ``d_G = params["truth.pivot_distance"]``; 0.0 for the X axis.
+
+    Raises
+    ------
+    JointModelError, OSError
+        The joints cannot be built (unknown configuration, bad or unreadable joint file).
+    """
+    if axis not in ("y1", "y2"):
+        return 0.0
+    yaw = bridge_yaw_stiffness(
+        params["configuration"], joint_file=params["joints.file"], monolithic=params["joints.monolithic"]
+    )
+    return float(yaw / params["truth.pivot_distance"] ** 2)

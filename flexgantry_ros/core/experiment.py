@@ -46,7 +46,14 @@ import yaml
 from numpy.typing import NDArray
 
 from flexgantry_ros.core.calibration import PivotFit, fit_pivot_distance
-from flexgantry_ros.core.drive import MASS_SHARE_QUANTUM, DriveModel, DriveParams, y_drive_mass
+from flexgantry_ros.core.drive import (
+    MASS_SHARE_QUANTUM,
+    DriveModel,
+    DriveParams,
+    coupling_stiffness,
+    other_y_axis,
+    y_drive_mass,
+)
 from flexgantry_ros.core.encoder import EncoderParams, LinearEncoder
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.laser import BridgeTruth, LaserInterferometer, LaserParams
@@ -75,7 +82,8 @@ def _argument_defaults(function: Any, names: Sequence[str]) -> list[Any]:
     return [parameters[name].default for name in names]
 
 
-_DRIVE_FIELD_DEFAULTS = _field_defaults(DriveParams)
+# The coupling stiffness is not a node parameter: the node derives it from the joints (`coupling_stiffness`).
+_DRIVE_FIELD_DEFAULTS = {k: v for k, v in _field_defaults(DriveParams).items() if k != "coupling_stiffness"}
 _FIT_CONFIDENCE, _FIT_MIN_DISTINCT, _FIT_TOLERANCE = _argument_defaults(
     fit_pivot_distance, ("confidence", "min_distinct", "distinct_tolerance")
 )
@@ -92,7 +100,9 @@ DRIVE_DEFAULTS: Mapping[str, Any] = MappingProxyType(
         "mass": 10.0,
         "bridge_mass": 0.0,
         "slide_mass": 0.0,
-        "rail_distance": 0.77,
+        "configuration": "",
+        "joints.file": "",
+        "joints.monolithic": False,
         "force_limit": 1000.0,
         "velocity_limit": 2.0,
         **_DRIVE_FIELD_DEFAULTS,
@@ -101,6 +111,7 @@ DRIVE_DEFAULTS: Mapping[str, Any] = MappingProxyType(
         "encoder.travel_max": 0.35,
         "truth.encoder_accuracy": 5.0e-6,
         "truth.encoder_max_error_slope": _field_defaults(EncoderParams)["max_error_slope"],
+        "truth.pivot_distance": 0.7096,
     }
 )
 
@@ -263,6 +274,11 @@ class DriveRecord:
         True positions at those stamps, m.
     saturated_frames : int
         Frames in which a velocity or force limit was active.
+    motor_force : ndarray, shape (n_frames,)
+        Motor force (the published effort) at the frame ends, N.
+    joint_force : ndarray, shape (n_frames,)
+        Force of the joints on the drive at the frame ends, ``-k (x - x_anchor)`` with the coupling stiffness ``k``
+        and the other drive's setpoint ``x_anchor``, N (zeros without joints).
     """
 
     frame_ends_ns: NDArray[np.int64]
@@ -270,6 +286,8 @@ class DriveRecord:
     ground_truth_ns: NDArray[np.int64]
     true_position: NDArray[np.float64]
     saturated_frames: int
+    motor_force: NDArray[np.float64]
+    joint_force: NDArray[np.float64]
 
 
 def _series(stamps_ns: NDArray[np.int64], *channels: NDArray[np.float64]) -> StampedSeries:
@@ -286,6 +304,7 @@ def simulate_y_drive(
     setpoints: StampedSeries,
     x3_setpoints: StampedSeries,
     until_ns: int,
+    anchor_setpoints: StampedSeries | None = None,
 ) -> DriveRecord:
     """Run one Y drive_emulator from stamp 0 until the first ground-truth stamp at or after ``until_ns``.
 
@@ -303,6 +322,9 @@ def simulate_y_drive(
         The X slide's setpoint samples (for the mass share).
     until_ns : int
         Stamp up to which the drive's outputs are needed, ns.
+    anchor_setpoints : StampedSeries, optional
+        The other Y drive's setpoint samples, the anchor of the joints' coupling spring; needed when the
+        parameters give the drive joints (`flexgantry_ros.core.drive.coupling_stiffness` > 0).
     """
     encoder = LinearEncoder(
         EncoderParams(
@@ -316,6 +338,7 @@ def simulate_y_drive(
     )
     drive_params = DriveParams(
         mass=y_drive_mass(axis, params, 0.0),
+        coupling_stiffness=coupling_stiffness(axis, params),
         **{name: params[name] for name in ("force_limit", "velocity_limit", *_DRIVE_FIELD_DEFAULTS)},
     )
     model = DriveModel(drive_params, encoder, params["publish_period"], params["initial_position"])
@@ -325,9 +348,18 @@ def simulate_y_drive(
     ends = grid_points_ns(0, -(-until_ns // truth_ns) * truth_ns, frame_ns)
     starts = ends - frame_ns
     offsets = np.arange(model.ticks_per_frame, dtype=np.int64) * seconds_to_ns(params["position_period"])
-    position, velocity = setpoints.hermite((starts[:, None] + offsets).ravel())
+    ticks = (starts[:, None] + offsets).ravel()
+    position, velocity = setpoints.hermite(ticks)
     position = position.reshape(len(ends), -1)
     velocity = velocity.reshape(len(ends), -1)
+    coupled = drive_params.coupling_stiffness > 0.0
+    anchors = None
+    anchor_at_end = np.zeros(len(ends))
+    if coupled:
+        if anchor_setpoints is None:
+            raise ConfigurationError(f"drive {axis} has joints (coupling stiffness > 0) but no anchor setpoints")
+        anchors = anchor_setpoints.hermite(ticks)[0].reshape(len(ends), -1)
+        anchor_at_end = anchor_setpoints.hermite(ends)[0]
 
     shares_mass = params["slide_mass"] > 0.0
     x3_at_start = x3_setpoints.interpolate(starts)[:, 0] if shares_mass else np.zeros(len(ends))
@@ -335,6 +367,8 @@ def simulate_y_drive(
     measured = np.empty(len(ends))
     truth_frames = (ends // frame_ns) % truth_every == 0
     true_position = []
+    motor_force = np.empty(len(ends))
+    joint_force = np.zeros(len(ends))
     saturated = 0
     for k, (is_truth, x3) in enumerate(zip(truth_frames.tolist(), x3_at_start.tolist(), strict=True)):
         if shares_mass:
@@ -342,12 +376,15 @@ def simulate_y_drive(
             if x3 != x3_now:
                 x3_now = x3
                 model.set_mass(y_drive_mass(axis, params, x3))
-        state = model.step(position[k], velocity[k])
+        state = model.step(position[k], velocity[k], anchor=None if anchors is None else anchors[k])
         measured[k] = state.measured_position
+        motor_force[k] = state.force
+        if coupled:
+            joint_force[k] = -drive_params.coupling_stiffness * (state.position - anchor_at_end[k])
         saturated += state.saturated
         if is_truth:
             true_position.append(state.position)
-    return DriveRecord(ends, measured, ends[truth_frames], np.array(true_position), saturated)
+    return DriveRecord(ends, measured, ends[truth_frames], np.array(true_position), saturated, motor_force, joint_force)
 
 
 # -- the experiment ---------------------------------------------------------------------------------------------------
@@ -395,6 +432,8 @@ class SimulationResult:
         Frames of the Y drives in which a limit was active (0 for the paper's protocol).
     wall_time : float
         Wall-clock time of the simulation, s.
+    drives : mapping of str to DriveRecord
+        What the Y drives published ("y1", "y2"), with their motor and joint forces.
     """
 
     fit: PivotFit
@@ -405,10 +444,12 @@ class SimulationResult:
     source_seeds: Mapping[str, int]
     saturated_frames: int
     wall_time: float
+    drives: Mapping[str, DriveRecord]
 
 
 def simulate_pivot_experiment(
-    design_file: PathLike, truth_file: PathLike | None = None, seed: int = 0
+    design_file: PathLike, truth_file: PathLike | None = None, seed: int = 0,
+    emulator_files: Sequence[PathLike] = (),
 ) -> SimulationResult:
     """Emulate the Section 5.1 pivot-distance experiment as the node suite runs it (see module docstring).
 
@@ -421,6 +462,9 @@ def simulate_pivot_experiment(
         the laser. Without it, the nodes' truth defaults apply.
     seed : int
         Run seed; the same seed gives the same result.
+    emulator_files : sequence of path-like
+        Further params files of the emulated machine, read after the truth file by the drives and the laser (for
+        example ``config/monolithic.yaml``).
 
     Returns
     -------
@@ -435,7 +479,7 @@ def simulate_pivot_experiment(
     """
     started = time.perf_counter()
     design = load_params_files([design_file])
-    emulated = load_params_files([design_file, *([truth_file] if truth_file is not None else [])])
+    emulated = load_params_files([design_file, *([truth_file] if truth_file is not None else []), *emulator_files])
     seeds = source_seeds(seed)
 
     trajectory = _snapshot(node_parameters(design, TRAJECTORY_NODE), TRAJECTORY_DEFAULTS, TRAJECTORY_NODE)
@@ -455,11 +499,12 @@ def simulate_pivot_experiment(
     positions, velocities = plan.evaluate(stamps / 1e9)
     efforts = np.zeros(len(stamps))
     x3_setpoints = _series(stamps, positions[2], velocities[2], efforts)
+    setpoints = {axis: _series(stamps, positions[i], velocities[i], efforts) for i, axis in enumerate(Y_DRIVE_NODES)}
     records = {
         axis: simulate_y_drive(
-            axis, drives[axis], seeds[axis], _series(stamps, positions[i], velocities[i], efforts), x3_setpoints, end_ns
+            axis, drives[axis], seeds[axis], setpoints[axis], x3_setpoints, end_ns, setpoints[other_y_axis(axis)]
         )
-        for i, axis in enumerate(Y_DRIVE_NODES)
+        for axis in Y_DRIVE_NODES
     }
 
     laser_p = _snapshot(node_parameters(emulated, LASER_NODE), LASER_DEFAULTS, LASER_NODE)
@@ -512,6 +557,7 @@ def simulate_pivot_experiment(
         source_seeds=MappingProxyType(seeds),
         saturated_frames=sum(r.saturated_frames for r in records.values()),
         wall_time=time.perf_counter() - started,
+        drives=MappingProxyType(records),
     )
 
 

@@ -27,12 +27,15 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
-from collections.abc import Sequence
+import os
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TypeAlias, TypeGuard
 
 import numpy as np
 import scipy.linalg
+import yaml
 from numpy.typing import ArrayLike, NDArray
 
 from flexgantry_ros.core.errors import JointModelError
@@ -574,6 +577,124 @@ CONFIGURATIONS: dict[str, Configuration] = {
 """The joint configurations of Table 1 (design values)."""
 
 
+# -- joint files ---------------------------------------------------------------------------------------------------
+Point: TypeAlias = tuple[float, float]
+
+
+def _number(where: str, key: str, value: object) -> float:
+    # YAML 1.1 reads 210e9 (no dot) and 2e-4 (no dot) as strings: accept any text that Python reads as a float.
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value)
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            pass
+    raise JointModelError(f"{where}: {key} must be a number, got {value!r}")
+
+
+def _integer(where: str, key: str, value: object) -> int:
+    if isinstance(value, int) and not isinstance(value, bool):
+        return value
+    raise JointModelError(f"{where}: {key} must be an integer, got {value!r}")
+
+
+def _flag(where: str, key: str, value: object) -> bool:
+    if isinstance(value, bool):
+        return value
+    raise JointModelError(f"{where}: {key} must be true or false, got {value!r}")
+
+
+def _text(where: str, key: str, value: object) -> str:
+    if isinstance(value, str):
+        return value
+    raise JointModelError(f"{where}: {key} must be text, got {value!r}")
+
+
+def _point(where: str, key: str, value: object) -> Point:
+    if not isinstance(value, list) or len(value) != 2:
+        raise JointModelError(f"{where}: {key} must be a list [x, y] in m, got {value!r}")
+    return (_number(where, f"{key} x", value[0]), _number(where, f"{key} y", value[1]))
+
+
+_LINK_FIELDS: dict[str, Callable[[str, str, object], object]] = {
+    "name": _text,
+    "n_sheets": _integer,
+    "sheet_thickness": _number,
+    "free_length": _number,
+    "width": _number,
+    "centre": _point,
+    "angle": _number,
+    "youngs_modulus": _number,
+    "poisson_ratio": _number,
+    "monolithic": _flag,
+    "shear": _flag,
+}
+_REQUIRED_LINK_FIELDS = ("n_sheets", "sheet_thickness", "free_length")
+_TOP_KEYS = ("name", "pivot", "links")
+
+
+def _unknown_keys(where: str, mapping: dict[object, object], allowed: Sequence[str]) -> None:
+    unknown = sorted(str(key) for key in mapping if key not in allowed)
+    if unknown:
+        raise JointModelError(f"{where}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(allowed)}")
+
+
+def _parse_link(source: str, index: int, entry: object) -> Link:
+    where = f"{source}: link {index}"
+    if not isinstance(entry, dict):
+        raise JointModelError(f"{where}: must be a mapping of link parameters, got {entry!r}")
+    _unknown_keys(where, entry, tuple(_LINK_FIELDS))
+    missing = [key for key in _REQUIRED_LINK_FIELDS if key not in entry]
+    if missing:
+        raise JointModelError(f"{where}: missing required key(s) {', '.join(missing)}")
+    fields = {key: _LINK_FIELDS[key](where, key, value) for key, value in entry.items()}
+    try:
+        # Each value has passed its field's parser above, so the types match Link's fields.
+        return Link(**fields)  # type: ignore[arg-type]
+    except JointModelError as error:
+        # Link names itself only by its name; the index locates it in the file.
+        raise JointModelError(f"{where}: {error}") from None
+
+
+def load_joint(path: str | os.PathLike[str]) -> tuple[Joint, Point | None]:
+    """Read a joint from a YAML parameter file (schema in the module docstring).
+
+    Parameters
+    ----------
+    path : path-like
+        The file (schema: ``python -m flexgantry_ros.cli.joint_stiffness --help`` and that module's docstring).
+
+    Returns
+    -------
+    tuple
+        The joint, and the pivot (m, joint frame) if the file gives one, else None.
+
+    Raises
+    ------
+    OSError
+        If the file cannot be read.
+    yaml.YAMLError
+        If it is not YAML.
+    JointModelError
+        If it does not describe a valid joint; the message names the link index and the problem.
+    """
+    path = Path(path)
+    with path.open(encoding="utf-8") as stream:
+        document = yaml.safe_load(stream)
+    where = str(path)
+    if not isinstance(document, dict):
+        raise JointModelError(f"{where}: expected a mapping with a 'links' list, got {document!r}")
+    _unknown_keys(where, document, _TOP_KEYS)
+    entries = document.get("links")
+    if not isinstance(entries, list) or not entries:
+        raise JointModelError(f"{where}: 'links' must be a non-empty list of links, got {entries!r}")
+    name = _text(where, "name", document.get("name", path.stem))
+    pivot = _point(where, "pivot", document["pivot"]) if "pivot" in document else None
+    links = tuple(_parse_link(where, index, entry) for index, entry in enumerate(entries))
+    return Joint(links=links, name=name), pivot
+
+
 def _axis_angle(centre: Sequence[float], target: Sequence[float]) -> float:
     """Angle (rad, in (-pi/2, pi/2]) of the line from ``centre`` through ``target``."""
     angle = math.atan2(target[1] - centre[1], target[0] - centre[0])
@@ -673,3 +794,50 @@ def configuration_joints(
         return Joint(links=tuple(links), name=f"{name} drive {drive}")
 
     return build(1.0, 1), build(-1.0, 2)
+
+
+def bridge_yaw_stiffness(
+    configuration: str = "", *, joint_file: str | os.PathLike[str] = "", monolithic: bool = False
+) -> float:
+    """Rotational stiffness of the bridge's yaw that the two joints give, N*m/rad.
+
+    The kinematics (Eq. 1) make the bridge turn by ``phi = (x1 - x2) / d_G`` about each drive's pivot relative to
+    that drive's carriage, which the rails keep from turning. Both joints are therefore twisted by ``phi`` about
+    their own pivots and resist in parallel: ``M = (k_1 + k_2) phi`` with ``k_i`` the rotational stiffness of joint
+    ``i`` about its pivot. Held by the drives through the pivots, that moment is the pair of forces
+    ``-+M / d_G`` of Eq. 6, a spring ``(k_1 + k_2) / d_G^2`` between the two Y drives.
+
+    Parameters
+    ----------
+    configuration : str
+        A configuration of Table 1 ("1a", "1b", "2a", "2b"; its assumed layout: `configuration_joints`), or "" for
+        none.
+    joint_file : path-like
+        A joint file (`load_joint`), used for both joints (the second is its mirror image, which has the same
+        stiffness about its pivot): the file's pivot, or else its geometric centre. Takes precedence over
+        ``configuration``.
+    monolithic : bool
+        Monolithic links in place of every sheet package.
+
+    Returns
+    -------
+    float
+        ``k_1 + k_2``; 0.0 when neither a configuration nor a file is given (no joints modelled).
+
+    Raises
+    ------
+    JointModelError
+        An unknown configuration, or a joint file that does not describe a valid joint (the message says why).
+    OSError
+        The joint file cannot be read.
+    """
+    if os.fspath(joint_file):
+        joint, pivot = load_joint(joint_file)
+        if monolithic:
+            joint = joint.with_monolithic(True)
+        centre = np.asarray(pivot) if pivot is not None else joint.geometric_centre()
+        return 2.0 * joint.rotational_stiffness(centre)
+    if not configuration:
+        return 0.0
+    return sum(joint.rotational_stiffness(joint.geometric_centre())
+               for joint in configuration_joints(configuration, monolithic=monolithic))

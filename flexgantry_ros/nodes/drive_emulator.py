@@ -13,7 +13,13 @@ its end (cubic Hermite interpolation of position and velocity to the position-lo
 depend on message timing. Without a setpoint publisher the drive holds its last setpoint.
 
 The Y drives carry their own mass, half of the bridge and a share of the X slide that depends on where it is:
-(1/2 ± x3/rail_distance), + for y1, taken from the x3 entry of the setpoint when there is one.
+(1/2 ± x3/d_G), + for y1 (Eq. 6), taken from the x3 entry of the setpoint when there is one. The compliant joints
+of the configuration (``configuration``, or a joint file ``joints.file``; ``joints.monolithic`` swaps the sheet
+packages for solid blocks) resist the bridge's yaw with a rotational stiffness k_rot about their pivots; each Y
+drive feels that as a spring k_rot/d_G² towards the other drive. Its anchor is the other drive's *setpoint* (from
+the same /setpoint messages; a drive cannot see the other's true position in time), which differs from that
+drive's true position by its following error, micrometres, so the force error is k_rot/d_G² times that. The motor
+force (effort) holds the reaction force: k_rot·x_rel/d_G² at rest.
 """
 
 from __future__ import annotations
@@ -23,14 +29,27 @@ from typing import Any
 import numpy as np
 from sensor_msgs.msg import JointState
 
-from flexgantry_ros.core.drive import MASS_SHARE_QUANTUM, DriveModel, DriveParams, y_drive_mass
+from flexgantry_ros.core.drive import (
+    MASS_SHARE_QUANTUM,
+    DriveModel,
+    DriveParams,
+    coupling_stiffness,
+    other_y_axis,
+    y_drive_mass,
+)
 from flexgantry_ros.core.encoder import EncoderParams, LinearEncoder
+from flexgantry_ros.core.errors import JointModelError
 from flexgantry_ros.core.timeseries import grid_points_ns, seconds_to_ns
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import GANTRY_JOINTS, GantryNode, JointStateInput, ParamSpec, run_node, set_stamp
 
 PARAMETERS = (
     ParamSpec("axis", "", "which axis this drive is", choices=GANTRY_JOINTS),
+    ParamSpec("configuration", "", "Y axes: machine configuration (1a, 1b, 2a, 2b) whose joints couple the Y "
+              "drives; empty: no joints modelled"),
+    ParamSpec("joints.file", "", "Y axes: a joint file (schema: joint_stiffness --help) used for both joints "
+              "instead of the configuration's"),
+    ParamSpec("joints.monolithic", False, "Y axes: monolithic links in place of the sheet packages"),
     ParamSpec("publish_period", 0.05, "frame length: period of joint_states", "s", 1.0e-3, 1.0),
     ParamSpec("ground_truth_period", 0.1, "period of ground_truth, a whole multiple of publish_period", "s",
               1.0e-3, 10.0),
@@ -41,7 +60,6 @@ PARAMETERS = (
               1000.0),
     ParamSpec("slide_mass", 0.0, "Y axes: mass of the X slide, shared by the Y drives by its position", "kg", 0.0,
               1000.0),
-    ParamSpec("rail_distance", 0.77, "Y axes: distance between the two Y rails", "m", 0.01, 10.0),
     ParamSpec("force_limit", 1000.0, "peak force of motor and amplifier", "N", 1.0, 1.0e5),
     ParamSpec("velocity_limit", 2.0, "limit of the velocity command", "m/s", 1.0e-3, 100.0),
     ParamSpec("force_constant", 90.0, "motor force constant", "N per A", 0.1, 1.0e4),
@@ -67,6 +85,8 @@ PARAMETERS = (
               1.0e-3),
     ParamSpec("truth.encoder_max_error_slope", 5.0e-6, "EMULATED MACHINE TRUTH: bound of the error's slope", "m/m",
               0.0, 1.0e-2),
+    ParamSpec("truth.pivot_distance", 0.7096, "EMULATED MACHINE TRUTH: effective pivot distance d_G (mass share, "
+              "joint spring)", "m", 0.01, 10.0),
 )
 
 _DRIVE_FIELDS = ("force_limit", "velocity_limit", "force_constant", "back_emf_constant", "resistance",
@@ -97,13 +117,19 @@ class DriveEmulatorNode(GantryNode):
         )
         self._x3_share = self._axis != "x3" and p["slide_mass"] > 0.0
         self._x3 = 0.0
-        params = self.build(DriveParams, mass=self._mass(0.0), **{k: p[k] for k in _DRIVE_FIELDS})
+        try:
+            stiffness = coupling_stiffness(self._axis, p)
+        except (JointModelError, OSError) as exc:
+            self.refuse(f"the joints cannot be modelled: {exc}")
+        self._anchor_axis = other_y_axis(self._axis) if stiffness > 0.0 else None
+        params = self.build(DriveParams, mass=self._mass(0.0), coupling_stiffness=stiffness,
+                            **{k: p[k] for k in _DRIVE_FIELDS})
         self._model = self.build(DriveModel, params=params, encoder=encoder, frame_period=p["publish_period"],
                                  initial_position=p["initial_position"])
         self._tick_offsets = (np.arange(self._model.ticks_per_frame, dtype=np.int64)
                               * seconds_to_ns(p["position_period"]))
         self._last_ns = (self.now_ns() // self._frame_ns) * self._frame_ns
-        wanted = [self._axis] + (["x3"] if self._x3_share else [])
+        wanted = [self._axis] + (["x3"] if self._x3_share else []) + ([self._anchor_axis] if self._anchor_axis else [])
         self._setpoint = JointStateInput(self, "/setpoint", wanted, self._catch_up)
         self._state_pub = self.create_publisher(JointState, "joint_states", qos.SENSOR_STREAM)
         self._truth_pub = self.create_publisher(JointState, "ground_truth", qos.SENSOR_STREAM)
@@ -142,7 +168,12 @@ class DriveEmulatorNode(GantryNode):
                 if x3 != self._x3:
                     self._x3 = x3
                     self._model.set_mass(self._mass(x3))
-            state = self._model.step(sp_pos, sp_vel)
+            anchor = None
+            if self._anchor_axis is not None:
+                other = self._setpoint.series[self._anchor_axis]
+                # No setpoint for the other drive yet: the bridge is taken as unyawed.
+                anchor = other.hermite(ticks)[0] if len(other) else self._p["initial_position"]
+            state = self._model.step(sp_pos, sp_vel, anchor=anchor)
             self._publish(self._state_pub, int(end), state.measured_position, state.measured_velocity, state.force)
             # Always published: skipping it while no reader is matched would lose samples that a reader which
             # has already matched this writer (matching is not simultaneous on both sides) waits for.
@@ -150,9 +181,8 @@ class DriveEmulatorNode(GantryNode):
                 self._publish(self._truth_pub, int(end), state.position, state.velocity, state.force)
         if len(ends):
             self._last_ns = int(ends[-1])
-            series.discard_before(self._last_ns - self._frame_ns)
-            if "x3" in self._setpoint.series:
-                self._setpoint.series["x3"].discard_before(self._last_ns - self._frame_ns)
+            for kept in self._setpoint.series.values():
+                kept.discard_before(self._last_ns - self._frame_ns)
         self.report_progress(self._last_ns)
 
     def _publish(self, publisher: Any, stamp_ns: int, position: float, velocity: float, effort: float) -> None:

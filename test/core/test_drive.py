@@ -139,6 +139,55 @@ def test_lifted_stepping_equals_the_tick_by_tick_reference(frame_period: float, 
         assert a.measured_position == b.measured_position
 
 
+COUPLED = dataclasses.replace(Y_DRIVE, coupling_stiffness=1.25e5)  # the monolithic 1a joints' k_rot / d_G^2
+
+
+@pytest.mark.parametrize("frame_period", [5e-3, 50e-3])
+def test_lifted_stepping_with_coupling_spring_and_varying_force_equals_the_reference(frame_period: float) -> None:
+    encoder = LinearEncoder(Y_SCALE, np.random.default_rng(3))
+    lifted = DriveModel(COUPLED, encoder, frame_period, initial_position=0.35)
+    reference = DriveModel(COUPLED, encoder, frame_period, initial_position=0.35)
+    n = lifted.ticks_per_frame
+    rng = np.random.default_rng(5)
+    for _ in range(6):
+        velocity = rng.normal(0.0, 5e-3) + np.cumsum(rng.normal(0.0, 1e-4, n))
+        position = lifted.state.position + rng.normal(0.0, 20e-6) + np.cumsum(velocity) * Y_DRIVE.position_period
+        anchor = 0.35 + rng.normal(0.0, 0.4e-3) + np.cumsum(rng.normal(0.0, 1e-7, n))
+        force = rng.normal(0.0, 20.0, n)
+        a = lifted.step(position, velocity, force, anchor)
+        b = reference.step_tick_by_tick(position, velocity, force, anchor)
+        assert not a.saturated and not b.saturated
+        assert_allclose(state_vector(a)[[0, 1, 4]], state_vector(b)[[0, 1, 4]], rtol=0.0, atol=1e-12)
+        assert_allclose(a.force, b.force, rtol=0.0, atol=1e-9)
+
+
+def test_coupling_spring_is_held_by_the_motor_at_rest() -> None:
+    """At rest the integrator supplies the spring force k (x - anchor): the drive's effort shows the reaction."""
+    drive = DriveModel(COUPLED, ideal_encoder(), frame_period=50e-3, initial_position=0.2)
+    n = drive.ticks_per_frame
+    anchor = 0.2 - 0.8e-3
+    for _ in range(20):
+        state = drive.step(np.full(n, 0.2), np.zeros(n), anchor=np.full(n, anchor))
+    assert_allclose(state.position, 0.2, rtol=0.0, atol=1e-10)
+    assert_allclose(state.force, COUPLED.coupling_stiffness * (0.2 - anchor), rtol=1e-6)
+    # An array of one constant and the scalar are the same input.
+    again = DriveModel(COUPLED, ideal_encoder(), frame_period=50e-3, initial_position=0.2)
+    for _ in range(20):
+        scalar = again.step(np.full(n, 0.2), np.zeros(n), 0.0, anchor)
+    assert state_vector(scalar).tolist() == state_vector(state).tolist()
+
+
+def test_coupled_drive_needs_an_anchor_and_per_tick_inputs_of_the_frame_length() -> None:
+    drive = DriveModel(COUPLED, ideal_encoder(), frame_period=5e-3, initial_position=0.2)
+    n = drive.ticks_per_frame
+    with pytest.raises(ValueError, match="anchor"):
+        drive.step(np.full(n, 0.2), np.zeros(n))
+    with pytest.raises(ValueError, match="external_force"):
+        drive.step(np.full(n, 0.2), np.zeros(n), np.zeros(n + 1), 0.2)
+    with pytest.raises(ValueError, match="finite"):
+        drive.step(np.full(n, 0.2), np.zeros(n), 0.0, np.nan)
+
+
 def jump_setpoint(amplitude: float, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """A position jump (m): the force peaks at the first velocity tick, through the direct feed-through."""
     return np.full(t.shape, 0.2 + amplitude), np.zeros(t.shape)
@@ -235,6 +284,7 @@ def test_initial_state_and_holding_the_initial_reading() -> None:
         ("force_limit", 0.0),
         ("velocity_limit", float("nan")),
         ("viscous_friction", -1.0),
+        ("coupling_stiffness", -1.0),
         ("inductance", -1e-3),
         ("velocity_period", 100e-6),
         ("position_period", 300e-6),

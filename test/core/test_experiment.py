@@ -20,6 +20,7 @@ from flexgantry_ros.core.experiment import (
     node_parameters,
     simulate_pivot_experiment,
 )
+from flexgantry_ros.core.joints import bridge_yaw_stiffness
 from flexgantry_ros.core.laser import BridgeTruth, LaserInterferometer, LaserParams
 from flexgantry_ros.core.paper import CONFIGURATIONS
 from flexgantry_ros.core.trajectory import StepProfileParams
@@ -46,6 +47,27 @@ def test_recovers_the_true_pivot_distance_within_three_standard_errors(configura
     step = StepProfileParams().step
     assert np.max(np.abs(result.samples.x_rel - np.round(result.samples.x_rel / step) * step)) <= 2e-9
     assert result.configuration == configuration
+
+
+@pytest.mark.parametrize("configuration", ["1a", "2b"])
+def test_joints_load_the_drives_with_their_spring_and_monolithic_links_many_times_more(configuration: str) -> None:
+    packaged = run(configuration, 0)
+    monolithic = simulate_pivot_experiment(CONFIG / f"{configuration}.yaml", CONFIG / f"{configuration}_truth.yaml",
+                                           0, [CONFIG / "monolithic.yaml"])
+    x_rel_max = StepProfileParams().x_rel_max
+    for result, is_monolithic in ((packaged, False), (monolithic, True)):
+        spring = bridge_yaw_stiffness(configuration, monolithic=is_monolithic) / result.truth_pivot_distance**2
+        for axis, record in result.drives.items():
+            # At the widest dwell the joints pull with k x_rel_max (x_rel of the true positions is within
+            # micrometres of the setpoints'), and at rest the motor force balances that.
+            peak = np.abs(record.joint_force).max()
+            assert peak == pytest.approx(spring * x_rel_max, rel=0.02), axis
+            at_rest = np.abs(record.joint_force + record.motor_force) < 1e-6 * peak
+            assert at_rest.mean() > 0.9, axis
+    ratio = (np.abs(monolithic.drives["y1"].joint_force).max() / np.abs(packaged.drives["y1"].joint_force).max())
+    assert 35.0 < ratio < 60.0
+    # Position-controlled drives hold the yaw whatever the joints cost in force: the identified d_G is the same.
+    assert monolithic.fit.pivot_distance == pytest.approx(packaged.fit.pivot_distance, rel=1e-9)
 
 
 def test_the_same_seed_gives_the_same_run_and_another_seed_another() -> None:
@@ -160,8 +182,10 @@ def test_the_node_builds_every_drive_parameter_but_the_mass_from_its_parameters(
     pytest.importorskip("rclpy")
     from flexgantry_ros.nodes import drive_emulator
 
-    # The node builds DriveParams from the mass share and every other field from its parameters, as the core does.
-    assert set(drive_emulator._DRIVE_FIELDS) == {f.name for f in dataclasses.fields(DriveParams)} - {"mass"}
+    # The node builds DriveParams from the mass share, the coupling from the joints and every other field from its
+    # parameters, as the core does.
+    assert set(drive_emulator._DRIVE_FIELDS) == {f.name for f in dataclasses.fields(DriveParams)} - {
+        "mass", "coupling_stiffness"}
 
 
 def test_params_files_resolve_as_rclpy_resolves_them(tmp_path: Path) -> None:

@@ -23,6 +23,7 @@ from flexgantry_ros.core.joints import (
     beam_centre_stiffness,
     configuration_joints,
     elastic_centre,
+    load_joint,
     rotate_stiffness,
     rotation_matrix,
     transfer_stiffness,
@@ -385,7 +386,7 @@ def test_cli_reads_a_params_file(tmp_path: Path, capsys: pytest.CaptureFixture[s
     joint = configuration_joints("2a")[0]
     path = tmp_path / "joint.yaml"
     path.write_text(yaml.safe_dump(joint_yaml(joint)), encoding="utf-8")
-    loaded, pivot = joint_stiffness.load_joint(path)
+    loaded, pivot = load_joint(path)
     assert loaded.links == joint.links and pivot is None
     assert joint_stiffness.main(["--params", str(path)]) == 0
     out = capsys.readouterr().out
@@ -398,7 +399,7 @@ def test_cli_reports_parallel_links_about_the_given_pivot(tmp_path: Path, capsys
     path.write_text(f"pivot: [0.0, 0.01]\nlinks:\n  - {link % 0.03}\n  - {link % -0.03}\n", encoding="utf-8")
     assert joint_stiffness.main(["--params", str(path)]) == 0
     out = capsys.readouterr().out
-    joint, pivot = joint_stiffness.load_joint(path)
+    joint, pivot = load_joint(path)
     assert pivot == (0.0, 0.01)
     assert "geometric centre: none" in out and "are parallel" in out
     assert f"{joint.rotational_stiffness(pivot):.6g} N*m/rad" in out

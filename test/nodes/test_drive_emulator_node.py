@@ -1,13 +1,18 @@
-"""drive_emulator at sim time: bad setpoints are dropped and counted, good ones keep the drive running."""
+"""drive_emulator at sim time: bad setpoints are dropped and counted, good ones keep the drive running; the joints
+load the Y drives."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
+import pytest
 from ros_harness import Ros, overrides, stamp_ns
 from sensor_msgs.msg import JointState
 
+from flexgantry_ros.core.joints import bridge_yaw_stiffness
 from flexgantry_ros.nodes import qos
-from flexgantry_ros.nodes.base import set_stamp
+from flexgantry_ros.nodes.base import StartupError, set_stamp
 from flexgantry_ros.nodes.drive_emulator import DriveEmulatorNode
 
 FRAME_NS = 50_000_000  # publish_period 0.05 s
@@ -57,3 +62,43 @@ def test_bad_setpoints_are_dropped_and_counted(ros: Ros) -> None:
     assert np.all(np.isfinite(positions))
     # 2 s after a 20 um step with a 120/s position gain, the encoder reads the target within its error (5 um).
     assert abs(positions[-1] - TARGET) < 6e-6
+
+
+def test_joints_load_the_y_drives_with_their_reaction_force(ros: Ros) -> None:
+    """With the bridge yawed, each Y drive's effort holds the joints' spring force k_rot x_rel / d_G^2."""
+    d_g = 0.7157867
+    x_rel = 0.8e-3
+    drives = {
+        axis: ros.add(DriveEmulatorNode(
+            context=ros.context, namespace=axis,
+            parameter_overrides=overrides(axis=axis, use_sim_time=True, configuration="1a",
+                                          **{"joints.monolithic": True, "truth.pivot_distance": d_g,
+                                             "truth.encoder_accuracy": 0.0})))
+        for axis in ("y1", "y2")
+    }
+    setpoints = ros.probe.create_publisher(JointState, "/setpoint", qos.COMMAND_STREAM)
+    efforts: dict[str, list[float]] = {"y1": [], "y2": []}
+    for axis in drives:
+        ros.probe.create_subscription(JointState, f"/{axis}/joint_states",
+                                      lambda m, a=axis: efforts[a].append(m.effort[0]), qos.SENSOR_STREAM)
+    ros.wait_for_clock_subscribers(2)
+    ros.spin_until(lambda: setpoints.get_subscription_count() >= 2, what="discovery")
+    end_ns = 40 * FRAME_NS
+    for k in range(1, 42):
+        setpoints.publish(_setpoint(k * FRAME_NS, ["y1", "y2", "x3"], [x_rel / 2, -x_rel / 2, 0.0], [0.0] * 3))
+    ros.set_clock(end_ns)
+    ros.spin_until(lambda: all(len(e) >= 40 for e in efforts.values()), what="joint_states")
+
+    spring = bridge_yaw_stiffness("1a", monolithic=True) / d_g**2
+    # 1.9 s after the step the integrators hold the spring force; Coulomb friction is zero at rest.
+    assert efforts["y1"][-1] == pytest.approx(spring * x_rel, rel=1e-4)
+    assert efforts["y2"][-1] == pytest.approx(-spring * x_rel, rel=1e-4)
+    assert spring * x_rel > 90.0  # ~98 N: the monolithic joints are some forty times stiffer than the packages
+
+
+def test_a_bad_joint_file_stops_the_drive_naming_the_problem(ros: Ros, tmp_path: Path) -> None:
+    path = tmp_path / "joint.yaml"
+    path.write_text("links:\n  - n_sheets: 8\n    sheet_thickness: -0.2e-3\n    free_length: 11.7e-3\n")
+    with pytest.raises(StartupError, match="sheet_thickness"):
+        DriveEmulatorNode(context=ros.context, namespace="y1",
+                          parameter_overrides=overrides(axis="y1", **{"joints.file": str(path)}))

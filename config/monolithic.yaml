@@ -1,0 +1,8 @@
+# The emulated machine with monolithic links: every sheet package of the joints replaced by a solid block of the
+# same total thickness (paper Eq. 12). Give it to the Y drives after the other params files, e.g.
+#   ros2 run flexgantry_ros drive_emulator --ros-args -r __ns:=/y1 --params-file 1a.yaml --params-file 1a_truth.yaml \
+#     --params-file monolithic.yaml
+/**:
+  ros__parameters:
+    joints:
+      monolithic: true
