@@ -1,5 +1,6 @@
-# The emulated machine with monolithic links: every sheet package of the joints replaced by a solid block of the
-# same total thickness (paper Eq. 12). Give it to the Y drives after the other params files, e.g.
+# The emulated machine with monolithic links in place of the joints' sheet packages (paper Eq. 12).
+# Every package becomes a solid block of the same total thickness. Give it to the Y drives after the other
+# params files, e.g.
 #   ros2 run flexgantry_ros drive_emulator --ros-args -r __ns:=/y1 --params-file 1a.yaml --params-file 1a_truth.yaml \
 #     --params-file monolithic.yaml
 /**:

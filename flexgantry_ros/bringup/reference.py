@@ -567,6 +567,8 @@ def _read_config(path: Path) -> tuple[str, dict[str, dict[str, Any]]]:
 
 def _files_section(suite: Suite, config_dir: Path) -> list[str]:
     calibration = _calibration(suite)
+    if any(spec.name.startswith(TRUTH_PREFIX) for spec in calibration.module.PARAMETERS):
+        raise ReferenceDocsError(f"the calibration declares a {TRUTH_PREFIX}* parameter: it must never see the truth")
     specs_by_node = {fqn: {s.name: s for s in info.module.PARAMETERS} for info in suite.nodes for fqn in info.fqns}
     # A parameter in the /** section reaches every node; it is known when some node declares it.
     any_node: dict[str, ParamSpec] = {}
@@ -577,8 +579,11 @@ def _files_section(suite: Suite, config_dir: Path) -> list[str]:
     files = sorted(config_dir.glob("*.yaml"))
     if not files:
         raise ReferenceDocsError(f"no parameter files in {config_dir}")
-    configurations = [p.stem for p in files if not p.stem.endswith("_truth")]
+    # A configuration is a design file with its truth file; any other file is an option added after them.
+    stems = {p.stem for p in files}
+    configurations = [p.stem for p in files if not p.stem.endswith("_truth") and f"{p.stem}_truth" in stems]
     values: dict[tuple[str, str], dict[str, Any]] = {}
+    options: list[tuple[str, str]] = []
     groups: dict[tuple[str, tuple[str, ...]], list[str]] = {}
     for path in files:
         summary, sections = _read_config(path)
@@ -595,13 +600,20 @@ def _files_section(suite: Suite, config_dir: Path) -> list[str]:
             if unknown:
                 raise ReferenceDocsError(f"{path.name}: {section} sets parameters its node does not declare: {unknown}")
             misplaced = sorted(n for n in params if n.startswith(TRUTH_PREFIX) != truth_file)
-            if misplaced or (truth_file and section in ("/**", *calibration.fqns)):
+            # A truth file's /** section reaches the calibration only if it is given the truth file, and even
+            # then the calibration declares no truth parameter (checked below) and ignores it.
+            if misplaced or (truth_file and section in calibration.fqns):
                 raise ReferenceDocsError(
                     f"{path.name}: {section} {misplaced or 'section'}: the emulated machine's truth (parameters "
                     f"{TRUTH_PREFIX}*) belongs in the <configuration>_truth.yaml files, which hold nothing else and "
                     "are never read by the calibration")
             for name, value in params.items():
-                values.setdefault((section, name), {})[configuration] = value
+                if truth_file or configuration in configurations:
+                    values.setdefault((section, name), {})[configuration] = value
+                else:
+                    quantity = specs_by_node[section][name].unit
+                    options.append((f"`config/{path.name}`", f"{_section(section)}: `{name}` = {_value(value)}"
+                                    + (f" {quantity}" if quantity not in ("", "1") else "")))
         groups.setdefault((summary, tuple(sections)), []).append(f"`config/{path.name}`")
     file_rows = [(", ".join(names), summary, ", ".join(_section(s) for s in sections))
                  for (summary, sections), names in groups.items()]
@@ -632,6 +644,9 @@ def _files_section(suite: Suite, config_dir: Path) -> list[str]:
                      for s, n, v in differ])
     lines += ["", "Values set alike in every configuration:", ""]
     lines += _table(("Node section", "Parameters"), [(_section(s), ", ".join(p)) for s, p in shared.items()])
+    if options:
+        lines += ["", "Option files, given after a configuration's files to change the emulated machine:", ""]
+        lines += _table(("File", "Sets"), options)
 
     pattern = _literal(write_new_yaml.__doc__ or "")
     stems = {label: re.sub(r"_\d{8}T\d{6}Z(_\d+)?\.yaml$", "", name) for label, name in suite.result_names.items()}
