@@ -485,8 +485,11 @@ class _FrameMaps:
     def within_limits(self, start: NDArray[np.float64], inputs: NDArray[np.float64]) -> bool:
         """Whether no limit can become active in the frame from ``start`` (8,) with the inputs (2, N)."""
         ticks = inputs.shape[1]
-        spectra = np.fft.rfft(inputs, n=2 * ticks, axis=-1)
-        forced = np.fft.irfft(np.einsum("icf,if->cf", self.input_spectra, spectra), n=2 * ticks)
+        forced_spectrum = self.input_spectra[0] * np.fft.rfft(inputs[0], n=2 * ticks)
+        # No force input in the frame (at rest, without joints): its convolution is zero.
+        if inputs[1].any():
+            forced_spectrum += self.input_spectra[1] * np.fft.rfft(inputs[1], n=2 * ticks)
+        forced = np.fft.irfft(forced_spectrum, n=2 * ticks)
         commands = (self.free_commands @ start).reshape(forced.shape[0], ticks) + forced[:, :ticks]
         return float(np.max(np.abs(commands))) < 1.0
 
