@@ -1,0 +1,509 @@
+"""The Section 5.2 angular correction table: from a measured yaw curve to position corrections of the two Y drives.
+
+Building (`build_correction_table`). From the mean bidirectional yaw ``phi_i`` at the targets ``P_i`` (rad), the
+mean of the whole curve removed ("free of average values"; the plain mean over the targets, as the paper takes
+it), the identified slope ``p1 = dphi / dx_rel`` (rad/m) gives the relative displacement that cancels it::
+
+    x_rel_corr_i = -(phi_i - mean(phi)) / p1,    y1_i = +x_rel_corr_i / 2,    y2_i = -x_rel_corr_i / 2
+
+Applying it (`apply_correction`) adds ``y1(x_lin)`` to the y1 setpoint and ``y2(x_lin)`` to the y2 setpoint, both
+interpolated linearly at the commanded ``x_lin = (y1 + y2) / 2`` and clamped to the end values outside the table.
+The yaw then changes by ``(y1 - y2) / d_G = x_rel_corr / d_G ~ -(phi - mean(phi))``: the curve is flattened, not
+doubled. The opposite halves leave ``x_lin`` unchanged. The table is bidirectional: one column per drive for
+both directions of motion, so the reversal stays.
+
+Layouts. `CorrectionTable.to_flat` / `CorrectionTable.from_flat` give the data, dimensions and offset of a
+``std_msgs/Float64MultiArray`` (without importing ROS): rows are the table positions, columns ``position``,
+``y1_correction``, ``y2_correction`` in m, row-major. `write_correction_yaml` and `write_correction_csv` write new
+files next to earlier ones, never over them; `read_correction_yaml` and `read_correction_csv` read them back and
+validate them.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import io
+import math
+import os
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import ArrayLike, NDArray
+
+from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.guideway import TRAVEL_MAX, TRAVEL_MIN
+from flexgantry_ros.core.results import write_new_yaml
+
+FloatArray = NDArray[np.float64]
+PathLike = str | os.PathLike[str]
+
+COLUMNS: tuple[str, str, str] = ("position", "y1_correction", "y2_correction")
+"""Column names of every layout, all in m."""
+
+ROW_LABEL = "position"
+"""Label of the flat layout's first dimension (one row per table position)."""
+
+COLUMN_LABEL = ",".join(COLUMNS)
+"""Label of the flat layout's second dimension: the column names, in order."""
+
+REFERENCE_AXIS = "x_lin"
+"""The table is indexed by the mean Y position ``(y1 + y2) / 2``."""
+
+DIRECTION_MODE = "bidirectional"
+"""One correction for both directions of motion (the only mode the paper's procedure gives)."""
+
+UNITS = "m"
+"""Unit of positions and corrections in every layout."""
+
+# Positions closer than this fraction of the mean step count as uniformly spaced (decimal inputs are inexact).
+_UNIFORM_RTOL = 1e-9
+
+
+@dataclass(frozen=True)
+class FlatDimension:
+    """One ``std_msgs/MultiArrayDimension``: label, size, stride (elements)."""
+
+    label: str
+    size: int
+    stride: int
+
+
+@dataclass(frozen=True)
+class FlatTable:
+    """A ``std_msgs/Float64MultiArray`` as plain Python: ``msg.data = data``, ``msg.layout.dim = dims``.
+
+    Attributes
+    ----------
+    data : tuple of float
+        Row-major values, m: ``data[data_offset + 3 * row + column]``.
+    dims : tuple of FlatDimension
+        ``(ROW_LABEL, n, 3 n)`` and ``(COLUMN_LABEL, 3, 3)``.
+    data_offset : int
+        ``layout.data_offset``; 0 when written by `CorrectionTable.to_flat`.
+    """
+
+    data: tuple[float, ...]
+    dims: tuple[FlatDimension, ...]
+    data_offset: int = 0
+
+
+def _problem(name: str, value: object, expected: str) -> ConfigurationError:
+    return ConfigurationError(f"correction table {name} = {value!r} is invalid: expected {expected}")
+
+
+def _column(value: ArrayLike, name: str) -> FloatArray:
+    array = np.array(value, dtype=float)
+    if array.ndim != 1:
+        raise _problem(name, value, "a 1-D sequence of values in m")
+    bad = ~np.isfinite(array)
+    if np.any(bad):
+        raise _problem(
+            name, value, f"finite values in m ({int(np.sum(bad))} NaN or inf, first at row {int(np.argmax(bad))})"
+        )
+    array.setflags(write=False)
+    return array
+
+
+@dataclass(frozen=True, eq=False)
+class CorrectionTable:
+    """Position-indexed corrections of the two Y drives.
+
+    Attributes
+    ----------
+    positions : ndarray, shape (n,)
+        Table positions ``x_lin``, m, strictly increasing, n >= 2, within ``[travel_min, travel_max]``.
+    y1, y2 : ndarray, shape (n,)
+        Corrections added to the y1 and y2 setpoints at those positions, m.
+    p1 : float
+        Slope ``dphi / dx_rel`` the table was computed with, rad/m (> 0).
+    travel_min, travel_max : float
+        Ends of the Y travel the table must lie in, m.
+    """
+
+    positions: FloatArray
+    y1: FloatArray
+    y2: FloatArray
+    p1: float
+    travel_min: float = TRAVEL_MIN
+    travel_max: float = TRAVEL_MAX
+
+    def __post_init__(self) -> None:
+        for name in ("positions", "y1", "y2"):
+            object.__setattr__(self, name, _column(getattr(self, name), name))
+        n = self.positions.size
+        if n < 2:
+            raise _problem("positions", self.positions.tolist(), "at least 2 positions to interpolate between")
+        if self.y1.size != n or self.y2.size != n:
+            raise _problem(
+                "lengths", (n, self.y1.size, self.y2.size), "one y1 and one y2 correction per position (equal lengths)"
+            )
+        steps = np.diff(self.positions)
+        if np.any(steps <= 0.0):
+            row = int(np.argmax(steps <= 0.0))
+            raise _problem(
+                "positions",
+                self.positions.tolist(),
+                f"strictly increasing positions; row {row + 1} ({self.positions[row + 1]!r} m) does not "
+                f"follow row {row} ({self.positions[row]!r} m)",
+            )
+        for name in ("p1", "travel_min", "travel_max"):
+            if not math.isfinite(getattr(self, name)):
+                raise _problem(name, getattr(self, name), "a finite value")
+        if not self.p1 > 0.0:
+            raise _problem("p1", self.p1, "a slope > 0 rad/m")
+        if not self.travel_max > self.travel_min:
+            raise _problem("travel_max", self.travel_max, f"a position > travel_min = {self.travel_min!r} m")
+        if self.positions[0] < self.travel_min or self.positions[-1] > self.travel_max:
+            raise _problem(
+                "positions",
+                (float(self.positions[0]), float(self.positions[-1])),
+                f"positions within the travel [{self.travel_min!r}, {self.travel_max!r}] m",
+            )
+
+    @property
+    def count(self) -> int:
+        """Number of table positions."""
+        return int(self.positions.size)
+
+    @property
+    def start(self) -> float:
+        """First table position, m."""
+        return float(self.positions[0])
+
+    @property
+    def step(self) -> float | None:
+        """Spacing of the positions when uniform, m; None for irregular (ISO 230-2) spacing."""
+        steps = np.diff(self.positions)
+        mean = float(np.mean(steps))
+        return mean if np.all(np.abs(steps - mean) <= _UNIFORM_RTOL * mean) else None
+
+    def interpolate(self, x_lin: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Corrections at the given positions, linearly interpolated, clamped to the end values outside.
+
+        Parameters
+        ----------
+        x_lin : array_like, shape S
+            Mean Y positions, m.
+
+        Returns
+        -------
+        y1, y2 : ndarray, shape S
+            Corrections of the two drives, m.
+        """
+        x = np.asarray(x_lin, dtype=float)
+        return np.interp(x, self.positions, self.y1), np.interp(x, self.positions, self.y2)
+
+    def x_rel_correction(self, x_lin: ArrayLike) -> FloatArray:
+        """Relative correction ``y1 - y2`` at the given positions, m, shape of `x_lin`."""
+        y1, y2 = self.interpolate(x_lin)
+        return y1 - y2
+
+    def to_flat(self) -> FlatTable:
+        """The table in ``std_msgs/Float64MultiArray`` layout (see `FlatTable`)."""
+        rows = np.column_stack([self.positions, self.y1, self.y2])
+        return FlatTable(
+            data=tuple(float(v) for v in rows.ravel()),
+            dims=(FlatDimension(ROW_LABEL, self.count, 3 * self.count), FlatDimension(COLUMN_LABEL, 3, 3)),
+        )
+
+    @classmethod
+    def from_flat(
+        cls,
+        data: Sequence[float],
+        dims: Sequence[FlatDimension],
+        p1: float,
+        data_offset: int = 0,
+        travel_min: float = TRAVEL_MIN,
+        travel_max: float = TRAVEL_MAX,
+    ) -> CorrectionTable:
+        """A table from a ``Float64MultiArray`` layout, checked against the one `to_flat` writes.
+
+        Parameters
+        ----------
+        data : sequence of float
+            ``msg.data``, m.
+        dims : sequence of FlatDimension
+            ``msg.layout.dim`` (any objects with ``label``, ``size``, ``stride`` attributes).
+        p1 : float
+            Slope the table was computed with, rad/m (the message does not carry it).
+        data_offset : int
+            ``msg.layout.data_offset``.
+        travel_min, travel_max : float
+            Ends of the Y travel, m.
+
+        Raises
+        ------
+        ConfigurationError
+            Naming what does not match: labels, sizes, strides, data length, or the table's own checks.
+        """
+        if len(dims) != 2:
+            raise _problem("layout", [d.label for d in dims], f"2 dimensions ({ROW_LABEL!r}, {COLUMN_LABEL!r})")
+        rows, columns = dims
+        n = int(rows.size)
+        expected = ((ROW_LABEL, n, 3 * n), (COLUMN_LABEL, 3, 3))
+        for dim, (label, size, stride) in zip(dims, expected, strict=True):
+            if (dim.label, int(dim.size), int(dim.stride)) != (label, size, stride):
+                raise _problem(
+                    "layout dimension",
+                    (dim.label, dim.size, dim.stride),
+                    f"(label, size, stride) = {(label, size, stride)!r}",
+                )
+        if data_offset < 0 or len(data) < data_offset + 3 * n:
+            raise _problem("data length", len(data), f"at least data_offset + 3 * {n} = {data_offset + 3 * n} values")
+        values = np.asarray(data[data_offset : data_offset + 3 * n], dtype=float).reshape(n, 3)
+        return cls(values[:, 0], values[:, 1], values[:, 2], p1, travel_min, travel_max)
+
+    def header(self) -> dict[str, Any]:
+        """What every file layout states about the table: axis, start, step, count, units, mode, p1, travel."""
+        step = self.step
+        return {
+            "reference_axis": REFERENCE_AXIS,
+            "direction_mode": DIRECTION_MODE,
+            "units": UNITS,
+            "start_m": self.start,
+            "step_m": step,
+            "count": self.count,
+            "p1_rad_per_m": float(self.p1),
+            "travel_min_m": float(self.travel_min),
+            "travel_max_m": float(self.travel_max),
+        }
+
+
+def build_correction_table(
+    positions: ArrayLike, mean_yaw: ArrayLike, p1: float, travel_min: float = TRAVEL_MIN, travel_max: float = TRAVEL_MAX
+) -> CorrectionTable:
+    """The correction table of a measured mean bidirectional yaw curve.
+
+    Parameters
+    ----------
+    positions : array_like, shape (n,)
+        Target positions ``x_lin``, m, strictly increasing.
+    mean_yaw : array_like, shape (n,)
+        Mean bidirectional yaw at them, rad (e.g. `flexgantry_ros.core.iso230.Iso230Result.mean`); its mean is
+        removed here.
+    p1 : float
+        Identified slope ``dphi / dx_rel``, rad/m (`flexgantry_ros.core.calibration.PivotFit.p1`), > 0.
+    travel_min, travel_max : float
+        Ends of the Y travel, m.
+
+    Returns
+    -------
+    CorrectionTable
+        ``y1 = -(phi - mean(phi)) / (2 p1)``, ``y2 = -y1``.
+    """
+    phi = _column(mean_yaw, "mean_yaw")
+    if not (math.isfinite(p1) and p1 > 0.0):
+        raise _problem("p1", p1, "a finite slope > 0 rad/m")
+    x_rel = -(phi - np.mean(phi)) / p1
+    return CorrectionTable(np.asarray(positions, dtype=float), 0.5 * x_rel, -0.5 * x_rel, p1, travel_min, travel_max)
+
+
+def apply_correction(table: CorrectionTable, y1: ArrayLike, y2: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Corrected setpoints of the two Y drives.
+
+    Parameters
+    ----------
+    table : CorrectionTable
+    y1, y2 : array_like, shape S
+        Uncorrected setpoints, m; the table is read at their mean ``x_lin``.
+
+    Returns
+    -------
+    y1, y2 : ndarray, shape S
+        Setpoints plus the interpolated corrections, m.
+    """
+    first, second = np.broadcast_arrays(np.asarray(y1, dtype=float), np.asarray(y2, dtype=float))
+    c1, c2 = table.interpolate(0.5 * (first + second))
+    return first + c1, second + c2
+
+
+def apply_correction_rate(
+    table: CorrectionTable, y1: ArrayLike, y2: ArrayLike, v1: ArrayLike, v2: ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """Velocity setpoints consistent with `apply_correction`: ``v + dc/dx_lin * (v1 + v2) / 2``.
+
+    Parameters
+    ----------
+    table : CorrectionTable
+    y1, y2 : array_like, shape S
+        Uncorrected position setpoints, m.
+    v1, v2 : array_like, shape S
+        Uncorrected velocity setpoints, m/s.
+
+    Returns
+    -------
+    v1, v2 : ndarray, shape S
+        Corrected velocity setpoints, m/s. The table's slope is that of the segment containing ``x_lin`` (the
+        right one at a table position) and 0 outside the table, where the correction is clamped.
+    """
+    first, second, rate1, rate2 = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (y1, y2, v1, v2)))
+    x_lin = 0.5 * (first + second)
+    segment = np.clip(np.searchsorted(table.positions, x_lin, side="right") - 1, 0, table.count - 2)
+    inside = (x_lin >= table.positions[0]) & (x_lin < table.positions[-1])
+    width = np.diff(table.positions)[segment]
+    v_lin = 0.5 * (rate1 + rate2)
+    slope1 = np.where(inside, np.diff(table.y1)[segment] / width, 0.0)
+    slope2 = np.where(inside, np.diff(table.y2)[segment] / width, 0.0)
+    return rate1 + slope1 * v_lin, rate2 + slope2 * v_lin
+
+
+# -- files ----------------------------------------------------------------------------------------------------------
+def correction_document(table: CorrectionTable) -> dict[str, Any]:
+    """The YAML document of a table: the header's keys and the three columns, under ``correction_table``."""
+    return {
+        "correction_table": {
+            **table.header(),
+            "positions_m": [float(v) for v in table.positions],
+            "y1_correction_m": [float(v) for v in table.y1],
+            "y2_correction_m": [float(v) for v in table.y2],
+        }
+    }
+
+
+def write_correction_yaml(directory: PathLike, stem: str, table: CorrectionTable) -> Path:
+    """Write the table to a new ``<stem>_<UTC time>[_<n>].yaml`` (`flexgantry_ros.core.results.write_new_yaml`)."""
+    return write_new_yaml(directory, stem, correction_document(table))
+
+
+def _write_new_text(directory: PathLike, stem: str, text: str, suffix: str) -> Path:
+    """`write_new_yaml`'s never-overwrite scheme for any text: a temporary file hard-linked to a free name."""
+    folder = Path(directory).expanduser()
+    stem = re.sub(r"[^A-Za-z0-9._-]+", "_", stem) or "result"
+    folder.mkdir(parents=True, exist_ok=True)
+    base = f"{stem}_{_dt.datetime.now(_dt.timezone.utc).strftime('%Y%m%dT%H%M%SZ')}"
+    tmp = folder / f".{base}.{os.getpid()}.tmp"
+    tmp.write_text(text, encoding="utf-8")
+    try:
+        for n in range(1, 10_000):
+            path = folder / (f"{base}{suffix}" if n == 1 else f"{base}_{n}{suffix}")
+            try:
+                os.link(tmp, path)
+            except FileExistsError:
+                continue
+            return path
+    finally:
+        tmp.unlink()
+    raise FileExistsError(f"no free file name for {base} in {folder}")
+
+
+def correction_csv_text(table: CorrectionTable) -> str:
+    """The CSV layout: ``# key: value`` header lines (`CorrectionTable.header`; an empty value for a None step), a
+    column row, one row per position.
+
+    Values are written with 17 significant digits (the header's with Python's shortest repr), so reading gives back
+    the same floats.
+    """
+    lines = [f"# {key}: {'' if value is None else value}" for key, value in table.header().items()]
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(COLUMNS)
+    for row in zip(table.positions, table.y1, table.y2, strict=True):
+        writer.writerow([f"{float(v):.17g}" for v in row])
+    return "\n".join(lines) + "\n" + buffer.getvalue()
+
+
+def write_correction_csv(directory: PathLike, stem: str, table: CorrectionTable) -> Path:
+    """Write the table to a new ``<stem>_<UTC time>[_<n>].csv``, never over an existing file."""
+    return _write_new_text(directory, stem, correction_csv_text(table), ".csv")
+
+
+def _table_from_header(
+    header: Mapping[str, Any], positions: ArrayLike, y1: ArrayLike, y2: ArrayLike, source: str
+) -> CorrectionTable:
+    """Check a file's header against its columns and build the table."""
+    required = (
+        "reference_axis",
+        "direction_mode",
+        "units",
+        "start_m",
+        "step_m",
+        "count",
+        "p1_rad_per_m",
+        "travel_min_m",
+        "travel_max_m",
+    )
+    missing = [key for key in required if key not in header]
+    if missing:
+        raise ConfigurationError(f"{source}: header lacks {missing}; expected all of {list(required)}")
+    for key, expected in (("reference_axis", REFERENCE_AXIS), ("direction_mode", DIRECTION_MODE), ("units", UNITS)):
+        if header[key] != expected:
+            raise ConfigurationError(f"{source}: {key} = {header[key]!r} is invalid: expected {expected!r}")
+    try:
+        p1, low, high = (float(header[key]) for key in ("p1_rad_per_m", "travel_min_m", "travel_max_m"))
+    except (TypeError, ValueError) as err:
+        raise ConfigurationError(
+            f"{source}: p1_rad_per_m, travel_min_m and travel_max_m must be numbers: {err}"
+        ) from None
+    table = CorrectionTable(
+        np.asarray(positions, dtype=float), np.asarray(y1, dtype=float), np.asarray(y2, dtype=float), p1, low, high
+    )
+    written = table.header()
+    for key in ("count", "start_m", "step_m"):
+        stated, actual = header[key], written[key]
+        same = (
+            stated == actual
+            if stated is None or actual is None
+            else math.isclose(float(stated), float(actual), rel_tol=1e-9, abs_tol=1e-12)
+        )
+        if not same:
+            raise ConfigurationError(
+                f"{source}: {key} = {stated!r} does not match the table's columns, which give {actual!r}"
+            )
+    return table
+
+
+def read_correction_yaml(path: PathLike) -> CorrectionTable:
+    """Read and validate a table written by `write_correction_yaml`.
+
+    Raises
+    ------
+    ConfigurationError
+        For a document without ``correction_table``, a missing or wrong header entry, a header that does not
+        match the columns, or a table that fails `CorrectionTable`'s checks.
+    """
+    document = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    if not isinstance(document, dict) or not isinstance(document.get("correction_table"), dict):
+        raise ConfigurationError(f"{path}: expected a mapping with a 'correction_table' mapping")
+    body = document["correction_table"]
+    columns = [f"{name}_m" for name in ("positions", "y1_correction", "y2_correction")]
+    missing = [key for key in columns if not isinstance(body.get(key), list)]
+    if missing:
+        raise ConfigurationError(f"{path}: correction_table lacks the list(s) {missing}")
+    return _table_from_header(body, body[columns[0]], body[columns[1]], body[columns[2]], str(path))
+
+
+def read_correction_csv(path: PathLike) -> CorrectionTable:
+    """Read and validate a table written by `write_correction_csv`.
+
+    Raises
+    ------
+    ConfigurationError
+        As `read_correction_yaml`, and for a column row other than ``position,y1_correction,y2_correction``
+        or a row that is not three numbers.
+    """
+    header: dict[str, Any] = {}
+    body: list[str] = []
+    for line in Path(path).read_text(encoding="utf-8").splitlines():
+        if line.startswith("#"):
+            key, _, value = line[1:].partition(":")
+            # Kept as text (numbers are converted where they are used): YAML 1.1 would read 1e-06 as a string.
+            text = value.strip()
+            header[key.strip()] = None if text == "" else text
+        elif line.strip():
+            body.append(line)
+    rows = list(csv.reader(body))
+    if not rows or tuple(rows[0]) != COLUMNS:
+        raise ConfigurationError(
+            f"{path}: expected the column row {','.join(COLUMNS)}, got {','.join(rows[0]) if rows else 'no rows'}"
+        )
+    try:
+        values = np.array([[float(v) for v in row] for row in rows[1:]], dtype=float).reshape(-1, 3)
+    except ValueError as err:
+        raise ConfigurationError(f"{path}: every row must hold three numbers (m): {err}") from None
+    return _table_from_header(header, values[:, 0], values[:, 1], values[:, 2], str(path))
