@@ -22,11 +22,9 @@ validate them.
 from __future__ import annotations
 
 import csv
-import datetime as _dt
 import io
 import math
 import os
-import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,7 +36,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.guideway import TRAVEL_MAX, TRAVEL_MIN
-from flexgantry_ros.core.results import write_new_yaml
+from flexgantry_ros.core.results import write_new_text, write_new_yaml
 
 FloatArray = NDArray[np.float64]
 PathLike = str | os.PathLike[str]
@@ -371,27 +369,6 @@ def write_correction_yaml(directory: PathLike, stem: str, table: CorrectionTable
     return write_new_yaml(directory, stem, correction_document(table))
 
 
-def _write_new_text(directory: PathLike, stem: str, text: str, suffix: str) -> Path:
-    """`write_new_yaml`'s never-overwrite scheme for any text: a temporary file hard-linked to a free name."""
-    folder = Path(directory).expanduser()
-    stem = re.sub(r"[^A-Za-z0-9._-]+", "_", stem) or "result"
-    folder.mkdir(parents=True, exist_ok=True)
-    base = f"{stem}_{_dt.datetime.now(_dt.timezone.utc).strftime('%Y%m%dT%H%M%SZ')}"
-    tmp = folder / f".{base}.{os.getpid()}.tmp"
-    tmp.write_text(text, encoding="utf-8")
-    try:
-        for n in range(1, 10_000):
-            path = folder / (f"{base}{suffix}" if n == 1 else f"{base}_{n}{suffix}")
-            try:
-                os.link(tmp, path)
-            except FileExistsError:
-                continue
-            return path
-    finally:
-        tmp.unlink()
-    raise FileExistsError(f"no free file name for {base} in {folder}")
-
-
 def correction_csv_text(table: CorrectionTable) -> str:
     """The CSV layout: ``# key: value`` header lines (`CorrectionTable.header`; an empty value for a None step), a
     column row, one row per position.
@@ -410,7 +387,7 @@ def correction_csv_text(table: CorrectionTable) -> str:
 
 def write_correction_csv(directory: PathLike, stem: str, table: CorrectionTable) -> Path:
     """Write the table to a new ``<stem>_<UTC time>[_<n>].csv``, never over an existing file."""
-    return _write_new_text(directory, stem, correction_csv_text(table), ".csv")
+    return write_new_text(directory, stem, correction_csv_text(table), ".csv")
 
 
 def _table_from_header(
