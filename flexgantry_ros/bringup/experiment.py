@@ -2,8 +2,8 @@
 
 Starts sim_clock, trajectory_generator, three drive_emulator (y1, y2, x3), laser_interferometer and calibration
 the way ``ros2 run`` starts them, over DDS on this machine only, shows the progress, and prints the identified
-parameters beside the paper's Table 2. Run ``flexgantry-experiment --help`` (or
-``python -m flexgantry_ros.bringup.experiment --help``).
+parameters beside the paper's Table 2. With ``--record`` a recorder node writes every topic to a new bag. Run
+``flexgantry-experiment --help`` (or ``python -m flexgantry_ros.bringup.experiment --help``).
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from flexgantry_ros.bringup.processes import ProcessGroup, package_executable, package_share, suite_environment
+from flexgantry_ros.core.bags import new_bag_path
 from flexgantry_ros.core.experiment import load_params_files, node_parameters
 from flexgantry_ros.core.paper import CONFIGURATIONS, TABLE2
 from flexgantry_ros.core.seeds import source_seeds
@@ -34,6 +35,17 @@ EXPECTED_GRAPH = {
     "/trajectory_generator/phase": (1, 2),
     "/sim_progress": (6, 1),
     "/clock": (1, 6),
+}
+
+#: What the recorder adds to the graph when the run is recorded: it subscribes to every topic (to /clock twice:
+#: its time source and its recording), and reports progress.
+RECORDED_GRAPH = {
+    **{topic: (pubs + (topic == "/sim_progress"), subs + 1 + (topic == "/clock"))
+       for topic, (pubs, subs) in EXPECTED_GRAPH.items()},
+    "/x3/joint_states": (1, 1),
+    "/x3/ground_truth": (1, 1),
+    "/calibration/pivot_distance": (1, 1),
+    "/calibration/result": (1, 2),
 }
 
 #: How long a given ROS domain may stay busy (nodes of ended processes fade from discovery) before giving up.
@@ -65,6 +77,8 @@ class RunOptions:
     timeout: float = 600.0
     domain_id: int | None = None
     progress: bool = True
+    record: Path | None = None
+    record_storage: str = "mcap"
 
 
 @dataclass
@@ -77,6 +91,7 @@ class RunResult:
     log_dir: Path
     exit_codes: dict[str, int]
     cpu_seconds: dict[str, float]
+    bag: Path | None = None
 
 
 def _ros_args(params: Sequence[Path], extra: Sequence[str] = (), namespace: str | None = None) -> list[str]:
@@ -95,9 +110,11 @@ def command_lines(opts: RunOptions, env: dict[str, str], result_dir: Path) -> di
     seeds = source_seeds(opts.seed)
     emulator_files = [opts.design] + ([opts.truth] if opts.truth else [])
     sim = "use_sim_time:=true"
-    participants = "participants:=[" + ",".join(f"'{n}'" for n in NODE_NAMES.values()) + "]"
+    names = [*NODE_NAMES.values(), *(["/recorder"] if opts.record else [])]
+    participants = "participants:=[" + ",".join(f"'{n}'" for n in names) + "]"
     exe = {name: str(package_executable(name, env)) for name in
-           ("sim_clock", "trajectory_generator", "drive_emulator", "laser_interferometer", "calibration")}
+           ("sim_clock", "trajectory_generator", "drive_emulator", "laser_interferometer", "calibration",
+            *(["recorder"] if opts.record else []))}
     lines = {
         "sim_clock": [exe["sim_clock"], *_ros_args([], [f"rate:={opts.rate}", f"step:={opts.step}",
                                                          f"lag:={opts.lag}", participants, "autostart:=false"])],
@@ -110,6 +127,10 @@ def command_lines(opts: RunOptions, env: dict[str, str], result_dir: Path) -> di
     for axis in ("y1", "y2", "x3"):
         lines[axis] = [exe["drive_emulator"], *_ros_args(emulator_files, [sim, f"seed:={seeds[axis]}"],
                                                          namespace=f"/{axis}")]
+    if opts.record:
+        lines["recorder"] = [exe["recorder"], *_ros_args([], [sim, f"output_dir:={opts.record.parent}",
+                                                              f"name:={opts.record.name}",
+                                                              f"storage:={opts.record_storage}"])]
     return lines
 
 
@@ -227,17 +248,21 @@ def run(opts: RunOptions) -> RunResult:
     lines = command_lines(opts, env, opts.output_dir / "results")
     tty = opts.progress and sys.stdout.isatty()
     last_print = 0.0
+    if opts.record is not None and opts.record.exists():
+        raise FileExistsError(f"{opts.record} exists already; a recording never overwrites one")
     try:
-        with ProcessGroup(env, log_dir) as group:
+        # The recorder's group is left last: it stops after every node it records has stopped, and so takes
+        # every message they published.
+        with ProcessGroup(env, log_dir) as recorder, ProcessGroup(env, log_dir) as group:
             for label, argv in lines.items():
-                group.start(label, argv)
+                (recorder if label == "recorder" else group).start(label, argv)
             started = time.monotonic()
             # Start the clock only once every endpoint is discovered: a stream published before its reader is
             # matched would be lost, and the nodes would wait for it.
-            while missing := watcher.graph_missing(EXPECTED_GRAPH):
+            while missing := watcher.graph_missing(RECORDED_GRAPH if opts.record else EXPECTED_GRAPH):
                 watcher.spin_once(0.05)
-                if group.failed() or time.monotonic() - started > 60.0:
-                    failed = group.failed()
+                if group.failed() or recorder.failed() or time.monotonic() - started > 60.0:
+                    failed = {**group.failed(), **recorder.failed()}
                     detail = "".join(f"\n--- {k} exited with {v}:\n{group.log(k)[-2000:]}" for k, v in failed.items())
                     raise RuntimeError(f"the suite did not come up; missing {missing}{detail}")
             time.sleep(0.5)
@@ -245,7 +270,7 @@ def run(opts: RunOptions) -> RunResult:
             clock_started = time.monotonic()
             while watcher.result is None:
                 watcher.spin_once(0.1)
-                failed = group.failed()
+                failed = {**group.failed(), **recorder.failed()}
                 if failed:
                     label, code = next(iter(failed.items()))
                     raise RuntimeError(f"{label} exited with code {code}:\n{group.log(label)[-3000:]}")
@@ -260,14 +285,18 @@ def run(opts: RunOptions) -> RunResult:
             sim_time = float(watcher.phase.start_ns) / 1e9 if watcher.phase is not None else 0.0
             if tty:
                 print()
-            cpu = group.cpu_seconds()
+            cpu = {**group.cpu_seconds(), **recorder.cpu_seconds()}
             exit_codes = group.stop()
+            exit_codes.update(recorder.stop(timeout=30.0))
     finally:
         watcher.close()
     result = watcher.result
     if result.get("_level", 0) != 0:
         raise RuntimeError(f"calibration failed: {result.get('_message')}")
-    return RunResult(result, wall_time, sim_time, log_dir, exit_codes, cpu)
+    if opts.record is not None and not (opts.record / "metadata.yaml").is_file():
+        raise RuntimeError(f"the recorder did not close the bag {opts.record} (exit code "
+                           f"{exit_codes.get('recorder')}); see {log_dir / 'recorder.log'}")
+    return RunResult(result, wall_time, sim_time, log_dir, exit_codes, cpu, opts.record)
 
 
 def comparison_table(configuration: str, result: dict[str, Any], truth_d: float | None) -> str:
@@ -338,6 +367,11 @@ def parse_args(argv: Sequence[str] | None) -> RunOptions:
     parser.add_argument("--timeout", type=float, default=600.0, help="give up after this many wall seconds")
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID or a random one)")
     parser.add_argument("--no-progress", action="store_true", help="do not show the progress display")
+    parser.add_argument("--record", nargs="?", const="", type=str, metavar="BAG",
+                        help="record every topic to a new bag directory BAG (default: "
+                             "<output-dir>/bags/<configuration>_seed<seed>_<UTC time>); never overwrites one")
+    parser.add_argument("--record-storage", choices=("mcap", "sqlite3"), default="mcap",
+                        help="storage of the recording (default mcap, as Jazzy's ros2 bag)")
     a = parser.parse_args(argv)
     for option, path in (("--params", a.params), ("--truth", a.truth)):
         if path is not None and not path.is_file():
@@ -346,8 +380,15 @@ def parse_args(argv: Sequence[str] | None) -> RunOptions:
     design = a.params or config_dir / f"{a.config}.yaml"
     truth = a.truth or (None if a.params else config_dir / f"{a.config}_truth.yaml")
     label = a.config if a.params is None else a.params.stem
+    record = None
+    if a.record is not None:
+        if a.record and Path(a.record).exists():
+            parser.error(f"--record: {a.record} exists already; a recording never overwrites one")
+        record = Path(a.record) if a.record else new_bag_path(
+            a.output_dir / "bags", f"{label}_seed{a.seed}_{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}")
     return RunOptions(design=design, truth=truth, configuration=label, seed=a.seed, rate=a.rate, step=a.step, lag=a.lag,
-                      output_dir=a.output_dir, timeout=a.timeout, domain_id=a.domain_id, progress=not a.no_progress)
+                      output_dir=a.output_dir, timeout=a.timeout, domain_id=a.domain_id, progress=not a.no_progress,
+                      record=record, record_storage=a.record_storage)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -356,7 +397,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"Section 5.1 experiment, configuration {opts.configuration}, seed {opts.seed}: "
               f"{opts.design}" + (f" + {opts.truth}" if opts.truth else ""))
         outcome = run(opts)
-    except (RuntimeError, FileNotFoundError) as exc:
+    except (RuntimeError, FileNotFoundError, FileExistsError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
@@ -366,6 +407,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ratio = outcome.sim_time / outcome.wall_time if outcome.wall_time > 0 else float("nan")
     print(f"{outcome.sim_time:.1f} s of machine time in {outcome.wall_time:.1f} s of wall time "
           f"({ratio:.1f}x real time); result and logs in {opts.output_dir}")
+    if outcome.bag is not None:
+        print(f"recorded to {outcome.bag}")
     return 0
 
 

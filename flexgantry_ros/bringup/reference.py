@@ -53,6 +53,7 @@ from rclpy.time_source import TimeSource
 from std_srvs.srv import Trigger
 
 import flexgantry_ros.nodes
+from flexgantry_ros.core.bags import JAZZY, BagWriter, serialize
 from flexgantry_ros.core.calibration import fit_pivot_distance
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.experiment import load_params_files
@@ -93,11 +94,27 @@ class Instance:
 
 
 #: The suite as ``flexgantry-experiment`` starts it, where a node is not simply one instance on sim time.
-#: The sim_clock is the clock source (it refuses sim time); the drive emulator runs once per axis.
+#: The sim_clock is the clock source (it refuses sim time); the drive emulator runs once per axis. The bag tools
+#: (TOOLS) are not part of the run; the player refuses sim time, and the recorder is inspected on wall time.
 INSTANCES: dict[str, tuple[Instance, ...]] = {
     "sim_clock": (Instance(sim_time=False),),
+    "player": (Instance(sim_time=False),),
+    "recorder": (Instance(sim_time=False),),
     "drive_emulator": tuple(Instance(namespace=f"/{axis}", overrides={"axis": axis}) for axis in GANTRY_JOINTS),
 }
+
+#: The bag tools: documented with their parameters, not in the topic tables (their topics are the recording's).
+TOOLS = ("player", "recorder")
+
+
+def _tool_overrides(folder: Path) -> dict[str, dict[str, Any]]:
+    """Parameters that let the bag tools start during the inspection: a bag to play, a folder to record into."""
+    bag = folder / "bag"
+    with BagWriter(bag) as writer:
+        writer.add_topic("/reference", "std_msgs/msg/Float64")
+        writer.write("/reference", 0, serialize(JAZZY.types["std_msgs/msg/Float64"](data=0.0)))
+    return {"player": {"bag": str(bag), "exit_when_done": False}, "recorder": {"output_dir": str(folder)}}
+
 
 _JOINT_FIELDS = ("`name`: [`{axis}`]<br>`position`: {position}, m<br>`velocity`: {velocity}, m/s<br>"
                  "`effort`: {effort}, N")
@@ -346,21 +363,24 @@ def inspect_suite() -> Suite:
     inventory = _Inventory()
     plan = node_plan()
     infos: list[NodeInfo] = []
-    with _isolated_context() as context:
+    with _isolated_context() as context, tempfile.TemporaryDirectory() as tmp:
+        tools = _tool_overrides(Path(tmp))
         nodes: list[Any] = []
         with _quiet([_logger_name(inst.namespace, module_name(m)) for m, inst in plan]):
             try:
                 for module, inst in plan:
                     try:
                         nodes.append(_build(node_class(module), context, inst.namespace,
-                                            {"use_sim_time": inst.sim_time, **inst.overrides}))
+                                            {"use_sim_time": inst.sim_time, **inst.overrides,
+                                             **tools.get(module_name(module), {})}))
                     except StartupError as exc:
                         raise ReferenceDocsError(f"{module_name(module)} does not start as {inst}: {exc} (INSTANCES "
                                                  f"in {__name__} says how the suite runs a node)") from exc
                 for module in dict.fromkeys(m for m, _ in plan):
                     infos.append(_node_info(module, [n for (m, _), n in zip(plan, nodes, strict=True) if m is module]))
-                for node in nodes:
-                    inventory.add(node)
+                for (module, _), node in zip(plan, nodes, strict=True):
+                    if module_name(module) not in TOOLS:
+                        inventory.add(node)
             finally:
                 for node in nodes:
                     node.destroy_node()
@@ -467,7 +487,8 @@ def _nodes_section(suite: Suite, root: Path) -> list[str]:
     lines = ["### Nodes", "",
              ("Each is started with `ros2 run flexgantry_ros <executable>`. Node names are those of the suite's "
              "run (`flexgantry-experiment`): the drive emulator runs once per axis, in the axis's namespace, with "
-             "`axis` set."), ""]
+             "`axis` set. The bag tools " + ", ".join(f"`{t}`" for t in TOOLS) + " record and replay whatever "
+             "topics there are (README \"Bags\"), so the topic tables below leave them out."), ""]
     rows = [(f"`{n.name}`", _names(n.fqns), n.purpose) for n in suite.nodes]
     return lines + _table(("Executable", "Node", "Purpose"), rows)
 

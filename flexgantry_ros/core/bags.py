@@ -21,6 +21,8 @@ not needed. Salvage applies to MCAP storage only; sqlite3 bags are read through 
 
 from __future__ import annotations
 
+import datetime as _dt
+import re
 import sqlite3
 import struct
 from collections.abc import Iterable, Iterator, Sequence
@@ -42,10 +44,13 @@ from rosbags.typesys.store import Typestore
 __all__ = [
     "BagError",
     "BagMessage",
+    "BagTopic",
     "BagWriter",
     "JAZZY",
+    "bag_topics",
     "diagnostic_array",
     "joint_state",
+    "new_bag_path",
     "offered_qos",
     "read_messages",
     "serialize",
@@ -83,11 +88,17 @@ class BagMessage:
         return iter((self.topic, self.t_ns, self.msgtype, self.message))
 
 
-def offered_qos(*, depth: int, reliable: bool = True, transient_local: bool = False) -> Qos:
-    """A keep-last QoS profile as rosbag2 stores it (no deadline, lifespan or lease: ROS's "infinite")."""
+def offered_qos(*, depth: int, reliable: bool = True, transient_local: bool = False,
+                history: Literal["keep_last", "keep_all", "unknown"] = "keep_last") -> Qos:
+    """A QoS profile as rosbag2 stores it (no deadline, lifespan or lease: ROS's "infinite").
+
+    ``history`` "unknown" with ``depth`` 0 is what the ROS graph reports for another process's publisher (DDS
+    discovery does not carry the history), and so what ``ros2 bag record`` stores for it.
+    """
     infinite = QosTime(sec=0x7FFFFFFF, nsec=0xFFFFFFFF)
+    histories = {"keep_last": QosHistory.KEEP_LAST, "keep_all": QosHistory.KEEP_ALL, "unknown": QosHistory.UNKNOWN}
     return Qos(
-        history=QosHistory.KEEP_LAST,
+        history=histories[history],
         depth=depth,
         reliability=QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
         durability=QosDurability.TRANSIENT_LOCAL if transient_local else QosDurability.VOLATILE,
@@ -97,6 +108,19 @@ def offered_qos(*, depth: int, reliable: bool = True, transient_local: bool = Fa
         liveliness_lease_duration=infinite,
         avoid_ros_namespace_conventions=False,
     )
+
+
+def new_bag_path(directory: str | Path, name: str = "") -> Path:
+    """A bag path ``directory/name`` that does not exist yet: ``name`` (default ``recording_<UTC time>``, characters
+    other than letters, digits, ``.``, ``_``, ``-`` replaced by ``_``), then ``name_2``, ``name_3`` …"""
+    folder = Path(directory).expanduser()
+    stem = re.sub(r"[^A-Za-z0-9._-]+", "_", name) if name else (
+        "recording_" + _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ"))
+    for n in range(1, 10_000):
+        path = folder / (stem if n == 1 else f"{stem}_{n}")
+        if not path.exists():
+            return path
+    raise FileExistsError(f"no free bag name for {stem} in {folder}")
 
 
 class BagWriter:
@@ -188,7 +212,7 @@ class BagWriter:
 
 
 def read_messages(path: str | Path, topics: Iterable[str] | None = None, *,
-                  salvage: bool = False) -> Iterator[BagMessage]:
+                  salvage: bool = False, serialized: bool = False) -> Iterator[BagMessage]:
     """Decode the messages of a rosbag2 bag in time order.
 
     Parameters
@@ -200,12 +224,14 @@ def read_messages(path: str | Path, topics: Iterable[str] | None = None, *,
     salvage : bool
         Scan the MCAP files record by record instead of using their index, for bags whose recorder was killed or
         whose file was cut short; yields in file order what is complete (see the module docstring) and then stops.
+    serialized : bool
+        Yield each message's CDR bytes as recorded instead of decoding it (a player publishes them as they are).
 
     Yields
     ------
     BagMessage
         ``(topic, t_ns, msgtype, message)``, with ``t_ns`` the receive time in ns and ``message`` a rosbags
-        message object of the Jazzy type.
+        message object of the Jazzy type (``bytes`` with ``serialized``).
 
     Raises
     ------
@@ -217,10 +243,53 @@ def read_messages(path: str | Path, topics: Iterable[str] | None = None, *,
     wanted = None if topics is None else set(topics)
     if not path.is_dir():
         raise BagError(f"{path}: no such bag directory")
-    return _salvage(path, wanted) if salvage else _read(path, wanted)
+    return _salvage(path, wanted, serialized) if salvage else _read(path, wanted, serialized)
 
 
-def _read(path: Path, wanted: set[str] | None) -> Iterator[BagMessage]:
+@dataclass(frozen=True)
+class BagTopic:
+    """One topic of a bag as its recorder stored it.
+
+    Attributes
+    ----------
+    topic : str
+    msgtype : str
+        ROS type name, e.g. ``"sensor_msgs/msg/JointState"``.
+    qos_profiles : tuple of rosbags Qos
+        The QoS its publishers offered when it was recorded (empty when not stored).
+    message_count : int
+        Messages recorded on it.
+    """
+
+    topic: str
+    msgtype: str
+    qos_profiles: tuple[Qos, ...]
+    message_count: int
+
+
+def bag_topics(path: str | Path) -> list[BagTopic]:
+    """The topics of a complete (closed) bag, from its index and ``metadata.yaml``, without reading messages.
+
+    Raises
+    ------
+    BagError
+        The bag is missing, was not closed (no ``metadata.yaml``), or its index is truncated or corrupt.
+    """
+    path = Path(path)
+    if not path.is_dir():
+        raise BagError(f"{path}: no such bag directory")
+    if not (path / "metadata.yaml").is_file():
+        raise BagError(f"{path}: has no metadata.yaml, so the recorder did not close it; "
+                       "read what was saved with salvage=True")
+    try:
+        with AnyReader([path], default_typestore=JAZZY) as reader:
+            return [BagTopic(c.topic, c.msgtype, tuple(getattr(c.ext, "offered_qos_profiles", ())), c.msgcount)
+                    for c in reader.connections]
+    except _DAMAGED as err:
+        raise BagError(f"{_describe(path)}: cannot be read, the bag is truncated or corrupt ({_reason(err)})") from err
+
+
+def _read(path: Path, wanted: set[str] | None, serialized: bool) -> Iterator[BagMessage]:
     where = _describe(path)
     if not (path / "metadata.yaml").is_file():
         raise BagError(f"{path}: has no metadata.yaml, so the recorder did not close it; "
@@ -234,7 +303,7 @@ def _read(path: Path, wanted: set[str] | None) -> Iterator[BagMessage]:
             for connection, t_ns, data in reader.messages(connections=connections):
                 count += 1
                 yield BagMessage(connection.topic, t_ns, connection.msgtype,
-                                 reader.deserialize(data, connection.msgtype))
+                                 bytes(data) if serialized else reader.deserialize(data, connection.msgtype))
             listed = sum(c.msgcount for c in connections)
     except _DAMAGED as err:
         raise BagError(f"{where}: cannot be read, the bag is truncated or corrupt ({_reason(err)})") from err
@@ -254,15 +323,15 @@ def _reason(err: BaseException) -> str:
     return f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
 
 
-def _salvage(path: Path, wanted: set[str] | None) -> Iterator[BagMessage]:
+def _salvage(path: Path, wanted: set[str] | None, serialized: bool) -> Iterator[BagMessage]:
     files = sorted(path.glob("*.mcap"))
     if not files:
         raise BagError(f"{path}: salvage reads MCAP files and there is no *.mcap file in the bag")
     for file in files:
-        yield from _salvage_file(file, wanted)
+        yield from _salvage_file(file, wanted, serialized)
 
 
-def _salvage_file(file: Path, wanted: set[str] | None) -> Iterator[BagMessage]:
+def _salvage_file(file: Path, wanted: set[str] | None, serialized: bool) -> Iterator[BagMessage]:
     data = file.read_bytes()
     if not data.startswith(_MCAP_MAGIC):
         raise BagError(f"{file}: not an MCAP file (the magic bytes are missing)")
@@ -303,6 +372,9 @@ def _salvage_file(file: Path, wanted: set[str] | None) -> Iterator[BagMessage]:
             if iop == _OP_MESSAGE:
                 topic, msgtype = channels.get(cid, ("", ""))
                 if not msgtype or (wanted is not None and topic not in wanted):
+                    continue
+                if serialized:
+                    yield BagMessage(topic, t_ns, msgtype, bytes(irec[22:]))
                     continue
                 if store is None:
                     store = get_typestore(Stores.EMPTY)

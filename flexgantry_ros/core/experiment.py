@@ -18,10 +18,9 @@ depend on message timing and can be reproduced offline). What each node does, an
 - ``laser_interferometer``: samples at ``k * sample_period``, k >= 1, true positions linearly interpolated
   (`StampedSeries.interpolate`) from the ground truth, one `LaserInterferometer.measure` call for all samples
   (its draws do not depend on the batching).
-- ``calibration``: each laser sample, in stamp order, in the phase in force at its stamp, kept when
-  `PhaseEvent.admits` it and encoder readings at most ``max_encoder_gap`` apart bracket its stamp, with ``x_rel``
-  from the encoder readings interpolated at its stamp; then `fit_pivot_distance`. It sees only the design file, as
-  the node does.
+- ``calibration``: the node's own `~flexgantry_ros.core.pivot_calibration.PivotSampleSelector`, fed with the
+  phase events, the encoder readings and the laser samples; then `fit_pivot_distance` on the samples it kept. It
+  sees only the design file, as the node does.
 
 Parameters missing from the files take the nodes' defaults, kept here (the core never imports the node layer)
 and checked against the nodes' declarations by the tests. Files are merged as ``--params-file`` arguments are:
@@ -30,7 +29,6 @@ see `load_params_files` and `node_parameters`.
 
 from __future__ import annotations
 
-import bisect
 import inspect
 import math
 import os
@@ -58,6 +56,13 @@ from flexgantry_ros.core.encoder import EncoderParams, LinearEncoder
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.laser import BridgeTruth, LaserInterferometer, LaserParams
 from flexgantry_ros.core.paper import TABLE2, TABLE2_HALF_UNIT
+from flexgantry_ros.core.pivot_calibration import (
+    JOINT_NAMES,
+    PivotCalibrationParams,
+    PivotSamples,
+    PivotSampleSelector,
+    fit_samples,
+)
 from flexgantry_ros.core.schedule import phase_events
 from flexgantry_ros.core.seeds import source_seeds
 from flexgantry_ros.core.timeseries import StampedSeries, grid_points_ns, seconds_to_ns
@@ -389,28 +394,6 @@ def simulate_y_drive(
 
 # -- the experiment ---------------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class PivotSamples:
-    """The laser samples the calibration kept, in stamp order.
-
-    Attributes
-    ----------
-    stamps_ns : ndarray of int64, shape (n,)
-        Sample stamps, ns.
-    x_rel : ndarray, shape (n,)
-        ``x1 - x2`` of the encoder readings at the stamps, m.
-    phi : ndarray, shape (n,)
-        Laser yaw readings, rad.
-    dwell_index : ndarray of int, shape (n,)
-        Dwell each sample belongs to.
-    """
-
-    stamps_ns: NDArray[np.int64]
-    x_rel: NDArray[np.float64]
-    phi: NDArray[np.float64]
-    dwell_index: NDArray[np.int64]
-
-
-@dataclass(frozen=True)
 class SimulationResult:
     """One emulated run of the Section 5.1 experiment.
 
@@ -523,36 +506,23 @@ def simulate_pivot_experiment(
     phi = laser.measure(*true_positions)
 
     calibration = _snapshot(node_parameters(design, CALIBRATION_NODE), CALIBRATION_DEFAULTS, CALIBRATION_NODE)
-    settling_ns = seconds_to_ns(calibration["settling_time"])
-    starts = [e.start_ns for e in events]
-    phases = [events[bisect.bisect_right(starts, stamp) - 1] for stamp in laser_ns.tolist()]
-    keep = np.array([p.admits(stamp, settling_ns) for p, stamp in zip(phases, laser_ns.tolist(), strict=True)])
-    # Encoder positions that would bridge a gap between samples wider than max_encoder_gap are NaN, and the node
-    # does not use such a laser sample.
-    max_gap_ns = seconds_to_ns(calibration["max_encoder_gap"])
-    x1, x2 = (
-        _series(r.frame_ends_ns, r.measured_position).interpolate(laser_ns, max_gap_ns)[:, 0] for r in records.values()
-    )
-    keep &= np.isfinite(x1) & np.isfinite(x2)
-    samples = PivotSamples(
-        stamps_ns=laser_ns[keep],
-        x_rel=x1[keep] - x2[keep],
-        phi=phi[keep],
-        dwell_index=np.array([p.dwell_index for p, k in zip(phases, keep, strict=True) if k], dtype=np.int64),
-    )
-    fit = fit_pivot_distance(
-        samples.x_rel,
-        samples.phi,
-        calibration["design.pivot_distance"],
-        confidence=calibration["confidence"],
-        min_distinct=calibration["min_distinct_levels"],
-        distinct_tolerance=calibration["distinct_tolerance"],
-    )
+    # The calibration node's own sample selection, fed with everything the run published.
+    selector = PivotSampleSelector(PivotCalibrationParams.from_parameters(calibration, CALIBRATION_NODE), JOINT_NAMES)
+    for event in events:
+        selector.add_phase_fields(event.to_fields())
+    for axis, record in records.items():
+        for stamp, position in zip(record.frame_ends_ns.tolist(), record.measured_position.tolist(), strict=True):
+            selector.add_encoder(axis, stamp, position)
+    for stamp, yaw in zip(laser_ns.tolist(), phi.tolist(), strict=True):
+        selector.add_yaw(stamp, yaw)
+    selector.process(phases_live=False, encoders_live=False)
+    samples = selector.samples
+    fit = fit_samples(selector.params, samples)
     return SimulationResult(
         fit=fit,
         samples=samples,
         truth_pivot_distance=truth.pivot_distance,
-        configuration=str(calibration["configuration"]),
+        configuration=selector.params.configuration,
         seed=seed,
         source_seeds=MappingProxyType(seeds),
         saturated_frames=sum(r.saturated_frames for r in records.values()),

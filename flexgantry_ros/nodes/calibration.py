@@ -11,23 +11,26 @@ result to a new YAML file in ``output_dir``. The calibration sees only design va
 
 from __future__ import annotations
 
-import bisect
-import math
 from typing import Any
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Vector3Stamped
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from flexgantry_ros.core.calibration import fit_pivot_distance
-from flexgantry_ros.core.errors import CalibrationError
+from flexgantry_ros.core.pivot_calibration import (
+    ENCODER_TOPICS,
+    PHASE_TOPIC,
+    YAW_TOPIC,
+    PivotCalibrationParams,
+    PivotSampleSelector,
+    SampleRejected,
+    pivot_result,
+)
 from flexgantry_ros.core.results import write_new_yaml
-from flexgantry_ros.core.schedule import PhaseEvent
-from flexgantry_ros.core.timeseries import StampedSeries, seconds_to_ns
 from flexgantry_ros.nodes import qos
-from flexgantry_ros.nodes.base import GantryNode, JointStateInput, ParamSpec, run_node, set_stamp, stamp_to_ns
+from flexgantry_ros.nodes.base import GANTRY_JOINTS, GantryNode, ParamSpec, run_node, set_stamp, stamp_to_ns
 
 PARAMETERS = (
     ParamSpec("configuration", "", "label of the machine configuration (e.g. 1a), used in the result"),
@@ -44,9 +47,6 @@ PARAMETERS = (
     ParamSpec("output_dir", "~/.ros/flexgantry_ros/results", "directory of the result files (never overwritten)"),
 )
 
-PHASE_TOPIC = "/trajectory_generator/phase"
-YAW_TOPIC = "/laser_interferometer/yaw"
-
 
 class CalibrationNode(GantryNode):
     """Pivot-distance calibration (see module docstring)."""
@@ -54,11 +54,11 @@ class CalibrationNode(GantryNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("calibration", **kwargs)
         self._p = self.declare(PARAMETERS)
-        self._settle_ns = seconds_to_ns(self._p["settling_time"])
-        self._max_gap_ns = seconds_to_ns(self._p["max_encoder_gap"])
-        self._encoders = [JointStateInput(self, f"/{axis}/joint_states", [axis], self._process)
-                          for axis in ("y1", "y2")]
-        self._yaw = StampedSeries(1)
+        self._selector = PivotSampleSelector(PivotCalibrationParams.from_parameters(self._p), GANTRY_JOINTS)
+        self._encoder_subs = [
+            self.subscribe(JointState, topic, lambda msg, axis=axis, topic=topic: self._on_encoder(axis, topic, msg),
+                           qos.SENSOR_STREAM, self._process)
+            for axis, topic in ENCODER_TOPICS.items()]
         self._yaw_sub = self.subscribe(Vector3Stamped, YAW_TOPIC, self._on_yaw, qos.SENSOR_STREAM, self._process)
         self._phase_sub = self.subscribe(DiagnosticArray, PHASE_TOPIC, self._on_phase, qos.EVENTS, self._process)
         self._d_pub = self.create_publisher(Float64, "~/pivot_distance", qos.LATCHED)
@@ -66,121 +66,63 @@ class CalibrationNode(GantryNode):
         self.create_service(Trigger, "~/fit", self._on_fit)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.every(1.0, self._process)
-        self._reset()
+        self._finished = False
+        self._missing_warned = 0
         self._process()
 
-    def _reset(self) -> None:
-        self._phases: list[PhaseEvent] = []
-        self._starts: list[int] = []
-        self._done: PhaseEvent | None = None
-        self._processed_ns = -1
-        self._samples: list[tuple[int, float, float, int]] = []
-        self._missing_encoder = 0
-        self._finished = False
-
     # -- inputs ---------------------------------------------------------------------------------------------
+    def _on_encoder(self, axis: str, topic: str, msg: JointState) -> None:
+        self.count_received(topic)
+        try:
+            self._selector.add_joint_state(axis, stamp_to_ns(msg.header.stamp), msg.name, msg.position,
+                                           msg.velocity, msg.effort)
+        except SampleRejected as exc:
+            self.drop(topic, str(exc))
+
     def _on_yaw(self, msg: Vector3Stamped) -> None:
         self.count_received(YAW_TOPIC)
-        if not math.isfinite(msg.vector.z):
-            self.drop(YAW_TOPIC, f"non-finite yaw {msg.vector.z}")
-            return
-        if not self._yaw.append(stamp_to_ns(msg.header.stamp), (msg.vector.z,)):
-            self.drop(YAW_TOPIC, f"stamp not newer than {self._yaw.horizon_ns} ns")
+        try:
+            self._selector.add_yaw(stamp_to_ns(msg.header.stamp), msg.vector.z)
+        except SampleRejected as exc:
+            self.drop(YAW_TOPIC, str(exc))
 
     def _on_phase(self, msg: DiagnosticArray) -> None:
         self.count_received(PHASE_TOPIC)
         for status in msg.status:
             try:
-                event = PhaseEvent.from_fields({kv.key: kv.value for kv in status.values})
-            except ValueError as exc:
+                restarted = self._selector.add_phase_fields({kv.key: kv.value for kv in status.values})
+            except SampleRejected as exc:
                 self.drop(PHASE_TOPIC, str(exc))
                 continue
-            if event.kind == "hold" and event.index == 0 and self._phases:
+            if restarted:
                 self.get_logger().info("a new experiment started: earlier samples discarded")
-                self._reset()
-            if self._starts and event.start_ns < self._starts[-1]:
-                self.drop(PHASE_TOPIC, f"phase {event.index} starts before the previous one")
-                continue
-            if event.kind == "done":
-                self._done = event
-            self._phases.append(event)
-            self._starts.append(event.start_ns)
+                self._finished = False
+                self._missing_warned = 0
 
     # -- processing -------------------------------------------------------------------------------------------
-    def _phase_at(self, stamp_ns: int) -> PhaseEvent | None:
-        i = bisect.bisect_right(self._starts, stamp_ns) - 1
-        return self._phases[i] if i >= 0 else None
-
-    def _waiting_for_phase(self, stamp_ns: int) -> bool:
-        if not self._phase_sub.get_publisher_count():
-            return False
-        last = self._phases[-1] if self._phases else None
-        return last is None or (last.kind != "done" and stamp_ns >= last.end_ns)
-
     def _process(self) -> None:
         if self._finished:
             self.report_progress(self.now_ns())
             return
-        blocked_at: int | None = None
-        while (sample := self._yaw.next_after(self._processed_ns)) is not None:
-            stamp, (yaw,) = sample
-            if self._waiting_for_phase(stamp):
-                blocked_at = stamp
-                break
-            phase = self._phase_at(stamp)
-            if phase is not None and phase.admits(stamp, self._settle_ns):
-                if all(e.covers(stamp) for e in self._encoders):
-                    at = np.array([stamp])
-                    x1 = self._encoders[0].positions_at(at, self._max_gap_ns)["y1"][0]
-                    x2 = self._encoders[1].positions_at(at, self._max_gap_ns)["y2"][0]
-                    if np.isfinite(x1) and np.isfinite(x2):
-                        self._samples.append((stamp, float(x1 - x2), float(yaw), phase.dwell_index))
-                    else:
-                        self._missing_encoder += 1
-                        self.get_logger().warning(
-                            f"no encoder samples within {self._p['max_encoder_gap']} s around the laser sample at "
-                            f"{stamp / 1e9:.3f} s: sample not used ({self._missing_encoder} so far)",
-                            throttle_duration_sec=5.0)
-                elif any(e.alive for e in self._encoders):
-                    blocked_at = stamp
-                    break
-                else:
-                    self._missing_encoder += 1
-                    self.get_logger().warning(
-                        f"laser sample at {stamp / 1e9:.3f} s in a dwell, but no encoder stream is published: sample "
-                        f"not used ({self._missing_encoder} so far)", throttle_duration_sec=5.0)
-            self._processed_ns = stamp
-            for e in self._encoders:
-                e.discard_before(stamp)
-            self._yaw.discard_before(stamp)
-        laser_gone = not self._yaw_sub.get_publisher_count()
-        if self._done is not None and (self._processed_ns >= self._done.start_ns or laser_gone):
+        blocked_at = self._selector.process(
+            phases_live=self._phase_sub.get_publisher_count() > 0,
+            encoders_live=any(sub.get_publisher_count() > 0 for sub in self._encoder_subs))
+        missing = self._selector.samples_without_encoder_data
+        if missing > self._missing_warned:
+            self._missing_warned = missing
+            self.get_logger().warning(
+                f"laser samples in a dwell without encoder samples of both Y drives within "
+                f"{self._p['max_encoder_gap']} s around them are not used ({missing} so far)",
+                throttle_duration_sec=5.0)
+        if self._selector.complete(yaw_live=self._yaw_sub.get_publisher_count() > 0):
             self._finish()
         now = self.now_ns()
         self.report_progress(now if blocked_at is None else min(now, blocked_at - 1))
 
     # -- results ----------------------------------------------------------------------------------------------
     def _fit(self) -> tuple[dict[str, Any], str | None]:
-        x_rel = np.array([s[1] for s in self._samples])
-        phi = np.array([s[2] for s in self._samples])
-        document: dict[str, Any] = {
-            "configuration": self._p["configuration"],
-            "design_pivot_distance_m": self._p["design.pivot_distance"],
-            "design_pivot_offset_m": self._p["design.pivot_offset"],
-            "settling_time_s": self._p["settling_time"],
-            "n_dwells": len({s[3] for s in self._samples}),
-            "samples_without_encoder_data": self._missing_encoder,
-            "dropped_messages": self.dropped,
-        }
-        try:
-            fit = fit_pivot_distance(x_rel, phi, self._p["design.pivot_distance"],
-                                     confidence=self._p["confidence"], min_distinct=self._p["min_distinct_levels"],
-                                     distinct_tolerance=self._p["distinct_tolerance"])
-        except CalibrationError as exc:
-            document["error"] = str(exc)
-            return document, str(exc)
-        document.update(fit.to_dict())
-        return document, None
+        result = pivot_result(self._selector, self.dropped)
+        return result.document, result.error
 
     def _publish_result(self, document: dict[str, Any], error: str | None) -> str:
         # The file first: whoever reacts to the published result (and stops the suite) finds it complete.
@@ -216,7 +158,9 @@ class CalibrationNode(GantryNode):
         return response
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        self._reset()
+        self._selector.reset()
+        self._finished = False
+        self._missing_warned = 0
         response.success = True
         response.message = "samples discarded"
         return response

@@ -1,0 +1,124 @@
+"""Benchmark of bag recording and offline calibration (README "Bags").
+
+1. What recording every topic costs: the Section 5.1 protocol of a configuration as fast as the machine allows,
+   without and with ``--record``, in interleaved pairs (plain, recorded; recorded, plain; …) so that a change of
+   the machine's load hits both alike; reports each run's ratio to real time and the overhead of recording.
+2. How long the offline calibration of a one-hour recording takes: the main job runs the protocol with as many
+   repetitions as make at least an hour of machine time and records it (a real recording of the suite, every
+   topic at its rate); then `flexgantry_ros.core.bag_calibration.calibrate_bag` reads it, timed, and its result is
+   compared with the online one::
+
+    python -m flexgantry_ros.bringup.bag_benchmark [--config 1a] [--pairs 3] [--skip-pairs] [--skip-hour]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import yaml
+
+from flexgantry_ros.bringup.benchmark import machine
+from flexgantry_ros.bringup.experiment import RunOptions, RunResult, run
+from flexgantry_ros.bringup.processes import package_share
+from flexgantry_ros.core.bag_calibration import PivotDistanceFromBag, calibrate_bag
+from flexgantry_ros.core.experiment import TRAJECTORY_DEFAULTS, load_params_files, node_parameters
+from flexgantry_ros.core.trajectory import StepProfileParams, plan_step_profile
+
+HOUR_S = 3600.0
+
+
+def _ratio(result: RunResult) -> float:
+    return result.sim_time / result.wall_time
+
+
+def recording_pairs(base: dict[str, object], pairs: int, output_dir: Path) -> list[tuple[RunResult, RunResult]]:
+    """``pairs`` (plain, recorded) runs, alternating which of the two goes first."""
+    out = []
+    for i in range(pairs):
+        order = ("plain", "recorded") if i % 2 == 0 else ("recorded", "plain")
+        runs: dict[str, RunResult] = {}
+        for kind in order:
+            record = output_dir / f"pair{i}_bag" if kind == "recorded" else None
+            runs[kind] = run(RunOptions(**base, record=record))  # type: ignore[arg-type]
+            r = runs[kind]
+            print(f"  pair {i + 1} {kind:8s}: {r.sim_time:.1f} s in {r.wall_time:.2f} s = {_ratio(r):.1f}x real "
+                  f"time, CPU {sum(r.cpu_seconds.values()):.1f} s"
+                  + (f" (recorder {r.cpu_seconds.get('recorder', 0.0):.1f} s)" if kind == "recorded" else ""),
+                  flush=True)
+        out.append((runs["plain"], runs["recorded"]))
+    return out
+
+
+def hour_design(design: Path, path: Path) -> tuple[Path, float]:
+    """``design`` with as many repetitions of the profile as make at least an hour; returns it and its duration."""
+    document = yaml.safe_load(design.read_text())
+    section = document["/trajectory_generator"]["ros__parameters"]
+    params = {k: v for k, v in node_parameters(load_params_files([design]), "/trajectory_generator").items()
+              if k in TRAJECTORY_DEFAULTS}
+    repetitions, duration = 0, 0.0
+    while duration < HOUR_S:
+        repetitions += 1
+        duration = plan_step_profile(StepProfileParams(**{**params, "repetitions": repetitions})).duration
+    section["repetitions"] = repetitions
+    path.write_text(yaml.safe_dump(document, sort_keys=False))
+    return path, duration
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", default="1a")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--pairs", type=int, default=3, help="interleaved pairs of plain and recorded runs")
+    parser.add_argument("--skip-pairs", action="store_true", help="no recording-overhead runs")
+    parser.add_argument("--skip-hour", action="store_true", help="no one-hour recording")
+    parser.add_argument("--output-dir", type=Path, default=Path("flexgantry_benchmark"))
+    a = parser.parse_args(argv)
+    config = package_share() / "config"
+    design, truth = config / f"{a.config}.yaml", config / f"{a.config}_truth.yaml"
+    a.output_dir.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix="bags_", dir=a.output_dir))
+    base: dict[str, object] = dict(design=design, truth=truth, configuration=a.config, seed=a.seed,
+                                   output_dir=work, progress=False)
+    print(f"machine: {machine()}")
+    print(f"command: python -m flexgantry_ros.bringup.bag_benchmark {' '.join(argv or sys.argv[1:])}".rstrip())
+    if not a.skip_pairs:
+        print(f"recording every topic, configuration {a.config}, {a.pairs} interleaved pairs:")
+        pairs = recording_pairs(base, a.pairs, work)
+        plain = [_ratio(p) for p, _ in pairs]
+        recorded = [_ratio(r) for _, r in pairs]
+        per_pair = [1.0 - r / p for p, r in zip(plain, recorded, strict=True)]
+        same = all(p.result["pivot_distance_m"] == r.result["pivot_distance_m"] for p, r in pairs)
+        print(f"  median {statistics.median(plain):.1f}x plain, {statistics.median(recorded):.1f}x recorded: "
+              f"recording costs {100 * (1 - statistics.median(recorded) / statistics.median(plain)):.1f} % of the "
+              f"speed (per pair: {', '.join(f'{100 * c:+.1f} %' for c in per_pair)}); same d_G in every run: "
+              f"{'yes' if same else 'NO'}")
+    if not a.skip_hour:
+        long_design, duration = hour_design(design, work / f"{a.config}_hour.yaml")
+        print(f"one-hour recording: {long_design.name}, {duration:.1f} s of machine time …", flush=True)
+        hour = run(RunOptions(**{**base, "design": long_design, "timeout": 3600.0},  # type: ignore[arg-type]
+                              record=work / "hour_bag"))
+        bag = work / "hour_bag"
+        size = sum(f.stat().st_size for f in bag.iterdir())
+        print(f"  recorded in {hour.wall_time:.1f} s of wall time ({_ratio(hour):.1f}x real time): {bag}, "
+              f"{size / 1e6:.1f} MB")
+        sections = load_params_files([long_design])
+        started = time.perf_counter()
+        report = calibrate_bag(bag, [lambda: PivotDistanceFromBag.from_sections(sections)])
+        seconds = time.perf_counter() - started
+        (result,) = report.results
+        online = {k: v for k, v in hour.result.items() if not k.startswith("_") and k != "result_file"}
+        equal = {k: str(v) for k, v in result.document.items()} == online
+        print(f"  offline calibration: {seconds:.2f} s for {report.messages:,} messages read; d_G = "
+              f"{result.document.get('pivot_distance_m')} m from {result.document.get('n_samples')} samples; "
+              f"equal to the online result: {'yes' if equal else 'NO'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

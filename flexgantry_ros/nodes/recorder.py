@@ -1,0 +1,263 @@
+"""recorder: writes the suite's topics to a rosbag2 bag, as ``ros2 bag record`` does on the real machine.
+
+Every ``discovery_period`` s (wall time) it looks at the ROS graph and subscribes to each new topic to record
+(every topic but ``exclude``, or those of ``topics``), with the type and the QoS its publishers offer
+(``get_publishers_info_by_topic``): reliable if every publisher is, transient local if every publisher is, keep
+last ``max_queue_depth`` (the graph does not tell another process's history depth). Subscriptions are raw: every
+``take_period`` the serialized CDR bytes that arrived go to disk as they are (`flexgantry_ros.core.bags.BagWriter`,
+MCAP with metadata version 9 by default, sqlite3 on request), stamped with the node clock (sim time under
+``use_sim_time``) when taken, with each topic's message definition and offered QoS. Each recording is a new
+directory ``output_dir/name`` (``_2``, ``_3`` … appended when the name is taken); an existing bag is never
+written over.
+
+Stopping: SIGINT or SIGTERM writes the messages DDS has already received and closes the bag completely (summary,
+``metadata.yaml``). A SIGKILL leaves every chunk flushed so far readable (``read_messages(..., salvage=True)``):
+it loses the chunk in progress, at most ``chunk_size`` bytes of messages (1 MiB by default: about 8,700 of the
+suite's messages, 90 s of machine time with every topic recorded), and what had arrived since the last take.
+Memory is bounded by the chunk size and the subscriptions' histories.
+
+Under sim time the node reports on ``/sim_progress`` how far it has taken everything that arrived, so a
+sim_clock that waits for it never runs further ahead of the recording than its ``lag``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+from collections.abc import Sequence
+from typing import Any, Literal
+
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+from flexgantry_ros.core.bags import DEFAULT_CHUNK_SIZE, JAZZY, BagWriter, new_bag_path, offered_qos
+from flexgantry_ros.nodes.base import GantryNode, ParamSpec, StartupError, default_ros_environment
+
+PARAMETERS = (
+    ParamSpec("output_dir", "~/.ros/flexgantry_ros/bags", "directory in which each recording gets a new bag "
+              "directory"),
+    ParamSpec("name", "", "name of the bag directory; empty: recording_<UTC time>; a name in use gets _2, _3, …"),
+    ParamSpec("topics", [""], "topics to record; [''] (ROS cannot type an empty list) records every topic but "
+              "those of exclude"),
+    ParamSpec("exclude", ["/rosout", "/parameter_events"], "topics not recorded when every topic is (the log and "
+              "parameter-event topics every node has)"),
+    ParamSpec("storage", "mcap", "storage plugin of the bag (mcap is Jazzy's ros2 bag default)",
+              choices=("mcap", "sqlite3")),
+    ParamSpec("chunk_size", DEFAULT_CHUNK_SIZE, "MCAP: a chunk is written and flushed once its messages exceed "
+              "this; bounds what a SIGKILL of the recorder loses", "bytes", 1024, 2**30),
+    ParamSpec("max_queue_depth", 10000, "largest history of a subscription, in messages (bounds memory when "
+              "the recorder falls behind)", "", 1, 1000000),
+    ParamSpec("discovery_period", 0.1, "interval of the looks at the graph for new topics (wall time)", "s", 0.01,
+              10.0),
+    ParamSpec("take_period", 0.01, "interval at which the messages received are taken and written (wall time); "
+              "shorter costs more CPU, longer holds more in the subscriptions' histories", "s", 0.001, 1.0),
+)
+
+
+_HISTORY: dict[Any, Literal["keep_last", "keep_all", "unknown"]] = {
+    HistoryPolicy.KEEP_LAST: "keep_last", HistoryPolicy.KEEP_ALL: "keep_all"}
+
+
+def _never(message: bytes) -> None:
+    raise AssertionError("the recorder's subscriptions are read by its timer, never by an executor")
+
+
+def message_class(type_name: str) -> Any:
+    """The rclpy message class of ``pkg/msg/Name``; raises ImportError or AttributeError when not installed."""
+    package, kind, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{package}.{kind}"), name)
+
+
+def matching_qos(offered: list[QoSProfile], max_depth: int) -> QoSProfile:
+    """A keep-last profile that matches every one of the ``offered`` ones and gets what each delivers.
+
+    Reliable if every profile is, transient local if every profile is (a late joiner then gets the history),
+    depth the largest offered, at most ``max_depth``; keep-all and unknown histories (the graph reports another
+    process's publishers as unknown, depth 0) count as ``max_depth``, as does an empty ``offered``.
+    """
+    reliable = bool(offered) and all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+    latched = bool(offered) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+    depth = max((q.depth if q.history == HistoryPolicy.KEEP_LAST else max_depth for q in offered),
+                default=max_depth)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(1, min(depth, max_depth)),
+                      reliability=ReliabilityPolicy.RELIABLE if reliable or not offered
+                      else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def describe_qos(profile: QoSProfile) -> str:
+    """E.g. ``reliable, transient local, depth 1``."""
+    reliable = profile.reliability == ReliabilityPolicy.RELIABLE
+    latched = profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    return (f"{'reliable' if reliable else 'best effort'}, {'transient local' if latched else 'volatile'}, "
+            f"depth {profile.depth}")
+
+
+class RecorderNode(GantryNode):
+    """Bag recorder of the suite (see module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("recorder", **kwargs)
+        p = self.declare(PARAMETERS)
+        self._wanted = {t for t in p["topics"] if t}
+        bad = [t for t in self._wanted | {t for t in p["exclude"] if t} if not t.startswith("/")]
+        if bad:
+            self.refuse(f"parameters 'topics' and 'exclude' take absolute topic names, got {bad}")
+        self._exclude = {t for t in p["exclude"] if t}
+        self._max_depth = int(p["max_queue_depth"])
+        self._writer = self._open_bag(p)
+        self._open = True
+        self.path = self._writer.path
+        self._recorded: dict[str, Any] = {}
+        self._skipped: set[str] = set()
+        self._node_clock = self.get_clock()
+        # The recording subscriptions belong to a node that no executor waits on: the timer takes their messages
+        # in batches. An executor wake-up per message (and DDS delivers the suite's messages one by one) would
+        # cost several times the recording itself.
+        self._inputs = Node(f"{self.get_name()}_inputs", namespace=self.get_namespace(), context=self.context,
+                            start_parameter_services=False, enable_rosout=False)
+        wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(p["discovery_period"], self._discover, clock=wall)
+        self.create_timer(p["take_period"], self._take, clock=wall)
+        self.get_logger().info(f"recording to {self.path} ({p['storage']}): "
+                               + (", ".join(sorted(self._wanted)) if self._wanted else "every topic"))
+        self._discover()
+
+    def _open_bag(self, p: dict[str, Any]) -> BagWriter:
+        for _ in range(100):
+            try:
+                path = new_bag_path(p["output_dir"], p["name"])
+            except FileExistsError as exc:
+                self.refuse(str(exc))
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                writer = BagWriter(path, storage=p["storage"], chunk_size=p["chunk_size"])
+                writer.open()
+            except FileExistsError:
+                continue  # taken by a concurrent recorder between the check and the open: next name
+            except OSError as exc:
+                self.refuse(f"cannot create the bag in parameter 'output_dir' = {p['output_dir']!r}: {exc}")
+            return writer
+        self.refuse(f"found no free bag directory name in {p['output_dir']!r}")
+
+    @property
+    def recording(self) -> list[str]:
+        """Topics subscribed to and recorded so far."""
+        return sorted(self._recorded)
+
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._recorded or topic in self._skipped or not self._wants(topic):
+                continue
+            own = {self.get_fully_qualified_name(), self._inputs.get_fully_qualified_name()}
+            publishers = [p for p in self.get_publishers_info_by_topic(topic)
+                          if (p.node_namespace.rstrip("/") + "/" + p.node_name) not in own]
+            if not publishers:
+                continue  # subscribers alone do not tell the offered QoS; wait for a publisher
+            self._subscribe(topic, types, publishers)
+        self._report()
+
+    def _wants(self, topic: str) -> bool:
+        return topic in self._wanted if self._wanted else topic not in self._exclude
+
+    def _subscribe(self, topic: str, types: list[str], publishers: list[Any]) -> None:
+        if len(types) != 1:
+            self._skip(topic, f"it has {len(types)} types {types}; a bag topic has one")
+            return
+        (type_name,) = types
+        if type_name not in JAZZY.fielddefs:
+            self._skip(topic, f"its type {type_name} is not a ROS 2 Jazzy message type known to rosbags")
+            return
+        try:
+            msg_class = message_class(type_name)
+        except (ImportError, AttributeError, ValueError) as exc:
+            self._skip(topic, f"its type {type_name} cannot be imported here ({exc})")
+            return
+        offered = [p.qos_profile for p in publishers]
+        profile = matching_qos(offered, self._max_depth)
+        self._writer.add_topic(topic, type_name, qos_profiles=[
+            offered_qos(depth=q.depth, reliable=q.reliability == ReliabilityPolicy.RELIABLE,
+                        transient_local=q.durability == DurabilityPolicy.TRANSIENT_LOCAL,
+                        history=_HISTORY.get(q.history, "unknown")) for q in offered])
+        # Never called: the timer takes the messages (see __init__).
+        self._recorded[topic] = self._inputs.create_subscription(msg_class, topic, _never, profile, raw=True)
+        self.get_logger().info(f"recording {topic} ({type_name}, {describe_qos(profile)})")
+
+    def _take(self) -> None:
+        self.take_queued()
+        self._report()
+
+    def take_queued(self) -> int:
+        """Write what DDS has received and the node has not taken yet, on every topic (at most one history per
+        topic), stamped with the node clock now; returns how many messages that was."""
+        now = self._node_clock.now().nanoseconds
+        write = self._writer.write
+        taken = 0
+        for topic, subscription in self._recorded.items():
+            n = 0
+            with subscription.handle:
+                while n < subscription.qos_profile.depth:
+                    message = subscription.handle.take_message(subscription.msg_type, True)
+                    if message is None:
+                        break
+                    write(topic, now, message[0])
+                    n += 1
+            if n:
+                self.count_received(topic, n)
+                taken += n
+        return taken
+
+    def _skip(self, topic: str, reason: str) -> None:
+        self._skipped.add(topic)
+        self.get_logger().warning(f"not recording {topic}: {reason}")
+
+    def _report(self) -> None:
+        # Everything that had arrived by now is taken; a chosen topic not subscribed yet holds the clock.
+        if self._wanted <= set(self._recorded):
+            self.report_progress(self.now_ns())
+
+    def destroy_node(self) -> None:
+        if self._open:
+            self._open = False
+            self._writer.close()
+            self.get_logger().info(f"bag closed: {self.path}")
+        self._inputs.destroy_node()
+        super().destroy_node()
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """The Jazzy main() of the other nodes, except that SIGINT and SIGTERM only ask the spin loop to stop.
+
+    rclpy's own handlers would shut the context down at once, and a KeyboardInterrupt could land in the middle
+    of a write; here the loop ends between callbacks (within 0.1 s), the messages already received are written,
+    and the bag is closed.
+    """
+    default_ros_environment()
+    rclpy.init(args=list(args) if args is not None else None, signal_handler_options=SignalHandlerOptions.NO)
+    stop: list[int] = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: stop.append(signum))
+    node = None
+    try:
+        node = RecorderNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop:
+            executor.spin_once(timeout_sec=0.1)
+    except StartupError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except ExternalShutdownException:
+        pass
+    finally:
+        if node is not None:
+            if rclpy.ok():
+                node.take_queued()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

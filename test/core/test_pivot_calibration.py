@@ -1,0 +1,197 @@
+"""The calibration's sample selection: the same samples however the streams are interleaved and batched, equal to
+a one-pass selection over the whole record, and the node's defaults."""
+
+from __future__ import annotations
+
+import bisect
+from collections.abc import Iterator
+from dataclasses import dataclass, fields
+
+import numpy as np
+import pytest
+
+from flexgantry_ros.core.pivot_calibration import (
+    JOINT_NAMES,
+    PARAMETER_NAMES,
+    PivotCalibrationParams,
+    PivotSampleSelector,
+    SampleRejected,
+    pivot_result,
+)
+from flexgantry_ros.core.schedule import PhaseEvent
+from flexgantry_ros.core.timeseries import StampedSeries, seconds_to_ns
+
+S = 1_000_000_000
+PARAMS = PivotCalibrationParams(configuration="synthetic", settling_time=0.5, max_encoder_gap=0.1)
+
+
+def schedule(levels: list[float]) -> list[PhaseEvent]:
+    """hold 0.5 s, then a 1.5 s dwell at each x_rel level (m) with 0.5 s moves between, then done."""
+    count = 2 * len(levels) + 1
+    events = [PhaseEvent("hold", 0, S // 2, 0, count=count)]
+    t = S // 2
+    for i, level in enumerate(levels):
+        if i:
+            events.append(PhaseEvent("move", t, t + S // 2, len(events), i, 0, level, count))
+            t += S // 2
+        events.append(PhaseEvent("dwell", t, t + 3 * S // 2, len(events), i, 0, level, count))
+        t += 3 * S // 2
+    events.append(PhaseEvent("done", t, t, len(events), count=count))
+    return events
+
+
+@dataclass
+class Streams:
+    events: list[PhaseEvent]
+    encoders: dict[str, tuple[np.ndarray, np.ndarray]]  # axis: stamps ns, positions m
+    yaw: tuple[np.ndarray, np.ndarray]  # stamps ns, rad
+
+
+def streams(seed: int = 3) -> Streams:
+    """Encoders every 50 ms with a few samples lost (gaps beyond max_encoder_gap), yaw every 100 ms, odd stamps."""
+    rng = np.random.default_rng(seed)
+    events = schedule([0.0, 5e-5, 1e-4, 1.5e-4, 1e-4, 5e-5])
+    end = events[-1].start_ns + S // 2
+    knots_t, knots_x = [0], [0.0]  # x_rel (m) of the synthetic machine: held in dwells, linear in moves
+    for e in events:
+        if e.kind == "dwell":
+            knots_t += [e.start_ns, e.end_ns]
+            knots_x += [e.x_rel_target, e.x_rel_target]
+    encoders = {}
+    for axis, sign in (("y1", 0.5), ("y2", -0.5)):
+        t = np.arange(50_000_000, end, 50_000_000) + int(rng.integers(0, 3_000_000))
+        t = t[rng.random(len(t)) > 0.12]  # lost samples
+        encoders[axis] = (t, 1e-3 + sign * np.interp(t, knots_t, knots_x) + rng.normal(0.0, 2e-8, len(t)))
+    t = np.arange(100_000_000, end, 100_000_000)
+    return Streams(events, encoders, (t, np.interp(t, knots_t, knots_x) / 0.7158 + 1e-5
+                                      + rng.normal(0.0, 3e-7, len(t))))
+
+
+def one_pass(data: Streams, params: PivotCalibrationParams) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """The selection over the whole record at once (what core/experiment.py computed before the selector)."""
+    starts = [e.start_ns for e in data.events]
+    stamps, phi = data.yaw
+    phases = [data.events[bisect.bisect_right(starts, int(t)) - 1] for t in stamps]
+    admitted = np.array([p.admits(int(t), seconds_to_ns(params.settling_time)) for p, t in zip(phases, stamps,
+                                                                                                  strict=True)])
+    x = []
+    for axis in ("y1", "y2"):
+        series = StampedSeries(1)
+        for t, v in zip(*data.encoders[axis], strict=True):
+            series.append(int(t), (float(v),))
+        x.append(series.interpolate(stamps, seconds_to_ns(params.max_encoder_gap))[:, 0])
+    keep = admitted & np.isfinite(x[0]) & np.isfinite(x[1])
+    return stamps[keep], (x[0] - x[1])[keep], phi[keep], int(np.count_nonzero(admitted & ~keep))
+
+
+def messages(data: Streams, rng: np.random.Generator) -> Iterator[tuple[str, object]]:
+    """Every input in a random interleaving that keeps each stream in stamp order."""
+    queues: list[list[tuple[str, object]]] = [[("phase", e) for e in data.events],
+                                              [("yaw", s) for s in zip(*data.yaw, strict=True)]]
+    for axis, (t, x) in data.encoders.items():
+        queues.append([(axis, s) for s in zip(t, x, strict=True)])
+    while any(queues):
+        open_queues = [q for q in queues if q]
+        yield open_queues[int(rng.integers(len(open_queues)))].pop(0)
+
+
+def feed(selector: PivotSampleSelector, kind: str, item: object) -> None:
+    if kind == "phase":
+        assert isinstance(item, PhaseEvent)
+        selector.add_phase_fields(item.to_fields())
+    elif kind == "yaw":
+        t, v = item  # type: ignore[misc]
+        selector.add_yaw(int(t), float(v))
+    else:
+        t, v = item  # type: ignore[misc]
+        selector.add_joint_state(kind, int(t), [kind], [float(v)], [0.0], [0.0])
+
+
+@pytest.mark.parametrize("order_seed", [0, 1, 2])
+def test_the_selection_does_not_depend_on_arrival_order_and_equals_the_one_pass(order_seed: int) -> None:
+    data = streams()
+    selector = PivotSampleSelector(PARAMS, JOINT_NAMES)
+    rng = np.random.default_rng(order_seed)
+    for kind, item in messages(data, rng):
+        feed(selector, kind, item)
+        if rng.random() < 0.3:  # process after some messages only, as a node does per burst
+            selector.process(phases_live=True, encoders_live=True)
+    selector.process(phases_live=False, encoders_live=False)
+    stamps, x_rel, phi, missing = one_pass(data, PARAMS)
+    samples = selector.samples
+    assert missing > 0 and len(stamps) > 50  # the data exercise both outcomes
+    np.testing.assert_array_equal(samples.stamps_ns, stamps)
+    np.testing.assert_array_equal(samples.x_rel, x_rel)  # to the last bit
+    np.testing.assert_array_equal(samples.phi, phi)
+    assert selector.samples_without_encoder_data == missing
+    assert selector.complete(yaw_live=True)
+
+
+def test_a_sample_waits_while_its_data_can_still_arrive() -> None:
+    selector = PivotSampleSelector(PARAMS, JOINT_NAMES)
+    for event in schedule([0.0, 1e-4, 2e-4]):
+        selector.add_phase_fields(event.to_fields())
+    selector.add_yaw(S, 1e-5)  # in the first dwell's window, but no encoder data yet
+    assert selector.process(phases_live=True, encoders_live=True) == S
+    assert selector.samples.stamps_ns.size == 0 and selector.samples_without_encoder_data == 0
+    # Once no encoder data can come, it is decided: counted, not used.
+    assert selector.process(phases_live=True, encoders_live=False) is None
+    assert selector.samples_without_encoder_data == 1
+
+
+def test_a_sample_past_the_last_phase_waits_for_the_next_phase() -> None:
+    selector = PivotSampleSelector(PARAMS, JOINT_NAMES)
+    hold = PhaseEvent("hold", 0, S // 2, 0, count=3)
+    selector.add_phase_fields(hold.to_fields())
+    selector.add_yaw(S, 1e-5)
+    assert selector.process(phases_live=True, encoders_live=True) == S
+    assert selector.process(phases_live=False, encoders_live=True) is None
+
+
+def test_the_opening_hold_of_a_new_experiment_restarts_the_selection() -> None:
+    data = streams()
+    selector = PivotSampleSelector(PARAMS, JOINT_NAMES)
+    for kind, item in messages(data, np.random.default_rng(0)):
+        feed(selector, kind, item)
+    selector.process(phases_live=False, encoders_live=False)
+    assert selector.samples.stamps_ns.size
+    assert selector.add_phase_fields(PhaseEvent("hold", 20 * S, 21 * S, 0, count=3).to_fields())
+    assert selector.samples.stamps_ns.size == 0 and selector.done is None
+
+
+@pytest.mark.parametrize(("call", "match"), [
+    (lambda s: s.add_yaw(S, float("nan")), "non-finite yaw"),
+    (lambda s: (s.add_yaw(S, 0.0), s.add_yaw(S, 0.0)), "not newer"),
+    (lambda s: s.add_joint_state("y1", S, ["y1", "z9"], [0.0, 0.0], [], []), "unknown joint"),
+    (lambda s: s.add_joint_state("y1", S, ["y1"], [0.0, 1.0], [], []), "1 names but 2 positions"),
+    (lambda s: s.add_phase_fields({"kind": "dwell"}), "lacks field"),
+    (lambda s: [s.add_phase_fields(PhaseEvent("move", t, t, i).to_fields()) for i, t in ((1, S), (2, 0))],
+     "starts before the previous one"),
+])
+def test_bad_inputs_are_rejected_with_the_reason(call: object, match: str) -> None:
+    selector = PivotSampleSelector(PARAMS, JOINT_NAMES)
+    with pytest.raises(SampleRejected, match=match):
+        call(selector)  # type: ignore[operator]
+
+
+def test_the_result_document_of_too_few_samples_says_why() -> None:
+    result = pivot_result(PivotSampleSelector(PARAMS, JOINT_NAMES), {"/x": 2})
+    assert result.fit is None and result.error is not None and "at least 3 samples" in result.error
+    assert result.document["dropped_messages"] == {"/x": 2} and result.document["error"] == result.error
+
+
+def test_parameters_of_the_wrong_type_are_refused() -> None:
+    with pytest.raises(ValueError, match=r"'settling_time' of /calibration = 1 is invalid: expected a float"):
+        PivotCalibrationParams.from_parameters({"settling_time": 1})
+
+
+def test_the_parameters_are_the_calibration_nodes() -> None:
+    pytest.importorskip("rclpy")
+    from flexgantry_ros.nodes.base import GANTRY_JOINTS
+    from flexgantry_ros.nodes.calibration import PARAMETERS
+
+    node = {spec.name: spec.default for spec in PARAMETERS}
+    for field in fields(PivotCalibrationParams):
+        name = PARAMETER_NAMES[field.name]
+        assert type(node[name]) is type(field.default) and node[name] == field.default, name
+    assert tuple(JOINT_NAMES) == tuple(GANTRY_JOINTS)
