@@ -25,6 +25,7 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
   <!-- rosbags has no rosdep key of its own on every platform; the pip key is the documented fallback. -->
   <exec_depend>python3-rosbags-pip</exec_depend>
 

@@ -15,9 +15,23 @@
     truth:
       pivot_distance: 0.7157867
 
+# truth.guideway.*: the rails' errors along the Y travel (Section 5.2; flexgantry_ros.core.guideway has the model
+#   and the reasoning). Displacements between the two pivots over the design d_G = 709.6 mm: parallelism 8 um at
+#   the travel's ends, straightness 6 um peak, reversal 1.5 um. Compliant: the carriages' friction reverses
+#   with the motion and carriage and joint deflect between scale and pivot.
+#   The seed fixes the rails' shape: the machine's, the same for every run.
 /laser_interferometer:
   ros__parameters:
     truth:
+      guideway:
+        parallelism_yaw: 1.127e-05
+        straightness_yaw: 8.455e-06
+        reversal_yaw: 2.114e-06
+        reversal_variation: 0.3
+        switch_distance: 2.0e-05
+        bistable: false
+        harmonics: 4
+        seed: 2026
       yaw_jitter_std: 5.43e-07
       mounting_offset: 1.2e-05
 

@@ -15,9 +15,24 @@
     truth:
       pivot_distance: 0.7600972
 
+# truth.guideway.*: the rails' errors along the Y travel (Section 5.2; flexgantry_ros.core.guideway has the model
+#   and the reasoning). Displacements between the two pivots over the design d_G = 753.2 mm: parallelism 8 um at
+#   the travel's ends, straightness 6 um peak, reversal 5 um. Bistable: the B links of both joints lie on one
+#   axis, so the rail distance's inaccuracy loads them against each other and the bridge snaps between two
+#   states with the direction (Section 5.2).
+#   The seed fixes the rails' shape: the machine's, the same for every run.
 /laser_interferometer:
   ros__parameters:
     truth:
+      guideway:
+        parallelism_yaw: 1.062e-05
+        straightness_yaw: 7.966e-06
+        reversal_yaw: 6.638e-06
+        reversal_variation: 0.3
+        switch_distance: 5.0e-05
+        bistable: true
+        harmonics: 4
+        seed: 2026
       yaw_jitter_std: 7.661e-07
       mounting_offset: 2.0e-05
 

@@ -1,9 +1,13 @@
-"""The main job: the paper's Section 5.1 experiment on the emulated testbench, all nodes as separate processes.
+"""The main job: the paper's experiments on the emulated testbench, all nodes as separate processes.
 
 Starts sim_clock, trajectory_generator, three drive_emulator (y1, y2, x3), laser_interferometer and calibration
-the way ``ros2 run`` starts them, over DDS on this machine only, shows the progress, and prints the identified
-parameters beside the paper's Table 2. With ``--record`` a recorder node writes every topic to a new bag. Run
-``flexgantry-experiment --help`` (or ``python -m flexgantry_ros.bringup.experiment --help``).
+the way ``ros2 run`` starts them, over DDS on this machine only, and shows the progress. Section 5.1: the step
+profile; prints the identified parameters beside the paper's Table 2. Section 5.2 (with the p1 just identified,
+or ``--p1``/``--pivot-result``): the Y sweep measured, the correction table computed and applied, the sweep
+measured again (``config/sweep.yaml``); prints the ISO 230-2 statistics before and after and writes a figure in
+the manner of the paper's Fig. 9 (``angular_correction_<configuration>.png``). With ``--record`` a recorder node
+writes every topic of each run to a new bag. Run ``flexgantry-experiment --help`` (or ``python -m
+flexgantry_ros.bringup.experiment --help``).
 """
 
 from __future__ import annotations
@@ -48,6 +52,9 @@ RECORDED_GRAPH = {
     "/calibration/result": (1, 2),
 }
 
+#: What the Section 5.2 sweep adds: the trajectory generator takes the calibration's correction table.
+SWEEP_GRAPH = {"/calibration/correction_table": (1, 1)}
+
 #: How long a given ROS domain may stay busy (nodes of ended processes fade from discovery) before giving up.
 DOMAIN_WAIT_S = 10.0
 
@@ -79,6 +86,10 @@ class RunOptions:
     progress: bool = True
     record: Path | None = None
     record_storage: str = "mcap"
+    sweep_file: Path | None = None
+    """The Section 5.2 sweep's params file: set, the run is the sweep instead of the step profile."""
+    p1: float = 0.0
+    """Section 5.2: the slope the calibration converts the yaw with, rad/m."""
 
 
 @dataclass
@@ -108,7 +119,9 @@ def _ros_args(params: Sequence[Path], extra: Sequence[str] = (), namespace: str 
 def command_lines(opts: RunOptions, env: dict[str, str], result_dir: Path) -> dict[str, list[str]]:
     """The command line of every process of the run, by label."""
     seeds = source_seeds(opts.seed)
-    emulator_files = [opts.design] + ([opts.truth] if opts.truth else [])
+    design_files = [opts.design] + ([opts.sweep_file] if opts.sweep_file else [])
+    emulator_files = design_files + ([opts.truth] if opts.truth else [])
+    sweep = [f"p1:={opts.p1!r}"] if opts.sweep_file else []
     sim = "use_sim_time:=true"
     names = [*NODE_NAMES.values(), *(["/recorder"] if opts.record else [])]
     participants = "participants:=[" + ",".join(f"'{n}'" for n in names) + "]"
@@ -118,11 +131,12 @@ def command_lines(opts: RunOptions, env: dict[str, str], result_dir: Path) -> di
     lines = {
         "sim_clock": [exe["sim_clock"], *_ros_args([], [f"rate:={opts.rate}", f"step:={opts.step}",
                                                          f"lag:={opts.lag}", participants, "autostart:=false"])],
-        "trajectory_generator": [exe["trajectory_generator"], *_ros_args([opts.design], [sim])],
+        "trajectory_generator": [exe["trajectory_generator"], *_ros_args(design_files, [sim])],
         "laser_interferometer": [exe["laser_interferometer"],
                                  *_ros_args(emulator_files, [sim, f"seed:={seeds['laser']}"])],
-        "calibration": [exe["calibration"], *_ros_args([opts.design], [sim, f"output_dir:={result_dir}",
-                                                                      f"configuration:={opts.configuration}"])],
+        "calibration": [exe["calibration"], *_ros_args(design_files, [sim, f"output_dir:={result_dir}",
+                                                                      f"configuration:={opts.configuration}",
+                                                                      *sweep])],
     }
     for axis in ("y1", "y2", "x3"):
         lines[axis] = [exe["drive_emulator"], *_ros_args(emulator_files, [sim, f"seed:={seeds[axis]}"],
@@ -259,7 +273,10 @@ def run(opts: RunOptions) -> RunResult:
             started = time.monotonic()
             # Start the clock only once every endpoint is discovered: a stream published before its reader is
             # matched would be lost, and the nodes would wait for it.
-            while missing := watcher.graph_missing(RECORDED_GRAPH if opts.record else EXPECTED_GRAPH):
+            expected = {**(RECORDED_GRAPH if opts.record else EXPECTED_GRAPH),
+                        **({t: (p, s + bool(opts.record)) for t, (p, s) in SWEEP_GRAPH.items()} if opts.sweep_file
+                           else {})}
+            while missing := watcher.graph_missing(expected):
                 watcher.spin_once(0.05)
                 if group.failed() or recorder.failed() or time.monotonic() - started > 60.0:
                     failed = {**group.failed(), **recorder.failed()}
@@ -329,6 +346,33 @@ def comparison_table(configuration: str, result: dict[str, Any], truth_d: float 
     return "\n".join(out)
 
 
+#: The ISO 230-2 quantities of the Section 5.2 summary: label, key of the result's pass documents.
+SWEEP_ROWS = (
+    ("range of the mean yaw M", "range_M_rad"),
+    ("reversal B (max |B_i|)", "axis_reversal_B_rad"),
+    ("mean reversal B", "mean_reversal_B_rad"),
+    ("repeatability R", "repeatability_R_rad"),
+    ("systematic deviation E", "systematic_E_rad"),
+    ("accuracy A", "accuracy_A_rad"),
+)
+
+
+def sweep_table(configuration: str, document: dict[str, Any]) -> str:
+    """The Section 5.2 result: the ISO 230-2 statistics of the yaw before and after the correction."""
+    before, after = document.get("pass_0", {}), document.get("pass_1", {})
+    out = [f"Configuration {configuration}: yaw over the Y travel (ISO 230-2), before and after the correction",
+           f"{'quantity (1e-6 rad)':30s}{'before':>10s}{'after':>10s}{'after/before':>14s}"]
+    for label, key in SWEEP_ROWS:
+        b, a = before.get(key), after.get(key)
+        cells = [("" if v is None else f"{v * 1e6:.3f}") for v in (b, a)]
+        ratio = f"{a / b:.3f}" if a is not None and b else ""
+        out.append(f"{label:30s}{cells[0]:>10s}{cells[1]:>10s}{ratio:>14s}")
+    out.append(f"{len(before.get('positions_m', []))} targets, p1 = {document.get('p1_rad_per_m', float('nan')):.5f} "
+               f"rad/m ({document.get('p1_source', '?')}), correction up to "
+               f"{document.get('table_max_correction_m', float('nan')) * 1e6:.2f} um per drive")
+    return "\n".join(out)
+
+
 def _ratio(a: float | None, b: float | None) -> float | None:
     return None if a is None or not b else a / b
 
@@ -349,7 +393,8 @@ def truth_pivot_distance(truth: Path | None) -> float | None:
     return None if value is None else float(value)
 
 
-def parse_args(argv: Sequence[str] | None) -> RunOptions:
+def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path, float | None, Path | None]:
+    """The run's options, the sections to run, the sweep file, and p1 or a result file to take it from."""
     parser = argparse.ArgumentParser(prog="flexgantry-experiment", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", default="1a", choices=CONFIGURATIONS,
@@ -372,8 +417,21 @@ def parse_args(argv: Sequence[str] | None) -> RunOptions:
                              "<output-dir>/bags/<configuration>_seed<seed>_<UTC time>); never overwrites one")
     parser.add_argument("--record-storage", choices=("mcap", "sqlite3"), default="mcap",
                         help="storage of the recording (default mcap, as Jazzy's ros2 bag)")
+    parser.add_argument("--section", choices=("5.1", "5.2", "both"), default="both",
+                        help="the pivot-distance experiment (5.1), the angular correction (5.2, needs p1: from a "
+                             "5.1 run, --p1 or --pivot-result), or 5.1 then 5.2 with its p1 (default)")
+    parser.add_argument("--sweep", type=Path, help="Section 5.2: your own sweep params file (default the installed "
+                                                   "config/sweep.yaml)")
+    p1 = parser.add_mutually_exclusive_group()
+    p1.add_argument("--p1", type=float, help="Section 5.2 alone: the identified slope dphi/dx_rel, rad/m")
+    p1.add_argument("--pivot-result", type=Path, help="Section 5.2 alone: a Section 5.1 result file to take p1 from")
     a = parser.parse_args(argv)
-    for option, path in (("--params", a.params), ("--truth", a.truth)):
+    if a.section == "5.2" and a.p1 is None and a.pivot_result is None:
+        parser.error("--section 5.2 needs p1: give --p1 or --pivot-result (or run both sections)")
+    if a.p1 is not None and not a.p1 > 0:
+        parser.error(f"--p1 = {a.p1}: expected a slope > 0 rad/m")
+    for option, path in (("--params", a.params), ("--truth", a.truth), ("--sweep", a.sweep),
+                         ("--pivot-result", a.pivot_result)):
         if path is not None and not path.is_file():
             parser.error(f"{option}: no such file {path}")
     config_dir = package_share() / "config"
@@ -386,29 +444,83 @@ def parse_args(argv: Sequence[str] | None) -> RunOptions:
             parser.error(f"--record: {a.record} exists already; a recording never overwrites one")
         record = Path(a.record) if a.record else new_bag_path(
             a.output_dir / "bags", f"{label}_seed{a.seed}_{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}")
-    return RunOptions(design=design, truth=truth, configuration=label, seed=a.seed, rate=a.rate, step=a.step, lag=a.lag,
-                      output_dir=a.output_dir, timeout=a.timeout, domain_id=a.domain_id, progress=not a.no_progress,
-                      record=record, record_storage=a.record_storage)
+    opts = RunOptions(design=design, truth=truth, configuration=label, seed=a.seed, rate=a.rate, step=a.step,
+                      lag=a.lag, output_dir=a.output_dir, timeout=a.timeout, domain_id=a.domain_id,
+                      progress=not a.no_progress, record=record, record_storage=a.record_storage)
+    sections = ["5.1", "5.2"] if a.section == "both" else [a.section]
+    sweep_file = a.sweep or config_dir / "sweep.yaml"
+    return opts, sections, sweep_file, a.p1, a.pivot_result
+
+
+def _p1_of(path: Path) -> float:
+    """p1 from a Section 5.1 result file (RuntimeError when it holds none)."""
+    import yaml
+
+    from flexgantry_ros.core.errors import CalibrationError
+    from flexgantry_ros.core.sweep_calibration import p1_from_result
+
+    try:
+        document = yaml.safe_load(path.read_text(encoding="utf-8"))
+        return p1_from_result(document if isinstance(document, dict) else {}, str(path))
+    except (OSError, yaml.YAMLError, CalibrationError) as exc:
+        raise RuntimeError(f"--pivot-result: {exc}") from None
+
+
+def _report_run(outcome: RunResult, opts: RunOptions) -> None:
+    ratio = outcome.sim_time / outcome.wall_time if outcome.wall_time > 0 else float("nan")
+    print(f"{outcome.sim_time:.1f} s of machine time in {outcome.wall_time:.1f} s of wall time "
+          f"({ratio:.1f}x real time); result and logs in {opts.output_dir}")
+    if outcome.bag is not None:
+        print(f"recorded to {outcome.bag}")
+
+
+def run_sweep(opts: RunOptions, p1: float, sweep_file: Path) -> tuple[RunResult, dict[str, Any], Path]:
+    """Run Section 5.2 with ``p1``; the run, the result document (read from its file) and the figure written."""
+    import dataclasses
+
+    import yaml
+
+    from flexgantry_ros.bringup.figure import plot_correction
+    from flexgantry_ros.core.iso230 import Iso230Result
+
+    record = None if opts.record is None else opts.record.with_name(opts.record.name + "_sweep")
+    sweep_opts = dataclasses.replace(opts, sweep_file=sweep_file, p1=p1, record=record)
+    outcome = run(sweep_opts)
+    document = yaml.safe_load(Path(outcome.result["result_file"]).read_text(encoding="utf-8"))
+    figure = opts.output_dir / f"angular_correction_{opts.configuration}.png"
+    panels = [(label, Iso230Result.from_dict(document[key])) for label, key in
+              (("before correction", "pass_0"), ("after correction", "pass_1")) if key in document]
+    plot_correction(figure, f"Configuration {opts.configuration}: yaw of the X slide over the Y travel "
+                            f"(emulated, seed {opts.seed})", panels)
+    return outcome, document, figure
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     try:
-        opts = parse_args(argv)
-        print(f"Section 5.1 experiment, configuration {opts.configuration}, seed {opts.seed}: "
-              f"{opts.design}" + (f" + {opts.truth}" if opts.truth else ""))
-        outcome = run(opts)
+        opts, sections, sweep_file, p1, pivot_result = parse_args(argv)
+        if "5.1" in sections:
+            print(f"Section 5.1 experiment, configuration {opts.configuration}, seed {opts.seed}: "
+                  f"{opts.design}" + (f" + {opts.truth}" if opts.truth else ""))
+            outcome = run(opts)
+            print(comparison_table(opts.configuration, outcome.result, truth_pivot_distance(opts.truth)))
+            _report_run(outcome, opts)
+            p1 = float(outcome.result["p1_rad_per_m"])
+        if "5.2" in sections:
+            if p1 is None:
+                assert pivot_result is not None  # parse_args requires one of them
+                p1 = _p1_of(pivot_result)
+            print(f"\nSection 5.2 experiment, configuration {opts.configuration}, seed {opts.seed}, "
+                  f"p1 = {p1:.6g} rad/m: {sweep_file}")
+            outcome, document, figure = run_sweep(opts, p1, sweep_file)
+            print(sweep_table(opts.configuration, document))
+            _report_run(outcome, opts)
+            print(f"figure {figure}; correction table in {opts.output_dir / 'results'}")
     except (RuntimeError, FileNotFoundError, FileExistsError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    print(comparison_table(opts.configuration, outcome.result, truth_pivot_distance(opts.truth)))
-    ratio = outcome.sim_time / outcome.wall_time if outcome.wall_time > 0 else float("nan")
-    print(f"{outcome.sim_time:.1f} s of machine time in {outcome.wall_time:.1f} s of wall time "
-          f"({ratio:.1f}x real time); result and logs in {opts.output_dir}")
-    if outcome.bag is not None:
-        print(f"recorded to {outcome.bag}")
     return 0
 
 

@@ -134,6 +134,10 @@ TOPIC_FIELDS: dict[str, str] = {
     "/calibration/pivot_distance": "`data`: identified pivot distance d_G, m (sent only when the fit succeeds)",
     "/calibration/result": ("one `status`: `level` OK or ERROR, `message`<br>`status.values` (strings): the keys of "
                             "the result file (see Files) and `result_file`, the path written"),
+    "/calibration/correction_table": ("Section 5.2: `layout.dim`: (`position`, n, 3n), "
+                                      "(`position,y1_correction,y2_correction`, 3, 3)<br>`data`: row-major, per "
+                                      "row the position x_lin and the corrections added to the y1 and y2 "
+                                      "setpoints, m<br>sent once the first pass of a sweep is evaluated"),
 }
 for _axis in GANTRY_JOINTS:
     TOPIC_FIELDS[f"/{_axis}/joint_states"] = _JOINT_FIELDS.format(

@@ -119,7 +119,8 @@ class CorrectionTable:
     y1, y2 : ndarray, shape (n,)
         Corrections added to the y1 and y2 setpoints at those positions, m.
     p1 : float
-        Slope ``dphi / dx_rel`` the table was computed with, rad/m (> 0).
+        Slope ``dphi / dx_rel`` the table was computed with, rad/m (> 0); NaN when unknown (a table received as a
+        message, which does not carry it).
     travel_min, travel_max : float
         Ends of the Y travel the table must lie in, m.
     """
@@ -127,7 +128,7 @@ class CorrectionTable:
     positions: FloatArray
     y1: FloatArray
     y2: FloatArray
-    p1: float
+    p1: float = math.nan
     travel_min: float = TRAVEL_MIN
     travel_max: float = TRAVEL_MAX
 
@@ -150,11 +151,11 @@ class CorrectionTable:
                 f"strictly increasing positions; row {row + 1} ({self.positions[row + 1]!r} m) does not "
                 f"follow row {row} ({self.positions[row]!r} m)",
             )
-        for name in ("p1", "travel_min", "travel_max"):
+        for name in ("travel_min", "travel_max"):
             if not math.isfinite(getattr(self, name)):
                 raise _problem(name, getattr(self, name), "a finite value")
-        if not self.p1 > 0.0:
-            raise _problem("p1", self.p1, "a slope > 0 rad/m")
+        if not (self.p1 > 0.0 and math.isfinite(self.p1)) and not math.isnan(self.p1):
+            raise _problem("p1", self.p1, "a finite slope > 0 rad/m, or NaN when unknown")
         if not self.travel_max > self.travel_min:
             raise _problem("travel_max", self.travel_max, f"a position > travel_min = {self.travel_min!r} m")
         if self.positions[0] < self.travel_min or self.positions[-1] > self.travel_max:
@@ -215,7 +216,7 @@ class CorrectionTable:
         cls,
         data: Sequence[float],
         dims: Sequence[FlatDimension],
-        p1: float,
+        p1: float = math.nan,
         data_offset: int = 0,
         travel_min: float = TRAVEL_MIN,
         travel_max: float = TRAVEL_MAX,
@@ -229,7 +230,7 @@ class CorrectionTable:
         dims : sequence of FlatDimension
             ``msg.layout.dim`` (any objects with ``label``, ``size``, ``stride`` attributes).
         p1 : float
-            Slope the table was computed with, rad/m (the message does not carry it).
+            Slope the table was computed with, rad/m (the message does not carry it; NaN: unknown).
         data_offset : int
             ``msg.layout.data_offset``.
         travel_min, travel_max : float

@@ -54,7 +54,8 @@ from flexgantry_ros.core.drive import (
 )
 from flexgantry_ros.core.encoder import EncoderParams, LinearEncoder
 from flexgantry_ros.core.errors import ConfigurationError
-from flexgantry_ros.core.laser import BridgeTruth, LaserInterferometer, LaserParams
+from flexgantry_ros.core.guideway import GuidewayParams
+from flexgantry_ros.core.laser import BridgeTruth, LaserParams, laser_from_parameters
 from flexgantry_ros.core.paper import TABLE2, TABLE2_HALF_UNIT
 from flexgantry_ros.core.pivot_calibration import (
     JOINT_NAMES,
@@ -127,6 +128,12 @@ LASER_DEFAULTS: Mapping[str, Any] = MappingProxyType(
         **_field_defaults(LaserParams),
         "truth.pivot_distance": 0.7096,
         **{f"truth.{name}": value for name, value in _field_defaults(BridgeTruth).items()},
+        "truth.guideway.parallelism_yaw": 0.0,
+        "truth.guideway.straightness_yaw": 0.0,
+        "truth.guideway.reversal_yaw": 0.0,
+        **{f"truth.guideway.{name}": value for name, value in _field_defaults(GuidewayParams).items()
+           if name not in ("travel_min", "travel_max")},
+        "truth.guideway.seed": 0,
     }
 )
 
@@ -140,6 +147,7 @@ CALIBRATION_DEFAULTS: Mapping[str, Any] = MappingProxyType(
         "min_distinct_levels": _FIT_MIN_DISTINCT,
         "distinct_tolerance": _FIT_TOLERANCE,
         "max_encoder_gap": 0.1,
+        "min_runs": 2,
     }
 )
 
@@ -295,6 +303,10 @@ class DriveRecord:
     joint_force: NDArray[np.float64]
 
 
+# Frames whose setpoints are interpolated at once: bounds the memory (a 0.1 s frame has 400 position ticks).
+_FRAME_BLOCK = 1000
+
+
 def _series(stamps_ns: NDArray[np.int64], *channels: NDArray[np.float64]) -> StampedSeries:
     series = StampedSeries(len(channels))
     for k, stamp in enumerate(stamps_ns.tolist()):
@@ -353,18 +365,20 @@ def simulate_y_drive(
     ends = grid_points_ns(0, -(-until_ns // truth_ns) * truth_ns, frame_ns)
     starts = ends - frame_ns
     offsets = np.arange(model.ticks_per_frame, dtype=np.int64) * seconds_to_ns(params["position_period"])
-    ticks = (starts[:, None] + offsets).ravel()
-    position, velocity = setpoints.hermite(ticks)
-    position = position.reshape(len(ends), -1)
-    velocity = velocity.reshape(len(ends), -1)
     coupled = drive_params.coupling_stiffness > 0.0
-    anchors = None
     anchor_at_end = np.zeros(len(ends))
     if coupled:
         if anchor_setpoints is None:
             raise ConfigurationError(f"drive {axis} has joints (coupling stiffness > 0) but no anchor setpoints")
-        anchors = anchor_setpoints.hermite(ticks)[0].reshape(len(ends), -1)
         anchor_at_end = anchor_setpoints.hermite(ends)[0]
+
+    def inputs(first: int) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]:
+        """Setpoints and anchors at the ticks of the block of frames from ``first``, each (frames, ticks)."""
+        ticks = (starts[first : first + _FRAME_BLOCK, None] + offsets).ravel()
+        position, velocity = setpoints.hermite(ticks)
+        shape = (-1, model.ticks_per_frame)
+        anchors = anchor_setpoints.hermite(ticks)[0].reshape(shape) if coupled and anchor_setpoints else None
+        return position.reshape(shape), velocity.reshape(shape), anchors
 
     shares_mass = params["slide_mass"] > 0.0
     x3_at_start = x3_setpoints.interpolate(starts)[:, 0] if shares_mass else np.zeros(len(ends))
@@ -376,12 +390,15 @@ def simulate_y_drive(
     joint_force = np.zeros(len(ends))
     saturated = 0
     for k, (is_truth, x3) in enumerate(zip(truth_frames.tolist(), x3_at_start.tolist(), strict=True)):
+        if k % _FRAME_BLOCK == 0:
+            position, velocity, anchors = inputs(k)
         if shares_mass:
             x3 = round(x3 / MASS_SHARE_QUANTUM) * MASS_SHARE_QUANTUM
             if x3 != x3_now:
                 x3_now = x3
                 model.set_mass(y_drive_mass(axis, params, x3))
-        state = model.step(position[k], velocity[k], anchor=None if anchors is None else anchors[k])
+        j = k % _FRAME_BLOCK
+        state = model.step(position[j], velocity[j], anchor=None if anchors is None else anchors[j])
         measured[k] = state.measured_position
         motor_force[k] = state.force
         if coupled:
@@ -491,16 +508,8 @@ def simulate_pivot_experiment(
     }
 
     laser_p = _snapshot(node_parameters(emulated, LASER_NODE), LASER_DEFAULTS, LASER_NODE)
-    truth = BridgeTruth(
-        pivot_distance=laser_p["truth.pivot_distance"],
-        yaw_jitter_std=laser_p["truth.yaw_jitter_std"],
-        mounting_offset=laser_p["truth.mounting_offset"],
-    )
-    laser = LaserInterferometer(
-        LaserParams(noise_std=laser_p["noise_std"], resolution=laser_p["resolution"]),
-        truth,
-        np.random.default_rng(seeds["laser"]),
-    )
+    laser = laser_from_parameters(laser_p, seeds["laser"])
+    truth = laser.truth
     laser_ns = grid_points_ns(0, end_ns, seconds_to_ns(laser_p["sample_period"]))
     true_positions = [_series(r.ground_truth_ns, r.true_position).interpolate(laser_ns)[:, 0] for r in records.values()]
     phi = laser.measure(*true_positions)

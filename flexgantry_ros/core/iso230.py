@@ -26,7 +26,9 @@ gap is never filled. `evaluate_iso230` raises `IncompleteSweepError`, which list
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -172,6 +174,41 @@ class Iso230Result:
         result["runs_down"] = [int(v) for v in self.runs_down]
         result.update({key: float(value) for key, value in axis.items()})
         return result
+
+    @classmethod
+    def from_dict(cls, document: Mapping[str, Any]) -> Iso230Result:
+        """The result from `to_dict` output (e.g. read back from a result file).
+
+        Raises
+        ------
+        CalibrationError
+            A key is missing or a value is not a number (the message names the key).
+        """
+        fields: dict[str, Any] = {}
+        try:
+            fields.update({name: np.asarray(document[key], dtype=float) for name, key in _PER_TARGET_KEYS.items()})
+            fields.update({name: np.asarray(document[name], dtype=np.int64) for name in ("runs_up", "runs_down")})
+            fields.update({name: float(document[key]) for name, key in _AXIS_KEYS.items()})
+        except KeyError as exc:
+            raise CalibrationError(f"ISO 230-2 result lacks {exc.args[0]!r}") from None
+        except (TypeError, ValueError) as exc:
+            raise CalibrationError(f"ISO 230-2 result holds a value that is not a number: {exc}") from None
+        return cls(**fields)
+
+
+_PER_TARGET_KEYS = {
+    "positions": "positions_m", "mean_up": "mean_up_rad", "mean_down": "mean_down_rad",
+    "mean": "mean_bidirectional_rad", "std_up": "std_up_rad", "std_down": "std_down_rad", "reversal": "reversal_rad",
+    "repeatability_up": "repeatability_up_rad", "repeatability_down": "repeatability_down_rad",
+    "repeatability_bidirectional": "repeatability_bidirectional_rad",
+}
+_AXIS_KEYS = {
+    "axis_reversal": "axis_reversal_B_rad", "mean_reversal": "mean_reversal_B_rad",
+    "axis_repeatability_up": "repeatability_up_R_rad", "axis_repeatability_down": "repeatability_down_R_rad",
+    "axis_repeatability": "repeatability_R_rad", "systematic_up": "systematic_up_E_rad",
+    "systematic_down": "systematic_down_E_rad", "systematic": "systematic_E_rad", "range_mean": "range_M_rad",
+    "accuracy_up": "accuracy_up_A_rad", "accuracy_down": "accuracy_down_A_rad", "accuracy": "accuracy_A_rad",
+}
 
 
 def _cells(

@@ -3,17 +3,22 @@
 The emulated machine has a true *effective* pivot distance that differs from the design value (compliance of
 other parts, mounting): the calibration does not know it and must find it. The laser (API XD, angular accuracy
 about ±15 µrad) sees the true yaw plus a mounting offset, short-term noise and a structural yaw fluctuation
-that the linear encoders do not see, quantised to its resolution.
+that the linear encoders do not see, quantised to its resolution. With a guideway model
+(`flexgantry_ros.core.guideway.GuidewayEmulator`) the true yaw also holds the rails' errors along the Y travel and
+the direction-dependent reversal (Section 5.2).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.guideway import TRAVEL_MAX, TRAVEL_MIN, GuidewayEmulator, GuidewayParams
 
 
 def _require(condition: bool, name: str, value: float, expected: str) -> None:
@@ -94,13 +99,25 @@ class LaserInterferometer:
     params : LaserParams
     truth : BridgeTruth
     rng : numpy.random.Generator
-        Source of all randomness; the same seed and the same sample sequence give the same readings.
+        Source of the noise; the same seed and the same sample sequence give the same readings.
+    guideway : GuidewayParams, optional
+        The rails' errors: φ_true gains ``GuidewayEmulator.yaw`` of the mean Y position (x1 + x2)/2.
+    guideway_rng : numpy.random.Generator, optional
+        Source of the rails' shape (drawn once, at the first sample); required with ``guideway``. Apart from the
+        noise's so that rails and noise can be chosen independently.
     """
 
-    def __init__(self, params: LaserParams, truth: BridgeTruth, rng: np.random.Generator) -> None:
+    def __init__(self, params: LaserParams, truth: BridgeTruth, rng: np.random.Generator,
+                 guideway: GuidewayParams | None = None, guideway_rng: np.random.Generator | None = None) -> None:
+        if guideway is not None and guideway_rng is None:
+            raise ValueError("a guideway model needs its generator (guideway_rng)")
         self.params = params
         self.truth = truth
         self._rng = rng
+        self._guideway_params = guideway
+        self._guideway_rng = guideway_rng
+        self.guideway: GuidewayEmulator | None = None
+        """The rails' model with its direction state, built at the first sample (None without one)."""
 
     def measure(self, x1: ArrayLike, x2: ArrayLike) -> np.ndarray:
         """Readings for samples taken with the Y drives at true positions x1, x2.
@@ -116,8 +133,53 @@ class LaserInterferometer:
             Measured yaw, rad, multiples of ``params.resolution``.
         """
         true_yaw = bridge_yaw(x1, x2, self.truth)
+        if self._guideway_params is not None and np.size(true_yaw):
+            y = 0.5 * (np.asarray(x1, dtype=float) + np.asarray(x2, dtype=float))
+            if self.guideway is None:
+                assert self._guideway_rng is not None
+                # The machine came to its first position moving up: the reversal state starts there.
+                self.guideway = GuidewayEmulator(self._guideway_params, self._guideway_rng, float(y.flat[0]))
+            true_yaw = true_yaw + self.guideway.yaw(y).reshape(true_yaw.shape)
         # Two draws per sample, sample after sample: the readings do not depend on how samples are batched.
         disturbance = self._rng.standard_normal(size=true_yaw.shape + (2,))
         raw = (true_yaw + self.truth.mounting_offset + self.truth.yaw_jitter_std * disturbance[..., 0]
                + self.params.noise_std * disturbance[..., 1])
         return np.round(raw / self.params.resolution) * self.params.resolution
+
+
+#: The guideway fields the laser_interferometer takes as ``truth.guideway.<field>`` parameters (its travel is the
+#: guideway module's).
+GUIDEWAY_FIELDS = ("parallelism_yaw", "straightness_yaw", "reversal_yaw", "reversal_variation", "switch_distance",
+                   "bistable", "harmonics")
+
+
+def laser_from_parameters(params: Mapping[str, Any], seed: int) -> LaserInterferometer:
+    """The laser_interferometer node's measurement model from its parameter values and noise seed.
+
+    Parameters
+    ----------
+    params : mapping
+        ``noise_std``, ``resolution``, ``truth.pivot_distance``, ``truth.yaw_jitter_std``,
+        ``truth.mounting_offset``, ``truth.guideway.<field>`` for `GUIDEWAY_FIELDS` and ``truth.guideway.seed``.
+    seed : int
+        Seed of the noise.
+
+    Raises
+    ------
+    ConfigurationError
+        A value is invalid (the message names it).
+    """
+    truth = BridgeTruth(
+        pivot_distance=params["truth.pivot_distance"],
+        yaw_jitter_std=params["truth.yaw_jitter_std"],
+        mounting_offset=params["truth.mounting_offset"],
+    )
+    guideway = GuidewayParams(travel_min=TRAVEL_MIN, travel_max=TRAVEL_MAX,
+                              **{name: params[f"truth.guideway.{name}"] for name in GUIDEWAY_FIELDS})
+    return LaserInterferometer(
+        LaserParams(noise_std=params["noise_std"], resolution=params["resolution"]),
+        truth,
+        np.random.default_rng(seed),
+        guideway,
+        np.random.default_rng(params["truth.guideway.seed"]),
+    )

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from flexgantry_ros.core.trajectory import Trajectory
 
 KINDS = ("hold", "move", "dwell", "done")
+PROFILES = ("step", "sweep")
 
 
 @dataclass(frozen=True)
@@ -35,6 +36,17 @@ class PhaseEvent:
         Relative position x1 − x2 the phase holds or moves to, m (nan when not applicable).
     count : int
         Number of phases in the whole experiment, this one included (−1 when unknown).
+    profile : str
+        One of ``PROFILES``: the Section 5.1 step profile or the Section 5.2 Y sweep.
+    pass_index : int
+        Pass of the experiment the phase belongs to (0-based): a sweep measured, then re-measured with the
+        correction of the first pass, has two.
+    target_index : int
+        Sweep target the phase dwells at or moves to (−1 for an overrun or a step profile).
+    direction : int
+        Direction of approach of a sweep phase, +1 or −1 (0 for a step profile).
+    x_lin_target : float
+        Mean Y position (x1 + x2)/2 of the sweep target, m (nan when not applicable).
     """
 
     kind: str
@@ -45,10 +57,19 @@ class PhaseEvent:
     repetition: int = -1
     x_rel_target: float = float("nan")
     count: int = -1
+    profile: str = "step"
+    pass_index: int = 0
+    target_index: int = -1
+    direction: int = 0
+    x_lin_target: float = float("nan")
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ValueError(f"phase kind {self.kind!r} is not one of {KINDS}")
+        if self.profile not in PROFILES:
+            raise ValueError(f"phase profile {self.profile!r} is not one of {PROFILES}")
+        if self.direction not in (-1, 0, 1):
+            raise ValueError(f"phase direction {self.direction} is not -1, 0 or +1")
         if self.end_ns < self.start_ns:
             raise ValueError(f"phase ends ({self.end_ns} ns) before it starts ({self.start_ns} ns)")
 
@@ -71,6 +92,11 @@ class PhaseEvent:
             "repetition": str(self.repetition),
             "x_rel_target_m": repr(self.x_rel_target),
             "count": str(self.count),
+            "profile": self.profile,
+            "pass": str(self.pass_index),
+            "target_index": str(self.target_index),
+            "direction": str(self.direction),
+            "x_lin_target_m": repr(self.x_lin_target),
         }
 
     @classmethod
@@ -86,38 +112,63 @@ class PhaseEvent:
                 repetition=int(fields.get("repetition", "-1")),
                 x_rel_target=float(fields.get("x_rel_target_m", "nan")),
                 count=int(fields.get("count", "-1")),
+                profile=fields.get("profile", "step"),
+                pass_index=int(fields.get("pass", "0")),
+                target_index=int(fields.get("target_index", "-1")),
+                direction=int(fields.get("direction", "0")),
+                x_lin_target=float(fields.get("x_lin_target_m", "nan")),
             )
         except KeyError as exc:
             raise ValueError(f"phase event lacks field {exc.args[0]!r}") from None
 
 
-def phase_events(plan: Trajectory, t0_ns: int) -> list[PhaseEvent]:
+def phase_events(plan: Trajectory, t0_ns: int, profile: str = "step", passes: int = 1) -> list[PhaseEvent]:
     """The experiment's phases as the trajectory_generator announces them: an opening hold, the plan's phases, done.
 
     Parameters
     ----------
     plan : Trajectory
-        The step profile.
+        The step profile (`flexgantry_ros.core.trajectory.plan_step_profile`) or the sweep
+        (`flexgantry_ros.core.sweep.plan_sweep`), which starts and ends at rest at the same point.
     t0_ns : int
         Absolute start of the plan, ns of the node clock.
+    profile : str
+        One of ``PROFILES``.
+    passes : int
+        Times the plan runs back to back (>= 1); pass ``k`` starts at ``t0_ns + k * plan.end_ns`` with a hold
+        (the plan's start delay) whose event carries ``pass_index = k``. Dwell numbers run on over the passes.
     """
+    if passes < 1:
+        raise ValueError(f"passes = {passes} must be >= 1")
     first = plan.phases[0].start_ns if plan.phases else 0
-    count = len(plan.phases) + 2
-    events = [PhaseEvent("hold", t0_ns, t0_ns + first, 0, count=count)]
-    for i, phase in enumerate(plan.phases, start=1):
-        meta = phase.metadata
-        events.append(
-            PhaseEvent(
-                kind=phase.kind,
-                start_ns=t0_ns + phase.start_ns,
-                end_ns=t0_ns + phase.end_ns,
-                index=i,
-                dwell_index=int(meta.get("dwell_index", -1)) if phase.kind == "dwell" else -1,
-                repetition=int(meta.get("repetition", -1)),
-                x_rel_target=float(meta.get("x_rel_m", float("nan"))),
-                count=count,
+    per_pass = len(plan.phases) + 1
+    count = passes * per_pass + 1
+    dwells = 1 + max((int(phase.metadata.get("dwell_index", -1)) for phase in plan.phases), default=-1)
+    events = []
+    for k in range(passes):
+        start = t0_ns + k * plan.end_ns
+        index = k * per_pass
+        events.append(PhaseEvent("hold", start, start + first, index, count=count, profile=profile, pass_index=k))
+        for i, phase in enumerate(plan.phases, start=index + 1):
+            meta = phase.metadata
+            dwell_index = int(meta.get("dwell_index", -1))
+            events.append(
+                PhaseEvent(
+                    kind=phase.kind,
+                    start_ns=start + phase.start_ns,
+                    end_ns=start + phase.end_ns,
+                    index=i,
+                    dwell_index=dwell_index + k * dwells if phase.kind == "dwell" and dwell_index >= 0 else -1,
+                    repetition=int(meta.get("repetition", meta.get("run", -1))),
+                    x_rel_target=float(meta.get("x_rel_m", float("nan"))),
+                    count=count,
+                    profile=profile,
+                    pass_index=k,
+                    target_index=int(meta.get("target_index", -1)),
+                    direction=int(meta.get("direction", 0)),
+                    x_lin_target=float(meta.get("target_m", float("nan"))),
+                )
             )
-        )
-    end = t0_ns + plan.end_ns
-    events.append(PhaseEvent("done", end, end, count - 1, count=count))
+    end = t0_ns + passes * plan.end_ns
+    events.append(PhaseEvent("done", end, end, count - 1, count=count, profile=profile, pass_index=passes - 1))
     return events

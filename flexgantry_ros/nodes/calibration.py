@@ -1,4 +1,4 @@
-"""calibration: identifies the effective pivot distance d_G from the dwell samples (paper Section 5.1).
+"""calibration: the pivot distance d_G (paper Section 5.1) and the angular correction table (Section 5.2).
 
 Inputs (read by stamp): the laser's yaw readings, the Y drives' encoder JointStates and the trajectory
 generator's phase events. A laser sample is used when it lies in a dwell window, at least ``settling_time``
@@ -7,18 +7,30 @@ trajectory generator announces the end of the experiment, or on the ``~/fit`` se
 φ = p1·x_rel + p0 and publishes d̄_G = 1/p1 (std_msgs/Float64, m) and the full result
 (diagnostic_msgs/DiagnosticArray, key/values with units) on reliable transient-local topics, and writes the
 result to a new YAML file in ``output_dir``. The calibration sees only design values and measurements.
+
+When the phase events announce a Y sweep (Section 5.2, `flexgantry_ros.core.sweep_calibration`), the same samples
+are grouped by target, direction and run. Once the first pass is decided, the mean bidirectional yaw (its mean
+removed), converted with p1 (the ``p1`` parameter, else the Section 5.1 result in ``pivot_result_file``, else
+this node's own last Section 5.1 fit), gives the correction table: written as CSV and YAML to ``output_dir`` and
+published on ``~/correction_table`` (std_msgs/Float64MultiArray, rows position, y1 and y2 correction in m,
+transient local), where the trajectory generator takes it for the second pass. At the end the ISO 230-2
+statistics of every pass go to ``~/result`` and a YAML file.
 """
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
+import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Vector3Stamped
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
 
+from flexgantry_ros.core.correction import CorrectionTable, write_correction_csv, write_correction_yaml
+from flexgantry_ros.core.errors import CalibrationError
 from flexgantry_ros.core.pivot_calibration import (
     ENCODER_TOPICS,
     PHASE_TOPIC,
@@ -29,6 +41,8 @@ from flexgantry_ros.core.pivot_calibration import (
     pivot_result,
 )
 from flexgantry_ros.core.results import write_new_yaml
+from flexgantry_ros.core.schedule import PhaseEvent
+from flexgantry_ros.core.sweep_calibration import SweepSession, p1_from_result
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import GANTRY_JOINTS, GantryNode, ParamSpec, run_node, set_stamp, stamp_to_ns
 
@@ -45,6 +59,10 @@ PARAMETERS = (
     ParamSpec("max_encoder_gap", 0.1, "encoder samples bracketing a laser sample may be at most this far apart; "
               "a laser sample without such samples is not used (and counted)", "s", 1.0e-6, 10.0),
     ParamSpec("output_dir", "~/.ros/flexgantry_ros/results", "directory of the result files (never overwritten)"),
+    ParamSpec("p1", 0.0, "sweep: identified slope dphi/dx_rel that converts the yaw into the correction; 0: take "
+              "it from pivot_result_file or this node's own Section 5.1 fit", "rad/m", 0.0, 100.0),
+    ParamSpec("pivot_result_file", "", "sweep: a Section 5.1 result file of this node to take p1 from"),
+    ParamSpec("min_runs", 2, "sweep: fewest runs per target and direction (ISO 230-2 asks for 5)", "", 2, 1000),
 )
 
 
@@ -63,6 +81,9 @@ class CalibrationNode(GantryNode):
         self._phase_sub = self.subscribe(DiagnosticArray, PHASE_TOPIC, self._on_phase, qos.EVENTS, self._process)
         self._d_pub = self.create_publisher(Float64, "~/pivot_distance", qos.LATCHED)
         self._result_pub = self.create_publisher(DiagnosticArray, "~/result", qos.LATCHED)
+        self._table_pub = self.create_publisher(Float64MultiArray, "~/correction_table", qos.LATCHED)
+        self._own_p1: float | None = None
+        self._sweep: SweepSession | None = None
         self.create_service(Trigger, "~/fit", self._on_fit)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.every(1.0, self._process)
@@ -98,6 +119,33 @@ class CalibrationNode(GantryNode):
                 self.get_logger().info("a new experiment started: earlier samples discarded")
                 self._finished = False
                 self._missing_warned = 0
+                self._sweep = None
+            event = PhaseEvent.from_fields({kv.key: kv.value for kv in status.values})
+            if event.profile == "sweep":
+                if self._sweep is None:
+                    self._sweep = self._sweep_session()
+                self._sweep.add_event(event)
+
+    def _sweep_session(self) -> SweepSession:
+        """A sweep calibration with p1 from the parameter, the result file or this node's own fit."""
+        configuration = self._p["configuration"]
+        if self._p["p1"] > 0.0:
+            return SweepSession(self._p["p1"], "parameter p1", configuration, self._p["min_runs"])
+        if self._p["pivot_result_file"]:
+            path = self._p["pivot_result_file"]
+            try:
+                with open(os.path.expanduser(path), encoding="utf-8") as stream:
+                    document = yaml.safe_load(stream)
+                if not isinstance(document, dict):
+                    raise CalibrationError(f"{path}: not a result document")
+                return SweepSession(p1_from_result(document, path), f"file {path}", configuration,
+                                    self._p["min_runs"])
+            except (OSError, yaml.YAMLError, CalibrationError) as exc:
+                self.get_logger().error(f"parameter 'pivot_result_file': {exc}")
+                return SweepSession(None, f"file {path} (unusable: {exc})", configuration, self._p["min_runs"])
+        if self._own_p1 is not None:
+            return SweepSession(self._own_p1, "this node's Section 5.1 fit", configuration, self._p["min_runs"])
+        return SweepSession(None, "none", configuration, self._p["min_runs"])
 
     # -- processing -------------------------------------------------------------------------------------------
     def _process(self) -> None:
@@ -114,26 +162,65 @@ class CalibrationNode(GantryNode):
                 f"laser samples in a dwell without encoder samples of both Y drives within "
                 f"{self._p['max_encoder_gap']} s around them are not used ({missing} so far)",
                 throttle_duration_sec=5.0)
-        if self._selector.complete(yaw_live=self._yaw_sub.get_publisher_count() > 0):
+        complete = self._selector.complete(yaw_live=self._yaw_sub.get_publisher_count() > 0)
+        if self._sweep is not None and self._sweep.update(self._selector, complete):
+            self._publish_table(self._sweep)
+        if complete:
             self._finish()
         now = self.now_ns()
         self.report_progress(now if blocked_at is None else min(now, blocked_at - 1))
 
     # -- results ----------------------------------------------------------------------------------------------
     def _fit(self) -> tuple[dict[str, Any], str | None]:
+        if self._sweep is not None:
+            document, error = self._sweep.finish(self._selector)
+            return {**document, "dropped_messages": self.dropped}, error
         result = pivot_result(self._selector, self.dropped)
+        if result.fit is not None:
+            self._own_p1 = result.fit.p1
         return result.document, result.error
 
+    def _publish_table(self, session: SweepSession) -> None:
+        if session.table is None:
+            self.get_logger().error(f"no correction table: {session.error}")
+            return
+        table: CorrectionTable = session.table
+        stem = f"correction_table_{self._p['configuration'] or 'run'}"
+        # The files first: whoever reacts to the published table finds them complete.
+        csv_path = write_correction_csv(self._p["output_dir"], stem, table)
+        yaml_path = write_correction_yaml(self._p["output_dir"], stem, table)
+        flat = table.to_flat()
+        msg = Float64MultiArray(data=list(flat.data))
+        msg.layout.dim = [MultiArrayDimension(label=d.label, size=d.size, stride=d.stride) for d in flat.dims]
+        msg.layout.data_offset = flat.data_offset
+        self._table_pub.publish(msg)
+        self.count_published(self._table_pub.topic_name)
+        self.get_logger().info(f"correction table of {table.count} positions from p1 = {table.p1:.6g} rad/m "
+                               f"({session.p1_source}): {csv_path}, {yaml_path}")
+
     def _publish_result(self, document: dict[str, Any], error: str | None) -> str:
+        sweep = self._sweep is not None
+        kind = "angular_correction" if sweep else "pivot_distance"
         # The file first: whoever reacts to the published result (and stops the suite) finds it complete.
-        path = write_new_yaml(self._p["output_dir"], f"pivot_distance_{self._p['configuration'] or 'run'}", document)
+        path = write_new_yaml(self._p["output_dir"], f"{kind}_{self._p['configuration'] or 'run'}", document)
         document = {**document, "result_file": str(path)}
+        if sweep:
+            return self._publish_status(document, error, "angular correction evaluated", path)
         if error is None:
             self._d_pub.publish(Float64(data=float(document["pivot_distance_m"])))
             self.count_published(self._d_pub.topic_name)
+        message = self._publish_status(document, error, "pivot distance identified", path)
+        if error:
+            return message
+        d = document["pivot_distance_m"]
+        self.get_logger().info(f"identified d_G = {d * 1e3:.3f} mm from {document['n_samples']} samples "
+                               f"(written to {path})")
+        return f"d_G = {d!r} m; result in {path}"
+
+    def _publish_status(self, document: dict[str, Any], error: str | None, success: str, path: Any) -> str:
         status = DiagnosticStatus(name=self.get_fully_qualified_name(), hardware_id="flexgantry")
         status.level = DiagnosticStatus.ERROR if error else DiagnosticStatus.OK
-        status.message = error or "pivot distance identified"
+        status.message = error or success
         status.values = [KeyValue(key=k, value=str(v)) for k, v in document.items()]
         array = DiagnosticArray(status=[status])
         set_stamp(array.header.stamp, self.now_ns())
@@ -142,10 +229,7 @@ class CalibrationNode(GantryNode):
         if error:
             self.get_logger().error(f"calibration failed: {error} (written to {path})")
             return f"calibration failed: {error}"
-        d = document["pivot_distance_m"]
-        self.get_logger().info(f"identified d_G = {d * 1e3:.3f} mm from {document['n_samples']} samples "
-                               f"(written to {path})")
-        return f"d_G = {d!r} m; result in {path}"
+        return f"{success}; result in {path}"
 
     def _finish(self) -> None:
         self._finished = True
@@ -159,6 +243,7 @@ class CalibrationNode(GantryNode):
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self._selector.reset()
+        self._sweep = None
         self._finished = False
         self._missing_warned = 0
         response.success = True

@@ -3,17 +3,18 @@
 Samples on an absolute grid of ``sample_period`` of the node clock. The sample at stamp t uses the Y drives'
 ground truth at t (interpolated between their ground-truth samples), so it waits until both drives have
 published past t. Publishes geometry_msgs/Vector3Stamped on ``~/yaw``: ``vector.z`` is the yaw in rad; x and y
-(roll, pitch) are not measured and are NaN.
+(roll, pitch) are not measured and are NaN. The ``truth.guideway.*`` parameters give the rails' errors along the
+Y travel and the direction-dependent reversal (`flexgantry_ros.core.guideway`); all zero: perfect rails.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
 from geometry_msgs.msg import Vector3Stamped
 
-from flexgantry_ros.core.laser import BridgeTruth, LaserInterferometer, LaserParams
+from flexgantry_ros.core.guideway import SWITCH_DISTANCE_COMPLIANT
+from flexgantry_ros.core.laser import laser_from_parameters
 from flexgantry_ros.core.timeseries import grid_points_ns, seconds_to_ns
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import GantryNode, JointStateInput, ParamSpec, run_node, set_stamp
@@ -29,6 +30,22 @@ PARAMETERS = (
     ParamSpec("truth.yaw_jitter_std", 0.0, "EMULATED MACHINE TRUTH: structural yaw fluctuation the encoders do "
               "not see", "rad", 0.0, 1.0e-3),
     ParamSpec("truth.mounting_offset", 0.0, "EMULATED MACHINE TRUTH: laser mounting offset", "rad", -0.1, 0.1),
+    ParamSpec("truth.guideway.parallelism_yaw", 0.0, "EMULATED MACHINE TRUTH: yaw at the travel's ends from the "
+              "rails' limited parallelism (sign drawn)", "rad", 0.0, 1.0e-2),
+    ParamSpec("truth.guideway.straightness_yaw", 0.0, "EMULATED MACHINE TRUTH: peak yaw from the rails' "
+              "straightness", "rad", 0.0, 1.0e-2),
+    ParamSpec("truth.guideway.reversal_yaw", 0.0, "EMULATED MACHINE TRUTH: mean reversal between positive and "
+              "negative motion", "rad", 0.0, 1.0e-2),
+    ParamSpec("truth.guideway.reversal_variation", 0.3, "EMULATED MACHINE TRUTH: relative variation of the "
+              "reversal along the travel", "1", 0.0, 0.99),
+    ParamSpec("truth.guideway.switch_distance", SWITCH_DISTANCE_COMPLIANT, "EMULATED MACHINE TRUTH: motion in "
+              "the new direction after which the reversal is complete", "m", 1.0e-9, 0.1),
+    ParamSpec("truth.guideway.bistable", False, "EMULATED MACHINE TRUTH: the reversal snaps at the end of the "
+              "switch distance (links on one axis, 2a/2b) instead of changing gradually"),
+    ParamSpec("truth.guideway.harmonics", 4, "EMULATED MACHINE TRUTH: harmonics of the straightness curve", "",
+              1, 16),
+    ParamSpec("truth.guideway.seed", 0, "EMULATED MACHINE TRUTH: seed of the rails' shape (the machine's, not the "
+              "run's)", "", 0, 2**31 - 1),
 )
 
 
@@ -38,10 +55,7 @@ class LaserInterferometerNode(GantryNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("laser_interferometer", **kwargs)
         p = self.declare(PARAMETERS)
-        params = self.build(LaserParams, noise_std=p["noise_std"], resolution=p["resolution"])
-        truth = self.build(BridgeTruth, pivot_distance=p["truth.pivot_distance"],
-                           yaw_jitter_std=p["truth.yaw_jitter_std"], mounting_offset=p["truth.mounting_offset"])
-        self._laser = LaserInterferometer(params, truth, np.random.default_rng(p["seed"]))
+        self._laser = self.build(laser_from_parameters, params=p, seed=p["seed"])
         self._frame_id = p["frame_id"]
         self._period_ns = seconds_to_ns(p["sample_period"])
         self._last_ns = (self.now_ns() // self._period_ns) * self._period_ns

@@ -120,7 +120,8 @@ def level_of(status: Any) -> int:
 def suite_parameters(key: str, files: tuple[str, ...], sim_time: bool, **extra: Any) -> list[Parameter]:
     """Overrides for node ``key`` of the suite from config ``files``, on sim or wall time, plus ``extra``."""
     values = config_parameters(key, *files)
-    if key != "/calibration":
+    # The label reaches the nodes that declare it: the calibration, and the drives (whose joints it names).
+    if key != "/calibration" and not key.endswith("/drive_emulator"):
         values.pop("configuration", None)
     values.update(use_sim_time=sim_time, **extra)
     return overrides(**{k.replace(".", "__"): v for k, v in values.items()})

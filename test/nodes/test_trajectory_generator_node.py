@@ -1,14 +1,16 @@
-"""trajectory_generator at sim time: setpoints on the grid, phases announced in order on a transient-local topic."""
+"""trajectory_generator at sim time: setpoints on the grid, phases in order on a transient-local topic, tables."""
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from numpy.testing import assert_allclose
 from ros_harness import Ros, overrides, stamp_ns
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from flexgantry_ros.core.schedule import PhaseEvent
 from flexgantry_ros.nodes import qos
@@ -84,3 +86,44 @@ def test_setpoints_on_the_grid_and_phases_in_order(ros: Ros) -> None:
     # Compared as wire fields: x_rel_target is nan outside dwells, and nan != nan.
     assert [(t, e.to_fields()) for t, e in _events(late)] == [(t, e.to_fields()) for t, e in events]
     assert generator.dropped == {}
+
+
+def _table_message(positions: list[float], y1: list[float]) -> Float64MultiArray:
+    n = len(positions)
+    msg = Float64MultiArray(data=[v for row in zip(positions, y1, [-c for c in y1], strict=True) for v in row])
+    msg.layout.dim = [MultiArrayDimension(label="position", size=n, stride=3 * n),
+                      MultiArrayDimension(label="position,y1_correction,y2_correction", size=3, stride=3)]
+    return msg
+
+
+def test_a_malformed_table_is_refused_and_the_second_pass_waits_for_a_valid_one(ros: Ros) -> None:
+    sweep = {"profile": "sweep", "grid": 0.1, "dwell": 0.5, "repetitions": 2, "max_velocity": 0.05,
+             "max_acceleration": 0.2, "sweep__start": -0.1, "sweep__interval": 0.1, "sweep__count": 3,
+             "sweep__passes": 2, "use_sim_time": True}
+    generator = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=overrides(**sweep)))
+    tables = ros.probe.create_publisher(Float64MultiArray, "/calibration/correction_table", qos.LATCHED)
+    setpoints: list[JointState] = []
+    ros.probe.create_subscription(JointState, "/setpoint", setpoints.append, qos.COMMAND_STREAM)
+    ros.wait_for_clock_subscribers(1)
+    ros.spin_until(lambda: tables.get_subscription_count() >= 1, what="discovery")
+    boundary = generator._generator.boundaries_ns[1]
+    ros.set_clock(boundary + 5 * 10**9)
+    ros.spin_until(lambda: bool(setpoints) and stamp_ns(setpoints[-1].header.stamp) == boundary,
+                   what="the first pass")
+    ros.spin_for(0.3)
+    assert stamp_ns(setpoints[-1].header.stamp) == boundary  # waiting for the table
+    tables.publish(_table_message([0.1, 0.0, 0.2], [1e-6, 0.0, 1e-6]))  # positions not increasing
+    ros.spin_until(lambda: generator.dropped.get("/calibration/correction_table", 0) == 1, what="the refusal")
+    ros.spin_for(0.3)
+    assert stamp_ns(setpoints[-1].header.stamp) == boundary
+    tables.publish(_table_message([-0.2, 0.0, 0.2], [1e-6, 0.0, 1e-6]))
+    ros.spin_until(lambda: stamp_ns(setpoints[-1].header.stamp) == boundary + 5 * 10**9, what="the second pass")
+    assert generator._generator.table(1) is not None
+
+
+def test_an_unreadable_correction_file_leaves_the_generator_running_uncorrected(ros: Ros, tmp_path: Path) -> None:
+    bad = tmp_path / "table.csv"
+    bad.write_text("position,y1_correction,y2_correction\n0.0,nan,0.0\n")
+    generator = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=overrides(
+        profile="sweep", grid=0.1, correction_file=str(bad))))
+    assert generator._generator.table(0) is None

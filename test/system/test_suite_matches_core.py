@@ -8,8 +8,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import yaml
+
 from flexgantry_ros.bringup.experiment import RunOptions, run
+from flexgantry_ros.core.correction import read_correction_csv
 from flexgantry_ros.core.experiment import simulate_pivot_experiment
+from flexgantry_ros.core.sweep_experiment import simulate_sweep_experiment
 
 CONFIG = Path(__file__).resolve().parents[2] / "config"
 
@@ -23,3 +27,38 @@ def test_full_protocol_as_processes_equals_the_core_simulation(tmp_path: Path) -
     assert int(suite["n_samples"]) == core["n_samples"] == 97 * 35
     for key in ("pivot_distance_m", "p1_rad_per_m", "p0_rad", "residual_mean_abs_rad", "pivot_distance_stderr_m"):
         assert float(suite[key]) == core[key], key
+
+
+SHORT_SWEEP = """/trajectory_generator:
+  ros__parameters:
+    profile: "sweep"
+    dwell: 1.0
+    repetitions: 2
+    start_delay: 1.0
+    max_velocity: 0.05
+    max_acceleration: 0.2
+    sweep:
+      start: -0.2
+      interval: 0.1
+      count: 5
+      overrun: 0.005
+      overrun_dwell: 0.5
+      passes: 2
+"""
+
+
+def test_the_sweep_as_processes_equals_the_core_simulation(tmp_path: Path) -> None:
+    """Section 5.2 (measure, table, re-measure with the table) is as deterministic as Section 5.1."""
+    design, truth = CONFIG / "2b.yaml", CONFIG / "2b_truth.yaml"
+    sweep = tmp_path / "sweep.yaml"
+    sweep.write_text(SHORT_SWEEP)
+    p1 = 1.807
+    outcome = run(RunOptions(design=design, truth=truth, configuration="2b", seed=3, output_dir=tmp_path,
+                             timeout=120.0, progress=False, sweep_file=sweep, p1=p1))
+    core = simulate_sweep_experiment(design, sweep, truth, p1, seed=3)
+    document = yaml.safe_load(Path(outcome.result["result_file"]).read_text())
+    for k, result in enumerate(core.passes):
+        assert document[f"pass_{k}"] == {"n_samples": result.n_samples, **result.statistics.to_dict()}
+    table = read_correction_csv(next((tmp_path / "results").glob("correction_table_2b_*.csv")))
+    assert table.y1.tolist() == core.table.y1.tolist() and table.positions.tolist() == core.table.positions.tolist()
+    assert document["pass_1"]["range_M_rad"] <= document["pass_0"]["range_M_rad"] / 5.0

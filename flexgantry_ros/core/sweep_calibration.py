@@ -1,0 +1,260 @@
+"""The Section 5.2 angular calibration: ISO 230-2 statistics of the yaw per pass and the correction table.
+
+The calibration node, the ROS-free simulation (`flexgantry_ros.core.experiment`) and the offline calibration of a
+bag use this with the samples the pivot calibration's selector keeps
+(`flexgantry_ros.core.pivot_calibration.PivotSampleSelector`: laser samples in a dwell, at least ``settling_time``
+after its start, with encoder readings around them), so a sweep is evaluated from the same samples wherever it
+comes from. Each kept sample's dwell names, through its phase event, the pass, the target, the direction of
+approach and the run (`flexgantry_ros.core.schedule.PhaseEvent`).
+
+Per pass: `evaluate_iso230` of the samples (raw laser samples, averaged per dwell). The correction table is
+computed from the first pass: the mean bidirectional yaw with the curve's mean removed, converted with the
+identified p1 into x_rel and split half and half with opposite signs for y1 and y2
+(`flexgantry_ros.core.correction.build_correction_table`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from flexgantry_ros.core.correction import CorrectionTable, build_correction_table
+from flexgantry_ros.core.errors import CalibrationError
+from flexgantry_ros.core.guideway import TRAVEL_MAX, TRAVEL_MIN
+from flexgantry_ros.core.iso230 import Iso230Result, evaluate_iso230
+from flexgantry_ros.core.pivot_calibration import PivotSampleSelector
+from flexgantry_ros.core.schedule import PhaseEvent
+
+
+@dataclass(frozen=True)
+class SweepPass:
+    """The evaluation of one pass of a sweep.
+
+    Attributes
+    ----------
+    pass_index : int
+    statistics : Iso230Result
+        ISO 230-2 parameters of the yaw, rad.
+    n_samples : int
+        Laser samples evaluated.
+    """
+
+    pass_index: int
+    statistics: Iso230Result
+    n_samples: int
+
+
+class SweepCalibration:
+    """Collects a sweep's phases and kept samples; evaluates passes and builds the correction table.
+
+    Parameters
+    ----------
+    min_runs : int
+        Fewest runs per target and direction (ISO 230-2 asks for 5, the paper measured 3), >= 2.
+    """
+
+    def __init__(self, min_runs: int = 2) -> None:
+        self.min_runs = min_runs
+        self._dwells: dict[int, PhaseEvent] = {}
+        self._stamps: list[int] = []
+        self._phi: list[float] = []
+        self._dwell_index: list[int] = []
+
+    def add_events(self, events: Iterable[PhaseEvent]) -> None:
+        """Learn the sweep dwells among ``events`` (others are ignored)."""
+        for event in events:
+            if event.kind == "dwell" and event.profile == "sweep" and event.target_index >= 0:
+                self._dwells[event.dwell_index] = event
+
+    def add_samples(self, stamps_ns: ArrayLike, phi: ArrayLike, dwell_index: ArrayLike) -> None:
+        """Add kept laser samples: stamps (ns), yaw (rad) and their dwells, each shape (n,)."""
+        self._stamps += np.asarray(stamps_ns, dtype=np.int64).tolist()
+        self._phi += np.asarray(phi, dtype=float).tolist()
+        self._dwell_index += np.asarray(dwell_index, dtype=np.int64).tolist()
+
+    @property
+    def passes(self) -> list[int]:
+        """Passes with sweep dwells, ascending."""
+        return sorted({event.pass_index for event in self._dwells.values()})
+
+    def targets(self, pass_index: int) -> np.ndarray:
+        """Target positions x_lin of a pass, m, by target index."""
+        found: dict[int, float] = {}
+        for event in self._dwells.values():
+            if event.pass_index == pass_index:
+                found[event.target_index] = event.x_lin_target
+        if not found:
+            raise CalibrationError(f"pass {pass_index} has no sweep dwells")
+        missing = sorted(set(range(max(found) + 1)) - set(found))
+        if missing:
+            raise CalibrationError(f"pass {pass_index}: no dwell announced at target(s) {missing}")
+        return np.array([found[i] for i in range(len(found))])
+
+    def evaluate(self, pass_index: int) -> SweepPass:
+        """ISO 230-2 statistics of pass ``pass_index``.
+
+        Raises
+        ------
+        IncompleteSweepError
+            Some target lacks a direction or runs (the message lists which).
+        CalibrationError
+            The pass has no dwells.
+        """
+        positions = self.targets(pass_index)
+        keys = [(self._dwells.get(d), p) for d, p in zip(self._dwell_index, self._phi, strict=True)]
+        rows = [(e.target_index, e.direction, e.repetition, p) for e, p in keys
+                if e is not None and e.pass_index == pass_index]
+        target, direction, run, value = (np.array(c) for c in zip(*rows, strict=True)) if rows else (
+            np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0))
+        statistics = evaluate_iso230(positions, target.astype(np.int64), direction.astype(np.int64),
+                                     run.astype(np.int64), value.astype(float), self.min_runs)
+        return SweepPass(pass_index, statistics, len(rows))
+
+
+def correction_table(result: SweepPass, p1: float, travel_min: float = TRAVEL_MIN,
+                     travel_max: float = TRAVEL_MAX) -> CorrectionTable:
+    """The correction table of a measured pass with the identified slope ``p1`` (rad/m)."""
+    return build_correction_table(result.statistics.positions, result.statistics.mean, p1, travel_min, travel_max)
+
+
+def p1_from_result(document: Mapping[str, object], source: str) -> float:
+    """p1 (rad/m) from a Section 5.1 result document (the calibration node's YAML file).
+
+    Raises
+    ------
+    CalibrationError
+        The document holds no finite positive ``p1_rad_per_m`` (a failed fit, or not a pivot result).
+    """
+    value = document.get("p1_rad_per_m")
+    if not isinstance(value, int | float) or isinstance(value, bool) or not np.isfinite(value) or value <= 0:
+        error = document.get("error")
+        raise CalibrationError(f"{source}: no identified p1 (key p1_rad_per_m = {value!r})"
+                               + (f"; the fit failed: {error}" if error else ""))
+    return float(value)
+
+
+def sweep_document(configuration: str, passes: list[SweepPass], table: CorrectionTable | None, p1_source: str,
+                   error: str | None = None) -> dict[str, object]:
+    """The Section 5.2 result file's content: the ISO 230-2 statistics of every pass and the table's summary.
+
+    Parameters
+    ----------
+    configuration : str
+    passes : list of SweepPass
+        The passes evaluated so far (the first uncorrected, a second with the table).
+    table : CorrectionTable or None
+        The table computed from the first pass.
+    p1_source : str
+        Where p1 came from (a parameter, a result file, this node's own Section 5.1 fit).
+    error : str, optional
+        Why the calibration failed.
+    """
+    document: dict[str, object] = {"configuration": configuration, "experiment": "angular_correction",
+                                   "p1_source": p1_source}
+    if table is not None:
+        document["p1_rad_per_m"] = float(table.p1)
+        document["table_count"] = table.count
+        document["table_start_m"] = table.start
+        document["table_step_m"] = table.step
+        document["table_max_correction_m"] = float(max(abs(table.y1).max(), abs(table.y2).max()))
+    for result in passes:
+        stats = result.statistics
+        document[f"pass_{result.pass_index}"] = {"n_samples": result.n_samples, **stats.to_dict()}
+    if len(passes) > 1:
+        before, after = passes[0].statistics, passes[-1].statistics
+        document["range_M_after_over_before"] = after.range_mean / before.range_mean
+        document["reversal_B_after_rad"] = after.axis_reversal
+    if error is not None:
+        document["error"] = error
+    return document
+
+
+class SweepSession:
+    """The Section 5.2 calibration of one experiment, beside the pivot calibration's sample selector.
+
+    The calibration node and the offline calibration of a bag feed it the experiment's phase events and, after
+    every `PivotSampleSelector.process`, let it look at the selector: once the selector has decided every sample
+    up to the start of the second pass (a hold event with ``pass_index`` 1), or the experiment is complete, the
+    first pass is evaluated and the correction table built (`table`); `finish` evaluates every pass.
+
+    Parameters
+    ----------
+    p1 : float or None
+        Identified slope of the Section 5.1 experiment, rad/m; None when unknown (no table can be built: the
+        session reports why).
+    p1_source : str
+        Where p1 came from, for the result.
+    configuration : str
+        Configuration label, for the result.
+    min_runs : int
+        Fewest runs per target and direction.
+    """
+
+    def __init__(self, p1: float | None, p1_source: str, configuration: str = "", min_runs: int = 2) -> None:
+        self.p1 = p1
+        self.p1_source = p1_source
+        self.configuration = configuration
+        self._calibration = SweepCalibration(min_runs)
+        self._second_pass_ns: int | None = None
+        self._taken = 0
+        self.table: CorrectionTable | None = None
+        """The correction table once the first pass is evaluated (None before, or when it failed)."""
+        self.error: str | None = None
+        """Why the table could not be built, once that is known."""
+        self.evaluated: dict[int, SweepPass] = {}
+        """The passes `finish` evaluated, by index."""
+
+    def add_event(self, event: PhaseEvent) -> None:
+        """Take one phase event of the experiment."""
+        self._calibration.add_events([event])
+        if event.kind == "hold" and event.pass_index == 1 and self._second_pass_ns is None:
+            self._second_pass_ns = event.start_ns
+
+    def _take_samples(self, selector: PivotSampleSelector) -> None:
+        samples = selector.samples
+        if len(samples.stamps_ns) > self._taken:
+            new = slice(self._taken, None)
+            self._calibration.add_samples(samples.stamps_ns[new], samples.phi[new], samples.dwell_index[new])
+            self._taken = len(samples.stamps_ns)
+
+    def update(self, selector: PivotSampleSelector, complete: bool) -> bool:
+        """Build the table when the first pass is decided; True when this call built it (or found it cannot).
+
+        Parameters
+        ----------
+        selector : PivotSampleSelector
+            The selector fed with the experiment's samples.
+        complete : bool
+            The experiment is over (`PivotSampleSelector.complete`).
+        """
+        if self.table is not None or self.error is not None:
+            return False
+        first_pass_done = self._second_pass_ns is not None and selector.processed_ns >= self._second_pass_ns
+        if not (first_pass_done or complete):
+            return False
+        self._take_samples(selector)
+        try:
+            if self.p1 is None:
+                raise CalibrationError("no p1 to convert the yaw into a correction: give the calibration the p1 "
+                                       "parameter or a pivot_result_file, or run the Section 5.1 experiment first")
+            self.table = correction_table(self._calibration.evaluate(0), self.p1)
+        except CalibrationError as exc:
+            self.error = str(exc)
+        return True
+
+    def finish(self, selector: PivotSampleSelector) -> tuple[dict[str, object], str | None]:
+        """Evaluate every pass; the result document and the error, if any (after `update` with complete=True)."""
+        self._take_samples(selector)
+        self.update(selector, complete=True)
+        passes: list[SweepPass] = []
+        error = self.error
+        for k in self._calibration.passes:
+            try:
+                passes.append(self._calibration.evaluate(k))
+            except CalibrationError as exc:
+                error = error or f"pass {k}: {exc}"
+        self.evaluated = {p.pass_index: p for p in passes}
+        return sweep_document(self.configuration, passes, self.table, self.p1_source, error), error

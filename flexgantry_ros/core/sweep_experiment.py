@@ -1,0 +1,251 @@
+"""The Section 5.2 experiment without ROS: Y sweeps measured, corrected and measured again, as the node suite runs it.
+
+`simulate_sweep_experiment` reads the same parameter files as the nodes (the design file, the sweep option file
+``config/sweep.yaml``, the truth file) and runs the same core objects on the same stamps as the suite
+(`flexgantry_ros.core.experiment` explains the reproduction node by node):
+
+- ``trajectory_generator``: `~flexgantry_ros.core.generator.SetpointGenerator` with the sweep plan; with two
+  passes it publishes nothing after the first pass until it has the correction table.
+- ``drive_emulator`` (y1, y2) and ``laser_interferometer`` (with the guideway truth): as in the Section 5.1
+  simulation. The second pass is computed by running the drives and the laser again from the start on the whole
+  setpoint stream: their outputs up to the end of the first pass depend only on the setpoints up to there, which
+  are the same, so the first pass comes out the same and the second continues it.
+- ``calibration``: the pivot calibration's sample selection
+  (`~flexgantry_ros.core.pivot_calibration.PivotSampleSelector`) and `~flexgantry_ros.core.sweep_calibration`:
+  after the first pass the table from its statistics and the identified p1, at the end the statistics of both.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from flexgantry_ros.core.correction import CorrectionTable
+from flexgantry_ros.core.drive import other_y_axis
+from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
+from flexgantry_ros.core.experiment import (
+    CALIBRATION_DEFAULTS,
+    CALIBRATION_NODE,
+    DRIVE_DEFAULTS,
+    LASER_DEFAULTS,
+    LASER_NODE,
+    TRAJECTORY_NODE,
+    Y_DRIVE_NODES,
+    DriveRecord,
+    PathLike,
+    _series,
+    _snapshot,
+    load_params_files,
+    node_parameters,
+    simulate_y_drive,
+)
+from flexgantry_ros.core.generator import SetpointGenerator
+from flexgantry_ros.core.laser import laser_from_parameters
+from flexgantry_ros.core.pivot_calibration import JOINT_NAMES, PivotCalibrationParams, PivotSampleSelector
+from flexgantry_ros.core.seeds import source_seeds
+from flexgantry_ros.core.sweep import SweepParams, plan_sweep
+from flexgantry_ros.core.sweep_calibration import SweepCalibration, SweepPass, SweepSession
+from flexgantry_ros.core.timeseries import grid_points_ns, seconds_to_ns
+
+#: trajectory_generator parameters of the sweep, with the node's defaults (the node's names, SweepParams' values).
+SWEEP_DEFAULTS: Mapping[str, Any] = MappingProxyType(
+    {
+        "profile": "step",
+        "dwell": 4.0,
+        "repetitions": 3,
+        "start_delay": 1.0,
+        "max_velocity": 5.0e-3,
+        "max_acceleration": 0.05,
+        "grid": 0.05,
+        "x3": 0.0,
+        "sweep.start": -0.32,
+        "sweep.interval": 0.02,
+        "sweep.count": 33,
+        "sweep.irregularity": 0.0,
+        "sweep.overrun": 5.0e-3,
+        "sweep.overrun_dwell": 0.5,
+        "sweep.x_rel": 0.0,
+        "sweep.passes": 1,
+        "correction_file": "",
+    }
+)
+
+#: `SweepParams` field of every sweep parameter of the trajectory_generator.
+SWEEP_FIELDS: Mapping[str, str] = MappingProxyType(
+    {"start": "sweep.start", "interval": "sweep.interval", "count": "sweep.count",
+     "irregularity": "sweep.irregularity", "repetitions": "repetitions", "dwell": "dwell",
+     "overrun": "sweep.overrun", "overrun_dwell": "sweep.overrun_dwell", "x_rel": "sweep.x_rel", "x3": "x3",
+     "start_delay": "start_delay", "max_velocity": "max_velocity", "max_acceleration": "max_acceleration",
+     "grid": "grid"}
+)
+
+
+@dataclass(frozen=True)
+class SweepSimulationResult:
+    """One emulated run of the Section 5.2 experiment.
+
+    Attributes
+    ----------
+    passes : tuple of SweepPass
+        The calibration's evaluation of each pass (the first uncorrected, the second with the table).
+    table : CorrectionTable
+        The correction table computed from the first pass.
+    true_curve : ndarray, shape (count,)
+        The emulated machine's mean bidirectional yaw at the targets in the first pass without the laser's noise
+        and jitter (dwell means of the noise-free yaw over the calibration's samples), rad: what a perfect
+        calibration would recover (unknown to the calibration).
+    true_corrected : ndarray, shape (count,)
+        The same for the second pass (nan without one), rad.
+    p1 : float
+        The slope the table was computed with, rad/m.
+    configuration : str
+    seed : int
+    drives : mapping of str to DriveRecord
+        What the Y drives published over the whole run.
+    wall_time : float
+        Wall-clock time of the simulation, s.
+    """
+
+    passes: tuple[SweepPass, ...]
+    table: CorrectionTable
+    true_curve: NDArray[np.float64]
+    true_corrected: NDArray[np.float64]
+    p1: float
+    configuration: str
+    seed: int
+    drives: Mapping[str, DriveRecord] = field(repr=False)
+    wall_time: float = 0.0
+
+
+def _plan(trajectory: Mapping[str, Any]) -> Any:
+    return plan_sweep(SweepParams(**{name: trajectory[key] for name, key in SWEEP_FIELDS.items()}))
+
+
+def simulate_sweep_experiment(
+    design_file: PathLike, sweep_file: PathLike, truth_file: PathLike | None, p1: float, seed: int = 0,
+    emulator_files: Sequence[PathLike] = (),
+) -> SweepSimulationResult:
+    """Emulate the Section 5.2 experiment as the node suite runs it (see module docstring).
+
+    Parameters
+    ----------
+    design_file : path-like
+        Design params file (``config/<cfg>.yaml``).
+    sweep_file : path-like
+        The sweep's params file (``config/sweep.yaml``), read after the design file by every node.
+    truth_file : path-like, optional
+        The emulated machine's truth, read after them by the drives and the laser.
+    p1 : float
+        Identified slope of the Section 5.1 experiment, rad/m (the calibration's ``p1`` parameter).
+    seed : int
+        Run seed.
+    emulator_files : sequence of path-like
+        Further params files of the emulated machine (drives and laser).
+
+    Returns
+    -------
+    SweepSimulationResult
+
+    Raises
+    ------
+    ConfigurationError
+        A parameter is invalid, or the sweep file does not select the sweep profile.
+    CalibrationError
+        A pass lacks data at some target (the message lists which), or p1 is not a slope > 0.
+    """
+    started = time.perf_counter()
+    design = load_params_files([design_file, sweep_file])
+    emulated = load_params_files([design_file, sweep_file, *([truth_file] if truth_file else []), *emulator_files])
+    seeds = source_seeds(seed)
+    trajectory = _snapshot(node_parameters(design, TRAJECTORY_NODE), SWEEP_DEFAULTS, TRAJECTORY_NODE)
+    if trajectory["profile"] != "sweep":
+        raise ConfigurationError(f"{sweep_file}: /trajectory_generator profile = {trajectory['profile']!r}, "
+                                 "expected 'sweep'")
+    plan = _plan(trajectory).trajectory
+    passes = trajectory["sweep.passes"]
+    generator = SetpointGenerator(plan, 0, "sweep", passes, wait_for_table=passes > 1)
+    drives = {axis: _snapshot(node_parameters(emulated, fqn), DRIVE_DEFAULTS, fqn)
+              for axis, fqn in Y_DRIVE_NODES.items()}
+    laser_p = _snapshot(node_parameters(emulated, LASER_NODE), LASER_DEFAULTS, LASER_NODE)
+    calibration = _snapshot(node_parameters(design, CALIBRATION_NODE), CALIBRATION_DEFAULTS, CALIBRATION_NODE)
+    params = PivotCalibrationParams.from_parameters(calibration, CALIBRATION_NODE)
+    grid_ns = seconds_to_ns(trajectory["grid"])
+    margin_ns = max(seconds_to_ns(p["ground_truth_period"]) + 2 * seconds_to_ns(p["publish_period"])
+                    for p in drives.values())
+
+    def run(until_ns: int, setpoint_end_ns: int) -> tuple[dict[str, DriveRecord], SweepSession, PivotSampleSelector,
+                                                           Mapping[int, float]]:
+        """Drives, laser and selection from the start up to ``until_ns``; setpoints published up to the other."""
+        stamps = grid_points_ns(-grid_ns, setpoint_end_ns + grid_ns, grid_ns)
+        positions, velocities = generator.setpoints(stamps)
+        efforts = np.zeros(len(stamps))
+        series = {axis: _series(stamps, positions[i], velocities[i], efforts) for i, axis in enumerate(Y_DRIVE_NODES)}
+        x3 = _series(stamps, positions[2], velocities[2], efforts)
+        records = {axis: simulate_y_drive(axis, drives[axis], seeds[axis], series[axis], x3, until_ns,
+                                          series[other_y_axis(axis)]) for axis in Y_DRIVE_NODES}
+        laser = laser_from_parameters(laser_p, seeds["laser"])
+        laser_ns = grid_points_ns(0, until_ns, seconds_to_ns(laser_p["sample_period"]))
+        true_positions = [_series(r.ground_truth_ns, r.true_position).interpolate(laser_ns)[:, 0]
+                          for r in records.values()]
+        phi = laser.measure(*true_positions)
+        # The same machine without noise and jitter: the yaw the calibration should find.
+        quiet = laser_from_parameters({**laser_p, "noise_std": 0.0, "truth.yaw_jitter_std": 0.0,
+                                       "resolution": 1e-15}, seeds["laser"])
+        clean = quiet.measure(*true_positions) - laser_p["truth.mounting_offset"]
+        selector = PivotSampleSelector(params, JOINT_NAMES)
+        session = SweepSession(p1, "parameter p1", params.configuration, calibration_min_runs)
+        for event in generator.events:
+            if event.start_ns <= until_ns:
+                selector.add_phase_fields(event.to_fields())
+                session.add_event(event)
+        for axis, record in records.items():
+            for stamp, position in zip(record.frame_ends_ns.tolist(), record.measured_position.tolist(), strict=True):
+                selector.add_encoder(axis, stamp, position)
+        for stamp, yaw in zip(laser_ns.tolist(), phi.tolist(), strict=True):
+            selector.add_yaw(stamp, yaw)
+        selector.process(phases_live=False, encoders_live=False)
+        return records, session, selector, dict(zip(laser_ns.tolist(), clean.tolist(), strict=True))
+
+    def true_means(selector: PivotSampleSelector, clean: Mapping[int, float], pass_index: int) -> NDArray[np.float64]:
+        samples = selector.samples
+        quiet = SweepCalibration(calibration_min_runs)
+        quiet.add_events(generator.events)
+        quiet.add_samples(samples.stamps_ns, [clean[s] for s in samples.stamps_ns.tolist()], samples.dwell_index)
+        return quiet.evaluate(pass_index).statistics.mean
+
+    calibration_min_runs = calibration["min_runs"]
+    first_end = generator.boundaries_ns[1] if passes > 1 else generator.end_ns
+    records, session, selector, clean = run(first_end, first_end if passes > 1 else generator.end_ns + margin_ns)
+    # The node builds the table once the first pass is decided (or, with one pass, at the end).
+    session.update(selector, complete=passes == 1)
+    if session.table is None:
+        raise CalibrationError(f"no correction table: {session.error}")
+    table = session.table
+    true_curve = true_means(selector, clean, 0)
+    true_corrected = np.full(len(true_curve), np.nan)
+    if passes > 1:
+        generator.mark_published(first_end)
+        generator.accept_table(table)
+        records, session, selector, clean = run(generator.end_ns, generator.end_ns + margin_ns)
+        true_corrected = true_means(selector, clean, passes - 1)
+    _, error = session.finish(selector)
+    if error is not None:
+        raise CalibrationError(error)
+    results = [session.evaluated[k] for k in range(passes)]
+    return SweepSimulationResult(
+        passes=tuple(results),
+        table=table,
+        true_curve=true_curve,
+        true_corrected=true_corrected,
+        p1=p1,
+        configuration=params.configuration,
+        seed=seed,
+        drives=MappingProxyType(records),
+        wall_time=time.perf_counter() - started,
+    )

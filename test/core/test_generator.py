@@ -1,0 +1,123 @@
+"""The setpoint generator: passes back to back, a pass waiting for its table, corrections applied to the Y drives."""
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from flexgantry_ros.core.correction import CorrectionTable
+from flexgantry_ros.core.generator import SetpointGenerator
+from flexgantry_ros.core.sweep import SweepParams, plan_sweep
+from flexgantry_ros.core.trajectory import (
+    StepProfileParams,
+    Trajectory,
+    Waypoint,
+    plan_point_to_point,
+    plan_step_profile,
+)
+
+GRID_NS = 100_000_000
+SWEEP = SweepParams(start=-0.1, interval=0.05, count=5, repetitions=2, dwell=1.0, grid=0.1)
+
+
+def sweep_plan() -> Trajectory:
+    return plan_sweep(SWEEP).trajectory
+
+
+def table(offset: float = 2e-6) -> CorrectionTable:
+    positions = np.array([-0.2, 0.0, 0.2])
+    x_rel = np.array([offset, -offset, offset])
+    return CorrectionTable(positions, 0.5 * x_rel, -0.5 * x_rel, 1.4)
+
+
+def grid(start_ns: int, end_ns: int) -> np.ndarray:
+    return np.arange(start_ns, end_ns + 1, GRID_NS, dtype=np.int64)
+
+
+def test_one_pass_without_table_is_the_plan_itself() -> None:
+    plan = plan_step_profile(StepProfileParams(grid=0.1))
+    generator = SetpointGenerator(plan, 5 * GRID_NS)
+    stamps = grid(5 * GRID_NS, generator.end_ns + 10 * GRID_NS)
+    positions, velocities = generator.setpoints(stamps)
+    expected = plan.evaluate((stamps - 5 * GRID_NS) / 1e9)
+    assert_allclose(positions, expected[0], rtol=0, atol=0)
+    assert_allclose(velocities, expected[1], rtol=0, atol=0)
+    assert generator.publishable_until() is None
+    assert [e.kind for e in generator.events][0] == "hold" and generator.events[-1].kind == "done"
+
+
+def test_two_passes_repeat_the_plan_and_number_their_phases_on() -> None:
+    plan = sweep_plan()
+    generator = SetpointGenerator(plan, 0, "sweep", passes=2)
+    first, second = generator.boundaries_ns
+    assert second == plan.end_ns and generator.end_ns == 2 * plan.end_ns
+    stamps = grid(0, first + plan.end_ns)
+    positions, _ = generator.setpoints(stamps)
+    in_first = stamps <= second
+    again = positions[:, stamps > second]
+    assert_allclose(again, positions[:, in_first][:, 1 : 1 + again.shape[1]], rtol=0, atol=1e-15)
+    events = generator.events
+    assert [e.index for e in events] == list(range(len(events)))
+    boundary = next(e for e in events if e.pass_index == 1)
+    assert boundary.kind == "hold" and boundary.start_ns == second and boundary.index > 0
+    # Target dwells are numbered on over both passes; an overrun's hold has no dwell number.
+    dwells = [e for e in events if e.kind == "dwell" and e.target_index >= 0]
+    assert [e.dwell_index for e in dwells] == list(range(len(dwells)))
+    assert all(e.dwell_index == -1 for e in events if e.kind == "dwell" and e.target_index < 0)
+    assert {(e.target_index, e.direction, e.repetition) for e in dwells if e.pass_index == 0} == {
+        (t, d, r) for t in range(5) for d in (-1, 1) for r in range(2)}
+
+
+def test_a_pass_waits_for_a_table_received_after_its_boundary() -> None:
+    plan = sweep_plan()
+    generator = SetpointGenerator(plan, 0, "sweep", passes=2, wait_for_table=True)
+    boundary = generator.boundaries_ns[1]
+    assert generator.publishable_until() == boundary
+    # A table that was there before the boundary was published (e.g. a latched one of an earlier run) is not it.
+    assert generator.accept_table(table()) is None
+    generator.mark_published(boundary)
+    assert generator.accept_table(table()) == 1
+    assert generator.publishable_until() is None
+    assert generator.accept_table(table(5e-6)) is None  # the pass has its table
+
+
+def test_the_table_corrects_the_y_drives_half_and_half_from_its_pass_on() -> None:
+    plan = sweep_plan()
+    generator = SetpointGenerator(plan, 0, "sweep", passes=2, wait_for_table=True)
+    generator.mark_published(generator.boundaries_ns[1])
+    correction = table()
+    generator.accept_table(correction)
+    plain = SetpointGenerator(plan, 0, "sweep", passes=2)
+    stamps = grid(0, generator.end_ns)
+    corrected, corrected_v = generator.setpoints(stamps)
+    uncorrected, uncorrected_v = plain.setpoints(stamps)
+    first = stamps <= generator.boundaries_ns[1]
+    assert_allclose(corrected[:, first], uncorrected[:, first], rtol=0, atol=0)
+    x_lin = 0.5 * (uncorrected[0] + uncorrected[1])
+    c1, c2 = correction.interpolate(x_lin)
+    assert_allclose(corrected[0, ~first] - uncorrected[0, ~first], c1[~first], rtol=0, atol=1e-15)
+    assert_allclose(corrected[1, ~first] - uncorrected[1, ~first], c2[~first], rtol=0, atol=1e-15)
+    assert np.any(np.abs(c1[~first]) > 0.5e-6)
+    assert_allclose(corrected[2], uncorrected[2], rtol=0, atol=0)
+    # The velocity feed-forward follows the corrected positions (their derivative along the plan).
+    moving = ~first & (np.abs(uncorrected_v[0]) > 1e-3)
+    assert np.any(corrected_v[0, moving] != uncorrected_v[0, moving])
+
+
+def test_a_table_given_from_the_start_corrects_every_pass_without_one_of_its_own() -> None:
+    plan = sweep_plan()
+    generator = SetpointGenerator(plan, 0, "sweep", passes=2, table=table())
+    assert generator.publishable_until() is None
+    positions, _ = generator.setpoints(grid(0, generator.end_ns))
+    plain, _ = SetpointGenerator(plan, 0, "sweep", passes=2).setpoints(grid(0, generator.end_ns))
+    c1, _ = table().interpolate(0.5 * (plain[0] + plain[1]))
+    assert_allclose(positions[0] - plain[0], c1, rtol=0, atol=1e-15)
+    assert np.count_nonzero(np.abs(c1) > 0.5e-6) > len(c1) // 4
+
+
+def test_passes_need_a_plan_that_ends_where_it_starts() -> None:
+    one_way = plan_point_to_point(np.zeros(3), [Waypoint(target=np.array([0.01, 0.01, 0.0]), dwell=1.0)], 0.01,
+                                  0.1, 0.1, 1.0)
+    with pytest.raises(ValueError, match="end where it starts"):
+        SetpointGenerator(one_way, 0, passes=2)
+    with pytest.raises(ValueError, match="passes"):
+        SetpointGenerator(sweep_plan(), 0, passes=0)
