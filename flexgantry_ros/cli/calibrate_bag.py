@@ -3,7 +3,8 @@
 Usage::
 
     python -m flexgantry_ros.cli.calibrate_bag BAG [--config 1a | --params design.yaml] [--configuration LABEL]
-        [--calibration pivot_distance] [--output-dir DIR] [--no-files]
+        [--p1 P1 | --pivot-result FILE] [--calibration pivot_distance] [--calibration angular_correction]
+        [--output-dir DIR] [--no-files]
 
 Reads the bag (the recorder's, the main job's ``--record``, or one recorded with ``ros2 bag record`` on the real
 machine with the same topics) and runs the calibrations of `flexgantry_ros.core.bag_calibration.CALIBRATIONS`
@@ -11,6 +12,13 @@ on it with the design params file's parameters, through the same code as the onl
 recorded run the result equals the one the node published, to the last digit. When the bag holds that online
 result (``/calibration/result``), the command compares the two. Each result goes to a new YAML file in
 ``--output-dir`` (default ``./flexgantry_output/results``), named as the node names its files.
+
+``pivot_distance`` fits d_G to every step experiment (Section 5.1). ``angular_correction`` evaluates every Y sweep
+(Section 5.2): the ISO 230-2 statistics of the yaw per pass, before and after the correction, and the correction
+table of the first pass, written as CSV and YAML beside the result and compared with the table the node published
+(``/calibration/correction_table``). The table needs p1: ``--p1`` or ``--pivot-result`` (the node's ``p1`` and
+``pivot_result_file`` parameters), else the params file's, else the bag's own Section 5.1 experiment before the
+sweep. A bag holding experiments of one kind gives the other calibration no result.
 
 A bag that cannot be read gives an error that says why, never a traceback; where part of a damaged MCAP bag can
 be recovered (a recorder killed, a file cut short) the command calibrates what can be read and warns.
@@ -21,14 +29,22 @@ Exit code: 0 when every calibration succeeded, 1 when one failed or the bag cann
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from flexgantry_ros.core.bag_calibration import CALIBRATIONS, BagResult, calibrate_bag
+from flexgantry_ros.core.bag_calibration import (
+    ANGULAR_EXPERIMENT,
+    CALIBRATIONS,
+    BagResult,
+    calibrate_bag,
+    correction_table_stem,
+)
 from flexgantry_ros.core.bags import BagError
+from flexgantry_ros.core.correction import write_correction_csv, write_correction_yaml
 from flexgantry_ros.core.errors import ConfigurationError
-from flexgantry_ros.core.experiment import load_params_files
+from flexgantry_ros.core.experiment import CALIBRATION_NODE, load_params_files
 from flexgantry_ros.core.paper import CONFIGURATIONS
 from flexgantry_ros.core.results import write_new_yaml
 
@@ -50,18 +66,45 @@ def compare_with_online(result: BagResult) -> str:
     return "DIFFERENT from the online result recorded in the bag:\n  " + "\n  ".join(differ)
 
 
+def compare_table_with_online(result: BagResult) -> str:
+    """Whether the offline correction table equals the one published online, value by value (bit for bit)."""
+    if result.online_table is None:
+        return "the bag holds no online correction table of this sweep to compare with"
+    if result.table is None:
+        return f"no offline correction table to compare with the online one of {result.online_table.count} positions"
+    offline, online = result.table, result.online_table
+    if offline.count != online.count:
+        return (f"correction table DIFFERENT from the online one: {offline.count} positions offline, "
+                f"{online.count} online")
+    differ = [f"row {i} {name}: online {b!r} m, offline {a!r} m"
+              for name in ("positions", "y1", "y2")
+              for i, (a, b) in enumerate(zip(getattr(offline, name).tolist(), getattr(online, name).tolist(),
+                                             strict=True)) if a != b]
+    if not differ:
+        return (f"correction table equal to the online one recorded in the bag: all {3 * offline.count} values "
+                "identical")
+    return "correction table DIFFERENT from the online one recorded in the bag:\n  " + "\n  ".join(differ)
+
+
 def summary(result: BagResult) -> str:
     """What is printed for one result."""
-    from flexgantry_ros.bringup.experiment import comparison_table
+    from flexgantry_ros.bringup.experiment import comparison_table, sweep_table
 
     lines = [f"warning: {w}" for w in result.warnings]
     if result.error is not None:
         lines.append(f"{result.calibration}: calibration failed: {result.error}")
-    elif result.calibration == "pivot_distance":
+        if result.calibration == ANGULAR_EXPERIMENT and result.document.get("p1_source") == "none":
+            lines.append("to give p1: --p1 P1 (rad/m) or --pivot-result FILE (a Section 5.1 result file), or record "
+                         "the Section 5.1 experiment before the sweep")
+    if result.calibration == "pivot_distance" and result.error is None:
         lines.append(comparison_table(result.document["configuration"], result.document, None))
-    else:
+    elif result.calibration == ANGULAR_EXPERIMENT and "pass_0" in result.document:
+        lines.append(sweep_table(result.document["configuration"], result.document))
+    elif result.error is None:
         lines += [f"{k}: {v}" for k, v in result.document.items()]
     lines.append(compare_with_online(result))
+    if result.calibration == ANGULAR_EXPERIMENT:
+        lines.append(compare_table_with_online(result))
     return "\n".join(lines)
 
 
@@ -76,6 +119,11 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--configuration", metavar="LABEL",
                         help="configuration label of the result (default: the params file's 'configuration'; the "
                              "main job sets the --params file's stem)")
+    p1 = parser.add_mutually_exclusive_group()
+    p1.add_argument("--p1", type=float, help="angular_correction: the identified slope dphi/dx_rel that converts the "
+                    "yaw into the correction, rad/m (the node's p1 parameter)")
+    p1.add_argument("--pivot-result", type=Path, metavar="FILE", help="angular_correction: a Section 5.1 result "
+                    "file to take p1 from (the node's pivot_result_file parameter)")
     parser.add_argument("--calibration", action="append", choices=sorted(CALIBRATIONS),
                         help="calibration to run (repeatable; default: all)")
     parser.add_argument("--output-dir", type=Path, default=Path("flexgantry_output") / "results",
@@ -84,6 +132,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     if args.params is not None and not args.params.is_file():
         parser.error(f"--params: no such file {args.params}")
+    if args.p1 is not None and not (math.isfinite(args.p1) and args.p1 > 0.0):
+        parser.error(f"--p1 = {args.p1}: expected a slope > 0 rad/m")
+    if args.pivot_result is not None and not args.pivot_result.is_file():
+        parser.error(f"--pivot-result: no such file {args.pivot_result}")
     return args
 
 
@@ -95,7 +147,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         sections = load_params_files([design])
         if args.configuration is not None:
             sections["/**"] = {**sections.get("/**", {}), "configuration": args.configuration}
-        names = args.calibration or sorted(CALIBRATIONS)
+        if args.p1 is not None:
+            sections[CALIBRATION_NODE] = {**sections.get(CALIBRATION_NODE, {}), "p1": args.p1}
+        elif args.pivot_result is not None:
+            # The node takes a p1 > 0 before the file: the file given here replaces the params file's p1.
+            sections[CALIBRATION_NODE] = {**sections.get(CALIBRATION_NODE, {}), "p1": 0.0,
+                                          "pivot_result_file": str(args.pivot_result)}
+        # In the registry's order, the pivot distance first: a bag without the inputs gets its error, as ever.
+        names = args.calibration or list(CALIBRATIONS)
         makers = [lambda name=name: CALIBRATIONS[name](sections) for name in names]
         for make in makers:
             make()  # a parameter of the wrong type is reported before the bag is read
@@ -104,11 +163,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     print(f"{args.bag}: {report.messages} messages read, parameters from {design}")
+    for name in names:
+        if not any(r.calibration == name for r in report.results):
+            print(f"{name}: no result, the bag holds no experiment this calibration evaluates")
     for result in report.results:
         print(summary(result))
         if not args.no_files:
             path = write_new_yaml(args.output_dir, result.stem, result.document)
             print(f"result written to {path}")
+            if result.table is not None:
+                stem = correction_table_stem(str(result.document["configuration"]))
+                csv_path = write_correction_csv(args.output_dir, stem, result.table)
+                yaml_path = write_correction_yaml(args.output_dir, stem, result.table)
+                print(f"correction table written to {csv_path} and {yaml_path}")
     return 0 if report.results and all(r.error is None for r in report.results) else 1
 
 

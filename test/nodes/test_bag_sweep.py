@@ -1,0 +1,116 @@
+"""A Section 5.2 sweep of the suite's nodes, recorded and calibrated offline: the offline angular correction equals
+the online one, result and table, to the last bit, and the pivot calibration lets the sweep bag pass."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from ros_harness import CONFIG, Ros, level_of, overrides, suite_parameters
+from std_msgs.msg import Float64MultiArray
+from test_suite_sweep import GRAPH, P1, PARTICIPANTS, SHORT_SWEEP
+
+from flexgantry_ros.cli import calibrate_bag as command
+from flexgantry_ros.core.bag_calibration import (
+    CORRECTION_TABLE_TOPIC,
+    AngularCorrectionFromBag,
+    PivotDistanceFromBag,
+    calibrate_bag,
+)
+from flexgantry_ros.core.correction import CorrectionTable, read_correction_csv, read_correction_yaml
+from flexgantry_ros.core.experiment import load_params_files
+from flexgantry_ros.core.pivot_calibration import ENCODER_TOPICS, PHASE_TOPIC, RESULT_TOPIC, YAW_TOPIC
+from flexgantry_ros.nodes import qos
+from flexgantry_ros.nodes.calibration import CalibrationNode
+from flexgantry_ros.nodes.drive_emulator import DriveEmulatorNode
+from flexgantry_ros.nodes.laser_interferometer import LaserInterferometerNode
+from flexgantry_ros.nodes.recorder import RecorderNode
+from flexgantry_ros.nodes.sim_clock import SimClock
+from flexgantry_ros.nodes.trajectory_generator import TrajectoryGeneratorNode
+
+RECORDED = [PHASE_TOPIC, YAW_TOPIC, *ENCODER_TOPICS.values(), RESULT_TOPIC, CORRECTION_TABLE_TOPIC]
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """The short sweep of test_suite_sweep, recorded (the recorder a sim-time participant, so it keeps up)."""
+    tmp = tmp_path_factory.mktemp("sweep")
+    design, sweep, truth = "1a.yaml", "sweep.yaml", "1a_truth.yaml"
+    ros = Ros()
+    try:
+        c = ros.context
+        recorder = ros.add(RecorderNode(context=c, parameter_overrides=overrides(
+            output_dir=str(tmp), name="sweep", topics=RECORDED, use_sim_time=True)))
+        ros.add(TrajectoryGeneratorNode(context=c, parameter_overrides=suite_parameters(
+            "/trajectory_generator", (design, sweep), sim_time=True, **SHORT_SWEEP)))
+        ros.add(LaserInterferometerNode(context=c, parameter_overrides=suite_parameters(
+            "/laser_interferometer", (design, sweep, truth), sim_time=True, seed=4)))
+        calibration = ros.add(CalibrationNode(context=c, parameter_overrides=suite_parameters(
+            "/calibration", (design, sweep), sim_time=True, output_dir=str(tmp / "online"), p1=P1)))
+        for k, axis in enumerate(("y1", "y2", "x3")):
+            ros.add(DriveEmulatorNode(context=c, namespace=axis, parameter_overrides=suite_parameters(
+                f"/{axis}/drive_emulator", (design, sweep, truth), sim_time=True, seed=k + 1)))
+        results: list[DiagnosticArray] = []
+        tables: list[Float64MultiArray] = []
+        ros.probe.create_subscription(DiagnosticArray, RESULT_TOPIC, results.append, qos.LATCHED)
+        ros.probe.create_subscription(Float64MultiArray, CORRECTION_TABLE_TOPIC, tables.append, qos.LATCHED)
+        ros.spin_until(lambda: set(RECORDED) <= set(recorder.recording)
+                       and all(ros.probe.count_publishers(t) >= p and ros.probe.count_subscribers(t) >= s
+                               for t, (p, s) in GRAPH.items()), what="the suite's graph and the recorder")
+        ros.add(SimClock(context=c, parameter_overrides=overrides(step=0.5, lag=2.0,
+                                                                  participants=[*PARTICIPANTS, "/recorder"])))
+        ros.spin_until(lambda: bool(results), timeout=180.0, what="the sweep result")
+        ros.spin_until(lambda: recorder._received[RESULT_TOPIC] >= 1, what="the recorder to take the result")
+        assert level_of(results[0].status[0]) == 0, results[0].status[0].message
+        assert calibration.dropped == {}
+        path = recorder.path
+        ros.remove(recorder)  # closes the bag
+        return {"bag": path, "online_dir": tmp / "online", "table": tables[0],
+                "published": {kv.key: kv.value for kv in results[0].status[0].values}}
+    finally:
+        ros.close()
+
+
+def test_the_offline_angular_correction_equals_the_online_one(recorded: dict[str, Any]) -> None:
+    sections = {**load_params_files([CONFIG / "1a.yaml", CONFIG / "sweep.yaml"])}
+    sections["/calibration"] = {**sections.get("/calibration", {}), "p1": P1}
+    report = calibrate_bag(recorded["bag"], [lambda: PivotDistanceFromBag.from_sections(sections),
+                                             lambda: AngularCorrectionFromBag.from_sections(sections)])
+    # The sweep gives the pivot calibration nothing to fit, and no error; the angular calibration one result.
+    (result,) = report.results
+    assert result.calibration == "angular_correction" and result.error is None and result.warnings == []
+    assert result.stem == "angular_correction_1a"
+    (online_file,) = recorded["online_dir"].glob("angular_correction_1a_*.yaml")
+    assert result.document == yaml.safe_load(online_file.read_text())
+    assert result.online == recorded["published"]
+    # The table, bit for bit: as published, as recorded in the bag, and as the node's files hold it.
+    published = CorrectionTable.from_flat(list(recorded["table"].data), list(recorded["table"].layout.dim))
+    (online_csv,) = recorded["online_dir"].glob("correction_table_1a_*.csv")
+    (online_yaml,) = recorded["online_dir"].glob("correction_table_1a_*.yaml")
+    assert result.table is not None and result.table.p1 == P1
+    for online in (published, result.online_table, read_correction_csv(online_csv), read_correction_yaml(online_yaml)):
+        assert online is not None
+        assert result.table.positions.tolist() == online.positions.tolist()
+        assert result.table.y1.tolist() == online.y1.tolist() and result.table.y2.tolist() == online.y2.tolist()
+
+
+def test_the_command_calibrates_the_sweep_bag_and_finds_it_equal(recorded: dict[str, Any], tmp_path: Path,
+                                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    code = command.main([str(recorded["bag"]), "--params", str(CONFIG / "1a.yaml"), "--p1", str(P1),
+                         "--output-dir", str(tmp_path)])
+    out, err = capsys.readouterr()
+    assert code == 0, out + err
+    assert "pivot_distance: no result" in out
+    assert "equal to the online result recorded in the bag" in out
+    assert "correction table equal to the online one recorded in the bag" in out and "DIFFERENT" not in out
+    assert "before and after the correction" in out
+    (offline_file,) = tmp_path.glob("angular_correction_1a_*.yaml")
+    (online_file,) = recorded["online_dir"].glob("angular_correction_1a_*.yaml")
+    assert offline_file.read_text() == online_file.read_text()
+    for suffix in ("csv", "yaml"):
+        (offline_table,) = tmp_path.glob(f"correction_table_1a_*.{suffix}")
+        (online_table,) = recorded["online_dir"].glob(f"correction_table_1a_*.{suffix}")
+        assert offline_table.read_text() == online_table.read_text()
