@@ -90,6 +90,8 @@ class RunOptions:
     """The Section 5.2 sweep's params file: set, the run is the sweep instead of the step profile."""
     p1: float = 0.0
     """Section 5.2: the slope the calibration converts the yaw with, rad/m."""
+    machine_files: tuple[Path, ...] = ()
+    """Further params files of the emulated machine, given to the drives and the laser after the truth file."""
 
 
 @dataclass
@@ -120,7 +122,7 @@ def command_lines(opts: RunOptions, env: dict[str, str], result_dir: Path) -> di
     """The command line of every process of the run, by label."""
     seeds = source_seeds(opts.seed)
     design_files = [opts.design] + ([opts.sweep_file] if opts.sweep_file else [])
-    emulator_files = design_files + ([opts.truth] if opts.truth else [])
+    emulator_files = design_files + ([opts.truth] if opts.truth else []) + list(opts.machine_files)
     sweep = [f"p1:={opts.p1!r}"] if opts.sweep_file else []
     sim = "use_sim_time:=true"
     names = [*NODE_NAMES.values(), *(["/recorder"] if opts.record else [])]
@@ -401,6 +403,9 @@ def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path,
                         help="paper configuration whose installed params files are used (default 1a)")
     parser.add_argument("--params", type=Path, help="your own design params file (replaces the configuration's)")
     parser.add_argument("--truth", type=Path, help="your own emulated-machine truth params file")
+    parser.add_argument("--machine", type=Path, action="append", default=[], metavar="FILE",
+                        help="a further params file of the emulated machine, read by the drives and the laser after "
+                             "the truth file (repeatable), e.g. the installed config/monolithic.yaml")
     parser.add_argument("--seed", type=int, default=0, help="run seed; the same seed gives the same result")
     parser.add_argument("--rate", type=float, default=0.0,
                         help="real-time factor of the sim clock; 0 (default) runs as fast as the machine allows")
@@ -431,7 +436,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path,
     if a.p1 is not None and not a.p1 > 0:
         parser.error(f"--p1 = {a.p1}: expected a slope > 0 rad/m")
     for option, path in (("--params", a.params), ("--truth", a.truth), ("--sweep", a.sweep),
-                         ("--pivot-result", a.pivot_result)):
+                         ("--pivot-result", a.pivot_result), *(("--machine", m) for m in a.machine)):
         if path is not None and not path.is_file():
             parser.error(f"{option}: no such file {path}")
     config_dir = package_share() / "config"
@@ -446,7 +451,8 @@ def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path,
             a.output_dir / "bags", f"{label}_seed{a.seed}_{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}")
     opts = RunOptions(design=design, truth=truth, configuration=label, seed=a.seed, rate=a.rate, step=a.step,
                       lag=a.lag, output_dir=a.output_dir, timeout=a.timeout, domain_id=a.domain_id,
-                      progress=not a.no_progress, record=record, record_storage=a.record_storage)
+                      progress=not a.no_progress, record=record, record_storage=a.record_storage,
+                      machine_files=tuple(a.machine))
     sections = ["5.1", "5.2"] if a.section == "both" else [a.section]
     sweep_file = a.sweep or config_dir / "sweep.yaml"
     return opts, sections, sweep_file, a.p1, a.pivot_result

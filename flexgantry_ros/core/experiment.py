@@ -409,6 +409,27 @@ def simulate_y_drive(
     return DriveRecord(ends, measured, ends[truth_frames], np.array(true_position), saturated, motor_force, joint_force)
 
 
+def select_from_run(selector: PivotSampleSelector, records: Mapping[str, DriveRecord], laser_ns: NDArray[np.int64],
+                    phi: NDArray[np.float64]) -> None:
+    """Feed a selector (its phases given already) what the Y drives and the laser published, and decide it all.
+
+    Parameters
+    ----------
+    records : mapping of str to DriveRecord
+        The Y drives' outputs by axis ("y1", "y2").
+    laser_ns : ndarray of int64, shape (n,)
+        Stamps of the laser readings, ns.
+    phi : ndarray, shape (n,)
+        The readings, rad.
+    """
+    for axis, record in records.items():
+        for stamp, position in zip(record.frame_ends_ns.tolist(), record.measured_position.tolist(), strict=True):
+            selector.add_encoder(axis, stamp, position)
+    for stamp, yaw in zip(laser_ns.tolist(), phi.tolist(), strict=True):
+        selector.add_yaw(stamp, yaw)
+    selector.process(phases_live=False, encoders_live=False)
+
+
 # -- the experiment ---------------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class SimulationResult:
@@ -519,12 +540,7 @@ def simulate_pivot_experiment(
     selector = PivotSampleSelector(PivotCalibrationParams.from_parameters(calibration, CALIBRATION_NODE), JOINT_NAMES)
     for event in events:
         selector.add_phase_fields(event.to_fields())
-    for axis, record in records.items():
-        for stamp, position in zip(record.frame_ends_ns.tolist(), record.measured_position.tolist(), strict=True):
-            selector.add_encoder(axis, stamp, position)
-    for stamp, yaw in zip(laser_ns.tolist(), phi.tolist(), strict=True):
-        selector.add_yaw(stamp, yaw)
-    selector.process(phases_live=False, encoders_live=False)
+    select_from_run(selector, records, laser_ns, phi)
     samples = selector.samples
     fit = fit_samples(selector.params, samples)
     return SimulationResult(

@@ -43,6 +43,7 @@ from flexgantry_ros.core.experiment import (
     _snapshot,
     load_params_files,
     node_parameters,
+    select_from_run,
     simulate_y_drive,
 )
 from flexgantry_ros.core.generator import SetpointGenerator
@@ -204,12 +205,7 @@ def simulate_sweep_experiment(
             if event.start_ns <= until_ns:
                 selector.add_phase_fields(event.to_fields())
                 session.add_event(event)
-        for axis, record in records.items():
-            for stamp, position in zip(record.frame_ends_ns.tolist(), record.measured_position.tolist(), strict=True):
-                selector.add_encoder(axis, stamp, position)
-        for stamp, yaw in zip(laser_ns.tolist(), phi.tolist(), strict=True):
-            selector.add_yaw(stamp, yaw)
-        selector.process(phases_live=False, encoders_live=False)
+        select_from_run(selector, records, laser_ns, phi)
         return records, session, selector, dict(zip(laser_ns.tolist(), clean.tolist(), strict=True))
 
     def true_means(selector: PivotSampleSelector, clean: Mapping[int, float], pass_index: int) -> NDArray[np.float64]:
