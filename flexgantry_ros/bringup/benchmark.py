@@ -4,7 +4,10 @@ Runs the experiment once as fast as the machine allows and once slowly (2x real 
 seed, and reports the ratio to real time, CPU per process, whether both runs gave the same result, and how many
 messages per second the suite moved, beside what a bare rclpy publisher/subscriber pair moves on this machine::
 
-    python -m flexgantry_ros.bringup.benchmark [--config 1a] [--seed 0] [--slow-rate 2] [--skip-slow]
+    python -m flexgantry_ros.bringup.benchmark [--config 1a] [--seed 0] [--slow-rate 2] [--skip-slow] [--sweep]
+
+``--sweep`` also runs the Section 5.2 experiment (``config/sweep.yaml``: two passes of the Y sweep, the table
+between them) as fast as the machine allows, with the p1 the fast run identified.
 """
 
 from __future__ import annotations
@@ -116,6 +119,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--slow-rate", type=float, default=2.0, help="real-time factor of the slow run")
     parser.add_argument("--skip-slow", action="store_true", help="only the fast run")
+    parser.add_argument("--sweep", action="store_true", help="also the Section 5.2 experiment, as fast as possible")
     parser.add_argument("--output-dir", type=Path, default=Path("flexgantry_benchmark"))
     a = parser.parse_args(argv)
     config = package_share() / "config"
@@ -134,6 +138,12 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"({rec / fast.wall_time / pair:.2f} of the bare pair's rate)")
     d_fast = fast.result["pivot_distance_m"]
     print(f"  identified d_G = {d_fast} m from {fast.result['n_samples']} samples")
+    if a.sweep:
+        sweep, _, received = _run(RunOptions(**base, sweep_file=config / "sweep.yaml",
+                                             p1=float(fast.result["p1_rad_per_m"])))
+        print(f"Section 5.2 run: {sweep.sim_time:.1f} s of machine time in {sweep.wall_time:.2f} s of wall time = "
+              f"{sweep.sim_time / sweep.wall_time:.1f}x real time; CPU {sum(sweep.cpu_seconds.values()):.1f} s; "
+              f"{received / sweep.wall_time:,.0f} received messages/s")
     if a.skip_slow:
         return 0
     slow, _, _ = _run(RunOptions(**base, rate=a.slow_rate))

@@ -5,7 +5,8 @@ the way ``ros2 run`` starts them, over DDS on this machine only, and shows the p
 profile; prints the identified parameters beside the paper's Table 2. Section 5.2 (with the p1 just identified,
 or ``--p1``/``--pivot-result``): the Y sweep measured, the correction table computed and applied, the sweep
 measured again (``config/sweep.yaml``); prints the ISO 230-2 statistics before and after and writes a figure in
-the manner of the paper's Fig. 9 (``angular_correction_<configuration>.png``). With ``--record`` a recorder node
+the manner of the paper's Fig. 9 beside the result file (``results/angular_correction_<configuration>_<UTC
+time>.png``). With ``--record`` a recorder node
 writes every topic of each run to a new bag. Run ``flexgantry-experiment --help`` (or ``python -m
 flexgantry_ros.bringup.experiment --help``).
 """
@@ -493,7 +494,8 @@ def run_sweep(opts: RunOptions, p1: float, sweep_file: Path) -> tuple[RunResult,
     sweep_opts = dataclasses.replace(opts, sweep_file=sweep_file, p1=p1, record=record)
     outcome = run(sweep_opts)
     document = yaml.safe_load(Path(outcome.result["result_file"]).read_text(encoding="utf-8"))
-    figure = opts.output_dir / f"angular_correction_{opts.configuration}.png"
+    # Beside the result file and named like it: a figure of an earlier run is never replaced.
+    figure = Path(outcome.result["result_file"]).with_suffix(".png")
     panels = [(label, Iso230Result.from_dict(document[key])) for label, key in
               (("before correction", "pass_0"), ("after correction", "pass_1")) if key in document]
     plot_correction(figure, f"Configuration {opts.configuration}: yaw of the X slide over the Y travel "
@@ -520,7 +522,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             outcome, document, figure = run_sweep(opts, p1, sweep_file)
             print(sweep_table(opts.configuration, document))
             _report_run(outcome, opts)
-            print(f"figure {figure}; correction table in {opts.output_dir / 'results'}")
+            print(f"figure {figure}; correction table beside it")
     except (RuntimeError, FileNotFoundError, FileExistsError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -27,7 +27,7 @@ def plot_correction(path: str | os.PathLike[str], title: str, passes: Sequence[t
     Parameters
     ----------
     path : path-like
-        The PNG file to write (replaced if it exists: the figure is a view of the result files beside it).
+        The PNG file to write.
     title : str
         Figure title, e.g. the configuration.
     passes : sequence of (label, Iso230Result)
