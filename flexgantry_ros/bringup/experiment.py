@@ -14,6 +14,7 @@ flexgantry_ros.bringup.experiment --help``).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import tempfile
@@ -23,11 +24,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from flexgantry_ros.bringup.processes import ProcessGroup, package_executable, package_share, suite_environment
 from flexgantry_ros.core.bags import new_bag_path
+from flexgantry_ros.core.errors import CalibrationError
 from flexgantry_ros.core.experiment import load_params_files, node_parameters
+from flexgantry_ros.core.iso230 import Iso230Result
 from flexgantry_ros.core.paper import CONFIGURATIONS, TABLE2
 from flexgantry_ros.core.seeds import source_seeds
+from flexgantry_ros.core.sweep_calibration import read_p1
 
 #: Publishers and subscribers each topic has once the whole suite is up (the runner's own subscription included).
 EXPECTED_GRAPH = {
@@ -461,15 +467,9 @@ def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path,
 
 def _p1_of(path: Path) -> float:
     """p1 from a Section 5.1 result file (RuntimeError when it holds none)."""
-    import yaml
-
-    from flexgantry_ros.core.errors import CalibrationError
-    from flexgantry_ros.core.sweep_calibration import p1_from_result
-
     try:
-        document = yaml.safe_load(path.read_text(encoding="utf-8"))
-        return p1_from_result(document if isinstance(document, dict) else {}, str(path))
-    except (OSError, yaml.YAMLError, CalibrationError) as exc:
+        return read_p1(path)
+    except CalibrationError as exc:
         raise RuntimeError(f"--pivot-result: {exc}") from None
 
 
@@ -483,12 +483,8 @@ def _report_run(outcome: RunResult, opts: RunOptions) -> None:
 
 def run_sweep(opts: RunOptions, p1: float, sweep_file: Path) -> tuple[RunResult, dict[str, Any], Path]:
     """Run Section 5.2 with ``p1``; the run, the result document (read from its file) and the figure written."""
-    import dataclasses
-
-    import yaml
-
+    # matplotlib only when a figure is drawn: the benchmarks and tests that import the runner do not need it.
     from flexgantry_ros.bringup.figure import plot_correction
-    from flexgantry_ros.core.iso230 import Iso230Result
 
     record = None if opts.record is None else opts.record.with_name(opts.record.name + "_sweep")
     sweep_opts = dataclasses.replace(opts, sweep_file=sweep_file, p1=p1, record=record)

@@ -25,17 +25,14 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
-import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Protocol
 
-import yaml
-
 from flexgantry_ros.core.bags import BagError, BagMessage, read_messages
 from flexgantry_ros.core.correction import CorrectionTable
-from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
+from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.experiment import CALIBRATION_NODE, node_parameters
 from flexgantry_ros.core.pivot_calibration import (
     ENCODER_TOPICS,
@@ -49,7 +46,7 @@ from flexgantry_ros.core.pivot_calibration import (
     pivot_result,
 )
 from flexgantry_ros.core.schedule import PhaseEvent
-from flexgantry_ros.core.sweep_calibration import SweepSession, p1_from_result
+from flexgantry_ros.core.sweep_calibration import SweepSession, new_session
 
 NS_PER_S = 1_000_000_000
 #: The calibration node's correction table topic (std_msgs/Float64MultiArray, `CorrectionTable.to_flat` layout).
@@ -353,23 +350,11 @@ class AngularCorrectionFromBag(_SelectorFromBag):
 
     def _new_session(self) -> SweepSession:
         """A session with p1 from the parameter, the result file or the bag's Section 5.1 fit (as the node)."""
-        configuration, min_runs = self.params.configuration, self.sweep.min_runs
-        if self.sweep.p1 > 0.0:
-            return SweepSession(self.sweep.p1, "parameter p1", configuration, min_runs)
-        path = self.sweep.pivot_result_file
-        if path:
-            try:
-                with open(os.path.expanduser(path), encoding="utf-8") as stream:
-                    document = yaml.safe_load(stream)
-                if not isinstance(document, dict):
-                    raise CalibrationError(f"{path}: not a result document")
-                return SweepSession(p1_from_result(document, path), f"file {path}", configuration, min_runs)
-            except (OSError, yaml.YAMLError, CalibrationError) as exc:
-                self._warnings.append(f"parameter 'pivot_result_file': {exc}")
-                return SweepSession(None, f"file {path} (unusable: {exc})", configuration, min_runs)
-        if self._own_p1 is not None:
-            return SweepSession(self._own_p1, "this node's Section 5.1 fit", configuration, min_runs)
-        return SweepSession(None, "none", configuration, min_runs)
+        session, problem = new_session(self.sweep.p1, self.sweep.pivot_result_file, self._own_p1,
+                                       self.params.configuration, self.sweep.min_runs)
+        if problem is not None:
+            self._warnings.append(problem)
+        return session
 
     def _on_event(self, event: PhaseEvent, restarted: bool) -> None:
         if restarted:

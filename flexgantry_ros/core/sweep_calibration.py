@@ -15,10 +15,12 @@ identified p1 into x_rel and split half and half with opposite signs for y1 and 
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
+import yaml
 from numpy.typing import ArrayLike
 
 from flexgantry_ros.core.correction import CorrectionTable, build_correction_table
@@ -104,14 +106,18 @@ class SweepCalibration:
             The pass has no dwells.
         """
         positions = self.targets(pass_index)
-        keys = [(self._dwells.get(d), p) for d, p in zip(self._dwell_index, self._phi, strict=True)]
-        rows = [(e.target_index, e.direction, e.repetition, p) for e, p in keys
-                if e is not None and e.pass_index == pass_index]
-        target, direction, run, value = (np.array(c) for c in zip(*rows, strict=True)) if rows else (
-            np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0))
-        statistics = evaluate_iso230(positions, target.astype(np.int64), direction.astype(np.int64),
-                                     run.astype(np.int64), value.astype(float), self.min_runs)
-        return SweepPass(pass_index, statistics, len(rows))
+        events = [self._dwells.get(d) for d in self._dwell_index]
+        keep = [e is not None and e.pass_index == pass_index for e in events]
+        dwells = [e for e, k in zip(events, keep, strict=True) if k and e is not None]
+        statistics = evaluate_iso230(
+            positions,
+            np.array([e.target_index for e in dwells], dtype=np.int64),
+            np.array([e.direction for e in dwells], dtype=np.int64),
+            np.array([e.repetition for e in dwells], dtype=np.int64),
+            np.array(self._phi, dtype=float)[np.array(keep, dtype=bool)],
+            self.min_runs,
+        )
+        return SweepPass(pass_index, statistics, len(dwells))
 
 
 def correction_table(result: SweepPass, p1: float, travel_min: float = TRAVEL_MIN,
@@ -258,3 +264,47 @@ class SweepSession:
                 error = error or f"pass {k}: {exc}"
         self.evaluated = {p.pass_index: p for p in passes}
         return sweep_document(self.configuration, passes, self.table, self.p1_source, error), error
+
+
+def read_p1(path: str | os.PathLike[str]) -> float:
+    """p1 (rad/m) from a Section 5.1 result file of the calibration (`p1_from_result` of its YAML document).
+
+    Raises
+    ------
+    CalibrationError
+        The file cannot be read, is not a result document, or holds no identified p1 (the message says which).
+    """
+    source = os.fspath(path)
+    try:
+        with open(os.path.expanduser(source), encoding="utf-8") as stream:
+            document = yaml.safe_load(stream)
+    except (OSError, yaml.YAMLError) as exc:
+        raise CalibrationError(f"{source}: cannot be read as a result file: {exc}") from None
+    if not isinstance(document, dict):
+        raise CalibrationError(f"{source}: not a result document")
+    return p1_from_result(document, source)
+
+
+def new_session(p1: float, pivot_result_file: str, own_p1: float | None, configuration: str,
+                min_runs: int) -> tuple[SweepSession, str | None]:
+    """A session with p1 as the calibration chooses it: the ``p1`` parameter (rad/m) when > 0, else the result
+    file ``pivot_result_file`` when given, else ``own_p1`` (the calibration's own last Section 5.1 fit), else none.
+
+    Returns
+    -------
+    session : SweepSession
+    problem : str or None
+        Why the given result file could not be used (the session then has no p1 and will say so).
+    """
+    if p1 > 0.0:
+        return SweepSession(p1, "parameter p1", configuration, min_runs), None
+    if pivot_result_file:
+        try:
+            return SweepSession(read_p1(pivot_result_file), f"file {pivot_result_file}", configuration,
+                                min_runs), None
+        except CalibrationError as exc:
+            return (SweepSession(None, f"file {pivot_result_file} (unusable: {exc})", configuration, min_runs),
+                    f"parameter 'pivot_result_file': {exc}")
+    if own_p1 is not None:
+        return SweepSession(own_p1, "this node's Section 5.1 fit", configuration, min_runs), None
+    return SweepSession(None, "none", configuration, min_runs), None

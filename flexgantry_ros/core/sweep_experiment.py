@@ -50,7 +50,7 @@ from flexgantry_ros.core.generator import SetpointGenerator
 from flexgantry_ros.core.laser import laser_from_parameters
 from flexgantry_ros.core.pivot_calibration import JOINT_NAMES, PivotCalibrationParams, PivotSampleSelector
 from flexgantry_ros.core.seeds import source_seeds
-from flexgantry_ros.core.sweep import SweepParams, plan_sweep
+from flexgantry_ros.core.sweep import SweepParams, SweepPlan, plan_sweep
 from flexgantry_ros.core.sweep_calibration import SweepCalibration, SweepPass, SweepSession
 from flexgantry_ros.core.timeseries import grid_points_ns, seconds_to_ns
 
@@ -124,7 +124,7 @@ class SweepSimulationResult:
     wall_time: float = 0.0
 
 
-def _plan(trajectory: Mapping[str, Any]) -> Any:
+def _plan(trajectory: Mapping[str, Any]) -> SweepPlan:
     return plan_sweep(SweepParams(**{name: trajectory[key] for name, key in SWEEP_FIELDS.items()}))
 
 

@@ -19,10 +19,8 @@ statistics of every pass go to ``~/result`` and a YAML file.
 
 from __future__ import annotations
 
-import os
 from typing import Any
 
-import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Vector3Stamped
 from sensor_msgs.msg import JointState
@@ -30,7 +28,6 @@ from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
 
 from flexgantry_ros.core.correction import CorrectionTable, write_correction_csv, write_correction_yaml
-from flexgantry_ros.core.errors import CalibrationError
 from flexgantry_ros.core.pivot_calibration import (
     ENCODER_TOPICS,
     PHASE_TOPIC,
@@ -42,7 +39,7 @@ from flexgantry_ros.core.pivot_calibration import (
 )
 from flexgantry_ros.core.results import write_new_yaml
 from flexgantry_ros.core.schedule import PhaseEvent
-from flexgantry_ros.core.sweep_calibration import SweepSession, p1_from_result
+from flexgantry_ros.core.sweep_calibration import SweepSession, new_session
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import GANTRY_JOINTS, GantryNode, ParamSpec, run_node, set_stamp, stamp_to_ns
 
@@ -128,24 +125,11 @@ class CalibrationNode(GantryNode):
 
     def _sweep_session(self) -> SweepSession:
         """A sweep calibration with p1 from the parameter, the result file or this node's own fit."""
-        configuration = self._p["configuration"]
-        if self._p["p1"] > 0.0:
-            return SweepSession(self._p["p1"], "parameter p1", configuration, self._p["min_runs"])
-        if self._p["pivot_result_file"]:
-            path = self._p["pivot_result_file"]
-            try:
-                with open(os.path.expanduser(path), encoding="utf-8") as stream:
-                    document = yaml.safe_load(stream)
-                if not isinstance(document, dict):
-                    raise CalibrationError(f"{path}: not a result document")
-                return SweepSession(p1_from_result(document, path), f"file {path}", configuration,
-                                    self._p["min_runs"])
-            except (OSError, yaml.YAMLError, CalibrationError) as exc:
-                self.get_logger().error(f"parameter 'pivot_result_file': {exc}")
-                return SweepSession(None, f"file {path} (unusable: {exc})", configuration, self._p["min_runs"])
-        if self._own_p1 is not None:
-            return SweepSession(self._own_p1, "this node's Section 5.1 fit", configuration, self._p["min_runs"])
-        return SweepSession(None, "none", configuration, self._p["min_runs"])
+        session, problem = new_session(self._p["p1"], self._p["pivot_result_file"], self._own_p1,
+                                       self._p["configuration"], self._p["min_runs"])
+        if problem is not None:
+            self.get_logger().error(problem)
+        return session
 
     # -- processing -------------------------------------------------------------------------------------------
     def _process(self) -> None:

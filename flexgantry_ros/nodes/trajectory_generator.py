@@ -31,6 +31,7 @@ from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.generator import SetpointGenerator
 from flexgantry_ros.core.schedule import PhaseEvent
 from flexgantry_ros.core.sweep import SweepParams, plan_sweep
+from flexgantry_ros.core.sweep_experiment import SWEEP_FIELDS
 from flexgantry_ros.core.timeseries import grid_points_ns, seconds_to_ns
 from flexgantry_ros.core.trajectory import StepProfileParams, plan_step_profile
 from flexgantry_ros.nodes import qos
@@ -70,11 +71,7 @@ PARAMETERS = (
 
 _STEP_FIELDS = ("x_lin", "x3", "step", "x_rel_max", "dwell", "repetitions", "start_delay", "max_velocity",
                 "max_acceleration", "grid")
-_SWEEP_FIELDS = {"start": "sweep.start", "interval": "sweep.interval", "count": "sweep.count",
-                 "irregularity": "sweep.irregularity", "repetitions": "repetitions", "dwell": "dwell",
-                 "overrun": "sweep.overrun", "overrun_dwell": "sweep.overrun_dwell", "x_rel": "sweep.x_rel",
-                 "x3": "x3", "start_delay": "start_delay", "max_velocity": "max_velocity",
-                 "max_acceleration": "max_acceleration", "grid": "grid"}
+
 
 
 def read_correction_file(path: str | Path) -> CorrectionTable:
@@ -98,7 +95,7 @@ class TrajectoryGeneratorNode(GantryNode):
             passes = 1
         else:
             plan = self.build(lambda **f: plan_sweep(SweepParams(**f)),
-                              **{field: p[name] for field, name in _SWEEP_FIELDS.items()}).trajectory
+                              **{field: p[name] for field, name in SWEEP_FIELDS.items()}).trajectory
             passes = p["sweep.passes"]
         table = None
         if p["correction_file"]:

@@ -23,6 +23,7 @@ from flexgantry_ros.core.experiment import (
 from flexgantry_ros.core.joints import bridge_yaw_stiffness
 from flexgantry_ros.core.laser import BridgeTruth, LaserInterferometer, LaserParams
 from flexgantry_ros.core.paper import CONFIGURATIONS
+from flexgantry_ros.core.sweep_experiment import SWEEP_DEFAULTS
 from flexgantry_ros.core.trajectory import StepProfileParams
 
 CONFIG = Path(__file__).resolve().parents[2] / "config"
@@ -168,6 +169,7 @@ def _node_defaults(module_name: str) -> dict[str, object]:
         ("flexgantry_ros.nodes.drive_emulator", experiment.DRIVE_DEFAULTS),
         ("flexgantry_ros.nodes.laser_interferometer", experiment.LASER_DEFAULTS),
         ("flexgantry_ros.nodes.calibration", experiment.CALIBRATION_DEFAULTS),
+        ("flexgantry_ros.nodes.trajectory_generator", SWEEP_DEFAULTS),
     ],
 )
 def test_the_core_keeps_the_nodes_parameter_defaults(module_name: str, core_defaults: dict[str, object]) -> None:
