@@ -1,23 +1,28 @@
 """The QoS profiles of the whole suite, one per kind of traffic (README: topic table).
 
 Streams are read by stamp and must not lose samples, so they are reliable with a deep history: the depth bounds
-what a writer can still resend when a delivery is lost, and what a reader can hold while it is busy. The
-sim_clock keeps every stream within its ``lag`` of its readers, so 10000 samples (1000 s at 10 Hz) leave a wide
-margin; a JointState sample is about 100 bytes, so the history stays within a few MB. Results and the phase
-schedule are transient local, so a subscriber that joins late still gets them.
+what a writer can still resend when a delivery is lost, and what a reader can hold while it is busy. They are
+transient local too: discovery matches a writer and a reader at different moments on the two sides, so a reader
+that already sees its writer (and has let the sim_clock start) may be matched by the writer seconds later, under
+load; a volatile writer would never send it what it published meanwhile, and the reader would wait for those
+stamps for ever (or, once the sim_clock gave up on it, compute from a stream that starts late). A transient-local
+writer sends its history on matching, so every reader gets every stream from its first sample. The sim_clock
+keeps every stream within its ``lag`` of its readers, so 10000 samples (1000 s at 10 Hz) leave a wide margin; a
+JointState sample is about 100 bytes, so the history stays within a few MB. Results and the phase schedule are
+transient local for the same reason and so that a subscriber that joins late still gets them.
 """
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-#: Sensor and state streams (JointState, yaw): reliable, volatile, depth 10000.
+#: Sensor and state streams (JointState, yaw): reliable, transient local, depth 10000.
 SENSOR_STREAM = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=10000,
     reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 
-#: Setpoint commands to the drives: reliable, volatile, depth 10000 (a stream read by stamp like the sensors).
+#: Setpoint commands to the drives: reliable, transient local, depth 10000 (a stream read by stamp like the sensors).
 COMMAND_STREAM = SENSOR_STREAM
 
 #: The experiment's phase schedule: every event matters and a late subscriber needs the ones it missed.

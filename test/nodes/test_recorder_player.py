@@ -110,7 +110,7 @@ def test_a_recording_reads_back_message_by_message(recorded: dict[str, Any]) -> 
               for t in info["topics_with_message_count"]}
     # As the graph reports them (DDS discovery does not carry the history, so 'unknown', depth 0, as ros2 bag stores).
     assert (qos_of[PHASE_TOPIC]["reliability"], qos_of[PHASE_TOPIC]["durability"]) == ("reliable", "transient_local")
-    assert (qos_of[YAW_TOPIC]["reliability"], qos_of[YAW_TOPIC]["durability"]) == ("reliable", "volatile")
+    assert (qos_of[YAW_TOPIC]["reliability"], qos_of[YAW_TOPIC]["durability"]) == ("reliable", "transient_local")
 
 
 def test_a_new_recording_never_reuses_a_directory(recorded: dict[str, Any], ros: Ros) -> None:

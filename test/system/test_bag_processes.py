@@ -108,6 +108,11 @@ def _publish(node: Any, executor: Any, n: int, start: int = 0) -> None:
 
 
 def _start_recorder(tmp_path: Path, node: Any, executor: Any) -> subprocess.Popen[bytes]:
+    # A new writer for each recording: the stream is transient local, so a recorder would also get what the
+    # previous test's writer still holds.
+    if getattr(node, "_bag_test_pub", None) is not None:
+        node.destroy_publisher(node._bag_test_pub)
+        node._bag_test_pub = None
     recorder = subprocess.Popen([str(package_executable("recorder")), "--ros-args", "-p", f"output_dir:={tmp_path}",
                                  "-p", "name:=bag", "-p", f"topics:=['{TOPIC}']", "-p", "chunk_size:=4096"],
                                 env=ament_environment(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
