@@ -223,10 +223,18 @@ class _Watcher:
         values["_message"] = msg.status[0].message
         self.result = values
 
+    def wait_for_last_phase(self, timeout: float) -> None:
+        """Take phase events until the schedule's last one is in, or ``timeout`` s of wall time have passed."""
+        deadline = time.monotonic() + timeout
+        while (self.phase is None or self.phase.index + 1 < self.phase.count) and time.monotonic() < deadline:
+            self.spin_once(0.05)
+
     def spin_once(self, timeout: float) -> None:
         self.executor.spin_once(timeout_sec=timeout)
 
     def close(self) -> None:
+        if not self.context.ok():
+            return
         self.executor.shutdown()
         self.node.destroy_node()
         self._rclpy.try_shutdown(context=self.context)
@@ -308,10 +316,15 @@ def run(opts: RunOptions) -> RunResult:
                     print(("\r" + line) if tty else line, end="" if tty else "\n", flush=True)
                     last_print = now
             wall_time = time.monotonic() - clock_started
+            # The result can arrive before the last phase events have been taken (another topic, another
+            # writer): the run's machine time is the stamp of the schedule's last event.
+            watcher.wait_for_last_phase(timeout=5.0)
             sim_time = float(watcher.phase.start_ns) / 1e9 if watcher.phase is not None else 0.0
             if tty:
                 print()
             cpu = {**group.cpu_seconds(), **recorder.cpu_seconds()}
+            # The runner's readers go first: the nodes wait at their stop for their readers' acknowledgements.
+            watcher.close()
             exit_codes = group.stop()
             exit_codes.update(recorder.stop(timeout=30.0))
     finally:

@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import collections
 import os
+import signal
 import sys
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, NoReturn
@@ -29,6 +31,8 @@ from rclpy.exceptions import (
 )
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 
@@ -45,6 +49,11 @@ GANTRY_JOINTS = ("y1", "y2", "x3")
 
 #: Seconds between repeated warnings about the same kind of bad input.
 WARN_THROTTLE_S = 5.0
+
+#: At a node's stop, how long (wall time, all publishers together) its readers get to acknowledge its messages.
+#: A reader acknowledges when the writer's heartbeat asks it to, and Fast DDS's writers send one every 3 s when
+#: no data goes out (measured: up to 2.8 s to the recorder), so 3 s covers one heartbeat.
+SHUTDOWN_ACK_S = 3.0
 
 
 class StartupError(RuntimeError):
@@ -263,6 +272,26 @@ class GantryNode(Node):
         return (f"message counts: published {dict(self._published)} received {dict(self._received)} "
                 f"dropped {dict(self._dropped)}")
 
+    def finish(self) -> None:
+        """Before the node stops: wait until every matched reader has acknowledged every reliable message.
+
+        A node is stopped as soon as the run's result is in; its last messages (the result itself, the last
+        samples) may still be on their way to a reader such as a recorder, and a writer that is gone cannot
+        resend a lost fragment. Waits at most ``SHUTDOWN_ACK_S`` in all and names the topics not acknowledged.
+        """
+        deadline = time.monotonic() + SHUTDOWN_ACK_S
+        pending = []
+        for publisher in self.publishers:
+            # Progress only matters to a sim_clock that is still running.
+            if publisher.qos_profile.reliability != ReliabilityPolicy.RELIABLE or publisher is self._progress_pub:
+                continue
+            left = max(deadline - time.monotonic(), 0.0)
+            if not publisher.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                pending.append(publisher.topic_name)
+        if pending:
+            self.get_logger().warning(f"stopping with messages on {pending} not acknowledged by every reader "
+                                      f"within {SHUTDOWN_ACK_S} s")
+
     def destroy_node(self) -> None:
         self.get_logger().info(self.message_counts())
         super().destroy_node()
@@ -349,32 +378,36 @@ def default_ros_environment() -> None:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 
-def run_node(factory: Callable[..., Node], args: Sequence[str] | None = None) -> int:
-    """The Jazzy main(): init, build the node, spin a SingleThreadedExecutor, shut down cleanly.
+def run_node(factory: Callable[..., GantryNode], args: Sequence[str] | None = None) -> int:
+    """The Jazzy main(): init, build the node, spin a SingleThreadedExecutor, finish and shut down cleanly.
 
-    Returns the process exit code: 0 after a normal stop (SIGINT/SIGTERM), 2 when the node refused to start.
+    SIGINT and SIGTERM only ask the spin loop to stop (within 0.1 s, between callbacks): rclpy's own handlers
+    would shut the context down at once, and the node could no longer hand over what it has published. With the
+    context still up, the node then finishes (:meth:`GantryNode.finish`: its readers acknowledge its last messages, at
+    most ``SHUTDOWN_ACK_S``), and is destroyed. Returns the exit code: 0 after a normal stop (a signal, or the
+    node shutting its context down itself), 2 when the node refused to start.
     """
     default_ros_environment()
-    rclpy.init(args=list(args) if args is not None else None)
+    rclpy.init(args=list(args) if args is not None else None, signal_handler_options=SignalHandlerOptions.NO)
+    stop: list[int] = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: stop.append(signum))
     node = None
     try:
         node = factory()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        executor.spin()
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except StartupError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except ExternalShutdownException:
         pass
-    except RuntimeError:
-        # A signal that lands inside rcl's wait comes back as RCLError (a RuntimeError) instead of
-        # KeyboardInterrupt, and a take after the signal handler shut the context down fails in pybind: both
-        # are a normal stop once the context is no longer ok.
-        if rclpy.ok():
-            raise
     finally:
         if node is not None:
+            if rclpy.ok():
+                node.finish()
             node.destroy_node()
         rclpy.try_shutdown()
     return 0

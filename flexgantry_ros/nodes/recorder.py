@@ -23,20 +23,15 @@ sim_clock that waits for it never runs further ahead of the recording than its `
 from __future__ import annotations
 
 import importlib
-import signal
-import sys
 from collections.abc import Sequence
 from typing import Any, Literal
 
-import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 
 from flexgantry_ros.core.bags import DEFAULT_CHUNK_SIZE, JAZZY, BagWriter, new_bag_path, offered_qos
-from flexgantry_ros.nodes.base import GantryNode, ParamSpec, StartupError, default_ros_environment
+from flexgantry_ros.nodes.base import GantryNode, ParamSpec, run_node
 
 PARAMETERS = (
     ParamSpec("output_dir", "~/.ros/flexgantry_ros/bags", "directory in which each recording gets a new bag "
@@ -221,6 +216,11 @@ class RecorderNode(GantryNode):
         if self._wanted <= set(self._recorded):
             self.report_progress(self.now_ns())
 
+    def finish(self) -> None:
+        """At the stop: write what has been received and not taken yet (the nodes recorded stopped first)."""
+        self.take_queued()
+        super().finish()
+
     def destroy_node(self) -> None:
         if self._open:
             self._open = False
@@ -231,33 +231,6 @@ class RecorderNode(GantryNode):
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    """The Jazzy main() of the other nodes, except that SIGINT and SIGTERM only ask the spin loop to stop.
-
-    rclpy's own handlers would shut the context down at once, and a KeyboardInterrupt could land in the middle
-    of a write; here the loop ends between callbacks (within 0.1 s), the messages already received are written,
-    and the bag is closed.
-    """
-    default_ros_environment()
-    rclpy.init(args=list(args) if args is not None else None, signal_handler_options=SignalHandlerOptions.NO)
-    stop: list[int] = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda signum, frame: stop.append(signum))
-    node = None
-    try:
-        node = RecorderNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while not stop:
-            executor.spin_once(timeout_sec=0.1)
-    except StartupError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except ExternalShutdownException:
-        pass
-    finally:
-        if node is not None:
-            if rclpy.ok():
-                node.take_queued()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """The Jazzy main() of every node: SIGINT and SIGTERM end the spin loop between callbacks, the messages already
+    received are written (:meth:`RecorderNode.finish`), and the bag is closed."""
+    return run_node(RecorderNode, args)
