@@ -3,6 +3,7 @@ flagged result; the command never prints a traceback."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -23,8 +24,8 @@ TYPES = {PHASE_TOPIC: "diagnostic_msgs/msg/DiagnosticArray", YAW_TOPIC: "geometr
 
 
 def on_t0(event: PhaseEvent) -> PhaseEvent:
-    return PhaseEvent(event.kind, T0 + event.start_ns, T0 + event.end_ns, event.index, event.dwell_index,
-                      event.repetition, event.x_rel_target, event.count)
+    """The event with its stamps on T0, every other field kept."""
+    return dataclasses.replace(event, start_ns=T0 + event.start_ns, end_ns=T0 + event.end_ns)
 
 
 def phase_message(event: PhaseEvent) -> bytes:

@@ -4,17 +4,15 @@ the parameters, a result file or the bag's own Section 5.1 experiment, and error
 from __future__ import annotations
 
 import bisect
-import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
-from test_bag_calibration import LATENCY_NS, T0, TYPES, run_command
+from test_bag_calibration import run_command, write_bag
 from test_pivot_calibration import PARAMS, S, Streams, streams
 
-from flexgantry_ros.core import bags
 from flexgantry_ros.core.bag_calibration import (
     AngularCorrectionFromBag,
     AngularCorrectionParams,
@@ -23,7 +21,6 @@ from flexgantry_ros.core.bag_calibration import (
     calibrate_bag,
 )
 from flexgantry_ros.core.errors import ConfigurationError
-from flexgantry_ros.core.pivot_calibration import ENCODER_TOPICS, PHASE_TOPIC, YAW_TOPIC
 from flexgantry_ros.core.schedule import phase_events
 from flexgantry_ros.core.sweep import SweepParams, plan_sweep
 
@@ -49,28 +46,6 @@ def sweep_streams(t0_ns: int = 0, drop_target: int | None = None) -> Streams:
     encoder_t = np.arange(t0_ns + 50_000_000, end, 50_000_000)
     return Streams(events, {axis: (encoder_t, np.full(len(encoder_t), 1e-3)) for axis in ("y1", "y2")},
                    (t[keep], phi[keep]))
-
-
-def write_bag(path: Path, data: Streams) -> None:
-    """The streams as the suite publishes them, every field of the phase events kept, stamps on T0, received
-    LATENCY_NS later, in receive order."""
-    out = []
-    for event in data.events:
-        event = dataclasses.replace(event, start_ns=T0 + event.start_ns, end_ns=T0 + event.end_ns)
-        out.append((event.start_ns + LATENCY_NS, PHASE_TOPIC, bags.serialize(bags.diagnostic_array(
-            event.start_ns, [(0, "/trajectory_generator", event.kind, "flexgantry", event.to_fields())]))))
-    for t, phi in zip(*data.yaw, strict=True):
-        out.append((T0 + int(t) + LATENCY_NS, YAW_TOPIC,
-                    bags.serialize(bags.vector3_stamped(T0 + int(t), "laser", [np.nan, np.nan, phi]))))
-    for axis, (ts, xs) in data.encoders.items():
-        for t, x in zip(ts, xs, strict=True):
-            out.append((T0 + int(t) + LATENCY_NS, ENCODER_TOPICS[axis],
-                        bags.serialize(bags.joint_state(T0 + int(t), [axis], [x], [0.0], [0.0]))))
-    with bags.BagWriter(path) as writer:
-        for topic, msgtype in TYPES.items():
-            writer.add_topic(topic, msgtype)
-        for t_ns, topic, raw in sorted(out, key=lambda m: m[0]):
-            writer.write(topic, t_ns, raw)
 
 
 def angular(p1: float = P1, pivot_result_file: str = "") -> AngularCorrectionFromBag:
