@@ -65,6 +65,17 @@ SWEEP_GRAPH = {"/calibration/correction_table": (1, 1)}
 #: How long a given ROS domain may stay busy (nodes of ended processes fade from discovery) before giving up.
 DOMAIN_WAIT_S = 10.0
 
+#: Exit code of the main job when the calibration's result is partial (1: an error, 2: bad arguments).
+EXIT_PARTIAL = 3
+
+
+class PartialResultError(RuntimeError):
+    """The calibration gave a result from data with something missing; ``result`` holds it, ``args[0]`` says what."""
+
+    def __init__(self, message: str, outcome: RunResult) -> None:
+        super().__init__(message)
+        self.outcome = outcome
+
 #: Fully qualified node names, as the sim_clock waits for them.
 NODE_NAMES = {
     "trajectory_generator": "/trajectory_generator",
@@ -89,6 +100,8 @@ class RunOptions:
     lag: float = 2.0
     output_dir: Path = field(default_factory=lambda: Path("flexgantry_output"))
     timeout: float = 600.0
+    stall_timeout: float = 60.0
+    """Wall time without progress of any node after which the run ends with an error naming who holds it."""
     domain_id: int | None = None
     progress: bool = True
     record: Path | None = None
@@ -167,6 +180,7 @@ class _Watcher:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
+        from std_msgs.msg import Header
 
         from flexgantry_ros.core.schedule import PhaseEvent
         from flexgantry_ros.nodes import qos
@@ -180,16 +194,48 @@ class _Watcher:
         self.executor.add_node(self.node)
         self.phase: Any = None
         self.result: dict[str, Any] | None = None
+        self.progress: dict[str, int] = {}
+        """Newest progress report (ns) of every node, by name."""
+        self.last_progress = time.monotonic()
+        """When any node last reported progress (monotonic s)."""
         self.node.create_subscription(DiagnosticArray, "/trajectory_generator/phase", self._on_phase, qos.EVENTS)
         self.node.create_subscription(DiagnosticArray, "/calibration/result", self._on_result, qos.LATCHED)
+        self.node.create_subscription(Header, "/sim_progress", self._on_progress, qos.PROGRESS)
 
-    def foreign_nodes(self, settle: float) -> list[str]:
-        """Nodes of other runs already on this ROS domain (after ``settle`` s of discovery)."""
+    def publishers_of(self, topics: Sequence[str]) -> dict[str, list[str]]:
+        """Nodes that publish on each of ``topics`` (fully qualified names; topics without any left out)."""
+        out = {}
+        for topic in topics:
+            names = sorted({f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                            for i in self.node.get_publishers_info_by_topic(topic)})
+            if names:
+                out[topic] = names
+        return out
+
+    def foreign_publishers(self, settle: float, allowed: Sequence[str] = ()) -> dict[str, list[str]]:
+        """Nodes other than ``allowed`` that publish on the suite's topics (after ``settle`` s of discovery).
+
+        Only publishers count: a Jazzy user's ros2 daemon and ``ros2 topic echo`` only look.
+        """
         deadline = time.monotonic() + settle
         while time.monotonic() < deadline:
             self.spin_once(0.05)
-        names = [f"{ns.rstrip('/')}/{n}" for n, ns in self.node.get_node_names_and_namespaces()]
-        return [n for n in names if n != "/experiment_runner"]
+        found = self.publishers_of(sorted(RECORDED_GRAPH))
+        return {t: [n for n in names if n not in allowed] for t, names in found.items()
+                if any(n not in allowed for n in names)}
+
+    def _on_progress(self, msg: Any) -> None:
+        stamp = int(msg.stamp.sec) * 1_000_000_000 + int(msg.stamp.nanosec)
+        if stamp > self.progress.get(msg.frame_id, -1):
+            self.progress[msg.frame_id] = stamp
+            self.last_progress = time.monotonic()
+
+    def slowest(self) -> str:
+        """The nodes whose progress is the lowest, and where it is."""
+        if not self.progress:
+            return "no node has reported progress"
+        low = min(self.progress.values())
+        return f"{', '.join(sorted(n for n, t in self.progress.items() if t == low))} at {low / 1e9:.3f} s"
 
     def graph_missing(self, expected: dict[str, tuple[int, int]]) -> list[str]:
         """Topics whose publishers or subscribers are not all discovered yet."""
@@ -248,34 +294,66 @@ def _progress_line(phase: Any, wall: float) -> str:
     return f"phase {phase.index + 1:4d}/{phase.count:<4d} {phase.kind:6s} sim {sim:7.1f} s  wall {wall:6.1f} s  {ratio}"
 
 
-def _claim_domain(domain_id: int | None, log_dir: Path) -> tuple[dict[str, str], _Watcher]:
-    """Environment and watcher on a ROS domain no other run is using.
+def _domain_lock(domain: str) -> Any:
+    """An exclusive lock on ROS domain ``domain`` for this machine, or None when another run holds it.
 
-    A domain given (option or ROS_DOMAIN_ID) must be free: nodes of a process that has just ended can linger in
-    discovery for a few seconds, so they are waited out first. Otherwise a random free domain is taken.
+    Two runs started at the same moment both see an empty graph; the lock is the atomic claim (held while the
+    returned file stays open; the kernel releases it when the process ends, however it ends).
+    """
+    import fcntl
+
+    path = Path(tempfile.gettempdir()) / f"flexgantry_ros_domain_{domain}.lock"
+    handle = open(path, "a+")  # noqa: SIM115 - held for the whole run
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.close()
+        return None
+    return handle
+
+
+def _claim_domain(domain_id: int | None, log_dir: Path) -> tuple[dict[str, str], _Watcher, Any]:
+    """Environment, watcher and lock of a ROS domain no other run is using.
+
+    A domain is taken when this machine's lock on it is free and no node publishes on the suite's topics (nodes
+    that only look, such as the ros2 daemon or ``ros2 topic echo``, are welcome). A domain given (option or
+    ROS_DOMAIN_ID) must be free: publishers of a run that has just ended can linger in discovery for a few
+    seconds, so they are waited out first. Otherwise a random free domain is taken.
     """
     chosen = domain_id is not None or "ROS_DOMAIN_ID" in os.environ
     for _ in range(5):
         env = suite_environment(domain_id, log_dir)
+        lock = _domain_lock(env["ROS_DOMAIN_ID"])
+        if lock is None:
+            if chosen:
+                raise RuntimeError(f"ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']} is in use by another run of the testbench "
+                                   "on this machine: two runs on one domain would mix their data; choose another "
+                                   "with --domain-id")
+            continue
         watcher = _Watcher(env)
-        foreign = watcher.foreign_nodes(settle=1.0)
+        foreign = watcher.foreign_publishers(settle=1.0)
         deadline = time.monotonic() + (DOMAIN_WAIT_S if chosen else 0.0)
         while foreign and time.monotonic() < deadline:
-            foreign = watcher.foreign_nodes(settle=0.5)
+            foreign = watcher.foreign_publishers(settle=0.5)
         if not foreign:
-            return env, watcher
+            return env, watcher, lock
         watcher.close()
+        lock.close()
         if chosen:
-            raise RuntimeError(f"ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']} is in use by {foreign[:6]}: two runs on one "
+            raise RuntimeError(f"ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']} is in use: {_describe(foreign)}; two runs on one "
                                "domain would mix their data; choose another with --domain-id")
     raise RuntimeError("found no free ROS domain in 5 tries")
+
+
+def _describe(publishers: dict[str, list[str]]) -> str:
+    return "; ".join(f"{', '.join(nodes)} on {topic}" for topic, nodes in sorted(publishers.items())[:6])
 
 
 def run(opts: RunOptions) -> RunResult:
     """Run the experiment once and return the calibration's result (raises RuntimeError on failure)."""
     opts.output_dir.mkdir(parents=True, exist_ok=True)
     log_dir = Path(tempfile.mkdtemp(prefix="run_", dir=opts.output_dir))
-    env, watcher = _claim_domain(opts.domain_id, log_dir / "ros")
+    env, watcher, lock = _claim_domain(opts.domain_id, log_dir / "ros")
     lines = command_lines(opts, env, opts.output_dir / "results")
     tty = opts.progress and sys.stdout.isatty()
     last_print = 0.0
@@ -302,6 +380,8 @@ def run(opts: RunOptions) -> RunResult:
             time.sleep(0.5)
             watcher.start_clock(10.0)
             clock_started = time.monotonic()
+            suite = [*NODE_NAMES.values(), "/sim_clock", *(["/recorder"] if opts.record else [])]
+            watcher.last_progress = time.monotonic()
             while watcher.result is None:
                 watcher.spin_once(0.1)
                 failed = {**group.failed(), **recorder.failed()}
@@ -310,6 +390,13 @@ def run(opts: RunOptions) -> RunResult:
                     raise RuntimeError(f"{label} exited with code {code}:\n{group.log(label)[-3000:]}")
                 if time.monotonic() - started > opts.timeout:
                     raise RuntimeError(f"no result after {opts.timeout} s of wall time; logs in {log_dir}")
+                if time.monotonic() - watcher.last_progress > opts.stall_timeout:
+                    raise RuntimeError(f"no node made progress for {opts.stall_timeout} s of wall time (the slowest: "
+                                       f"{watcher.slowest()}): a node is stopped or frozen; logs in {log_dir}")
+                foreign = watcher.foreign_publishers(0.0, suite)
+                if foreign:
+                    raise RuntimeError(f"a node outside this run publishes on the suite's topics: "
+                                       f"{_describe(foreign)}; its data would mix with the run's")
                 now = time.monotonic()
                 if opts.progress and (tty or now - last_print > 5.0):
                     line = _progress_line(watcher.phase, now - clock_started)
@@ -329,13 +416,18 @@ def run(opts: RunOptions) -> RunResult:
             exit_codes.update(recorder.stop(timeout=30.0))
     finally:
         watcher.close()
+        lock.close()
     result = watcher.result
-    if result.get("_level", 0) != 0:
+    if result.get("_level", 0) == 2 or result.get("status") == "error":
         raise RuntimeError(f"calibration failed: {result.get('_message')}")
     if opts.record is not None and not (opts.record / "metadata.yaml").is_file():
         raise RuntimeError(f"the recorder did not close the bag {opts.record} (exit code "
                            f"{exit_codes.get('recorder')}); see {log_dir / 'recorder.log'}")
-    return RunResult(result, wall_time, sim_time, log_dir, exit_codes, cpu, opts.record)
+    outcome = RunResult(result, wall_time, sim_time, log_dir, exit_codes, cpu, opts.record)
+    if result.get("status") != "complete" or result.get("_level", 0) != 0:
+        raise PartialResultError(f"the calibration's result is partial: {result.get('_message')}; result in "
+                                 f"{result.get('result_file')}", outcome)
+    return outcome
 
 
 def comparison_table(configuration: str, result: dict[str, Any], truth_d: float | None) -> str:
@@ -532,6 +624,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(sweep_table(opts.configuration, document))
             _report_run(outcome, opts)
             print(f"figure {figure}; correction table beside it")
+    except PartialResultError as exc:
+        if "pivot_distance_m" in exc.outcome.result:
+            print(comparison_table(opts.configuration, exc.outcome.result, truth_pivot_distance(opts.truth)))
+        print(f"PARTIAL: {exc}", file=sys.stderr)
+        return EXIT_PARTIAL
     except (RuntimeError, FileNotFoundError, FileExistsError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -59,6 +59,7 @@ from flexgantry_ros.core.laser import BridgeTruth, LaserParams, laser_from_param
 from flexgantry_ros.core.paper import TABLE2, TABLE2_HALF_UNIT
 from flexgantry_ros.core.pivot_calibration import (
     JOINT_NAMES,
+    Completeness,
     PivotCalibrationParams,
     PivotSamples,
     PivotSampleSelector,
@@ -147,6 +148,7 @@ CALIBRATION_DEFAULTS: Mapping[str, Any] = MappingProxyType(
         "min_distinct_levels": _FIT_MIN_DISTINCT,
         "distinct_tolerance": _FIT_TOLERANCE,
         "max_encoder_gap": 0.1,
+        "yaw_period": 0.1,
         "min_runs": 2,
     }
 )
@@ -455,6 +457,8 @@ class SimulationResult:
         Wall-clock time of the simulation, s.
     drives : mapping of str to DriveRecord
         What the Y drives published ("y1", "y2"), with their motor and joint forces.
+    completeness : Completeness
+        What the phase events promised against what the calibration kept (complete for an undisturbed run).
     """
 
     fit: PivotFit
@@ -466,6 +470,7 @@ class SimulationResult:
     saturated_frames: int
     wall_time: float
     drives: Mapping[str, DriveRecord]
+    completeness: Completeness
 
 
 def simulate_pivot_experiment(
@@ -553,6 +558,7 @@ def simulate_pivot_experiment(
         saturated_frames=sum(r.saturated_frames for r in records.values()),
         wall_time=time.perf_counter() - started,
         drives=MappingProxyType(records),
+        completeness=selector.completeness(),
     )
 
 

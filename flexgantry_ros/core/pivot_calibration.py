@@ -17,9 +17,10 @@ only once the data it needs have arrived, so the decision does not depend on arr
 from __future__ import annotations
 
 import bisect
+import collections
 import math
 from collections.abc import Collection, Mapping, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -28,7 +29,14 @@ from numpy.typing import NDArray
 from flexgantry_ros.core.calibration import PivotFit, fit_pivot_distance
 from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
 from flexgantry_ros.core.schedule import PhaseEvent
-from flexgantry_ros.core.timeseries import StampedSeries, seconds_to_ns
+from flexgantry_ros.core.timeseries import (
+    ADDED,
+    CONFLICT,
+    DUPLICATE,
+    MAX_STAMP_LEAD_NS,
+    StampedSeries,
+    seconds_to_ns,
+)
 from flexgantry_ros.core.validation import joint_state_problem
 
 #: The calibration's input topics (what the online node subscribes to, and what the offline command reads).
@@ -42,8 +50,20 @@ PIVOT_DISTANCE_TOPIC = "/calibration/pivot_distance"
 RESULT_TOPIC = "/calibration/result"
 
 
+#: Why an input sample is refused (`SampleRejected.kind`). A ``conflict`` (two sources disagree about one stamp,
+#: or a phase event out of sequence) makes a result partial; the others are counted and reported.
+REFUSAL_KINDS = ("malformed", "invalid_stamp", "future", "late", "conflict")
+
+
 class SampleRejected(ValueError):
-    """An input sample cannot be used (malformed, non-finite or out of stamp order); the message says why."""
+    """An input sample cannot be used (malformed, non-finite or out of stamp order); the message says why.
+
+    ``kind`` is one of `REFUSAL_KINDS`.
+    """
+
+    def __init__(self, message: str, kind: str = "malformed") -> None:
+        super().__init__(message)
+        self.kind = kind
 
 
 @dataclass(frozen=True)
@@ -68,6 +88,9 @@ class PivotCalibrationParams:
         x_rel values closer than this count as one level, m.
     max_encoder_gap : float
         Encoder samples bracketing a laser sample may be at most this far apart, s.
+    yaw_period : float
+        Interval of the laser's readings, s: a dwell's window of length W must give at least floor(W / period)
+        samples, or the result is partial. 0: unknown (only dwells without any sample count as missing).
     """
 
     configuration: str = ""
@@ -78,6 +101,7 @@ class PivotCalibrationParams:
     min_distinct_levels: int = 3
     distinct_tolerance: float = 1.0e-6
     max_encoder_gap: float = 0.1
+    yaw_period: float = 0.1
 
     @classmethod
     def from_parameters(cls, values: Mapping[str, Any], where: str = "/calibration") -> PivotCalibrationParams:
@@ -89,14 +113,14 @@ class PivotCalibrationParams:
             A value is of another type than its default (rclpy would refuse it too); ``where`` names the source.
         """
         out: dict[str, Any] = {}
-        for field in fields(cls):
-            name = PARAMETER_NAMES[field.name]
-            value = values.get(name, field.default)
-            if type(value) is not type(field.default):
+        for spec in fields(cls):
+            name = PARAMETER_NAMES[spec.name]
+            value = values.get(name, spec.default)
+            if type(value) is not type(spec.default):
                 raise ConfigurationError(
-                    f"parameter '{name}' of {where} = {value!r} is invalid: expected a {type(field.default).__name__} "
-                    f"like its default {field.default!r} (write 4.0, not 4, for a floating-point parameter)")
-            out[field.name] = value
+                    f"parameter '{name}' of {where} = {value!r} is invalid: expected a {type(spec.default).__name__} "
+                    f"like its default {spec.default!r} (write 4.0, not 4, for a floating-point parameter)")
+            out[spec.name] = value
         return cls(**out)
 
 
@@ -110,6 +134,7 @@ PARAMETER_NAMES: Mapping[str, str] = {
     "min_distinct_levels": "min_distinct_levels",
     "distinct_tolerance": "distinct_tolerance",
     "max_encoder_gap": "max_encoder_gap",
+    "yaw_period": "yaw_period",
 }
 
 
@@ -133,6 +158,92 @@ class PivotSamples:
     x_rel: NDArray[np.float64]
     phi: NDArray[np.float64]
     dwell_index: NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class Completeness:
+    """What a calibration expected from the experiment's phase events against what it got.
+
+    A result is complete when the experiment's ``done`` event arrived, every phase event of the schedule is in,
+    every dwell's window gave at least the samples its length and the laser's period imply, and no two sources
+    disagreed about a stamp (conflicts). Anything else makes it partial, and `problems` says what is missing.
+
+    Attributes
+    ----------
+    finished : bool
+        The ``done`` event arrived.
+    dwells_expected : int
+        Dwells announced.
+    samples_expected, samples_used : int
+        Laser samples the dwells' windows must give (floor(window / yaw_period) each) and samples kept.
+    short_dwells : dict of int to (int, int)
+        Dwells with fewer samples than expected: dwell index -> (used, expected).
+    missing_phases : list of int
+        Indices of phase events of the schedule (0 … count − 1) that never arrived.
+    samples_without_encoder_data : int
+        Laser samples in a window without encoder samples of both Y drives around them.
+    conflicts : dict of str to int
+        Conflicting samples by stream (same stamp, other values; phase events out of sequence).
+    refused : dict of str to int
+        Every refused input sample, by "stream: kind".
+    duplicates : dict of str to int
+        Samples received again unchanged (ignored), by stream.
+    """
+
+    finished: bool
+    dwells_expected: int
+    samples_expected: int
+    samples_used: int
+    short_dwells: dict[int, tuple[int, int]] = field(default_factory=dict)
+    missing_phases: list[int] = field(default_factory=list)
+    samples_without_encoder_data: int = 0
+    conflicts: dict[str, int] = field(default_factory=dict)
+    refused: dict[str, int] = field(default_factory=dict)
+    duplicates: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def problems(self) -> list[str]:
+        """What is missing or wrong, one sentence each; empty when the data are complete."""
+        out = []
+        if not self.finished:
+            out.append("the experiment has not finished (no done event)")
+        if self.missing_phases:
+            out.append(f"{len(self.missing_phases)} phase events never arrived (indices "
+                       f"{_abbreviate(self.missing_phases)})")
+        if self.short_dwells:
+            lacking = sum(e - u for u, e in self.short_dwells.values())
+            out.append(f"{len(self.short_dwells)} of {self.dwells_expected} dwells lack samples ({lacking} of "
+                       f"{self.samples_expected} expected samples missing; dwells "
+                       f"{_abbreviate(sorted(self.short_dwells))})")
+        if self.samples_without_encoder_data:
+            out.append(f"{self.samples_without_encoder_data} laser samples had no encoder samples of both Y drives "
+                       "around them")
+        if self.conflicts:
+            out.append(f"conflicting samples (two sources disagree): {self.conflicts}")
+        return out
+
+    @property
+    def complete(self) -> bool:
+        """True when nothing is missing or in conflict."""
+        return not self.problems
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values for the result document."""
+        return {
+            "samples_expected": self.samples_expected,
+            "samples_used": self.samples_used,
+            "dwells_expected": self.dwells_expected,
+            "dwells_short": {int(k): [int(u), int(e)] for k, (u, e) in sorted(self.short_dwells.items())},
+            "missing_phase_events": list(self.missing_phases),
+            "refused_samples": dict(self.refused),
+            "duplicate_samples": dict(self.duplicates),
+            "missing": self.problems,
+        }
+
+
+def _abbreviate(values: Sequence[int], most: int = 12) -> str:
+    shown = ", ".join(str(v) for v in values[:most])
+    return shown + (f", … ({len(values)} in all)" if len(values) > most else "")
 
 
 class PivotSampleSelector:
@@ -172,77 +283,145 @@ class PivotSampleSelector:
         self._dwells: list[int] = []
         self.samples_without_encoder_data = 0
         """Yaw samples in a calibration window that had no usable encoder samples."""
+        self.refused: collections.Counter[tuple[str, str]] = collections.Counter()
+        """Refused input samples by (stream, `SampleRejected.kind`); streams: phase, yaw, y1, y2."""
+        self.duplicates: collections.Counter[str] = collections.Counter()
+        """Samples received again with the same stamp and values (ignored), by stream."""
+
+    def _refuse(self, stream: str, message: str, kind: str) -> SampleRejected:
+        self.refused[(stream, kind)] += 1
+        return SampleRejected(message, kind)
+
+    def _check_lead(self, stream: str, stamp_ns: int, received_ns: int | None) -> None:
+        if received_ns is not None and stamp_ns > received_ns + MAX_STAMP_LEAD_NS:
+            raise self._refuse(stream, f"stamp {stamp_ns} ns lies {(stamp_ns - received_ns) / 1e9:.3f} s after the "
+                               f"receiver's clock ({received_ns} ns); at most {MAX_STAMP_LEAD_NS / 1e9:g} s are "
+                               "allowed", "future")
+
+    def _append(self, stream: str, series: StampedSeries, stamp_ns: int, values: tuple[float, ...]) -> None:
+        outcome = series.append(stamp_ns, values)
+        if outcome == ADDED:
+            return
+        if outcome == DUPLICATE:
+            self.duplicates[stream] += 1
+            return
+        if outcome == CONFLICT:
+            raise self._refuse(stream, f"stamp {stamp_ns} ns was received before with other values: two sources "
+                               "disagree", "conflict")
+        raise self._refuse(stream, f"stamp {stamp_ns} ns is older than the newest ({series.horizon_ns} ns) and not "
+                           "one kept", "late")
 
     # -- inputs ------------------------------------------------------------------------------------------------
-    def add_phase_fields(self, values: Mapping[str, str]) -> bool:
+    def add_phase_fields(self, values: Mapping[str, str], received_ns: int | None = None) -> bool:
         """Add a phase event given as its key/value strings (`PhaseEvent.to_fields`).
+
+        Events come in sequence (index 0, 1, …, ``count`` − 1) from the trajectory generator. An event received
+        again unchanged (a writer handing its history to a reader it matched anew) is ignored; an opening hold
+        (index 0) with another start begins a new experiment; any other event out of sequence, or one whose
+        ``count`` differs from the experiment's, is a conflict (a second source of phase events).
+
+        Parameters
+        ----------
+        values : mapping of str to str
+        received_ns : int, optional
+            The receiver's clock when the event arrived, ns: an event starting more than `MAX_STAMP_LEAD_NS`
+            after it is refused.
 
         Returns
         -------
         bool
-            True when the event starts a new experiment (the opening hold while phases are held): the earlier
-            experiment was discarded by `reset`.
+            True when the event starts a new experiment: the earlier experiment was discarded by `reset`.
 
         Raises
         ------
         SampleRejected
-            The fields do not parse, or the event starts before the previous one.
+            The fields do not parse, the start is too far ahead, or the event is out of sequence.
         """
         try:
             event = PhaseEvent.from_fields(values)
         except ValueError as exc:
-            raise SampleRejected(str(exc)) from None
-        restarted = event.kind == "hold" and event.index == 0 and bool(self._phases)
-        if restarted:
-            self.reset()
-        if self._starts and event.start_ns < self._starts[-1]:
-            raise SampleRejected(f"phase {event.index} starts before the previous one")
+            raise self._refuse("phase", str(exc), "malformed") from None
+        self._check_lead("phase", event.start_ns, received_ns)
+        if self._phases:
+            last = self._phases[-1]
+            kept = self._phases_by_index().get(event.index)
+            # Compared as fields: NaN positions are equal there, not in the dataclass.
+            if event.index <= last.index and kept is not None and kept.to_fields() == event.to_fields():
+                self.duplicates["phase"] += 1
+                return False
+            restarted = event.kind == "hold" and event.index == 0
+            if restarted:
+                self.reset()
+            # A gap (a lost event, e.g. in a bag) is allowed and reported as missing; going back is not.
+            elif event.index <= last.index or event.count != last.count or event.start_ns < last.start_ns:
+                raise self._refuse("phase", f"phase event {event.index} ({event.kind}, count {event.count}) does "
+                                   f"not follow event {last.index} (count {last.count}): a second source of phase "
+                                   "events?", "conflict")
+        else:
+            restarted = False
+        if event.kind == "done" and event.count >= 0 and event.index != event.count - 1:
+            raise self._refuse("phase", f"done event has index {event.index} of {event.count}", "conflict")
         if event.kind == "done":
             self.done = event
         self._phases.append(event)
         self._starts.append(event.start_ns)
         return restarted
 
-    def add_yaw(self, stamp_ns: int, yaw: float) -> None:
-        """Add a laser reading: yaw (rad) at ``stamp_ns`` (ns).
+    def _phases_by_index(self) -> dict[int, PhaseEvent]:
+        return {e.index: e for e in self._phases}
+
+    def add_yaw(self, stamp_ns: int, yaw: float, received_ns: int | None = None) -> None:
+        """Add a laser reading: yaw (rad) at ``stamp_ns`` (ns), received when the receiver's clock read
+        ``received_ns`` (ns; optional: the stamp may lie at most `MAX_STAMP_LEAD_NS` after it).
+
+        A reading received again unchanged is ignored (counted in `duplicates`).
 
         Raises
         ------
         SampleRejected
-            The yaw is not finite or the stamp is not newer than the previous reading's.
+            The yaw is not finite, the stamp lies too far ahead, a reading with this stamp and another value was
+            received (``conflict``), or the stamp is older than the newest otherwise (``late``).
         """
         if not math.isfinite(yaw):
-            raise SampleRejected(f"non-finite yaw {yaw}")
-        if not self._yaw.append(stamp_ns, (yaw,)):
-            raise SampleRejected(f"stamp not newer than {self._yaw.horizon_ns} ns")
+            raise self._refuse("yaw", f"non-finite yaw {yaw}", "malformed")
+        self._check_lead("yaw", stamp_ns, received_ns)
+        if stamp_ns <= self.processed_ns:
+            # Decided already: compare with the kept sample of that stamp, if it was kept.
+            i = bisect.bisect_left(self._stamps, stamp_ns)
+            if i < len(self._stamps) and self._stamps[i] == stamp_ns:
+                if self._phi[i] == float(yaw):
+                    self.duplicates["yaw"] += 1
+                    return
+                raise self._refuse("yaw", f"stamp {stamp_ns} ns was received before with another yaw: two sources "
+                                   "disagree", "conflict")
+        self._append("yaw", self._yaw, stamp_ns, (float(yaw),))
 
     def add_joint_state(self, axis: str, stamp_ns: int, names: Sequence[str], position: Sequence[float],
-                        velocity: Sequence[float], effort: Sequence[float]) -> None:
+                        velocity: Sequence[float], effort: Sequence[float], received_ns: int | None = None) -> None:
         """Add an encoder JointState of Y drive ``axis`` stamped ``stamp_ns`` (ns; positions m, velocities m/s,
-        efforts N). Joints other than ``axis`` in the sample are ignored.
+        efforts N). Joints other than ``axis`` in the sample are ignored. ``received_ns`` as for `add_yaw`.
 
         Raises
         ------
         SampleRejected
-            The sample is malformed (`joint_state_problem`) or its stamp is not newer than the axis's previous.
+            The sample is malformed (`joint_state_problem`), or refused as by `add_encoder`.
         """
         problem = joint_state_problem(names, position, velocity, effort, self.known_joints)
         if problem is not None:
-            raise SampleRejected(problem)
+            raise self._refuse(axis, problem, "malformed")
         if axis in names:
-            self.add_encoder(axis, stamp_ns, position[list(names).index(axis)])
+            self.add_encoder(axis, stamp_ns, position[list(names).index(axis)], received_ns)
 
-    def add_encoder(self, axis: str, stamp_ns: int, position: float) -> None:
-        """Add the encoder position (m) of Y drive ``axis`` at ``stamp_ns`` (ns).
+    def add_encoder(self, axis: str, stamp_ns: int, position: float, received_ns: int | None = None) -> None:
+        """Add the encoder position (m) of Y drive ``axis`` at ``stamp_ns`` (ns); ``received_ns`` as for `add_yaw`.
 
         Raises
         ------
         SampleRejected
-            The stamp is not newer than the axis's previous sample.
+            The stamp lies too far ahead, conflicts with a kept sample, or is older than the newest otherwise.
         """
-        series = self._encoders[axis]
-        if not series.append(stamp_ns, (position,)):
-            raise SampleRejected(f"stamp {stamp_ns} ns of joint {axis} is not newer than {series.horizon_ns}")
+        self._check_lead(axis, stamp_ns, received_ns)
+        self._append(axis, self._encoders[axis], stamp_ns, (float(position),))
 
     # -- selection ---------------------------------------------------------------------------------------------
     def _phase_at(self, stamp_ns: int) -> PhaseEvent | None:
@@ -308,6 +487,36 @@ class PivotSampleSelector:
         arrive, every one received) is decided."""
         return self.done is not None and (self.processed_ns >= self.done.start_ns or not yaw_live)
 
+    def completeness(self) -> Completeness:
+        """What the experiment's phase events promised and what the selection holds (see `Completeness`)."""
+        settling, period = self._settling_ns, seconds_to_ns(self.params.yaw_period)
+        used = collections.Counter(self._dwells)
+        short: dict[int, tuple[int, int]] = {}
+        expected_total = 0
+        dwells = [e for e in self._phases if e.kind == "dwell" and e.dwell_index >= 0]
+        for event in dwells:
+            window = event.end_ns - event.start_ns - settling
+            expected = max(window // period, 0) if period > 0 else 1
+            expected_total += expected
+            if used[event.dwell_index] < expected:
+                short[event.dwell_index] = (used[event.dwell_index], expected)
+        count = self._phases[-1].count if self._phases else -1
+        present = {e.index for e in self._phases}
+        missing_phases = sorted(set(range(count)) - present) if count >= 0 else []
+        conflicts = {stream: n for (stream, kind), n in self.refused.items() if kind == "conflict"}
+        return Completeness(
+            finished=self.done is not None,
+            dwells_expected=len(dwells),
+            samples_expected=expected_total,
+            samples_used=len(self._stamps),
+            short_dwells=short,
+            missing_phases=missing_phases,
+            samples_without_encoder_data=self.samples_without_encoder_data,
+            conflicts=conflicts,
+            refused={f"{stream}: {kind}": n for (stream, kind), n in sorted(self.refused.items())},
+            duplicates=dict(self.duplicates),
+        )
+
     @property
     def samples(self) -> PivotSamples:
         """The samples kept so far."""
@@ -332,6 +541,35 @@ def fit_samples(params: PivotCalibrationParams, samples: PivotSamples) -> PivotF
                               distinct_tolerance=params.distinct_tolerance)
 
 
+#: A result's ``status``: every expected sample used; a fit from data with something missing (``missing`` says
+#: what); no fit (``error`` says why).
+STATUSES = ("complete", "partial", "error")
+
+
+def mark_status(document: dict[str, Any], completeness: Completeness, error: str | None,
+                problems: Sequence[str] = ()) -> str:
+    """Write ``status`` and what was expected and missing into a result ``document``; return the status.
+
+    Parameters
+    ----------
+    document : dict
+        The result document, changed in place.
+    completeness : Completeness
+        The selector's account of the data.
+    error : str or None
+        Why the calibration gave no result, if it did not.
+    problems : sequence of str
+        Further reasons the data cannot be trusted whole, found outside the selector (e.g. a publisher on an
+        input topic that is not the suite's).
+    """
+    document.update(completeness.to_dict())
+    missing = [*completeness.problems, *problems]
+    document["missing"] = missing
+    status = "error" if error is not None else ("partial" if missing else "complete")
+    document["status"] = status
+    return status
+
+
 @dataclass(frozen=True)
 class PivotResult:
     """One calibration result.
@@ -339,7 +577,8 @@ class PivotResult:
     Attributes
     ----------
     document : dict
-        The result file's content (README "Files"): unit-suffixed keys, plain Python values.
+        The result file's content (README "Files"): unit-suffixed keys, plain Python values; ``status`` is one of
+        `STATUSES` and ``missing`` lists what the data lack.
     fit : PivotFit or None
         The fit, None when it failed.
     error : str or None
@@ -350,15 +589,23 @@ class PivotResult:
     fit: PivotFit | None
     error: str | None
 
+    @property
+    def status(self) -> str:
+        """One of `STATUSES`."""
+        return str(self.document["status"])
 
-def pivot_result(selector: PivotSampleSelector, dropped: Mapping[str, int]) -> PivotResult:
-    """Fit the selector's samples and build the result document.
+
+def pivot_result(selector: PivotSampleSelector, dropped: Mapping[str, int],
+                 problems: Sequence[str] = ()) -> PivotResult:
+    """Fit the selector's samples and build the result document, marked complete, partial or error.
 
     Parameters
     ----------
     selector : PivotSampleSelector
     dropped : mapping of str to int
         Input messages dropped, by topic.
+    problems : sequence of str
+        Further reasons the data are not whole (`mark_status`).
     """
     params, samples = selector.params, selector.samples
     document: dict[str, Any] = {
@@ -370,10 +617,13 @@ def pivot_result(selector: PivotSampleSelector, dropped: Mapping[str, int]) -> P
         "samples_without_encoder_data": selector.samples_without_encoder_data,
         "dropped_messages": dict(dropped),
     }
+    completeness = selector.completeness()
     try:
         fit = fit_samples(params, samples)
     except CalibrationError as exc:
         document["error"] = str(exc)
+        mark_status(document, completeness, str(exc), problems)
         return PivotResult(document, None, str(exc))
     document.update(fit.to_dict())
+    mark_status(document, completeness, None, problems)
     return PivotResult(document, fit, None)

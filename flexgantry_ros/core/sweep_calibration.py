@@ -16,7 +16,7 @@ identified p1 into x_rel and split half and half with opposite signs for y1 and 
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,7 +27,7 @@ from flexgantry_ros.core.correction import CorrectionTable, build_correction_tab
 from flexgantry_ros.core.errors import CalibrationError
 from flexgantry_ros.core.guideway import TRAVEL_MAX, TRAVEL_MIN
 from flexgantry_ros.core.iso230 import Iso230Result, evaluate_iso230
-from flexgantry_ros.core.pivot_calibration import PivotSampleSelector
+from flexgantry_ros.core.pivot_calibration import PivotSampleSelector, mark_status
 from flexgantry_ros.core.schedule import PhaseEvent
 
 
@@ -251,8 +251,13 @@ class SweepSession:
             self.error = str(exc)
         return True
 
-    def finish(self, selector: PivotSampleSelector) -> tuple[dict[str, object], str | None]:
-        """Evaluate every pass; the result document and the error, if any (after `update` with complete=True)."""
+    def finish(self, selector: PivotSampleSelector,
+               problems: Sequence[str] = ()) -> tuple[dict[str, object], str | None]:
+        """Evaluate every pass; the result document and the error, if any (after `update` with complete=True).
+
+        The document is marked complete, partial or error (`mark_status`) from the selector's account of the data
+        and further ``problems``.
+        """
         self._take_samples(selector)
         self.update(selector, complete=True)
         passes: list[SweepPass] = []
@@ -263,7 +268,9 @@ class SweepSession:
             except CalibrationError as exc:
                 error = error or f"pass {k}: {exc}"
         self.evaluated = {p.pass_index: p for p in passes}
-        return sweep_document(self.configuration, passes, self.table, self.p1_source, error), error
+        document = sweep_document(self.configuration, passes, self.table, self.p1_source, error)
+        mark_status(document, selector.completeness(), error, problems)
+        return document, error
 
 
 def read_p1(path: str | os.PathLike[str]) -> float:

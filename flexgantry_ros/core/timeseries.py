@@ -15,6 +15,43 @@ import numpy as np
 
 NS_PER_S = 1_000_000_000
 
+#: How far a message's stamp may lie ahead of the receiver's clock, ns. Under sim time a receiver's clock trails
+#: the sim_clock's by at most the clock's ``lag`` (every participant's progress is within ``lag`` of the clock,
+#: and progress never passes a node's own clock), so a stamp further ahead than this is no honest sample; on
+#: wall time the clocks are the same machine's. The sim_clock's ``lag`` is bounded below this.
+MAX_STAMP_LEAD_NS = 15 * NS_PER_S
+
+
+class InvalidStamp(ValueError):
+    """A stamp is not a valid time (builtin_interfaces/Time with nanosec outside [0, 1e9), negative seconds)."""
+
+
+def stamp_from_parts(sec: int, nanosec: int) -> int:
+    """builtin_interfaces/Time (``sec``, ``nanosec``) as integer ns.
+
+    Raises
+    ------
+    InvalidStamp
+        ``nanosec`` is outside [0, 1e9) (it would be read as seconds later) or ``sec`` is negative.
+    """
+    sec, nanosec = int(sec), int(nanosec)
+    if not 0 <= nanosec < NS_PER_S:
+        raise InvalidStamp(f"invalid stamp: nanosec {nanosec} is outside [0, 1e9)")
+    if sec < 0:
+        raise InvalidStamp(f"invalid stamp: negative sec {sec}")
+    return sec * NS_PER_S + nanosec
+
+
+#: Outcomes of `StampedSeries.append`.
+ADDED = "added"
+"""The sample is newer than every sample so far and was appended."""
+DUPLICATE = "duplicate"
+"""A sample with this stamp and the same values is kept already (a writer handing its history again)."""
+CONFLICT = "conflict"
+"""A sample with this stamp but other values is kept already: two sources disagree."""
+LATE = "late"
+"""The stamp is older than the newest sample and not one of the kept samples: out of order, or too old to check."""
+
 
 def seconds_to_ns(t: float) -> int:
     """Convert seconds to integer nanoseconds, rounding to the nearest nanosecond."""
@@ -70,15 +107,28 @@ class StampedSeries:
         """Stamp of the oldest sample kept, ns, or None while empty."""
         return self._stamps[0] if self._stamps else None
 
-    def append(self, stamp_ns: int, values: Sequence[float]) -> bool:
-        """Add a sample; refuse (return False) one that is not newer than the newest."""
+    def append(self, stamp_ns: int, values: Sequence[float]) -> str:
+        """Add a sample newer than the newest; say what became of it.
+
+        Returns
+        -------
+        str
+            `ADDED`; or, for a stamp not newer than the newest, `DUPLICATE` (same stamp and values as a kept
+            sample: nothing changes), `CONFLICT` (same stamp as a kept sample, other values) or `LATE` (any other
+            older stamp). Only `ADDED` changes the series: a refused sample never becomes the reference that later
+            samples are compared with.
+        """
         if len(values) != self.width:
             raise ValueError(f"sample has {len(values)} channels, this series has {self.width}")
+        sample = tuple(float(v) for v in values)
         if self._stamps and stamp_ns <= self._stamps[-1]:
-            return False
+            i = bisect.bisect_left(self._stamps, stamp_ns)
+            if i < len(self._stamps) and self._stamps[i] == stamp_ns:
+                return DUPLICATE if self._values[i] == sample else CONFLICT
+            return LATE
         self._stamps.append(int(stamp_ns))
-        self._values.append(tuple(float(v) for v in values))
-        return True
+        self._values.append(sample)
+        return ADDED
 
     def latest(self) -> tuple[int, np.ndarray] | None:
         """The newest sample as (stamp ns, values (width,)), or None while empty."""

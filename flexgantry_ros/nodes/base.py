@@ -37,7 +37,15 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 
 from flexgantry_ros.core.errors import ConfigurationError
-from flexgantry_ros.core.timeseries import StampedSeries
+from flexgantry_ros.core.timeseries import (
+    ADDED,
+    CONFLICT,
+    DUPLICATE,
+    MAX_STAMP_LEAD_NS,
+    InvalidStamp,
+    StampedSeries,
+    stamp_from_parts,
+)
 from flexgantry_ros.core.validation import joint_state_problem
 from flexgantry_ros.nodes import qos
 
@@ -316,6 +324,8 @@ class JointStateInput:
         self.node = node
         self.topic = topic
         self.series = {j: StampedSeries(3) for j in joints}
+        self.conflicts = 0
+        """Samples refused because a sample of the same stamp with other values was kept."""
         self.subscription = node.subscribe(JointState, topic, self._callback, qos.SENSOR_STREAM, on_sample)
 
     def covers(self, stamp_ns: int) -> bool:
@@ -351,21 +361,42 @@ class JointStateInput:
         if problem is not None:
             self.node.drop(self.topic, problem)
             return
-        stamp = stamp_to_ns(msg.header.stamp)
+        try:
+            stamp = stamp_to_ns(msg.header.stamp)
+        except InvalidStamp as exc:
+            self.node.drop(self.topic, str(exc))
+            return
+        now = self.node.now_ns()
+        if stamp > now + MAX_STAMP_LEAD_NS:
+            # Never the reference later samples are compared with: one such message would block the stream.
+            self.node.drop(self.topic, f"stamp {stamp} ns lies {(stamp - now) / 1e9:.3f} s after this node's clock; "
+                           f"at most {MAX_STAMP_LEAD_NS / 1e9:g} s are allowed")
+            return
         for i, name in enumerate(msg.name):
             series = self.series.get(name)
             if series is None:
                 continue
             velocity = msg.velocity[i] if msg.velocity else 0.0
             effort = msg.effort[i] if msg.effort else 0.0
-            if not series.append(stamp, (msg.position[i], velocity, effort)):
-                self.node.drop(self.topic, f"stamp {stamp} ns of joint {name} is not newer than {series.horizon_ns}")
-                return
+            outcome = series.append(stamp, (msg.position[i], velocity, effort))
+            if outcome == ADDED or outcome == DUPLICATE:
+                # A duplicate: a writer handing its history again to a reader it matched anew. Nothing changes.
+                continue
+            self.conflicts += outcome == CONFLICT
+            self.node.drop(self.topic, f"stamp {stamp} ns of joint {name} " + (
+                "was received before with other values: two sources disagree" if outcome == CONFLICT
+                else f"is older than the newest ({series.horizon_ns} ns)"))
+            return
+
+    @property
+    def delivered(self) -> bool:
+        """True once any wanted joint has had a sample: from then on its data are waited for, never held."""
+        return any(s.horizon_ns is not None for s in self.series.values())
 
 
 def stamp_to_ns(stamp: Any) -> int:
-    """builtin_interfaces/Time as integer ns."""
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+    """builtin_interfaces/Time as integer ns; raises `InvalidStamp` for nanosec outside [0, 1e9) or negative sec."""
+    return stamp_from_parts(stamp.sec, stamp.nanosec)
 
 
 def set_stamp(stamp: Any, t_ns: int) -> None:

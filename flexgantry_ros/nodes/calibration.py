@@ -23,6 +23,7 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Vector3Stamped
+from rclpy.clock import Clock, ClockType
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
@@ -40,6 +41,7 @@ from flexgantry_ros.core.pivot_calibration import (
 from flexgantry_ros.core.results import write_new_yaml
 from flexgantry_ros.core.schedule import PhaseEvent
 from flexgantry_ros.core.sweep_calibration import SweepSession, new_session
+from flexgantry_ros.core.timeseries import InvalidStamp
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import GANTRY_JOINTS, GantryNode, ParamSpec, run_node, set_stamp, stamp_to_ns
 
@@ -55,6 +57,9 @@ PARAMETERS = (
               1.0e-3),
     ParamSpec("max_encoder_gap", 0.1, "encoder samples bracketing a laser sample may be at most this far apart; "
               "a laser sample without such samples is not used (and counted)", "s", 1.0e-6, 10.0),
+    ParamSpec("yaw_period", 0.1, "interval of the laser's readings: each dwell window of length W must give at "
+              "least floor(W / yaw_period) samples, or the result is partial; 0: unknown (only dwells without any "
+              "sample count as missing)", "s", 0.0, 10.0),
     ParamSpec("output_dir", "~/.ros/flexgantry_ros/results", "directory of the result files (never overwritten)"),
     ParamSpec("p1", 0.0, "sweep: identified slope dphi/dx_rel that converts the yaw into the correction; 0: take "
               "it from pivot_result_file or this node's own Section 5.1 fit", "rad/m", 0.0, 100.0),
@@ -86,29 +91,36 @@ class CalibrationNode(GantryNode):
         self.every(1.0, self._process)
         self._finished = False
         self._missing_warned = 0
+        self._delivered: set[str] = set()
+        self._sources: dict[str, set[str]] = {}
+        self.create_timer(1.0, self._note_sources, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._process()
 
     # -- inputs ---------------------------------------------------------------------------------------------
     def _on_encoder(self, axis: str, topic: str, msg: JointState) -> None:
         self.count_received(topic)
+        self._delivered.add(topic)
         try:
             self._selector.add_joint_state(axis, stamp_to_ns(msg.header.stamp), msg.name, msg.position,
-                                           msg.velocity, msg.effort)
-        except SampleRejected as exc:
+                                           msg.velocity, msg.effort, received_ns=self.now_ns())
+        except (SampleRejected, InvalidStamp) as exc:
             self.drop(topic, str(exc))
 
     def _on_yaw(self, msg: Vector3Stamped) -> None:
         self.count_received(YAW_TOPIC)
+        self._delivered.add(YAW_TOPIC)
         try:
-            self._selector.add_yaw(stamp_to_ns(msg.header.stamp), msg.vector.z)
-        except SampleRejected as exc:
+            self._selector.add_yaw(stamp_to_ns(msg.header.stamp), msg.vector.z, received_ns=self.now_ns())
+        except (SampleRejected, InvalidStamp) as exc:
             self.drop(YAW_TOPIC, str(exc))
 
     def _on_phase(self, msg: DiagnosticArray) -> None:
         self.count_received(PHASE_TOPIC)
+        self._delivered.add(PHASE_TOPIC)
         for status in msg.status:
             try:
-                restarted = self._selector.add_phase_fields({kv.key: kv.value for kv in status.values})
+                restarted = self._selector.add_phase_fields({kv.key: kv.value for kv in status.values},
+                                                            received_ns=self.now_ns())
             except SampleRejected as exc:
                 self.drop(PHASE_TOPIC, str(exc))
                 continue
@@ -132,13 +144,36 @@ class CalibrationNode(GantryNode):
         return session
 
     # -- processing -------------------------------------------------------------------------------------------
+    def _live(self, *subscriptions: Any) -> bool:
+        """An input can still deliver: a publisher is matched, or it has delivered before.
+
+        A source that has delivered and is no longer matched may be stopped for a while (a frozen process's
+        participant drops out of discovery after its lease and comes back); its data are waited for, never
+        decided as missing: if it never comes back, the run ends with an error elsewhere, or ``~/fit`` gives a
+        partial result that says what is missing.
+        """
+        return any(sub.get_publisher_count() > 0 or sub.topic_name in self._delivered for sub in subscriptions)
+
+    def _note_sources(self) -> None:
+        """Remember every node that publishes on an input topic (a second one means data of another source)."""
+        for sub in (*self._encoder_subs, self._yaw_sub, self._phase_sub):
+            names = {f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                     for info in self.get_publishers_info_by_topic(sub.topic_name)}
+            self._sources.setdefault(sub.topic_name, set()).update(names)
+
+    def _source_problems(self) -> list[str]:
+        """Input topics that more than one node has published on during this experiment."""
+        self._note_sources()
+        return [f"{len(nodes)} nodes published on {topic} ({', '.join(sorted(nodes))}): data of another source "
+                "may be mixed in" for topic, nodes in sorted(self._sources.items()) if len(nodes) > 1]
+
     def _process(self) -> None:
         if self._finished:
             self.report_progress(self.now_ns())
             return
-        blocked_at = self._selector.process(
-            phases_live=self._phase_sub.get_publisher_count() > 0,
-            encoders_live=any(sub.get_publisher_count() > 0 for sub in self._encoder_subs))
+        phases_live = self._phase_sub.get_publisher_count() > 0 or (
+            PHASE_TOPIC in self._delivered and self._selector.done is None)
+        blocked_at = self._selector.process(phases_live=phases_live, encoders_live=self._live(*self._encoder_subs))
         missing = self._selector.samples_without_encoder_data
         if missing > self._missing_warned:
             self._missing_warned = missing
@@ -146,7 +181,7 @@ class CalibrationNode(GantryNode):
                 f"laser samples in a dwell without encoder samples of both Y drives within "
                 f"{self._p['max_encoder_gap']} s around them are not used ({missing} so far)",
                 throttle_duration_sec=5.0)
-        complete = self._selector.complete(yaw_live=self._yaw_sub.get_publisher_count() > 0)
+        complete = self._selector.complete(yaw_live=self._live(self._yaw_sub))
         if self._sweep is not None and self._sweep.update(self._selector, complete):
             self._publish_table(self._sweep)
         if complete:
@@ -156,10 +191,11 @@ class CalibrationNode(GantryNode):
 
     # -- results ----------------------------------------------------------------------------------------------
     def _fit(self) -> tuple[dict[str, Any], str | None]:
+        problems = self._source_problems()
         if self._sweep is not None:
-            document, error = self._sweep.finish(self._selector)
+            document, error = self._sweep.finish(self._selector, problems)
             return {**document, "dropped_messages": self.dropped}, error
-        result = pivot_result(self._selector, self.dropped)
+        result = pivot_result(self._selector, self.dropped, problems)
         if result.fit is not None:
             self._own_p1 = result.fit.p1
         return result.document, result.error
@@ -190,7 +226,8 @@ class CalibrationNode(GantryNode):
         document = {**document, "result_file": str(path)}
         if sweep:
             return self._publish_status(document, error, "angular correction evaluated", path)
-        if error is None:
+        # Only a complete result goes on the topic a controller may take d_G from; a partial one is on ~/result.
+        if document["status"] == "complete":
             self._d_pub.publish(Float64(data=float(document["pivot_distance_m"])))
             self.count_published(self._d_pub.topic_name)
         message = self._publish_status(document, error, "pivot distance identified", path)
@@ -199,12 +236,16 @@ class CalibrationNode(GantryNode):
         d = document["pivot_distance_m"]
         self.get_logger().info(f"identified d_G = {d * 1e3:.3f} mm from {document['n_samples']} samples "
                                f"(written to {path})")
-        return f"d_G = {d!r} m; result in {path}"
+        return f"d_G = {d!r} m; {message}"
 
     def _publish_status(self, document: dict[str, Any], error: str | None, success: str, path: Any) -> str:
+        """Publish the result on ~/result (level OK complete, WARN partial, ERROR error); return its message."""
         status = DiagnosticStatus(name=self.get_fully_qualified_name(), hardware_id="flexgantry")
-        status.level = DiagnosticStatus.ERROR if error else DiagnosticStatus.OK
-        status.message = error or success
+        partial = document.get("status") == "partial"
+        status.level = (DiagnosticStatus.ERROR if error else DiagnosticStatus.WARN if partial
+                        else DiagnosticStatus.OK)
+        status.message = error or (f"{success} from partial data: {'; '.join(document['missing'])}" if partial
+                                   else success)
         status.values = [KeyValue(key=k, value=str(v)) for k, v in document.items()]
         array = DiagnosticArray(status=[status])
         set_stamp(array.header.stamp, self.now_ns())
@@ -213,6 +254,9 @@ class CalibrationNode(GantryNode):
         if error:
             self.get_logger().error(f"calibration failed: {error} (written to {path})")
             return f"calibration failed: {error}"
+        if partial:
+            self.get_logger().warning(f"{status.message} (written to {path})")
+            return f"PARTIAL: {status.message}; result in {path}"
         return f"{success}; result in {path}"
 
     def _finish(self) -> None:
@@ -222,7 +266,7 @@ class CalibrationNode(GantryNode):
     def _on_fit(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         document, error = self._fit()
         response.message = self._publish_result(document, error)
-        response.success = error is None
+        response.success = document["status"] == "complete"
         return response
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:

@@ -10,7 +10,8 @@ other gantry joints in the same message are allowed), steps its P-PI-PI cascade 
 estimate m/s, motor force N as effort) and, every ``ground_truth_period``, ``ground_truth`` (true position,
 velocity, force: emulator only, what the laser sees). A frame is computed once the setpoint stream has reached
 its end (cubic Hermite interpolation of position and velocity to the position-loop ticks), so the result does not
-depend on message timing. Without a setpoint publisher the drive holds its last setpoint.
+depend on message timing. A drive that has never had a setpoint holds its initial position; once setpoints have
+come, it waits for them (it never runs on a held setpoint).
 
 The Y drives carry their own mass, half of the bridge and a share of the X slide that depends on where it is:
 (1/2 ± x3/d_G), + for y1 (Eq. 6), taken from the x3 entry of the setpoint when there is one. The compliant joints
@@ -144,7 +145,9 @@ class DriveEmulatorNode(GantryNode):
         """Frame ends that can be computed now: up to the clock, and up to the setpoints while they come."""
         until = self.now_ns()
         series = self._setpoint.series[self._axis]
-        if self._setpoint.alive:
+        # Wait for setpoints while their publisher is up or once it has delivered (a frozen generator drops out of
+        # discovery and comes back); only a drive that never had a setpoint holds its initial position.
+        if self._setpoint.alive or self._setpoint.delivered:
             horizon = series.horizon_ns
             last_tick = int(self._tick_offsets[-1])
             # A frame's last position tick needs a setpoint at or after it.

@@ -69,7 +69,9 @@ class LaserInterferometerNode(GantryNode):
         now = self.now_ns()
         until = now
         for stream in self._truth:
-            if stream.alive:  # wait for a drive that is up; one that is gone holds its last position
+            # Wait for a drive that is up or has delivered: a drive whose process is frozen drops out of discovery
+            # after its lease and comes back; its last position held meanwhile would be a wrong reading.
+            if stream.alive or stream.delivered:
                 horizon = stream.horizon_ns
                 until = min(until, self._last_ns if horizon is None else horizon)
         stamps = grid_points_ns(self._last_ns, until, self._period_ns)

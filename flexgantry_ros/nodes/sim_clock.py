@@ -16,7 +16,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
-from flexgantry_ros.core.timeseries import seconds_to_ns
+from flexgantry_ros.core.timeseries import InvalidStamp, seconds_to_ns
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import PROGRESS_TOPIC, GantryNode, ParamSpec, run_node, set_stamp, stamp_to_ns
 
@@ -26,15 +26,16 @@ HEARTBEAT_S = 0.1
 PARAMETERS = (
     ParamSpec("rate", 0.0, "real-time factor; 0 runs as fast as the slowest participant allows", "1", 0.0, 1.0e4),
     ParamSpec("step", 0.1, "clock step", "s", 1.0e-4, 10.0),
-    ParamSpec("lag", 0.5, "how far the clock may run ahead of the slowest participant's progress (>= step)", "s",
-              1.0e-4, 100.0),
+    ParamSpec("lag", 0.5, "how far the clock may run ahead of the slowest participant's progress (>= step; below "
+              "the 15 s a stamp may lead a receiver's clock)", "s", 1.0e-4, 10.0),
     ParamSpec("participants", [""], "fully qualified names of the nodes to wait for before the first step and to "
               "hold back for; [''] (ROS cannot type an empty list) means every node that reports progress"),
     ParamSpec("start_time", 0.0, "sim time of the first /clock message", "s", 0.0, 1.0e9),
     ParamSpec("end_time", 0.0, "stop advancing at this sim time (0: never)", "s", 0.0, 1.0e9),
     ParamSpec("autostart", True, "start as soon as the participants are present; false: wait for ~/start"),
-    ParamSpec("stall_timeout", 10.0, "wall time after which a participant that holds the clock back without "
-              "progressing is given up on", "s", 0.1, 3600.0),
+    ParamSpec("stall_warning", 10.0, "wall time after which a participant that holds the clock back without "
+              "progressing is reported (the clock keeps waiting for it: a frozen node must not change a result)",
+              "s", 0.1, 3600.0),
 )
 
 
@@ -53,7 +54,7 @@ class SimClock(GantryNode):
         self._rate = float(p["rate"])
         self._expected = {name for name in p["participants"] if name}
         self._end_ns = seconds_to_ns(p["end_time"])
-        self._stall_timeout = float(p["stall_timeout"])
+        self._stall_warning = float(p["stall_warning"])
         self._now_ns = seconds_to_ns(p["start_time"])
         self._start_ns = self._now_ns
         self._progress: dict[str, int] = {}
@@ -88,7 +89,11 @@ class SimClock(GantryNode):
 
     def _on_progress(self, msg: Header) -> None:
         self.count_received(PROGRESS_TOPIC)
-        name, stamp = msg.frame_id, stamp_to_ns(msg.stamp)
+        try:
+            name, stamp = msg.frame_id, stamp_to_ns(msg.stamp)
+        except InvalidStamp as exc:
+            self.drop(PROGRESS_TOPIC, str(exc))
+            return
         if stamp > self._progress.get(name, -1):
             self._progress[name] = stamp
             self._last_advance[name] = time.monotonic()
@@ -140,11 +145,13 @@ class SimClock(GantryNode):
         now = time.monotonic()
         for name, stamp in list(self._progress.items()):
             holding = stamp < self._now_ns + self._step_ns - self._lag_ns
-            if holding and now - self._last_advance[name] > self._stall_timeout:
-                self.get_logger().error(f"participant {name} made no progress for {self._stall_timeout} s of wall "
-                                        f"time at {stamp / 1e9:.3f} s; no longer waiting for it")
-                del self._progress[name]
-                self._expected.discard(name)
+            stalled = now - self._last_advance[name]
+            if holding and stalled > self._stall_warning:
+                # Giving up on it would let the others run on without its data: a frozen node would change the
+                # result. The clock waits; whoever runs the suite decides how long (the runner's stall timeout).
+                self.get_logger().warning(f"participant {name} has made no progress for {stalled:.0f} s of wall "
+                                          f"time at {stamp / 1e9:.3f} s; the clock waits for it",
+                                          throttle_duration_sec=self._stall_warning)
         self._advance()
 
 

@@ -43,6 +43,8 @@ def test_recovers_the_true_pivot_distance_within_three_standard_errors(configura
     assert fit.n_levels == 17
     assert fit.n_samples == 97 * 35
     assert len(set(result.samples.dwell_index.tolist())) == 97
+    # And the calibration knew to expect exactly those: the result is complete.
+    assert result.completeness.complete and result.completeness.samples_expected == 97 * 35
     assert result.saturated_frames == 0
     # The loops hold the encoder readings at the setpoints: the scale errors show in the true yaw only.
     step = StepProfileParams().step

@@ -4,7 +4,7 @@ a one-pass selection over the whole record, and the node's defaults."""
 from __future__ import annotations
 
 import bisect
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -47,8 +47,9 @@ class Streams:
     yaw: tuple[np.ndarray, np.ndarray]  # stamps ns, rad
 
 
-def streams(seed: int = 3) -> Streams:
-    """Encoders every 50 ms with a few samples lost (gaps beyond max_encoder_gap), yaw every 100 ms, odd stamps."""
+def streams(seed: int = 3, loss: float = 0.12) -> Streams:
+    """Encoders every 50 ms with a share ``loss`` of samples lost (gaps beyond max_encoder_gap), yaw every 100 ms,
+    odd stamps."""
     rng = np.random.default_rng(seed)
     events = schedule([0.0, 5e-5, 1e-4, 1.5e-4, 1e-4, 5e-5])
     end = events[-1].start_ns + S // 2
@@ -60,7 +61,7 @@ def streams(seed: int = 3) -> Streams:
     encoders = {}
     for axis, sign in (("y1", 0.5), ("y2", -0.5)):
         t = np.arange(50_000_000, end, 50_000_000) + int(rng.integers(0, 3_000_000))
-        t = t[rng.random(len(t)) > 0.12]  # lost samples
+        t = t[rng.random(len(t)) >= loss]  # lost samples
         encoders[axis] = (t, 1e-3 + sign * np.interp(t, knots_t, knots_x) + rng.normal(0.0, 2e-8, len(t)))
     t = np.arange(100_000_000, end, 100_000_000)
     return Streams(events, encoders, (t, np.interp(t, knots_t, knots_x) / 0.7158 + 1e-5
@@ -161,12 +162,20 @@ def test_the_opening_hold_of_a_new_experiment_restarts_the_selection() -> None:
 
 @pytest.mark.parametrize(("call", "match"), [
     (lambda s: s.add_yaw(S, float("nan")), "non-finite yaw"),
-    (lambda s: (s.add_yaw(S, 0.0), s.add_yaw(S, 0.0)), "not newer"),
+    (lambda s: (s.add_yaw(S, 0.0), s.add_yaw(S, 1e-6)), "other values: two sources disagree"),
+    (lambda s: (s.add_yaw(S, 0.0), s.add_yaw(S - 1, 0.0)), "older than the newest"),
+    (lambda s: s.add_yaw(S + 16 * S, 0.0, received_ns=S), "after the receiver's clock"),
+    (lambda s: s.add_encoder("y1", S + 16 * S, 0.0, received_ns=S), "after the receiver's clock"),
     (lambda s: s.add_joint_state("y1", S, ["y1", "z9"], [0.0, 0.0], [], []), "unknown joint"),
     (lambda s: s.add_joint_state("y1", S, ["y1"], [0.0, 1.0], [], []), "1 names but 2 positions"),
     (lambda s: s.add_phase_fields({"kind": "dwell"}), "lacks field"),
     (lambda s: [s.add_phase_fields(PhaseEvent("move", t, t, i).to_fields()) for i, t in ((1, S), (2, 0))],
-     "starts before the previous one"),
+     "does not follow event 1"),
+    (lambda s: [s.add_phase_fields(PhaseEvent("move", S, S, i, count=5).to_fields()) for i in (2, 1)],
+     "does not follow event 2"),
+    (lambda s: [s.add_phase_fields(PhaseEvent(k, S, S, i, count=c).to_fields())
+                for k, i, c in (("move", 1, 5), ("done", 2, 3))], "does not follow event 1"),
+    (lambda s: s.add_phase_fields(PhaseEvent("done", S, S, 2, count=5).to_fields()), "done event has index 2"),
 ])
 def test_bad_inputs_are_rejected_with_the_reason(call: object, match: str) -> None:
     selector = PivotSampleSelector(PARAMS, JOINT_NAMES)
@@ -174,10 +183,80 @@ def test_bad_inputs_are_rejected_with_the_reason(call: object, match: str) -> No
         call(selector)  # type: ignore[operator]
 
 
+def run_selector(data: Streams, skip: Callable[[str, object], bool] = lambda kind, item: False,
+                 again: bool = False) -> PivotSampleSelector:
+    """A selector fed with ``data`` (items for which ``skip`` is true left out; with ``again``, every item twice)."""
+    selector = PivotSampleSelector(PARAMS, JOINT_NAMES)
+    for kind, item in messages(data, np.random.default_rng(0)):
+        if not skip(kind, item):
+            for _ in range(2 if again else 1):
+                feed(selector, kind, item)
+    selector.process(phases_live=False, encoders_live=False)
+    return selector
+
+
+def test_a_whole_record_gives_a_complete_result() -> None:
+    data = streams(loss=0.0)
+    result = pivot_result(run_selector(data), {})
+    dwells = [e for e in data.events if e.kind == "dwell"]
+    assert result.status == "complete" and result.document["missing"] == []
+    # Each 1.5 s dwell less 0.5 s settling holds 10 readings of the 0.1 s laser.
+    assert result.document["samples_expected"] == 10 * len(dwells) == result.document["samples_used"]
+
+
+def test_lost_encoder_samples_make_the_result_partial() -> None:
+    result = pivot_result(run_selector(streams()), {})
+    assert result.status == "partial" and result.document["samples_without_encoder_data"] > 0
+    assert any("had no encoder samples of both Y drives" in m for m in result.document["missing"])
+
+
+def test_a_record_received_twice_gives_the_same_samples_and_says_so() -> None:
+    data = streams(loss=0.0)
+    once, twice = run_selector(data), run_selector(data, again=True)
+    np.testing.assert_array_equal(once.samples.phi, twice.samples.phi)
+    assert pivot_result(twice, {}).status == "complete"
+    assert twice.duplicates["yaw"] == len(data.yaw[0]) and twice.duplicates["phase"] == len(data.events)
+
+
+def test_lost_laser_samples_make_the_result_partial_and_say_where() -> None:
+    data = streams(loss=0.0)
+    dwell = next(e for e in data.events if e.kind == "dwell" and e.dwell_index == 2)
+    lost = lambda kind, item: kind == "yaw" and dwell.start_ns <= int(item[0]) < dwell.end_ns  # type: ignore[index]  # noqa: E731
+    result = pivot_result(run_selector(data, lost), {})
+    assert result.fit is not None and result.status == "partial"
+    assert result.document["dwells_short"] == {2: [0, 10]}
+    assert any("1 of 6 dwells lack samples (10 of 60" in m for m in result.document["missing"])
+
+
+def test_a_lost_phase_event_or_a_missing_done_makes_the_result_partial() -> None:
+    data = streams(loss=0.0)
+    no_move = pivot_result(run_selector(data, lambda kind, item: kind == "phase" and item.index == 3), {})  # type: ignore[attr-defined]
+    assert no_move.status == "partial" and no_move.document["missing_phase_events"] == [3]
+    unfinished = pivot_result(run_selector(data, lambda kind, item: kind == "phase" and item.kind == "done"), {})  # type: ignore[attr-defined]
+    assert unfinished.status == "partial" and "no done event" in unfinished.document["missing"][0]
+
+
+@pytest.mark.parametrize("decided", [False, True])
+def test_a_conflicting_sample_makes_the_result_partial(decided: bool) -> None:
+    """A second reading of one stamp with another value, whether the first was decided already or not."""
+    data = streams(loss=0.0)
+    selector = run_selector(data)
+    kept = selector.samples
+    t, v = (int(kept.stamps_ns[5]), float(kept.phi[5])) if decided else (int(data.yaw[0][-1]) + S, 0.0)
+    if not decided:
+        selector.add_yaw(t, v)
+    selector.add_yaw(t, v)  # unchanged: ignored
+    with pytest.raises(SampleRejected, match="two sources disagree"):
+        selector.add_yaw(t, v + 1e-6)
+    result = pivot_result(selector, {})
+    assert result.status == "partial" and selector.completeness().conflicts == {"yaw": 1}
+
+
 def test_the_result_document_of_too_few_samples_says_why() -> None:
     result = pivot_result(PivotSampleSelector(PARAMS, JOINT_NAMES), {"/x": 2})
     assert result.fit is None and result.error is not None and "at least 3 samples" in result.error
     assert result.document["dropped_messages"] == {"/x": 2} and result.document["error"] == result.error
+    assert result.status == "error"
 
 
 def test_parameters_of_the_wrong_type_are_refused() -> None:
