@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Vector3Stamped
@@ -198,3 +199,76 @@ def test_one_x_rel_level_gives_an_error_result_and_no_pivot_distance(ros: Ros, t
     assert inputs.d == []
     files = list(tmp_path.glob("*.yaml"))
     assert len(files) == 1 and "distinct x_rel levels" in yaml.safe_load(files[0].read_text())["error"]
+
+
+def test_lost_readings_give_a_partial_result_that_says_where_and_no_pivot_distance(ros: Ros, tmp_path: Path) -> None:
+    events = _schedule([0.0, 5e-5, 1e-4, 1.5e-4, 5e-5])
+    lost = next(e for e in events if e.kind == "dwell" and e.dwell_index == 2)
+    _calibration(ros, tmp_path)
+    inputs = Inputs(ros)
+    inputs.wait_for()
+    inputs.publish_events(events)
+    real_yaw = inputs.yaw
+
+    class LossyYaw:
+        """Passes on every reading but those of one dwell (a laser that lost its beam there)."""
+
+        def publish(self, msg: Vector3Stamped) -> None:
+            t = msg.header.stamp.sec * S + msg.header.stamp.nanosec
+            if not lost.start_ns <= t < lost.end_ns:
+                real_yaw.publish(msg)
+
+    inputs.yaw = LossyYaw()  # type: ignore[assignment]
+    inputs.publish_measurements(events)
+    ros.spin_until(lambda: bool(inputs.results), what="the calibration result")
+    ros.spin_for(0.3)
+
+    status = inputs.results[0].status[0]
+    assert level_of(status) == 1  # WARN: a fit, from partial data
+    assert "partial data" in status.message and "1 of 5 dwells lack samples (10 of 50" in status.message
+    values = _values(inputs.results[0])
+    assert values["status"] == "partial" and values["dwells_short"] == "{2: [0, 10]}"
+    assert inputs.d == []  # nothing on the topic a controller takes d_G from
+    (file,) = tmp_path.glob("*.yaml")
+    document = yaml.safe_load(file.read_text())
+    assert document["status"] == "partial" and document["samples_used"] == 40 and document["samples_expected"] == 50
+
+
+def test_a_second_publisher_on_an_input_is_named_and_the_result_is_partial(ros: Ros, tmp_path: Path) -> None:
+    events = _schedule([0.0, 5e-5, 1e-4])
+    calibration = _calibration(ros, tmp_path)
+    inputs = Inputs(ros)
+    intruder = ros.add(rclpy.create_node("intruder", context=ros.context))
+    intruder.create_publisher(JointState, "/y1/joint_states", qos.SENSOR_STREAM)
+    inputs.wait_for()
+    ros.spin_until(lambda: calibration.count_publishers("/y1/joint_states") == 2, what="the second publisher")
+    ros.spin_for(1.5)  # the calibration notes who publishes every second
+    inputs.publish_events(events)
+    inputs.publish_measurements(events)
+    ros.spin_until(lambda: bool(inputs.results), what="the calibration result")
+    values = _values(inputs.results[0])
+    assert values["status"] == "partial"
+    assert "2 nodes published on /y1/joint_states (/intruder, /test_probe)" in values["missing"]
+    assert inputs.d == []
+
+
+def test_a_reading_stamped_far_ahead_or_invalid_is_refused_and_blocks_nothing(ros: Ros, tmp_path: Path) -> None:
+    events = _schedule([0.0, 5e-5, 1e-4, 1.5e-4, 5e-5])
+    calibration = _calibration(ros, tmp_path)
+    inputs = Inputs(ros)
+    inputs.wait_for()
+    inputs.publish_events(events)
+    bad = Vector3Stamped()  # the node runs on wall time: 1000 s after its clock
+    set_stamp(bad.header.stamp, calibration.now_ns() + 1000 * S)
+    bad.vector.z = 1.0
+    inputs.yaw.publish(bad)
+    invalid = JointState(name=["y1"], position=[0.0], velocity=[0.0], effort=[0.0])
+    invalid.header.stamp.sec, invalid.header.stamp.nanosec = 1, 1_500_000_000
+    inputs.encoders["y1"].publish(invalid)
+    x_rel, phi = inputs.publish_measurements(events)
+    ros.spin_until(lambda: bool(inputs.d) and bool(inputs.results), what="the calibration result")
+
+    expected = fit_pivot_distance(x_rel, phi, DESIGN_D)
+    assert inputs.d == [pytest.approx(expected.pivot_distance, rel=1e-12)]
+    assert _values(inputs.results[0])["status"] == "complete"
+    assert calibration.dropped == {"/laser_interferometer/yaw": 1, "/y1/joint_states": 1}
