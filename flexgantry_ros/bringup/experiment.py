@@ -187,6 +187,7 @@ class _Watcher:
 
         self._rclpy = rclpy
         self._PhaseEvent = PhaseEvent
+        self._unknown = qos.UNKNOWN_NODE_NAME
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=int(env["ROS_DOMAIN_ID"]))
         self.node = rclpy.create_node("experiment_runner", context=self.context)
@@ -206,8 +207,11 @@ class _Watcher:
         """Nodes that publish on each of ``topics`` (fully qualified names; topics without any left out)."""
         out = {}
         for topic in topics:
+            # A writer seen before its participant's node names (discovery of a process that comes back) has no
+            # name yet: it cannot be told apart, and is taken for what the names show once they come.
             names = sorted({f"{i.node_namespace.rstrip('/')}/{i.node_name}"
-                            for i in self.node.get_publishers_info_by_topic(topic)})
+                            for i in self.node.get_publishers_info_by_topic(topic)
+                            if i.node_name != self._unknown})
             if names:
                 out[topic] = names
         return out
@@ -456,7 +460,8 @@ def comparison_table(configuration: str, result: dict[str, Any], truth_d: float 
     if "pivot_distance_ci_low_m" in r:
         out.append(f"{'confidence interval d_G (mm)':28s}{'':10s}  [{r['pivot_distance_ci_low_m'] * 1e3:.2f}, "
                    f"{r['pivot_distance_ci_high_m'] * 1e3:.2f}]")
-    out.append(f"{result.get('n_samples', '?')} samples in {result.get('n_dwells', '?')} dwells")
+    out.append(f"{result.get('n_samples', '?')} samples in {result.get('n_dwells', '?')} dwells "
+               f"({result.get('samples_expected', '?')} expected): result {result.get('status', '?')}")
     return "\n".join(out)
 
 
@@ -484,6 +489,8 @@ def sweep_table(configuration: str, document: dict[str, Any]) -> str:
     out.append(f"{len(before.get('positions_m', []))} targets, p1 = {document.get('p1_rad_per_m', float('nan')):.5f} "
                f"rad/m ({document.get('p1_source', '?')}), correction up to "
                f"{document.get('table_max_correction_m', float('nan')) * 1e6:.2f} um per drive")
+    out.append(f"{document.get('samples_used', '?')} of {document.get('samples_expected', '?')} expected samples: "
+               f"result {document.get('status', '?')}")
     return "\n".join(out)
 
 

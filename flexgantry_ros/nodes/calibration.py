@@ -44,6 +44,7 @@ from flexgantry_ros.core.sweep_calibration import SweepSession, new_session
 from flexgantry_ros.core.timeseries import InvalidStamp
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import GANTRY_JOINTS, GantryNode, ParamSpec, run_node, set_stamp, stamp_to_ns
+from flexgantry_ros.nodes.qos import UNKNOWN_NODE_NAME
 
 PARAMETERS = (
     ParamSpec("configuration", "", "label of the machine configuration (e.g. 1a), used in the result"),
@@ -157,8 +158,10 @@ class CalibrationNode(GantryNode):
     def _note_sources(self) -> None:
         """Remember every node that publishes on an input topic (a second one means data of another source)."""
         for sub in (*self._encoder_subs, self._yaw_sub, self._phase_sub):
+            # A writer whose node names are not discovered yet (a process coming back) cannot be told apart.
             names = {f"{info.node_namespace.rstrip('/')}/{info.node_name}"
-                     for info in self.get_publishers_info_by_topic(sub.topic_name)}
+                     for info in self.get_publishers_info_by_topic(sub.topic_name)
+                     if info.node_name != UNKNOWN_NODE_NAME}
             self._sources.setdefault(sub.topic_name, set()).update(names)
 
     def _source_problems(self) -> list[str]:

@@ -58,3 +58,7 @@ PROGRESS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
+
+
+#: The node name rmw reports for an endpoint whose participant's node names are not discovered yet.
+UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"
