@@ -53,7 +53,7 @@ from flexgantry_ros.core.drive import (
     y_drive_mass,
 )
 from flexgantry_ros.core.encoder import EncoderParams, LinearEncoder
-from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
 from flexgantry_ros.core.guideway import GuidewayParams
 from flexgantry_ros.core.laser import BridgeTruth, LaserParams, laser_from_parameters
 from flexgantry_ros.core.paper import TABLE2, TABLE2_HALF_UNIT
@@ -63,7 +63,7 @@ from flexgantry_ros.core.pivot_calibration import (
     PivotCalibrationParams,
     PivotSamples,
     PivotSampleSelector,
-    fit_samples,
+    pivot_result,
 )
 from flexgantry_ros.core.schedule import phase_events
 from flexgantry_ros.core.seeds import source_seeds
@@ -135,6 +135,10 @@ LASER_DEFAULTS: Mapping[str, Any] = MappingProxyType(
         **{f"truth.guideway.{name}": value for name, value in _field_defaults(GuidewayParams).items()
            if name not in ("travel_min", "travel_max")},
         "truth.guideway.seed": 0,
+        "truth.beam.interruptions": "",
+        "truth.beam.interruption_rate": 0.0,
+        "truth.beam.interruption_duration": 0.0,
+        "truth.beam.seed": 0,
     }
 )
 
@@ -538,7 +542,7 @@ def simulate_pivot_experiment(
     truth = laser.truth
     laser_ns = grid_points_ns(0, end_ns, seconds_to_ns(laser_p["sample_period"]))
     true_positions = [_series(r.ground_truth_ns, r.true_position).interpolate(laser_ns)[:, 0] for r in records.values()]
-    phi = laser.measure(*true_positions)
+    laser_ns, phi = laser.readings(laser_ns, *true_positions)
 
     calibration = _snapshot(node_parameters(design, CALIBRATION_NODE), CALIBRATION_DEFAULTS, CALIBRATION_NODE)
     # The calibration node's own sample selection, fed with everything the run published.
@@ -546,11 +550,14 @@ def simulate_pivot_experiment(
     for event in events:
         selector.add_phase_fields(event.to_fields())
     select_from_run(selector, records, laser_ns, phi)
-    samples = selector.samples
-    fit = fit_samples(selector.params, samples)
+    # The node's result: whole dwells only, marked complete or partial.
+    result = pivot_result(selector, {})
+    if result.fit is None:
+        raise CalibrationError(str(result.error))
+    completeness = selector.completeness()
     return SimulationResult(
-        fit=fit,
-        samples=samples,
+        fit=result.fit,
+        samples=selector.samples.without_dwells(completeness.short_dwells),
         truth_pivot_distance=truth.pivot_distance,
         configuration=selector.params.configuration,
         seed=seed,
@@ -558,7 +565,7 @@ def simulate_pivot_experiment(
         saturated_frames=sum(r.saturated_frames for r in records.values()),
         wall_time=time.perf_counter() - started,
         drives=MappingProxyType(records),
-        completeness=selector.completeness(),
+        completeness=completeness,
     )
 
 

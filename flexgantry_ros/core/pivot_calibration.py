@@ -159,6 +159,11 @@ class PivotSamples:
     phi: NDArray[np.float64]
     dwell_index: NDArray[np.int64]
 
+    def without_dwells(self, dwells: Collection[int]) -> PivotSamples:
+        """The samples of every dwell but ``dwells``."""
+        keep = ~np.isin(self.dwell_index, np.fromiter(dwells, dtype=np.int64, count=len(dwells)))
+        return PivotSamples(self.stamps_ns[keep], self.x_rel[keep], self.phi[keep], self.dwell_index[keep])
+
 
 @dataclass(frozen=True)
 class Completeness:
@@ -175,9 +180,11 @@ class Completeness:
     dwells_expected : int
         Dwells announced.
     samples_expected, samples_used : int
-        Laser samples the dwells' windows must give (floor(window / yaw_period) each) and samples kept.
+        Laser samples the dwells' windows must give (floor(window / yaw_period) each) and samples of whole dwells,
+        the ones a fit uses.
     short_dwells : dict of int to (int, int)
-        Dwells with fewer samples than expected: dwell index -> (used, expected).
+        Dwells with fewer samples than expected, left out of the fit (a beam interruption or a gap in the
+        encoder data may have spoilt the rest of the dwell too): dwell index -> (kept, expected).
     missing_phases : list of int
         Indices of phase events of the schedule (0 … count − 1) that never arrived.
     samples_without_encoder_data : int
@@ -214,7 +221,7 @@ class Completeness:
             lacking = sum(e - u for u, e in self.short_dwells.values())
             out.append(f"{len(self.short_dwells)} of {self.dwells_expected} dwells lack samples ({lacking} of "
                        f"{self.samples_expected} expected samples missing; dwells "
-                       f"{_abbreviate(sorted(self.short_dwells))})")
+                       f"{_abbreviate(sorted(self.short_dwells))}, left out of the fit)")
         if self.samples_without_encoder_data:
             out.append(f"{self.samples_without_encoder_data} laser samples had no encoder samples of both Y drives "
                        "around them")
@@ -234,6 +241,7 @@ class Completeness:
             "samples_used": self.samples_used,
             "dwells_expected": self.dwells_expected,
             "dwells_short": {int(k): [int(u), int(e)] for k, (u, e) in sorted(self.short_dwells.items())},
+            "dwells_excluded": sorted(int(k) for k in self.short_dwells),
             "missing_phase_events": list(self.missing_phases),
             "refused_samples": dict(self.refused),
             "duplicate_samples": dict(self.duplicates),
@@ -508,7 +516,7 @@ class PivotSampleSelector:
             finished=self.done is not None,
             dwells_expected=len(dwells),
             samples_expected=expected_total,
-            samples_used=len(self._stamps),
+            samples_used=len(self._stamps) - sum(u for u, _ in short.values()),
             short_dwells=short,
             missing_phases=missing_phases,
             samples_without_encoder_data=self.samples_without_encoder_data,
@@ -607,7 +615,8 @@ def pivot_result(selector: PivotSampleSelector, dropped: Mapping[str, int],
     problems : sequence of str
         Further reasons the data are not whole (`mark_status`).
     """
-    params, samples = selector.params, selector.samples
+    completeness = selector.completeness()
+    params, samples = selector.params, selector.samples.without_dwells(completeness.short_dwells)
     document: dict[str, Any] = {
         "configuration": params.configuration,
         "design_pivot_distance_m": params.design_pivot_distance,
@@ -617,7 +626,6 @@ def pivot_result(selector: PivotSampleSelector, dropped: Mapping[str, int],
         "samples_without_encoder_data": selector.samples_without_encoder_data,
         "dropped_messages": dict(dropped),
     }
-    completeness = selector.completeness()
     try:
         fit = fit_samples(params, samples)
     except CalibrationError as exc:

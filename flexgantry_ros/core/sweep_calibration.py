@@ -16,7 +16,7 @@ identified p1 into x_rel and split half and half with opposite signs for y1 and 
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -95,8 +95,8 @@ class SweepCalibration:
             raise CalibrationError(f"pass {pass_index}: no dwell announced at target(s) {missing}")
         return np.array([found[i] for i in range(len(found))])
 
-    def evaluate(self, pass_index: int) -> SweepPass:
-        """ISO 230-2 statistics of pass ``pass_index``.
+    def evaluate(self, pass_index: int, exclude: Collection[int] = ()) -> SweepPass:
+        """ISO 230-2 statistics of pass ``pass_index``, without the dwells ``exclude`` (dwell indices).
 
         Raises
         ------
@@ -107,7 +107,8 @@ class SweepCalibration:
         """
         positions = self.targets(pass_index)
         events = [self._dwells.get(d) for d in self._dwell_index]
-        keep = [e is not None and e.pass_index == pass_index for e in events]
+        keep = [e is not None and e.pass_index == pass_index and d not in exclude
+                for e, d in zip(events, self._dwell_index, strict=True)]
         dwells = [e for e, k in zip(events, keep, strict=True) if k and e is not None]
         statistics = evaluate_iso230(
             positions,
@@ -246,7 +247,7 @@ class SweepSession:
             if self.p1 is None:
                 raise CalibrationError("no p1 to convert the yaw into a correction: give the calibration the p1 "
                                        "parameter or a pivot_result_file, or run the Section 5.1 experiment first")
-            self.table = correction_table(self._calibration.evaluate(0), self.p1)
+            self.table = correction_table(self._calibration.evaluate(0, _short(selector)), self.p1)
         except CalibrationError as exc:
             self.error = str(exc)
         return True
@@ -262,15 +263,21 @@ class SweepSession:
         self.update(selector, complete=True)
         passes: list[SweepPass] = []
         error = self.error
+        exclude = _short(selector)
         for k in self._calibration.passes:
             try:
-                passes.append(self._calibration.evaluate(k))
+                passes.append(self._calibration.evaluate(k, exclude))
             except CalibrationError as exc:
                 error = error or f"pass {k}: {exc}"
         self.evaluated = {p.pass_index: p for p in passes}
         document = sweep_document(self.configuration, passes, self.table, self.p1_source, error)
         mark_status(document, selector.completeness(), error, problems)
         return document, error
+
+
+def _short(selector: PivotSampleSelector) -> set[int]:
+    """Dwells with fewer samples than their window implies: left out, as in the pivot fit."""
+    return set(selector.completeness().short_dwells)
 
 
 def read_p1(path: str | os.PathLike[str]) -> float:

@@ -194,18 +194,18 @@ def simulate_sweep_experiment(
         laser_ns = grid_points_ns(0, until_ns, seconds_to_ns(laser_p["sample_period"]))
         true_positions = [_series(r.ground_truth_ns, r.true_position).interpolate(laser_ns)[:, 0]
                           for r in records.values()]
-        phi = laser.measure(*true_positions)
         # The same machine without noise and jitter: the yaw the calibration should find.
         quiet = laser_from_parameters({**laser_p, "noise_std": 0.0, "truth.yaw_jitter_std": 0.0,
                                        "resolution": 1e-15}, seeds["laser"])
         clean = quiet.measure(*true_positions) - laser_p["truth.mounting_offset"]
+        read_ns, phi = laser.readings(laser_ns, *true_positions)
         selector = PivotSampleSelector(params, JOINT_NAMES)
         session = SweepSession(p1, "parameter p1", params.configuration, calibration_min_runs)
         for event in generator.events:
             if event.start_ns <= until_ns:
                 selector.add_phase_fields(event.to_fields())
                 session.add_event(event)
-        select_from_run(selector, records, laser_ns, phi)
+        select_from_run(selector, records, read_ns, phi)
         return records, session, selector, dict(zip(laser_ns.tolist(), clean.tolist(), strict=True))
 
     def true_means(selector: PivotSampleSelector, clean: Mapping[int, float], pass_index: int) -> NDArray[np.float64]:

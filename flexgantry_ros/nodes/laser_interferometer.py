@@ -4,7 +4,9 @@ Samples on an absolute grid of ``sample_period`` of the node clock. The sample a
 ground truth at t (interpolated between their ground-truth samples), so it waits until both drives have
 published past t. Publishes geometry_msgs/Vector3Stamped on ``~/yaw``: ``vector.z`` is the yaw in rad; x and y
 (roll, pitch) are not measured and are NaN. The ``truth.guideway.*`` parameters give the rails' errors along the
-Y travel and the direction-dependent reversal (`flexgantry_ros.core.guideway`); all zero: perfect rails.
+Y travel and the direction-dependent reversal (`flexgantry_ros.core.guideway`); all zero: perfect rails. The
+``truth.beam.*`` parameters interrupt the beam (scheduled windows, or at random): no readings then, as the
+instrument gives none (`flexgantry_ros.core.laser.BeamInterruptions`).
 """
 
 from __future__ import annotations
@@ -46,6 +48,14 @@ PARAMETERS = (
               1, 16),
     ParamSpec("truth.guideway.seed", 0, "EMULATED MACHINE TRUTH: seed of the rails' shape (the machine's, not the "
               "run's)", "", 0, 2**31 - 1),
+    ParamSpec("truth.beam.interruptions", "", "EMULATED MACHINE TRUTH: scheduled beam interruptions, no readings "
+              "in them: windows 'start-end' in s of machine time, separated by commas (e.g. '12.0-13.5, 40-41')"),
+    ParamSpec("truth.beam.interruption_rate", 0.0, "EMULATED MACHINE TRUTH: random beam interruptions per second "
+              "of machine time", "1/s", 0.0, 10.0),
+    ParamSpec("truth.beam.interruption_duration", 0.0, "EMULATED MACHINE TRUTH: length of each random beam "
+              "interruption", "s", 0.0, 100.0),
+    ParamSpec("truth.beam.seed", 0, "EMULATED MACHINE TRUTH: seed of the random beam interruptions", "", 0,
+              2**31 - 1),
 )
 
 
@@ -78,14 +88,15 @@ class LaserInterferometerNode(GantryNode):
         if len(stamps) and all(s.horizon_ns is not None for s in self._truth):
             x1 = self._truth[0].positions_at(stamps)["y1"]
             x2 = self._truth[1].positions_at(stamps)["y2"]
-            for stamp, yaw in zip(stamps, self._laser.measure(x1, x2), strict=True):
+            kept, readings = self._laser.readings(stamps, x1, x2)
+            for stamp, yaw in zip(kept, readings, strict=True):
                 msg = Vector3Stamped()
                 set_stamp(msg.header.stamp, int(stamp))
                 msg.header.frame_id = self._frame_id
                 msg.vector.x = msg.vector.y = float("nan")
                 msg.vector.z = float(yaw)
                 self._pub.publish(msg)
-            self.count_published(self._topic, len(stamps))
+            self.count_published(self._topic, len(kept))
             for stream in self._truth:
                 stream.discard_before(int(stamps[-1]))
         elif len(stamps):

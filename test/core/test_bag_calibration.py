@@ -52,9 +52,9 @@ def write_bag(path: Path, data: Streams, chunk_size: int = bags.DEFAULT_CHUNK_SI
             writer.write(topic, t_ns, raw)
 
 
-def shifted_streams() -> Streams:
+def shifted_streams(loss: float = 0.12) -> Streams:
     """`streams` with every stamp on T0, as `write_bag` records them."""
-    data = streams()
+    data = streams(loss=loss)
     return Streams([on_t0(e) for e in data.events], {a: (t + T0, x) for a, (t, x) in data.encoders.items()},
                    (data.yaw[0] + T0, data.yaw[1]))
 
@@ -64,11 +64,12 @@ def pivot() -> PivotDistanceFromBag:
 
 
 def test_offline_calibration_of_a_bag_is_the_selection_and_fit_of_the_online_code(tmp_path: Path) -> None:
-    write_bag(tmp_path / "bag", streams())
+    write_bag(tmp_path / "bag", streams(loss=0.0))
     report = calibrate_bag(tmp_path / "bag", [pivot])
     (result,) = report.results
     assert result.error is None and result.warnings == [] and not report.salvaged
-    data = shifted_streams()
+    assert result.document["status"] == "complete"
+    data = shifted_streams(loss=0.0)
     stamps, x_rel, phi, missing = one_pass(data, PARAMS)
     fit = fit_pivot_distance(x_rel, phi, PARAMS.design_pivot_distance)
     assert result.document["pivot_distance_m"] == fit.pivot_distance  # to the last digit
@@ -78,7 +79,7 @@ def test_offline_calibration_of_a_bag_is_the_selection_and_fit_of_the_online_cod
 
 
 def test_a_truncated_bag_is_calibrated_from_what_can_be_salvaged_with_a_warning(tmp_path: Path) -> None:
-    write_bag(tmp_path / "bag", streams(), chunk_size=4096)
+    write_bag(tmp_path / "bag", streams(loss=0.0), chunk_size=4096)
     (mcap,) = (tmp_path / "bag").glob("*.mcap")
     mcap.write_bytes(mcap.read_bytes()[: int(mcap.stat().st_size * 0.7)])
     report = calibrate_bag(tmp_path / "bag", [pivot])
@@ -96,7 +97,7 @@ def test_a_truncated_bag_is_calibrated_from_what_can_be_salvaged_with_a_warning(
             writer.write(m.topic, m.t_ns, bags.serialize(m.message))
     (prefix,) = calibrate_bag(tmp_path / "prefix", [pivot]).results
     assert prefix.document == result.document
-    write_bag(tmp_path / "complete", streams())
+    write_bag(tmp_path / "complete", streams(loss=0.0))
     (complete,) = calibrate_bag(tmp_path / "complete", [pivot]).results
     assert 0 < result.document["n_samples"] < complete.document["n_samples"]
 
