@@ -176,7 +176,9 @@ class Completeness:
     Attributes
     ----------
     finished : bool
-        The ``done`` event arrived.
+        The ``done`` (or ``stopped``) event arrived.
+    stopped : (int, str) or None
+        When (ns) and why the testbench stopped early, if it did.
     dwells_expected : int
         Dwells announced.
     samples_expected, samples_used : int
@@ -198,6 +200,7 @@ class Completeness:
     """
 
     finished: bool
+    stopped: tuple[int, str] | None
     dwells_expected: int
     samples_expected: int
     samples_used: int
@@ -214,6 +217,9 @@ class Completeness:
         out = []
         if not self.finished:
             out.append("the experiment has not finished (no done event)")
+        if self.stopped is not None:
+            when, why = self.stopped
+            out.append(f"the testbench stopped at {when / 1e9:.3f} s: {why or 'no reason given'}")
         if self.missing_phases:
             out.append(f"{len(self.missing_phases)} phase events never arrived (indices "
                        f"{_abbreviate(self.missing_phases)})")
@@ -360,6 +366,9 @@ class PivotSampleSelector:
             restarted = event.kind == "hold" and event.index == 0
             if restarted:
                 self.reset()
+            elif event.kind == "stopped" and event.index > last.index and event.count == last.count:
+                self._stop(event)
+                return False
             # A gap (a lost event, e.g. in a bag) is allowed and reported as missing; going back is not.
             elif event.index <= last.index or event.count != last.count or event.start_ns < last.start_ns:
                 raise self._refuse("phase", f"phase event {event.index} ({event.kind}, count {event.count}) does "
@@ -374,6 +383,16 @@ class PivotSampleSelector:
         self._phases.append(event)
         self._starts.append(event.start_ns)
         return restarted
+
+    def _stop(self, event: PhaseEvent) -> None:
+        """End the experiment at ``event.start_ns``: phases and kept samples from then on never happened."""
+        cut = bisect.bisect_left(self._starts, event.start_ns)
+        del self._phases[cut:], self._starts[cut:]
+        keep = bisect.bisect_left(self._stamps, event.start_ns)
+        del self._stamps[keep:], self._x_rel[keep:], self._phi[keep:], self._dwells[keep:]
+        self.done = event
+        self._phases.append(event)
+        self._starts.append(event.start_ns)
 
     def _phases_by_index(self) -> dict[int, PhaseEvent]:
         return {e.index: e for e in self._phases}
@@ -438,7 +457,7 @@ class PivotSampleSelector:
 
     def _waiting_for_phase(self, stamp_ns: int) -> bool:
         last = self._phases[-1] if self._phases else None
-        return last is None or (last.kind != "done" and stamp_ns >= last.end_ns)
+        return last is None or (last.kind not in ("done", "stopped") and stamp_ns >= last.end_ns)
 
     def process(self, *, phases_live: bool, encoders_live: bool) -> int | None:
         """Decide every yaw sample that can be decided now, in stamp order.
@@ -510,10 +529,13 @@ class PivotSampleSelector:
                 short[event.dwell_index] = (used[event.dwell_index], expected)
         count = self._phases[-1].count if self._phases else -1
         present = {e.index for e in self._phases}
-        missing_phases = sorted(set(range(count)) - present) if count >= 0 else []
+        stopped = self.done if self.done is not None and self.done.kind == "stopped" else None
+        # A stopped experiment's schedule was cut: its later phases are not missing, they never came to be.
+        missing_phases = sorted(set(range(count)) - present) if count >= 0 and stopped is None else []
         conflicts = {stream: n for (stream, kind), n in self.refused.items() if kind == "conflict"}
         return Completeness(
             finished=self.done is not None,
+            stopped=None if stopped is None else (stopped.start_ns, stopped.reason),
             dwells_expected=len(dwells),
             samples_expected=expected_total,
             samples_used=len(self._stamps) - sum(u for u, _ in short.values()),

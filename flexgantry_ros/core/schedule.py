@@ -12,7 +12,9 @@ from dataclasses import dataclass
 
 from flexgantry_ros.core.trajectory import Trajectory
 
-KINDS = ("hold", "move", "dwell", "done")
+#: ``stopped`` ends an experiment early (a drive tripped, or a stop was asked for): it starts at the instant the
+#: testbench stopped, which may lie before phases already announced; what follows it never happened.
+KINDS = ("hold", "move", "dwell", "done", "stopped")
 PROFILES = ("step", "sweep")
 
 
@@ -47,6 +49,8 @@ class PhaseEvent:
         Direction of approach of a sweep phase, +1 or −1 (0 for a step profile).
     x_lin_target : float
         Mean Y position (x1 + x2)/2 of the sweep target, m (nan when not applicable).
+    reason : str
+        Why the experiment stopped (``stopped`` events; empty otherwise).
     """
 
     kind: str
@@ -62,6 +66,7 @@ class PhaseEvent:
     target_index: int = -1
     direction: int = 0
     x_lin_target: float = float("nan")
+    reason: str = ""
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -97,6 +102,7 @@ class PhaseEvent:
             "target_index": str(self.target_index),
             "direction": str(self.direction),
             "x_lin_target_m": repr(self.x_lin_target),
+            **({"reason": self.reason} if self.reason else {}),
         }
 
     @classmethod
@@ -117,6 +123,7 @@ class PhaseEvent:
                 target_index=int(fields.get("target_index", "-1")),
                 direction=int(fields.get("direction", "0")),
                 x_lin_target=float(fields.get("x_lin_target_m", "nan")),
+                reason=fields.get("reason", ""),
             )
         except KeyError as exc:
             raise ValueError(f"phase event lacks field {exc.args[0]!r}") from None

@@ -274,3 +274,35 @@ def test_the_parameters_are_the_calibration_nodes() -> None:
         name = PARAMETER_NAMES[field.name]
         assert type(node[name]) is type(field.default) and node[name] == field.default, name
     assert tuple(JOINT_NAMES) == tuple(GANTRY_JOINTS)
+
+
+@pytest.mark.parametrize("stop_first", [False, True])
+def test_a_stop_cuts_the_experiment_at_its_instant_whenever_it_arrives(stop_first: bool) -> None:
+    """Samples and phases from the stop on never happened, whether the stop came before they were decided or
+    after; the dwell it cut is left out, the result is partial and says why."""
+    data = streams(loss=0.0)
+    dwell = next(e for e in data.events if e.kind == "dwell" and e.dwell_index == 3)
+    stop_ns = dwell.start_ns + S  # in the middle of dwell 3's window
+    last = next(e for e in data.events if e.start_ns > stop_ns)
+    stop = PhaseEvent("stopped", stop_ns, stop_ns, last.index + 1, count=last.count, reason="y1 tripped: test")
+    selector = PivotSampleSelector(PARAMS, JOINT_NAMES)
+    events = [e for e in data.events if e.index <= last.index]
+    for event in events:
+        selector.add_phase_fields(event.to_fields())
+    if stop_first:
+        selector.add_phase_fields(stop.to_fields())
+    for kind, item in messages(Streams([], data.encoders, data.yaw), np.random.default_rng(1)):
+        feed(selector, kind, item)
+    selector.process(phases_live=True, encoders_live=False)
+    if not stop_first:
+        selector.add_phase_fields(stop.to_fields())
+    selector.process(phases_live=True, encoders_live=False)
+    assert selector.complete(yaw_live=True)
+    result = pivot_result(selector, {})
+    assert result.status == "partial" and result.fit is not None
+    assert result.document["dwells_excluded"] == [3] and result.document["n_dwells"] == 3  # dwells 0, 1, 2
+    assert int(selector.samples.stamps_ns.max()) < stop_ns
+    assert "the testbench stopped at" in result.document["missing"][0] and "y1 tripped: test" in \
+        result.document["missing"][0]
+    assert result.document["missing_phase_events"] == []
+    assert result.document["n_samples"] == 3 * 10
