@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 import sys
 import tempfile
@@ -127,6 +128,12 @@ class RunResult:
     bag: Path | None = None
 
 
+def ros_string(text: object) -> str:
+    """``text`` as a YAML single-quoted scalar: a ``-p name:=value`` that rcl reads as a string whatever the text
+    (``123``, ``true``, ``~``, ``a: b`` would otherwise be an integer, a bool, null or a mapping)."""
+    return "'" + str(text).replace("'", "''") + "'"
+
+
 def _ros_args(params: Sequence[Path], extra: Sequence[str] = (), namespace: str | None = None) -> list[str]:
     args = ["--ros-args"]
     if namespace:
@@ -156,16 +163,16 @@ def command_lines(opts: RunOptions, env: dict[str, str], result_dir: Path) -> di
         "trajectory_generator": [exe["trajectory_generator"], *_ros_args(design_files, [sim])],
         "laser_interferometer": [exe["laser_interferometer"],
                                  *_ros_args(emulator_files, [sim, f"seed:={seeds['laser']}"])],
-        "calibration": [exe["calibration"], *_ros_args(design_files, [sim, f"output_dir:={result_dir}",
-                                                                      f"configuration:={opts.configuration}",
+        "calibration": [exe["calibration"], *_ros_args(design_files, [sim, f"output_dir:={ros_string(result_dir)}",
+                                                                      f"configuration:={ros_string(opts.configuration)}",
                                                                       *sweep])],
     }
     for axis in ("y1", "y2", "x3"):
         lines[axis] = [exe["drive_emulator"], *_ros_args(emulator_files, [sim, f"seed:={seeds[axis]}"],
                                                          namespace=f"/{axis}")]
     if opts.record:
-        lines["recorder"] = [exe["recorder"], *_ros_args([], [sim, f"output_dir:={opts.record.parent}",
-                                                              f"name:={opts.record.name}",
+        lines["recorder"] = [exe["recorder"], *_ros_args([], [sim, f"output_dir:={ros_string(opts.record.parent)}",
+                                                              f"name:={ros_string(opts.record.name)}",
                                                               f"storage:={opts.record_storage}"])]
     return lines
 
@@ -514,6 +521,39 @@ def truth_pivot_distance(truth: Path | None) -> float | None:
     return None if value is None else float(value)
 
 
+#: ROS_DOMAIN_ID values Fast DDS can open ports for with its default port mapping (7400 + 250 * id + offsets must
+#: stay below 65536); ROS 2's "Domain ID" concept page calls 0..101 safe everywhere and up to 232 possible on Linux.
+DOMAIN_ID_RANGE = (0, 232)
+
+
+def _numeric_problem(a: argparse.Namespace) -> str | None:
+    """What is wrong with the numeric options (one line), or None: each is checked here, not by a node later."""
+    # The clock options go to the sim_clock, whose parameter table has their ranges (imported here: it needs rclpy).
+    from flexgantry_ros.nodes.sim_clock import PARAMETERS as CLOCK_PARAMETERS
+
+    clock = {spec.name: spec for spec in CLOCK_PARAMETERS}
+    if a.seed < 0:
+        return f"--seed = {a.seed}: expected an integer >= 0"
+    for name in ("rate", "step", "lag"):
+        value, spec = getattr(a, name), clock[name]
+        assert spec.low is not None and spec.high is not None
+        if not (math.isfinite(value) and spec.low <= value <= spec.high):
+            unit = "" if spec.unit in ("", "1") else f" {spec.unit}"
+            return f"--{name} = {value}: expected a value in [{spec.low:g}, {spec.high:g}]{unit} ({spec.description})"
+    if a.lag < a.step:
+        return f"--lag = {a.lag} s must be >= --step = {a.step} s (the clock must be allowed one step ahead)"
+    if not (math.isfinite(a.timeout) and a.timeout > 0):
+        return f"--timeout = {a.timeout}: expected a finite number of wall seconds > 0"
+    low, high = DOMAIN_ID_RANGE
+    if a.domain_id is not None and not low <= a.domain_id <= high:
+        return (f"--domain-id = {a.domain_id}: expected a ROS_DOMAIN_ID in {low}..{high} (0..101 is safe on every "
+                "platform; up to 232 on Linux)")
+    env = os.environ.get("ROS_DOMAIN_ID")
+    if a.domain_id is None and env is not None and not (env.strip().isdigit() and low <= int(env) <= high):
+        return f"ROS_DOMAIN_ID = {env!r} in the environment: expected an integer in {low}..{high}, or use --domain-id"
+    return None
+
+
 def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path, float | None, Path | None]:
     """The run's options, the sections to run, the sweep file, and p1 or a result file to take it from."""
     parser = argparse.ArgumentParser(prog="flexgantry-experiment", description=__doc__,
@@ -552,8 +592,11 @@ def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path,
     a = parser.parse_args(argv)
     if a.section == "5.2" and a.p1 is None and a.pivot_result is None:
         parser.error("--section 5.2 needs p1: give --p1 or --pivot-result (or run both sections)")
-    if a.p1 is not None and not a.p1 > 0:
-        parser.error(f"--p1 = {a.p1}: expected a slope > 0 rad/m")
+    if a.p1 is not None and not (math.isfinite(a.p1) and a.p1 > 0):
+        parser.error(f"--p1 = {a.p1}: expected a finite slope > 0 rad/m")
+    problem = _numeric_problem(a)
+    if problem is not None:
+        parser.error(problem)
     for option, path in (("--params", a.params), ("--truth", a.truth), ("--sweep", a.sweep),
                          ("--pivot-result", a.pivot_result), *(("--machine", m) for m in a.machine)):
         if path is not None and not path.is_file():

@@ -674,15 +674,19 @@ def load_joint(path: str | os.PathLike[str]) -> tuple[Joint, Point | None]:
     ------
     OSError
         If the file cannot be read.
-    yaml.YAMLError
-        If it is not YAML.
     JointModelError
-        If it does not describe a valid joint; the message names the link index and the problem.
+        If it is not UTF-8 YAML, or does not describe a valid joint; the message names the file and the problem
+        (the YAML error's line, or the link index).
     """
     path = Path(path)
-    with path.open(encoding="utf-8") as stream:
-        document = yaml.safe_load(stream)
     where = str(path)
+    try:
+        with path.open(encoding="utf-8") as stream:
+            document = yaml.safe_load(stream)
+    except UnicodeDecodeError as error:
+        raise JointModelError(f"{where}: not a UTF-8 text file ({error.reason} at byte {error.start})") from None
+    except yaml.YAMLError as error:
+        raise JointModelError(f"{where}: not valid YAML: {' '.join(str(error).split())}") from None
     if not isinstance(document, dict):
         raise JointModelError(f"{where}: expected a mapping with a 'links' list, got {document!r}")
     _unknown_keys(where, document, _TOP_KEYS)

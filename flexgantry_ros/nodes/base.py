@@ -22,6 +22,7 @@ from typing import Any, NoReturn
 import numpy as np
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.clock import Clock, ClockType, JumpThreshold
 from rclpy.duration import Duration
 from rclpy.exceptions import (
@@ -46,7 +47,7 @@ from flexgantry_ros.core.timeseries import (
     StampedSeries,
     stamp_from_parts,
 )
-from flexgantry_ros.core.validation import joint_state_problem
+from flexgantry_ros.core.validation import joint_state_problem, params_file_problem
 from flexgantry_ros.nodes import qos
 
 #: Topic on which nodes report, under sim time, the stamp up to which their outputs are complete.
@@ -409,6 +410,52 @@ def default_ros_environment() -> None:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 
+def _node_arguments(argv: Sequence[str]) -> list[str]:
+    """The arguments of ``argv`` (program name first) that are the node's own, not within ``--ros-args``."""
+    own, ros = [], False
+    for a in argv[1:]:
+        if a == "--ros-args":
+            ros = True
+        elif a == "--":
+            ros = False
+        elif not ros:
+            own.append(a)
+    return own
+
+
+def params_files_problem(argv: Sequence[str]) -> str | None:
+    """Why a ``--params-file`` argument of ``argv`` cannot be read (one line), or None when all can.
+
+    rcl refuses a missing, unreadable or malformed params file with an RCLError whose text is a C stack; this
+    checks each file before ``rclpy.init`` (exists, a readable file, UTF-8, YAML of the ``node: ros__parameters:
+    {...}`` layout, `flexgantry_ros.core.validation.params_file_problem`), so a node can say what is wrong.
+    """
+    ros = False
+    for i, a in enumerate(argv):
+        if a in ("--ros-args", "--"):
+            ros = a == "--ros-args"
+        elif ros and a == "--params-file":
+            if i + 1 >= len(argv) or argv[i + 1] in ("--", "--ros-args"):
+                return "--params-file needs a file name"
+            problem = params_file_problem(argv[i + 1])
+            if problem is not None:
+                return f"--params-file {argv[i + 1]}: {problem}"
+    return None
+
+
+def usage(factory: Callable[..., Any], program: str = "") -> str:
+    """``<node> --help``: how to start the node and its parameters (from the ``PARAMETERS`` of its module)."""
+    module = sys.modules.get(getattr(factory, "__module__", ""), None)
+    name = os.path.basename(program) or (module.__name__.rsplit(".", 1)[-1] if module else "node")
+    specs: Sequence[ParamSpec] = getattr(module, "PARAMETERS", ())
+    summary = ((module.__doc__ or "") if module else "").strip().split("\n\n")[0]
+    lines = [f"usage: {name} [--help] [--ros-args [-r __ns:=/NAMESPACE] [--params-file FILE]... "
+             "[-p NAME:=VALUE]...]", "", " ".join(summary.split()), "", "parameters (name = default [allowed]: what):"]
+    for spec in specs:
+        lines.append(f"  {spec.name} = {spec.default!r} [{spec.allowed()}]: {spec.description}")
+    return "\n".join(lines)
+
+
 def run_node(factory: Callable[..., GantryNode], args: Sequence[str] | None = None) -> int:
     """The Jazzy main(): init, build the node, spin a SingleThreadedExecutor, finish and shut down cleanly.
 
@@ -419,7 +466,20 @@ def run_node(factory: Callable[..., GantryNode], args: Sequence[str] | None = No
     node shutting its context down itself), 2 when the node refused to start.
     """
     default_ros_environment()
-    rclpy.init(args=list(args) if args is not None else None, signal_handler_options=SignalHandlerOptions.NO)
+    argv = list(args) if args is not None else list(sys.argv)
+    if any(a in ("-h", "--help") for a in _node_arguments(argv)):
+        print(usage(factory, argv[0] if argv else ""))
+        return 0
+    problem = params_files_problem(argv)
+    if problem is not None:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
+    try:
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except RCLError as exc:
+        # rclpy stays the authority on its arguments: whatever the checks above let through and rcl refuses.
+        print(f"error: invalid ROS arguments {argv[1:]}: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
     stop: list[int] = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, frame: stop.append(signum))

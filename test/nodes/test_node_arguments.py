@@ -1,0 +1,106 @@
+"""Every node's executable: ``--help`` prints its usage and parameters; a bad params file or joint file is one
+line and exit 2 (no rcl stack, no traceback). Run as ``ros2 run`` starts them, from the installed package."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from flexgantry_ros.bringup.processes import ament_environment, package_executable
+from flexgantry_ros.bringup.reference import node_modules
+
+NODES = sorted(m.__name__.rsplit(".", 1)[-1] for m in node_modules())
+
+
+def _run(argv: list[str], timeout: float = 30.0) -> subprocess.CompletedProcess[str]:
+    env = ament_environment()
+    proc = subprocess.Popen([str(package_executable(argv[0], env)), *argv[1:]], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=10)
+        pytest.fail(f"{argv} did not exit within {timeout} s:\n{err}")
+    return subprocess.CompletedProcess(argv, proc.returncode, out, err)
+
+
+def test_node_modules_found() -> None:
+    assert {"calibration", "drive_emulator", "laser_interferometer", "player", "recorder", "sim_clock",
+            "trajectory_generator"} <= set(NODES)
+
+
+@pytest.mark.parametrize("node", NODES)
+def test_help_prints_the_parameters_and_exits_0(node: str) -> None:
+    module = next(m for m in node_modules() if m.__name__.endswith("." + node))
+    done = _run([node, "--help"])
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith(f"usage: {node} "), done.stdout
+    for spec in module.PARAMETERS:
+        assert f"\n  {spec.name} = " in done.stdout
+    assert "Traceback" not in done.stderr
+
+
+@pytest.mark.parametrize("node", NODES)
+def test_missing_params_file_is_one_line(node: str, tmp_path: Path) -> None:
+    missing = tmp_path / "missing.yaml"
+    done = _run([node, "--ros-args", "--params-file", str(missing)])
+    assert done.returncode == 2, done.stderr
+    assert done.stderr == f"error: --params-file {missing}: no such file\n"
+
+
+# (file bytes or None for a directory, words of the message)
+BAD_FILES = {
+    "directory": (None, ["is a directory"]),
+    "binary": (b"\x00\x01\x02\xff\xfe", ["not a UTF-8 text file"]),
+    "latin-1": ("/**:\n  ros__parameters:\n    frame_id: \u00e9\n".encode("latin-1"), ["not a UTF-8 text file"]),
+    "malformed YAML": (b"/**:\n  ros__parameters:\n    a: [1\n", ["not valid YAML", "line"]),
+    "wrong layout": (b"laser_interferometer:\n  seed: 3\n", ["ros__parameters"]),
+}
+
+
+@pytest.mark.parametrize("case", BAD_FILES.values(), ids=BAD_FILES.keys())
+def test_bad_params_file_is_one_line(case: tuple[bytes | None, list[str]], tmp_path: Path) -> None:
+    text, words = case
+    path = tmp_path / "params.yaml"
+    if text is None:
+        path.mkdir()
+    else:
+        path.write_bytes(text)
+    done = _run(["laser_interferometer", "--ros-args", "--params-file", str(path)])
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: --params-file {path}: "), done.stderr
+    for word in words:
+        assert word in lines[0]
+
+
+def test_ros_argument_rcl_refuses_is_one_error_line() -> None:
+    done = _run(["sim_clock", "--ros-args", "-p", "rate"])
+    assert done.returncode == 2, done.stderr
+    assert "Traceback" not in done.stderr
+    assert [line for line in done.stderr.splitlines() if line.startswith("error: invalid ROS arguments")]
+
+
+@pytest.mark.parametrize("text", [b"links: [\n", b"\xff\xfe\x00"], ids=["malformed YAML", "binary"])
+def test_malformed_joint_file_is_one_line(text: bytes, tmp_path: Path) -> None:
+    path = tmp_path / "joint.yaml"
+    path.write_bytes(text)
+    done = _run(["drive_emulator", "--ros-args", "-p", "axis:=y1", "-p", f"joints.file:={path}"])
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.startswith(f"error: the joints cannot be modelled: {path}: "), done.stderr
+    assert len(done.stderr.splitlines()) == 1, done.stderr
+
+
+@pytest.mark.parametrize("label", ["123", "true", "~", "a: b", "it's"])
+def test_quoted_label_is_a_string(label: str) -> None:
+    """The runner quotes labels (`flexgantry_ros.bringup.experiment.ros_string`): rcl then reads a string."""
+    from flexgantry_ros.bringup.experiment import ros_string
+
+    done = _run(["drive_emulator", "--ros-args", "-p", "axis:=y1", "-p", f"configuration:={ros_string(label)}"])
+    # A string label is taken as a configuration name (and is unknown): not refused for its type.
+    assert done.returncode == 2, done.stderr
+    assert f"unknown joint configuration {label!r}" in done.stderr, done.stderr

@@ -1,0 +1,69 @@
+"""The main job checks every argument itself: one parser error (exit 2) instead of a traceback or a node's refusal."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from flexgantry_ros.bringup.experiment import command_lines, parse_args
+from flexgantry_ros.bringup.processes import suite_environment
+
+# (arguments, words of the parser's error)
+INVALID = {
+    "negative seed": (["--seed", "-1"], ["--seed = -1", ">= 0"]),
+    "domain id beyond Fast DDS's ports": (["--domain-id", "300"], ["--domain-id = 300", "0..232"]),
+    "negative domain id": (["--domain-id", "-1"], ["--domain-id = -1", "0..232"]),
+    "infinite p1": (["--section", "5.2", "--p1", "inf"], ["--p1 = inf", "finite"]),
+    "nan p1": (["--section", "5.2", "--p1", "nan"], ["--p1 = nan"]),
+    "negative rate": (["--rate", "-1"], ["--rate = -1.0", "[0, 10000]"]),
+    "infinite rate": (["--rate", "inf"], ["--rate = inf"]),
+    "zero step": (["--step", "0"], ["--step = 0.0", "[0.0001, 10] s"]),
+    "nan step": (["--step", "nan"], ["--step = nan"]),
+    "lag below step": (["--step", "1.0", "--lag", "0.5"], ["--lag = 0.5 s", ">= --step = 1.0 s"]),
+    "zero timeout": (["--timeout", "0"], ["--timeout = 0.0", "> 0"]),
+    "nan timeout": (["--timeout", "nan"], ["--timeout = nan"]),
+}
+
+
+@pytest.mark.parametrize("case", INVALID.values(), ids=INVALID.keys())
+def test_invalid_argument_is_a_parser_error(case: tuple[list[str], list[str]], capsys: pytest.CaptureFixture[str]
+                                            ) -> None:
+    argv, words = case
+    with pytest.raises(SystemExit) as info:
+        parse_args(argv)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert "flexgantry-experiment: error: " in err
+    for word in words:
+        assert word in err, err
+
+
+def test_invalid_domain_in_the_environment(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+                                           ) -> None:
+    monkeypatch.setenv("ROS_DOMAIN_ID", "500")
+    with pytest.raises(SystemExit):
+        parse_args([])
+    assert "ROS_DOMAIN_ID = '500'" in capsys.readouterr().err
+
+
+def test_main_job_exits_2_without_traceback() -> None:
+    done = subprocess.run([sys.executable, "-m", "flexgantry_ros.bringup.experiment", "--seed", "-1"],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert "Traceback" not in done.stderr
+    assert "error: --seed = -1" in done.stderr
+
+
+@pytest.mark.parametrize("stem", ["123", "true", "null", "1e3"])
+def test_label_from_a_params_file_name_is_passed_as_a_string(stem: str, tmp_path: Path) -> None:
+    params = tmp_path / f"{stem}.yaml"
+    params.write_text("/**:\n  ros__parameters: {}\n", encoding="utf-8")
+    opts, *_ = parse_args(["--params", str(params), "--record", str(tmp_path / "bag")])
+    assert opts.configuration == stem
+    lines = command_lines(opts, suite_environment(7), tmp_path / "results dir")
+    assert f"configuration:='{stem}'" in lines["calibration"]
+    assert f"output_dir:='{tmp_path / 'results dir'}'" in lines["calibration"]
+    assert "name:='bag'" in lines["recorder"]
