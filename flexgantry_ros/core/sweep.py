@@ -36,12 +36,15 @@ from numpy.typing import ArrayLike, NDArray
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.guideway import TRAVEL_MAX, TRAVEL_MIN
 from flexgantry_ros.core.kinematics import drive_positions
-from flexgantry_ros.core.trajectory import NS_PER_S, Trajectory, Waypoint, plan_point_to_point
+from flexgantry_ros.core.trajectory import MAX_WAYPOINTS, NS_PER_S, Trajectory, Waypoint, plan_point_to_point
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+
+#: Most targets of a sweep (the paper's has 33).
+MAX_TARGETS = 10_000
 
 ROLE_TARGET = "target"
 """Metadata ``role`` of a measurement dwell (and the move that reaches it)."""
@@ -143,6 +146,15 @@ class SweepParams:
                 value,
                 f"an integer >= {minimum}",
             )
+        _require(self.count <= MAX_TARGETS, "count", self.count, f"at most {MAX_TARGETS} targets")
+        waypoints = 2 * (self.count + 1) * self.repetitions
+        _require(
+            waypoints <= MAX_WAYPOINTS,
+            "repetitions",
+            self.repetitions,
+            f"at most {MAX_WAYPOINTS} dwells in all (count {self.count} targets and an overrun, both directions, "
+            f"every repetition: {waypoints})",
+        )
         _require(
             _finite(self.irregularity) and 0.0 <= self.irregularity < 0.5 * self.interval,
             "irregularity",

@@ -35,6 +35,18 @@ AXIS_NAMES: tuple[str, str, str] = ("y1", "y2", "x3")
 
 NS_PER_S = 1_000_000_000
 
+#: Most x_rel levels of a step profile above zero (``x_rel_max / step``); the paper's profile has 16.
+MAX_LEVELS = 10_000
+
+#: Most waypoints (dwells) a plan may have: one up-and-down run of a step profile at `MAX_LEVELS`. Planning costs
+#: about 0.16 ms and 1.2 kB per phase (measured: 200,001 phases in 33 s and 250 MB), so 20,001 waypoints (at most
+#: 40,002 phases) plan in about 7 s; the paper's step profile has 97, its sweep 204.
+MAX_WAYPOINTS = 2 * MAX_LEVELS + 1
+
+#: Most setpoint periods (``grid``) a plan may last: with the paper's 0.1 s grid 11.6 days of machine time, each
+#: period a setpoint every node downstream takes and may keep (the paper's step profile has about 4,000).
+MAX_SETPOINTS = 10_000_000
+
 # Relative tolerance for "a whole multiple of": parameters typed in decimal (0.05 s, 0.05e-3 m) are not exact
 # binary fractions, and their ratios miss integers by a few ulp.
 _MULTIPLE_RTOL = 1e-9
@@ -400,6 +412,8 @@ def plan_point_to_point(
         raise ConfigurationError(f"start_delay must be >= 0 s, got {start_delay!r}")
     if not waypoints:
         raise ConfigurationError("waypoints must hold at least one Waypoint, got none")
+    if len(waypoints) > MAX_WAYPOINTS:
+        raise ConfigurationError(f"a plan may have at most {MAX_WAYPOINTS} waypoints (dwells), got {len(waypoints)}")
 
     clock_ns = _whole_multiple(start_delay, grid, "start_delay", "grid") * grid_ns
     origin = start_position
@@ -439,6 +453,11 @@ def plan_point_to_point(
         )
         clock_ns += dwell_ns
         origin = waypoint.target
+        if clock_ns > MAX_SETPOINTS * grid_ns:
+            raise ConfigurationError(
+                f"a plan may last at most {MAX_SETPOINTS} setpoint periods ({MAX_SETPOINTS * grid!r} s with grid "
+                f"{grid!r} s); it reaches {clock_ns / NS_PER_S!r} s at waypoint {i} of {len(waypoints)}"
+            )
     return Trajectory(start_position, tuple(phases))
 
 
@@ -496,14 +515,26 @@ class StepProfileParams:
         _require_finite("StepProfileParams.start_delay", self.start_delay, "s")
         if self.start_delay < 0.0:
             raise ConfigurationError(f"StepProfileParams.start_delay must be >= 0 s, got {self.start_delay!r}")
-        if _whole_multiple(self.x_rel_max, self.step, "StepProfileParams.x_rel_max", "step") < 1:
+        levels = _whole_multiple(self.x_rel_max, self.step, "StepProfileParams.x_rel_max", "step")
+        if levels < 1:
             raise ConfigurationError(
                 f"StepProfileParams.x_rel_max must be at least one step ({self.step!r} m), got {self.x_rel_max!r}"
+            )
+        if levels > MAX_LEVELS:
+            raise ConfigurationError(
+                f"StepProfileParams.x_rel_max / step = {self.x_rel_max!r} m / {self.step!r} m gives {levels} levels: "
+                f"at most {MAX_LEVELS} (a larger step or a smaller x_rel_max)"
             )
         _whole_multiple(self.dwell, self.grid, "StepProfileParams.dwell", "grid")
         _whole_multiple(self.start_delay, self.grid, "StepProfileParams.start_delay", "grid")
         if isinstance(self.repetitions, bool) or not isinstance(self.repetitions, int) or self.repetitions < 1:
             raise ConfigurationError(f"StepProfileParams.repetitions must be an int >= 1, got {self.repetitions!r}")
+        dwells = 2 * levels * self.repetitions + 1
+        if dwells > MAX_WAYPOINTS:
+            raise ConfigurationError(
+                f"StepProfileParams: {levels} levels and {self.repetitions} repetitions give {dwells} dwells: at most "
+                f"{MAX_WAYPOINTS} (2 * levels * repetitions + 1)"
+            )
 
     @property
     def n_steps(self) -> int:

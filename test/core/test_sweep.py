@@ -8,7 +8,8 @@ from numpy.testing import assert_allclose, assert_array_equal
 
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.guideway import guideway_params
-from flexgantry_ros.core.sweep import ROLE_OVERRUN, ROLE_TARGET, SweepParams, plan_sweep, sweep_targets
+from flexgantry_ros.core.sweep import MAX_TARGETS, ROLE_OVERRUN, ROLE_TARGET, SweepParams, plan_sweep, sweep_targets
+from flexgantry_ros.core.trajectory import MAX_WAYPOINTS
 
 DEFAULT = SweepParams()
 
@@ -122,3 +123,16 @@ def test_sample_keys_group_settled_dwell_samples_and_mark_the_rest() -> None:
 def test_invalid_sweeps_are_refused_naming_the_field(changes: dict[str, float], field: str) -> None:
     with pytest.raises(ConfigurationError, match=f"SweepParams.{field}"):
         dataclasses.replace(DEFAULT, **changes)
+
+
+def test_sweep_with_too_many_targets_is_refused() -> None:
+    with pytest.raises(ConfigurationError, match=rf"count = {MAX_TARGETS + 1} is invalid: expected at most "
+                                                 rf"{MAX_TARGETS} targets"):
+        SweepParams(start=-0.3, interval=1e-5, count=MAX_TARGETS + 1)
+
+
+def test_sweep_with_too_many_dwells_is_refused_before_planning() -> None:
+    """10,000 targets (in range) and 1000 repetitions (in range) would be 20 million waypoints."""
+    with pytest.raises(ConfigurationError, match=rf"repetitions = 1000 is invalid: expected at most {MAX_WAYPOINTS} "
+                                                 r"dwells .*: 20002000\)"):
+        SweepParams(start=-0.3, interval=1e-5, count=10_000, repetitions=1000)

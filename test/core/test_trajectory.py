@@ -1,6 +1,7 @@
 """Tests of the point-to-point planner and the Section 5.1 step profile."""
 
 import dataclasses
+import time
 
 import numpy as np
 import pytest
@@ -8,6 +9,9 @@ from numpy.testing import assert_allclose, assert_array_equal
 
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.trajectory import (
+    MAX_LEVELS,
+    MAX_SETPOINTS,
+    MAX_WAYPOINTS,
     NS_PER_S,
     StepProfileParams,
     Trajectory,
@@ -255,3 +259,35 @@ def test_waypoint_is_validated_and_read_only():
         waypoint.target[0] = 1.0
     with pytest.raises(TypeError):
         waypoint.metadata["run"] = 2  # type: ignore[index]
+
+
+# -- bounds: parameters each in range must not imply unbounded work or memory ----------------------------------
+def test_step_profile_with_too_many_levels_is_refused_at_once() -> None:
+    """Issue 9: step 1e-9 m with x_rel_max 0.05 m (both in the node's ranges) reached 2.7 GB in 13 s."""
+    start = time.perf_counter()
+    with pytest.raises(ConfigurationError, match=rf"50000000 levels: at most {MAX_LEVELS}"):
+        StepProfileParams(step=1e-9, x_rel_max=0.05)
+    assert time.perf_counter() - start < 0.1
+
+
+def test_step_profile_at_the_level_bound_is_accepted() -> None:
+    assert StepProfileParams(step=1e-7, x_rel_max=MAX_LEVELS * 1e-7, repetitions=1).n_steps == MAX_LEVELS
+
+
+def test_step_profile_with_too_many_dwells_is_refused() -> None:
+    with pytest.raises(ConfigurationError, match=rf"5000 levels and 3 repetitions give 30001 dwells: at most "
+                                                 rf"{MAX_WAYPOINTS}"):
+        StepProfileParams(step=1e-6, x_rel_max=5e-3, repetitions=3)
+
+
+def test_plan_longer_than_the_setpoint_bound_is_refused() -> None:
+    params = StepProfileParams(step=1e-6, x_rel_max=1e-3, repetitions=10, dwell=3600.0, grid=0.05)
+    with pytest.raises(ConfigurationError, match=rf"at most {MAX_SETPOINTS} setpoint periods \(500000.0 s"):
+        plan_step_profile(params)
+
+
+def test_point_to_point_with_too_many_waypoints_is_refused() -> None:
+    waypoints = [Waypoint(target=np.zeros(3), dwell=0.1)] * (MAX_WAYPOINTS + 1)
+    with pytest.raises(ConfigurationError, match=rf"at most {MAX_WAYPOINTS} waypoints \(dwells\), got "
+                                                 rf"{MAX_WAYPOINTS + 1}"):
+        plan_point_to_point(np.zeros(3), waypoints, 1.0, 1.0, 0.1)
