@@ -845,3 +845,140 @@ def bridge_yaw_stiffness(
         return 0.0
     return sum(joint.rotational_stiffness(joint.geometric_centre())
                for joint in configuration_joints(configuration, monolithic=monolithic))
+
+
+# -- skew limit -------------------------------------------------------------------------------------------------
+SPRING_STEEL_ALLOWABLE_STRESS = 400e6
+"""Allowable stress of the links' spring-steel sheets (Pa), a parameter of the skew limit (`max_x_rel`).
+
+Assumption: 40 % of the yield strength of spring-tempered stainless strip, 1014 MPa for AISI 301 / EN 1.4310
+(X10CrNi18-8; Wikipedia, "Spring steel", table of common grades), and a third of the lowest tensile strength of
+hardened and tempered carbon spring-steel strip, 1200 MPa for C67S/C75S (EN 10132-4:2000, mechanical properties
+after hardening and tempering). The paper gives no material data; the fraction leaves room for the many bending
+cycles of an experiment (fatigue) and for stress concentration at the clamps.
+"""
+
+
+def link_stress_per_twist(link: Link, pivot: ArrayLike) -> float:
+    """Largest normal stress in a link per unit twist of the rigid body about ``pivot``, Pa/rad.
+
+    Kinematics (the beam model of Section 3, `beam_centre_stiffness`). A twist ``phi`` of the body about the pivot
+    G is a rotation ``phi`` about the link centre S plus the translation ``phi x (S - G)`` of S. With ``r = S - G``
+    in the link's axes (``r_x`` along the link, ``r_y`` across it), S moves by ``phi r_x`` across the link and by
+    ``-phi r_y`` along it. Each beam of the link (a sheet of thickness t at the offset ``dy`` from the link axis,
+    or the monolithic block of thickness N t at ``dy = 0``) is clamped at the ground; at its body end it
+
+    - turns by ``phi`` about S: the curvature ``phi / L`` along the whole beam, the bending stress
+      ``E t phi / (2 L)`` at its surfaces (the sheet formula ``sigma = E t phi / (2 L)``), and the axial strain
+      ``phi dy / L`` of a sheet off the axis;
+    - moves across by ``phi r_x`` without turning: the S-bend of a clamped-guided beam, end curvature
+      ``6 phi r_x / ((1 + Phi) L^2)`` (end moment ``6 E I v / ((1 + Phi) L^2)`` of the Timoshenko element);
+    - moves along by ``-phi r_y``: the axial strain ``phi r_y / L``.
+
+    The largest stress is at a clamp, on the outer surface of the outermost sheet, where these add::
+
+        sigma / phi = E / L * ( t/2 * (1 + 6 |r_x| / ((1 + Phi) L)) + |r_y| + (N - 1) t / 2 )
+
+    (N = 1 and t = N t_sheet for a monolithic link). For one sheet whose centre is the pivot this is the sheet
+    formula ``E t / (2 L)``.
+
+    Parameters
+    ----------
+    link : Link
+    pivot : array_like, shape (2,)
+        Centre of the twist in the joint frame (m), e.g. `Joint.geometric_centre`.
+
+    Returns
+    -------
+    float
+        ``sigma_max / phi`` (Pa/rad), > 0.
+    """
+    r = _floats(link.centre) - _floats(pivot)
+    along = math.cos(link.angle) * r[0] + math.sin(link.angle) * r[1]
+    across = -math.sin(link.angle) * r[0] + math.cos(link.angle) * r[1]
+    beam = link.thickness if link.monolithic else link.sheet_thickness
+    outermost = 0.0 if link.monolithic else 0.5 * (link.n_sheets - 1) * link.sheet_thickness
+    length = link.free_length
+    phi = shear_parameter(beam, length, link.youngs_modulus, link.poisson_ratio) if link.shear else 0.0
+    bending = 0.5 * beam * (1.0 + 6.0 * abs(along) / ((1.0 + phi) * length))
+    return float(link.youngs_modulus / length * (bending + abs(across) + outermost))
+
+
+def max_joint_twist(
+    joint: Joint, pivot: ArrayLike | None = None, allowable_stress: float = SPRING_STEEL_ALLOWABLE_STRESS
+) -> float:
+    """Largest twist of a joint about its pivot before a sheet reaches ``allowable_stress``, rad.
+
+    Parameters
+    ----------
+    joint : Joint
+    pivot : array_like, shape (2,), optional
+        Centre of the twist (m, joint frame); default the joint's geometric centre.
+    allowable_stress : float
+        Pa, > 0 (default `SPRING_STEEL_ALLOWABLE_STRESS`).
+
+    Returns
+    -------
+    float
+        ``allowable_stress / max_i(sigma_i / phi)`` over the joint's links (`link_stress_per_twist`).
+    """
+    _check_positive(joint._label(), "allowable_stress", allowable_stress, "Pa")
+    centre = joint.geometric_centre() if pivot is None else _floats(pivot)
+    return float(allowable_stress) / max(link_stress_per_twist(link, centre) for link in joint.links)
+
+
+def max_x_rel(
+    configuration: str = "",
+    *,
+    joint_file: str | os.PathLike[str] = "",
+    monolithic: bool = False,
+    pivot_distance: float | None = None,
+    allowable_stress: float = SPRING_STEEL_ALLOWABLE_STRESS,
+) -> float:
+    """The skew limit: the largest ``|x1 - x2|`` the joints allow, m.
+
+    Eq. (1) turns the bridge by ``phi = (x1 - x2) / d_G`` about each drive's pivot, which twists both joints by
+    ``phi`` (`bridge_yaw_stiffness`), so ``|x1 - x2| <= d_G * min(phi_max_1, phi_max_2)`` with ``phi_max`` of
+    `max_joint_twist`.
+
+    Parameters
+    ----------
+    configuration : str
+        A configuration of Table 1; its joints (`configuration_joints`) and its design d_G.
+    joint_file : path-like
+        A joint file (`load_joint`) for both joints, as in `bridge_yaw_stiffness` (takes precedence); its pivot or
+        geometric centre. Needs ``pivot_distance``.
+    monolithic : bool
+        Monolithic links in place of every sheet package.
+    pivot_distance : float, optional
+        d_G (m), > 0; default the configuration's design value (Table 1).
+    allowable_stress : float
+        Pa, > 0.
+
+    Returns
+    -------
+    float
+        m.
+
+    Raises
+    ------
+    JointModelError
+        No configuration or joint file, an unknown configuration, a joint file without d_G, or an invalid value.
+    OSError
+        The joint file cannot be read.
+    """
+    if os.fspath(joint_file):
+        joint, pivot = load_joint(joint_file)
+        joints: tuple[tuple[Joint, ArrayLike | None], ...] = (
+            (joint.with_monolithic(True) if monolithic else joint, pivot),
+        )
+        if pivot_distance is None:
+            raise JointModelError(f"{os.fspath(joint_file)}: the skew limit of a joint file needs the pivot distance")
+    elif configuration:
+        joints = tuple((j, None) for j in configuration_joints(configuration, monolithic=monolithic))
+        if pivot_distance is None:
+            pivot_distance = CONFIGURATIONS[configuration].pivot_distance
+    else:
+        raise JointModelError("the skew limit needs a configuration or a joint file")
+    _check_positive("skew limit", "pivot_distance", pivot_distance, "m")
+    return float(pivot_distance) * min(max_joint_twist(j, p, allowable_stress) for j, p in joints)

@@ -23,7 +23,10 @@ from flexgantry_ros.core.joints import (
     beam_centre_stiffness,
     configuration_joints,
     elastic_centre,
+    link_stress_per_twist,
     load_joint,
+    max_joint_twist,
+    max_x_rel,
     rotate_stiffness,
     rotation_matrix,
     transfer_stiffness,
@@ -443,3 +446,74 @@ def test_cli_as_a_module_exits_cleanly(tmp_path: Path) -> None:
     bad = subprocess.run([*command, "--params", str(missing)], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2
     assert "missing.yaml" in bad.stderr and "Traceback" not in bad.stderr
+
+
+# -- skew limit: hand-worked numbers for one link (E = 210 GPa, t = 0.2 mm, L = 10 mm, no shear) ---------------
+def _sheet(**fields: object) -> Link:
+    base = {"n_sheets": 1, "sheet_thickness": 0.2e-3, "free_length": 10e-3, "shear": False}
+    return Link(**{**base, **fields})  # type: ignore[arg-type]
+
+
+def test_twist_about_the_centre_of_one_sheet_is_pure_bending() -> None:
+    # sigma / phi = E t / (2 L) = 210e9 * 0.2e-3 / (2 * 10e-3) = 2.1e9 Pa/rad
+    assert link_stress_per_twist(_sheet(), (0.0, 0.0)) == pytest.approx(2.1e9, rel=1e-12)
+
+
+def test_pivot_along_the_link_adds_the_s_bend() -> None:
+    # G 30 mm behind S on the axis: v = 30 mm * phi across, end curvature 6 v / L^2 on top of phi / L:
+    # E t / (2 L) * (1 + 6 * 30 / 10) = 2.1e9 * 19 = 3.99e10 Pa/rad
+    assert link_stress_per_twist(_sheet(), (-30e-3, 0.0)) == pytest.approx(3.99e10, rel=1e-12)
+    # The same with the link along y (angle 90 deg) and G 30 mm below it: the frame does not matter.
+    assert link_stress_per_twist(_sheet(angle=math.pi / 2), (0.0, -30e-3)) == pytest.approx(3.99e10, rel=1e-12)
+
+
+def test_pivot_across_the_link_stretches_it() -> None:
+    # G 5 mm beside S: S moves 5 mm * phi along the link, strain phi * 5 mm / L:
+    # E / L * (t/2 + 5 mm) = 2.1e13 * 5.1e-3 = 1.071e11 Pa/rad
+    assert link_stress_per_twist(_sheet(), (0.0, -5e-3)) == pytest.approx(1.071e11, rel=1e-12)
+
+
+def test_package_outer_sheet_and_monolithic_block() -> None:
+    # 8 sheets: the outermost sits (8 - 1) * 0.1 mm = 0.7 mm off the axis: E / L * (0.1 mm + 0.7 mm) = 1.68e10;
+    # the monolithic 1.6 mm block bends as one beam: E / L * 0.8 mm, the same at the centre.
+    assert link_stress_per_twist(_sheet(n_sheets=8), (0.0, 0.0)) == pytest.approx(1.68e10, rel=1e-12)
+    assert link_stress_per_twist(_sheet(n_sheets=8, monolithic=True), (0.0, 0.0)) == pytest.approx(1.68e10)
+    # ... but 30 mm from the pivot the block's S-bend is eight times the sheet's: E/L * (0.8 mm * 19) vs
+    # E/L * (0.1 mm * 19 + 0.7 mm).
+    assert link_stress_per_twist(_sheet(n_sheets=8, monolithic=True), (-30e-3, 0.0)) == pytest.approx(3.192e11)
+    assert link_stress_per_twist(_sheet(n_sheets=8), (-30e-3, 0.0)) == pytest.approx(5.46e10)
+
+
+def test_max_twist_and_x_rel_of_a_joint_file(tmp_path: Path) -> None:
+    # Two such sheets crossing at the pivot (0, 0): phi_max = 400 MPa / 2.1e9 Pa/rad = 0.190476 rad;
+    # with d_G = 0.7 m, |x1 - x2| <= 0.133333 m.
+    path = tmp_path / "cross.yaml"
+    path.write_text(
+        "pivot: [0.0, 0.0]\nlinks:\n"
+        "  - {n_sheets: 1, sheet_thickness: 0.2e-3, free_length: 10.0e-3, angle: 0.7853981633974483, shear: false}\n"
+        "  - {n_sheets: 1, sheet_thickness: 0.2e-3, free_length: 10.0e-3, angle: -0.7853981633974483, shear: false}\n",
+        encoding="utf-8",
+    )
+    joint, _ = load_joint(path)
+    assert max_joint_twist(joint, (0.0, 0.0), 400e6) == pytest.approx(400e6 / 2.1e9, rel=1e-12)
+    assert max_x_rel(joint_file=path, pivot_distance=0.7, allowable_stress=400e6) == pytest.approx(
+        0.7 * 400e6 / 2.1e9, rel=1e-12)
+    with pytest.raises(JointModelError, match="needs the pivot distance"):
+        max_x_rel(joint_file=path)
+
+
+@pytest.mark.parametrize("name", ["1a", "1b", "2a", "2b"])
+def test_paper_profile_is_within_the_skew_limit_of_the_sheet_packages(name: str) -> None:
+    """The paper's step profile reaches x_rel 0.8 mm (Section 5.1) on all four configurations."""
+    limit = max_x_rel(name)
+    assert limit > 0.8e-3
+    # Linear in the allowable stress; monolithic blocks of the same thickness allow less.
+    assert max_x_rel(name, allowable_stress=200e6) == pytest.approx(limit / 2, rel=1e-12)
+    assert max_x_rel(name, monolithic=True) < limit
+
+
+def test_skew_limit_needs_joints() -> None:
+    with pytest.raises(JointModelError, match="needs a configuration or a joint file"):
+        max_x_rel()
+    with pytest.raises(JointModelError, match="allowable_stress"):
+        max_x_rel("1a", allowable_stress=0.0)
