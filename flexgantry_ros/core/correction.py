@@ -62,6 +62,25 @@ UNITS = "m"
 # Positions closer than this fraction of the mean step count as uniformly spaced (decimal inputs are inexact).
 _UNIFORM_RTOL = 1e-9
 
+MAX_ROWS = 100_000
+"""Most positions of a table (the paper's has 33; a sweep has at most 10,000 targets)."""
+
+MAX_FILE_BYTES = 64 * 1024 * 1024
+"""Largest table file read (a table of `MAX_ROWS` rows in CSV is about 6 MB)."""
+
+FALLBACK_MAX_X_REL = 1e-3
+"""Bound of a table's relative correction ``|y1 - y2|`` (m) when the machine's joints are not known.
+
+With known joints the bound is their skew limit (`flexgantry_ros.core.joints.max_x_rel`: 1.8 mm to 5.6 mm for the
+sheet packages of Table 1). Without: 1 mm, above the paper's own largest skew (x_rel 0.8 mm, Section 5.1) and
+below the skew limit of every configuration of Table 1 with sheet packages. A Section 5.2 table corrects a yaw of
+microradians, a few micrometres (`build_correction_table`); a table beyond 1 mm is a wrong table.
+"""
+
+MAX_COMMON_CORRECTION = 1e-3
+"""Bound of a table's common correction ``|y1 + y2| / 2`` (m), a shift of both drives that the joints do not see;
+the calibration's tables have none (``y2 = -y1``), and 1 mm is as far beyond any error a precision axis corrects."""
+
 
 @dataclass(frozen=True)
 class FlatDimension:
@@ -136,6 +155,8 @@ class CorrectionTable:
         for name in ("positions", "y1", "y2"):
             object.__setattr__(self, name, _column(getattr(self, name), name))
         n = self.positions.size
+        if n > MAX_ROWS:
+            raise _problem("positions", f"<{n} values>", f"at most {MAX_ROWS} positions")
         if n < 2:
             raise _problem("positions", self.positions.tolist(), "at least 2 positions to interpolate between")
         if self.y1.size != n or self.y2.size != n:
@@ -303,6 +324,40 @@ def build_correction_table(
     return CorrectionTable(np.asarray(positions, dtype=float), 0.5 * x_rel, -0.5 * x_rel, p1, travel_min, travel_max)
 
 
+def check_correction_bound(table: CorrectionTable, max_x_rel: float | None = None) -> None:
+    """Refuse a table whose corrections go beyond what the machine allows.
+
+    Parameters
+    ----------
+    table : CorrectionTable
+    max_x_rel : float, optional
+        Largest relative correction ``|y1 - y2|`` (m), the joints' skew limit
+        (`flexgantry_ros.core.joints.max_x_rel`); default `FALLBACK_MAX_X_REL`. The common part
+        ``|y1 + y2| / 2`` is bounded by `MAX_COMMON_CORRECTION`. Interpolation between rows stays within the rows'
+        values, so checking the rows bounds every commanded correction.
+
+    Raises
+    ------
+    ConfigurationError
+        Naming the first row beyond a bound, its value and the bound.
+    """
+    limit = FALLBACK_MAX_X_REL if max_x_rel is None else float(max_x_rel)
+    if not (math.isfinite(limit) and limit > 0.0):
+        raise _problem("bound max_x_rel", max_x_rel, "a finite value > 0 m")
+    for label, values, bound in (
+        ("relative correction |y1 - y2|", np.abs(table.y1 - table.y2), limit),
+        ("common correction |y1 + y2| / 2", 0.5 * np.abs(table.y1 + table.y2), MAX_COMMON_CORRECTION),
+    ):
+        beyond = values > bound
+        if np.any(beyond):
+            row = int(np.argmax(beyond))
+            raise ConfigurationError(
+                f"correction table {label} = {float(values[row])!r} m at row {row} (position "
+                f"{float(table.positions[row])!r} m) is beyond the bound {bound!r} m"
+                + (" (the joints' skew limit)" if label.startswith("relative") and max_x_rel is not None else "")
+            )
+
+
 def apply_correction(table: CorrectionTable, y1: ArrayLike, y2: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """Corrected setpoints of the two Y drives.
 
@@ -391,6 +446,37 @@ def write_correction_csv(directory: PathLike, stem: str, table: CorrectionTable)
     return write_new_text(directory, stem, correction_csv_text(table), ".csv")
 
 
+def _is_number(value: object) -> bool:
+    """True for a number, or text that is one (a CSV header's values are text)."""
+    if isinstance(value, bool):
+        return False
+    try:
+        float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+def _numbers(values: object, name: str, source: str) -> FloatArray:
+    """A file's column as floats; ConfigurationError naming the column for anything that is not a number."""
+    if not isinstance(values, (list, tuple, np.ndarray)) or any(
+        isinstance(v, (bool, str, bytes, list, dict)) or not _is_number(v) for v in values
+    ):
+        raise ConfigurationError(f"{source}: column {name} must be a list of numbers (m), got {values!r}"[:300])
+    return np.asarray(values, dtype=float)
+
+
+def _read_text(path: PathLike) -> str:
+    """A table file's text; ConfigurationError for a file too large or not UTF-8, OSError if it cannot be read."""
+    size = os.stat(path).st_size
+    if size > MAX_FILE_BYTES:
+        raise ConfigurationError(f"{path}: {size} bytes is too large for a correction table (at most {MAX_FILE_BYTES})")
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigurationError(f"{path}: not a UTF-8 text file ({err.reason} at byte {err.start})") from None
+
+
 def _table_from_header(
     header: Mapping[str, Any], positions: ArrayLike, y1: ArrayLike, y2: ArrayLike, source: str
 ) -> CorrectionTable:
@@ -406,6 +492,8 @@ def _table_from_header(
         "travel_min_m",
         "travel_max_m",
     )
+    if not isinstance(header, Mapping):
+        raise ConfigurationError(f"{source}: expected a header mapping, got {header!r}")
     missing = [key for key in required if key not in header]
     if missing:
         raise ConfigurationError(f"{source}: header lacks {missing}; expected all of {list(required)}")
@@ -419,11 +507,13 @@ def _table_from_header(
             f"{source}: p1_rad_per_m, travel_min_m and travel_max_m must be numbers: {err}"
         ) from None
     table = CorrectionTable(
-        np.asarray(positions, dtype=float), np.asarray(y1, dtype=float), np.asarray(y2, dtype=float), p1, low, high
+        _numbers(positions, "positions", source), _numbers(y1, "y1", source), _numbers(y2, "y2", source), p1, low, high
     )
     written = table.header()
     for key in ("count", "start_m", "step_m"):
         stated, actual = header[key], written[key]
+        if stated is not None and not _is_number(stated):
+            raise ConfigurationError(f"{source}: header {key} = {stated!r} is invalid: expected a number")
         same = (
             stated == actual
             if stated is None or actual is None
@@ -442,10 +532,16 @@ def read_correction_yaml(path: PathLike) -> CorrectionTable:
     Raises
     ------
     ConfigurationError
-        For a document without ``correction_table``, a missing or wrong header entry, a header that does not
-        match the columns, or a table that fails `CorrectionTable`'s checks.
+        For a file that is not UTF-8 YAML (or larger than `MAX_FILE_BYTES`), a document without
+        ``correction_table``, a missing or wrong header entry, a column or header value that is not a number, a
+        header that does not match the columns, or a table that fails `CorrectionTable`'s checks.
+    OSError
+        The file cannot be read.
     """
-    document = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    try:
+        document = yaml.safe_load(_read_text(path))
+    except yaml.YAMLError as err:
+        raise ConfigurationError(f"{path}: not valid YAML: {' '.join(str(err).split())}") from None
     if not isinstance(document, dict) or not isinstance(document.get("correction_table"), dict):
         raise ConfigurationError(f"{path}: expected a mapping with a 'correction_table' mapping")
     body = document["correction_table"]
@@ -467,7 +563,7 @@ def read_correction_csv(path: PathLike) -> CorrectionTable:
     """
     header: dict[str, Any] = {}
     body: list[str] = []
-    for line in Path(path).read_text(encoding="utf-8").splitlines():
+    for line in _read_text(path).splitlines():
         if line.startswith("#"):
             key, _, value = line[1:].partition(":")
             # Kept as text (numbers are converted where they are used): YAML 1.1 would read 1e-06 as a string.
@@ -480,6 +576,9 @@ def read_correction_csv(path: PathLike) -> CorrectionTable:
         raise ConfigurationError(
             f"{path}: expected the column row {','.join(COLUMNS)}, got {','.join(rows[0]) if rows else 'no rows'}"
         )
+    short = next((i for i, row in enumerate(rows[1:], start=1) if len(row) != len(COLUMNS)), None)
+    if short is not None:
+        raise ConfigurationError(f"{path}: every row must hold three numbers (m): row {short} is {rows[short]!r}")
     try:
         values = np.array([[float(v) for v in row] for row in rows[1:]], dtype=float).reshape(-1, 3)
     except ValueError as err:

@@ -17,6 +17,7 @@ wait, so the table takes effect at the same stamp however long the calibration t
 deterministic. Without ``wait_for_table`` a pass without a table of its own keeps the previous pass's table.
 The correction is applied to the Y setpoints as the controllers take such tables: each drive's column linearly
 interpolated at the commanded x_lin, clamped outside the table (`~flexgantry_ros.core.correction.apply_correction`).
+A table beyond the machine's bound (``max_x_rel``, the joints' skew limit; `check_correction_bound`) is refused.
 """
 
 from __future__ import annotations
@@ -24,7 +25,12 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from flexgantry_ros.core.correction import CorrectionTable, apply_correction, apply_correction_rate
+from flexgantry_ros.core.correction import (
+    CorrectionTable,
+    apply_correction,
+    apply_correction_rate,
+    check_correction_bound,
+)
 from flexgantry_ros.core.schedule import PhaseEvent, phase_events
 from flexgantry_ros.core.trajectory import Trajectory
 
@@ -48,21 +54,30 @@ class SetpointGenerator:
         Correction of the first pass (and of later ones that get no table of their own).
     wait_for_table : bool
         Hold every pass after the first until a table for it has been accepted.
+    max_x_rel : float, optional
+        Largest relative correction ``|y1 - y2|`` a table may hold, m: the joints' skew limit
+        (`flexgantry_ros.core.joints.max_x_rel`); default the fallback bound of `check_correction_bound`.
 
     Raises
     ------
     ValueError
         ``passes`` < 1, or several passes of a plan that does not end where it starts.
+    ConfigurationError
+        ``table`` is beyond the bound (a ValueError).
     """
 
     def __init__(self, plan: Trajectory, t0_ns: int, profile: str = "step", passes: int = 1,
-                 table: CorrectionTable | None = None, wait_for_table: bool = False) -> None:
+                 table: CorrectionTable | None = None, wait_for_table: bool = False,
+                 max_x_rel: float | None = None) -> None:
         if passes < 1:
             raise ValueError(f"passes = {passes} must be >= 1")
         if passes > 1:
             start, end = plan.evaluate(np.array([0.0, plan.duration]))[0].T
             if not np.allclose(start, end, rtol=0.0, atol=1e-12):
                 raise ValueError(f"a plan run in {passes} passes must end where it starts: {start} m vs {end} m")
+        if table is not None:
+            check_correction_bound(table, max_x_rel)
+        self.max_x_rel = max_x_rel
         self.plan = plan
         self.t0_ns = int(t0_ns)
         self.passes = passes
@@ -109,7 +124,13 @@ class SetpointGenerator:
         -------
         int or None
             The pass it applies to, or None when no pass can take it (it arrived before any such boundary).
+
+        Raises
+        ------
+        ConfigurationError
+            The table is beyond the bound (`check_correction_bound`); no pass takes it.
         """
+        check_correction_bound(table, self.max_x_rel)
         for k in range(1, self.passes):
             if self._tables[k] is None and self.boundaries_ns[k] <= self._published_ns:
                 self._tables[k] = table

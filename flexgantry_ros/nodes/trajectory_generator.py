@@ -13,8 +13,11 @@ Correction (`flexgantry_ros.core.generator`): a table from ``correction_file`` (
 writes them) corrects the Y setpoints from the start. With ``sweep.passes`` = 2 the sweep runs twice: after the
 first pass the generator waits for the table the calibration publishes on ``/calibration/correction_table``
 (std_msgs/Float64MultiArray) and runs the second pass with it. A malformed table (unsorted or non-finite
-positions, another layout, positions beyond the travel) is refused with the reason: a file's, and the generator
-runs uncorrected; a published one, and the generator keeps waiting for a valid table, the drives at rest.
+positions, another layout, positions beyond the travel, a file that is not a table) is refused with the reason: a
+file's, and the generator runs uncorrected; a published one, and the generator keeps waiting for a valid table, the
+drives at rest. So is a table whose relative correction ``|y1 - y2|`` exceeds the joints' skew limit
+(`flexgantry_ros.core.joints.max_x_rel` of ``configuration`` with ``joints.allowable_stress``; for a configuration
+outside Table 1 the fallback bound of `flexgantry_ros.core.correction.check_correction_bound`).
 """
 
 from __future__ import annotations
@@ -26,9 +29,16 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from flexgantry_ros.core.correction import CorrectionTable, read_correction_csv, read_correction_yaml
-from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.correction import (
+    FALLBACK_MAX_X_REL,
+    CorrectionTable,
+    check_correction_bound,
+    read_correction_csv,
+    read_correction_yaml,
+)
+from flexgantry_ros.core.errors import ConfigurationError, JointModelError
 from flexgantry_ros.core.generator import SetpointGenerator
+from flexgantry_ros.core.joints import SPRING_STEEL_ALLOWABLE_STRESS, max_x_rel
 from flexgantry_ros.core.schedule import PhaseEvent
 from flexgantry_ros.core.sweep import SweepParams, plan_sweep
 from flexgantry_ros.core.sweep_experiment import SWEEP_FIELDS
@@ -67,6 +77,10 @@ PARAMETERS = (
               "the first pass", "", 1, 2),
     ParamSpec("correction_file", "", "a correction table (CSV or YAML, as the calibration writes it) applied "
               "from the start; empty: none"),
+    ParamSpec("configuration", "", "machine configuration (1a, 1b, 2a, 2b) whose joints' skew limit bounds a "
+              "correction table's |y1 - y2|; other values: a 1 mm bound"),
+    ParamSpec("joints.allowable_stress", SPRING_STEEL_ALLOWABLE_STRESS, "allowable stress of the joints' "
+              "spring-steel sheets, for the skew limit", "Pa", 1.0e6, 1.0e10),
 )
 
 _STEP_FIELDS = ("x_lin", "x3", "step", "x_rel_max", "dwell", "repetitions", "start_delay", "max_velocity",
@@ -97,18 +111,22 @@ class TrajectoryGeneratorNode(GantryNode):
             plan = self.build(lambda **f: plan_sweep(SweepParams(**f)),
                               **{field: p[name] for field, name in SWEEP_FIELDS.items()}).trajectory
             passes = p["sweep.passes"]
+        limit = self._skew_limit(p["configuration"], p["joints.allowable_stress"])
         table = None
         if p["correction_file"]:
             try:
                 table = read_correction_file(p["correction_file"])
-            except (OSError, ConfigurationError) as exc:
+                check_correction_bound(table, limit)
+            except (OSError, ValueError) as exc:
+                table = None
                 # The machine stays usable: it runs as it would without a table, and says why.
                 self.get_logger().error(f"correction table refused, running uncorrected: parameter "
                                         f"'correction_file': {exc}")
         self._grid_ns = seconds_to_ns(p["grid"])
         # The experiment starts on the first grid point of the node clock (0 under the suite's sim clock).
         t0 = -(-self.now_ns() // self._grid_ns) * self._grid_ns
-        self._generator = SetpointGenerator(plan, t0, p["profile"], passes, table, wait_for_table=passes > 1)
+        self._generator = SetpointGenerator(plan, t0, p["profile"], passes, table, wait_for_table=passes > 1,
+                                            max_x_rel=limit)
         self._last_ns = t0 - self._grid_ns
         self._next_event = 0
         self._waiting_logged = False
@@ -124,14 +142,27 @@ class TrajectoryGeneratorNode(GantryNode):
             f"{(self._generator.end_ns - t0) / 1e9:.1f} s of machine time, starting at {t0 / 1e9:.3f} s"
             + (f", corrected by {p['correction_file']}" if table is not None else ""))
 
+    def _skew_limit(self, configuration: str, allowable_stress: float) -> float | None:
+        """The joints' skew limit (m), or None (the fallback bound) for a configuration outside Table 1."""
+        if not configuration:
+            return None
+        try:
+            limit = max_x_rel(configuration, allowable_stress=allowable_stress)
+        except JointModelError as exc:
+            self.get_logger().info(f"correction tables bounded by |y1 - y2| <= {FALLBACK_MAX_X_REL} m: {exc}")
+            return None
+        self.get_logger().info(f"correction tables bounded by the skew limit |y1 - y2| <= {limit * 1e3:.3f} mm of "
+                               f"configuration {configuration}")
+        return limit
+
     def _on_table(self, msg: Float64MultiArray) -> None:
         self.count_received(CORRECTION_TOPIC)
         try:
             table = CorrectionTable.from_flat(list(msg.data), list(msg.layout.dim), data_offset=msg.layout.data_offset)
+            applied = self._generator.accept_table(table)
         except ConfigurationError as exc:
             self.drop(CORRECTION_TOPIC, f"correction table refused: {exc}")
             return
-        applied = self._generator.accept_table(table)
         if applied is None:
             self.get_logger().info("a correction table arrived before a pass that can take it: not used")
         else:

@@ -9,13 +9,18 @@ from numpy.testing import assert_allclose, assert_array_equal
 
 from flexgantry_ros.core.correction import (
     COLUMN_LABEL,
+    FALLBACK_MAX_X_REL,
+    MAX_COMMON_CORRECTION,
+    MAX_ROWS,
     ROW_LABEL,
     CorrectionTable,
     FlatDimension,
     apply_correction,
     apply_correction_rate,
     build_correction_table,
+    check_correction_bound,
     correction_csv_text,
+    correction_document,
     read_correction_csv,
     read_correction_yaml,
     write_correction_csv,
@@ -23,6 +28,7 @@ from flexgantry_ros.core.correction import (
 )
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.guideway import GuidewayModel, guideway_params
+from flexgantry_ros.core.joints import max_x_rel
 
 TARGETS = np.linspace(-0.32, 0.32, 33)
 D_TRUE = 0.7158  # effective pivot distance of the emulated machine, m
@@ -199,3 +205,87 @@ def test_yaml_reader_validates(tmp_path: os.PathLike[str]) -> None:
     path.write_text("[1, 2]")
     with pytest.raises(ConfigurationError, match="correction_table"):
         read_correction_yaml(path)
+
+
+# -- malformed files: one ConfigurationError naming the file, never another exception -------------------------------
+def _yaml_text(**body_changes: object) -> str:
+    document = correction_document(small_table())
+    document["correction_table"].update(body_changes)
+    return yaml.safe_dump(document)
+
+
+MALFORMED = {
+    "binary yaml": (".yaml", b"\x89PNG\r\n\x1a\n\x00\xff\xfe", "not a UTF-8 text file"),
+    "latin-1 yaml": (".yaml", "correction_table:\n  units: \u00b5m\n".encode("latin-1"), "not a UTF-8 text file"),
+    "binary csv": (".csv", b"\x00\x01\xff" * 20, "not a UTF-8 text file"),
+    "latin-1 csv": (".csv", "# units: \u00b5m\n".encode("latin-1"), "not a UTF-8 text file"),
+    "malformed yaml": (".yaml", b"correction_table: {units: [m\n", "not valid YAML"),
+    "yaml column of text": (".yaml", _yaml_text(y1_correction_m=["a", "b", "c"]).encode(), "column y1"),
+    "yaml column of lists": (".yaml", _yaml_text(positions_m=[[1], [2], [3]]).encode(), "column positions"),
+    "yaml column of bools": (".yaml", _yaml_text(y2_correction_m=[True, False, True]).encode(), "column y2"),
+    "yaml count not a number": (".yaml", _yaml_text(count="three").encode(), "count = 'three' is invalid"),
+    "yaml start not a number": (".yaml", _yaml_text(start_m=[0.1]).encode(), r"start_m = \[0.1\] is invalid"),
+    "yaml header a list": (".yaml", b"correction_table: [1, 2]\n", "correction_table"),
+    "csv count not a number": (".csv", correction_csv_text(small_table()).replace("# count: 3", "# count: x").encode(),
+                               "count = 'x' is invalid"),
+    "csv step not a number": (".csv", correction_csv_text(small_table()).replace("# step_m: ", "# step_m: 1e").encode(),
+                              "step_m = '1e' is invalid"),
+    "csv p1 not a number": (".csv", correction_csv_text(small_table()).replace("# p1_rad_per_m: 1.397",
+                                                                                "# p1_rad_per_m: fast").encode(),
+                            "must be numbers"),
+    # Two columns in three rows would reshape to two rows of three.
+    "csv rows of two": (".csv", b"# units: m\nposition,y1_correction,y2_correction\n1,2\n3,4\n5,6\n",
+                        "row 1 is \\['1', '2'\\]"),
+}
+
+
+@pytest.mark.parametrize("case", MALFORMED.values(), ids=MALFORMED.keys())
+def test_malformed_file_is_one_configuration_error(tmp_path: os.PathLike[str], case: tuple[str, bytes, str]) -> None:
+    suffix, data, match = case
+    path = os.path.join(tmp_path, "table" + suffix)
+    with open(path, "wb") as f:
+        f.write(data)
+    reader = read_correction_csv if suffix == ".csv" else read_correction_yaml
+    with pytest.raises(ConfigurationError, match=match) as info:
+        reader(path)
+    assert str(info.value).startswith(path)
+
+
+def test_table_of_too_many_rows_is_refused() -> None:
+    n = MAX_ROWS + 1
+    with pytest.raises(ConfigurationError, match=f"at most {MAX_ROWS} positions"):
+        CorrectionTable(np.linspace(-0.3, 0.3, n), np.zeros(n), np.zeros(n))
+
+
+# -- physical bound ------------------------------------------------------------------------------------------------
+def test_huge_corrections_are_refused_with_the_fallback_bound() -> None:
+    """Issue 9: a table with +-1e6 m corrections was sent as setpoints."""
+    table = small_table(y1=[0.0, 1e6, 0.0], y2=[0.0, -1e6, 0.0])
+    with pytest.raises(ConfigurationError, match=rf"\|y1 - y2\| = 2000000.0 m at row 1 \(position 0.0 m\) is beyond "
+                                                 rf"the bound {FALLBACK_MAX_X_REL!r} m$"):
+        check_correction_bound(table)
+
+
+def test_relative_bound_is_the_joints_skew_limit() -> None:
+    limit = max_x_rel("1a")
+    half = 0.5 * limit
+    # Just within: accepted; just beyond: refused, naming the skew limit.
+    check_correction_bound(small_table(y1=[0.0, 0.999 * half, 0.0], y2=[0.0, -0.999 * half, 0.0]), limit)
+    with pytest.raises(ConfigurationError, match="beyond the bound .* m \\(the joints' skew limit\\)"):
+        check_correction_bound(small_table(y1=[0.0, 1.001 * half, 0.0], y2=[0.0, -1.001 * half, 0.0]), limit)
+    # The skew limit of 1a (5.6 mm) is above the fallback: the same table passes only with the configuration known.
+    table = small_table(y1=[0.0, 1e-3, 0.0], y2=[0.0, -1e-3, 0.0])
+    check_correction_bound(table, limit)
+    with pytest.raises(ConfigurationError):
+        check_correction_bound(table)
+
+
+def test_common_correction_is_bounded() -> None:
+    table = small_table(y1=[0.0, 2e-3, 0.0], y2=[0.0, 2e-3, 0.0])
+    with pytest.raises(ConfigurationError, match=rf"\|y1 \+ y2\| / 2 = 0.002 m at row 1 .* {MAX_COMMON_CORRECTION!r}"):
+        check_correction_bound(table, 1.0)
+
+
+def test_calibration_tables_are_far_within_the_bound() -> None:
+    positions, phi = TARGETS, 20e-6 * np.sin(TARGETS * 10)
+    check_correction_bound(build_correction_table(positions, phi, P1))

@@ -5,6 +5,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from flexgantry_ros.core.correction import CorrectionTable
+from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.generator import SetpointGenerator
 from flexgantry_ros.core.sweep import SweepParams, plan_sweep
 from flexgantry_ros.core.trajectory import (
@@ -121,3 +122,18 @@ def test_passes_need_a_plan_that_ends_where_it_starts() -> None:
         SetpointGenerator(one_way, 0, passes=2)
     with pytest.raises(ValueError, match="passes"):
         SetpointGenerator(sweep_plan(), 0, passes=0)
+
+
+def test_table_beyond_the_bound_is_refused_and_the_pass_keeps_waiting() -> None:
+    generator = SetpointGenerator(sweep_plan(), 0, "sweep", passes=2, wait_for_table=True, max_x_rel=1e-5)
+    generator.mark_published(generator.boundaries_ns[1])
+    with pytest.raises(ConfigurationError, match="beyond the bound 1e-05 m"):
+        generator.accept_table(table(offset=2e-5))
+    assert generator.table(1) is None
+    assert generator.publishable_until() == generator.boundaries_ns[1]
+    assert generator.accept_table(table(offset=2e-6)) == 1
+
+
+def test_initial_table_beyond_the_fallback_bound_is_refused() -> None:
+    with pytest.raises(ConfigurationError, match=r"\|y1 - y2\| = 2.0 m"):
+        SetpointGenerator(sweep_plan(), 0, "sweep", table=table(offset=2.0))

@@ -3,15 +3,21 @@
 from __future__ import annotations
 
 import math
+import signal
+import subprocess
 from pathlib import Path
 
 import numpy as np
+import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from numpy.testing import assert_allclose
 from ros_harness import Ros, overrides, stamp_ns
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+from flexgantry_ros.bringup.processes import ament_environment, package_executable
+from flexgantry_ros.core.correction import CorrectionTable, correction_csv_text
+from flexgantry_ros.core.joints import max_x_rel
 from flexgantry_ros.core.schedule import PhaseEvent
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.trajectory_generator import TrajectoryGeneratorNode
@@ -127,3 +133,82 @@ def test_an_unreadable_correction_file_leaves_the_generator_running_uncorrected(
     generator = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=overrides(
         profile="sweep", grid=0.1, correction_file=str(bad))))
     assert generator._generator.table(0) is None
+
+
+def _valid_csv() -> str:
+    return correction_csv_text(CorrectionTable(np.array([-0.2, 0.0, 0.2]), np.array([1e-6, 0.0, 1e-6]),
+                                               np.array([-1e-6, 0.0, -1e-6]), 1.4))
+
+
+# Issue 9: each of these crashed the generator with a traceback (or, the last, was sent as setpoints).
+BAD_FILES = {
+    "binary": ("table.yaml", b"\x89PNG\r\n\x1a\n\x00\xff"),
+    "latin-1": ("table.csv", _valid_csv().replace("# units: m", "# units: \u00b5m").encode("latin-1")),
+    "non-numeric header field": ("table.csv", _valid_csv().replace("# count: 3", "# count: three").encode()),
+    "malformed YAML": ("table.yaml", b"correction_table: {count: [3\n"),
+    "1e6 m corrections": ("table.csv", _valid_csv().replace("0,0,0", "0,1e6,-1e6").encode()),
+}
+
+
+@pytest.mark.parametrize("case", BAD_FILES.values(), ids=BAD_FILES.keys())
+def test_a_bad_correction_file_leaves_the_generator_running_uncorrected(ros: Ros, tmp_path: Path,
+                                                                        case: tuple[str, bytes]) -> None:
+    name, data = case
+    path = tmp_path / name
+    path.write_bytes(data)
+    generator = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=overrides(
+        profile="sweep", grid=0.1, correction_file=str(path))))
+    assert generator._generator.table(0) is None
+
+
+def test_the_valid_file_of_these_cases_is_taken(ros: Ros, tmp_path: Path) -> None:
+    path = tmp_path / "table.csv"
+    path.write_text(_valid_csv(), encoding="utf-8")
+    assert "\n0,0,0\n" in path.read_text()  # the row the 1e6 case edits
+    generator = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=overrides(
+        profile="sweep", grid=0.1, correction_file=str(path))))
+    assert generator._generator.table(0) is not None
+
+
+def test_a_table_beyond_the_skew_limit_of_the_configuration_is_refused_on_the_topic(ros: Ros) -> None:
+    sweep = {"profile": "sweep", "grid": 0.1, "dwell": 0.5, "repetitions": 2, "max_velocity": 0.05,
+             "max_acceleration": 0.2, "sweep__start": -0.1, "sweep__interval": 0.1, "sweep__count": 3,
+             "sweep__passes": 2, "use_sim_time": True, "configuration": "2b"}
+    generator = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=overrides(**sweep)))
+    limit = max_x_rel("2b")
+    assert generator._generator.max_x_rel == limit
+    generator._generator.mark_published(generator._generator.boundaries_ns[1])
+    tables = ros.probe.create_publisher(Float64MultiArray, "/calibration/correction_table", qos.LATCHED)
+    ros.spin_until(lambda: tables.get_subscription_count() >= 1, what="discovery")
+    # |y1 - y2| = 2 * y1: just beyond the limit, then just within.
+    tables.publish(_table_message([-0.2, 0.0, 0.2], [0.0, 0.51 * limit, 0.0]))
+    ros.spin_until(lambda: generator.dropped.get("/calibration/correction_table", 0) == 1, what="the refusal")
+    assert generator._generator.table(1) is None
+    tables.publish(_table_message([-0.2, 0.0, 0.2], [0.0, 0.49 * limit, 0.0]))
+    ros.spin_until(lambda: generator._generator.table(1) is not None, what="the valid table")
+
+
+def test_a_bad_correction_file_is_one_log_line_and_the_process_runs_on(tmp_path: Path) -> None:
+    """As a process: the error is one line naming the file and the reason; no traceback; still running."""
+    path = tmp_path / "table.yaml"
+    path.write_bytes(b"\x00\x01\xff\xfe")
+    env = ament_environment()
+    proc = subprocess.Popen([str(package_executable("trajectory_generator", env)), "--ros-args", "-p",
+                             f"correction_file:={path}"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL, text=True)
+    lines: list[str] = []
+    try:
+        assert proc.stdout is not None
+        for line in proc.stdout:  # until the node has started: the line that ends its __init__
+            lines.append(line)
+            if " profile: " in line:
+                break
+        assert proc.poll() is None, "".join(lines)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        rest, _ = proc.communicate(timeout=15)
+    output = "".join(lines) + rest
+    assert proc.returncode == 0, output
+    assert "Traceback" not in output
+    refused = [line for line in output.splitlines() if "correction table refused, running uncorrected" in line]
+    assert len(refused) == 1 and f"{path}: not a UTF-8 text file" in refused[0], output
