@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as _dt
+import errno as _errno
 import os
 import re
 from collections.abc import Mapping
@@ -10,6 +11,24 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+
+
+class ResultFileError(OSError):
+    """A result file could not be written: ``path`` (the file or directory) and ``reason`` say where and why.
+
+    Nothing of the file is left behind (no temporary file). ``errno`` is the operating system's code when there is
+    one (e.g. ``ENOSPC`` for a full disk, ``EACCES`` for a read-only directory).
+    """
+
+    def __init__(self, path: str | os.PathLike[str], reason: str, code: int | None = None) -> None:
+        super().__init__(f"cannot write {os.fspath(path)}: {reason}")
+        self.path = Path(path)
+        self.reason = reason
+        self.errno = code
+
+
+def _reason(error: OSError) -> str:
+    return error.strerror or str(error)
 
 
 def write_new_yaml(directory: str | os.PathLike[str], stem: str, document: Mapping[str, Any]) -> Path:
@@ -22,24 +41,54 @@ def write_new_text(directory: str | os.PathLike[str], stem: str, text: str, suff
 
     The file is created exclusively (``O_EXCL``), so an earlier result is never overwritten, even by a
     concurrent writer; ``_2``, ``_3`` … are appended on a name clash. Returns the path written.
+
+    Raises
+    ------
+    ResultFileError
+        ``directory`` is empty (it would be the working directory), is not a directory or cannot be created, or
+        the file cannot be written (read-only, full disk): the message names the path and the reason, and no
+        temporary file is left.
     """
+    if not os.fspath(directory).strip():
+        raise ResultFileError("''", "the result directory is empty; name one (the working directory is not taken "
+                                    "for one)")
     folder = Path(directory).expanduser()
     # A label typed by a user must not name another directory.
     stem = re.sub(r"[^A-Za-z0-9._-]+", "_", stem) or "result"
-    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise ResultFileError(folder, "exists and is not a directory", _errno.ENOTDIR) from None
+    except OSError as error:
+        raise ResultFileError(folder, f"cannot create the directory: {_reason(error)}", error.errno) from None
+    if not folder.is_dir():
+        raise ResultFileError(folder, "exists and is not a directory", _errno.ENOTDIR)
     base = f"{stem}_{_dt.datetime.now(_dt.timezone.utc).strftime('%Y%m%dT%H%M%SZ')}"
     # Written in full under a temporary name, then hard-linked to the final one: a reader never sees a partial
     # file, and link() fails rather than replace an existing result.
     tmp = folder / f".{base}.{os.getpid()}.tmp"
-    tmp.write_text(text, encoding="utf-8")
     try:
+        try:
+            with open(tmp, "x", encoding="utf-8") as handle:
+                handle.write(text)
+                handle.flush()
+                # A full disk may only show when the data goes out: before the file is given its name.
+                os.fsync(handle.fileno())
+        except OSError as error:
+            raise ResultFileError(tmp.with_name(f"{base}{suffix}"), _reason(error), error.errno) from None
         for n in range(1, 10_000):
             path = folder / (f"{base}{suffix}" if n == 1 else f"{base}_{n}{suffix}")
             try:
                 os.link(tmp, path)
             except FileExistsError:
                 continue
+            except OSError as error:
+                raise ResultFileError(path, _reason(error), error.errno) from None
             return path
     finally:
-        tmp.unlink()
-    raise FileExistsError(f"no free file name for {base} in {folder}")
+        # FileNotFoundError: the temporary file was never created (e.g. a read-only directory).
+        try:
+            tmp.unlink()
+        except FileNotFoundError:
+            pass
+    raise ResultFileError(folder / f"{base}{suffix}", "no free file name", _errno.EEXIST)

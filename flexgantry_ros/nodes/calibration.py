@@ -38,7 +38,7 @@ from flexgantry_ros.core.pivot_calibration import (
     SampleRejected,
     pivot_result,
 )
-from flexgantry_ros.core.results import write_new_yaml
+from flexgantry_ros.core.results import ResultFileError, write_new_yaml
 from flexgantry_ros.core.schedule import PhaseEvent
 from flexgantry_ros.core.sweep_calibration import SweepSession, new_session
 from flexgantry_ros.core.timeseries import InvalidStamp
@@ -75,6 +75,8 @@ class CalibrationNode(GantryNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("calibration", **kwargs)
         self._p = self.declare(PARAMETERS)
+        if not self._p["output_dir"].strip():
+            self.refuse("parameter 'output_dir' is empty: expected the directory of the result files")
         self._selector = PivotSampleSelector(PivotCalibrationParams.from_parameters(self._p), GANTRY_JOINTS)
         self._encoder_subs = [
             self.subscribe(JointState, topic, lambda msg, axis=axis, topic=topic: self._on_encoder(axis, topic, msg),
@@ -210,8 +212,13 @@ class CalibrationNode(GantryNode):
         table: CorrectionTable = session.table
         stem = f"correction_table_{self._p['configuration'] or 'run'}"
         # The files first: whoever reacts to the published table finds them complete.
-        csv_path = write_correction_csv(self._p["output_dir"], stem, table)
-        yaml_path = write_correction_yaml(self._p["output_dir"], stem, table)
+        try:
+            written = (f"{write_correction_csv(self._p['output_dir'], stem, table)}, "
+                       f"{write_correction_yaml(self._p['output_dir'], stem, table)}")
+        except ResultFileError as exc:
+            # The table still goes to the generator; the log says where it could not be written.
+            written = f"files not written: {exc}"
+            self.get_logger().error(f"correction table {written}")
         flat = table.to_flat()
         msg = Float64MultiArray(data=list(flat.data))
         msg.layout.dim = [MultiArrayDimension(label=d.label, size=d.size, stride=d.stride) for d in flat.dims]
@@ -219,14 +226,19 @@ class CalibrationNode(GantryNode):
         self._table_pub.publish(msg)
         self.count_published(self._table_pub.topic_name)
         self.get_logger().info(f"correction table of {table.count} positions from p1 = {table.p1:.6g} rad/m "
-                               f"({session.p1_source}): {csv_path}, {yaml_path}")
+                               f"({session.p1_source}): {written}")
 
     def _publish_result(self, document: dict[str, Any], error: str | None) -> str:
         sweep = self._sweep is not None
         kind = "angular_correction" if sweep else "pivot_distance"
         # The file first: whoever reacts to the published result (and stops the suite) finds it complete.
-        path = write_new_yaml(self._p["output_dir"], f"{kind}_{self._p['configuration'] or 'run'}", document)
-        document = {**document, "result_file": str(path)}
+        try:
+            path = write_new_yaml(self._p["output_dir"], f"{kind}_{self._p['configuration'] or 'run'}", document)
+            document = {**document, "result_file": str(path)}
+        except ResultFileError as exc:
+            # The result is still published, as an error that says where it could not be written.
+            path, document = "no file", {**document, "result_file": "", "result_file_error": str(exc)}
+            error = f"{error}; result file not written: {exc}" if error else f"result file not written: {exc}"
         if sweep:
             return self._publish_status(document, error, "angular correction evaluated", path)
         # Only a complete result goes on the topic a controller may take d_G from; a partial one is on ~/result.

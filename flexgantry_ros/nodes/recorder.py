@@ -99,6 +99,8 @@ class RecorderNode(GantryNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("recorder", **kwargs)
         p = self.declare(PARAMETERS)
+        if not p["output_dir"].strip():
+            self.refuse("parameter 'output_dir' is empty: expected the directory of the recordings")
         self._wanted = {t for t in p["topics"] if t}
         bad = [t for t in self._wanted | {t for t in p["exclude"] if t} if not t.startswith("/")]
         if bad:
