@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 from ros_harness import Ros, level_of, overrides
-from test_calibration_node import Inputs, _calibration, _schedule, _values
 from std_srvs.srv import Trigger
+from test_calibration_node import Inputs, _calibration, _schedule, _values
 
 from flexgantry_ros.nodes.base import StartupError
 from flexgantry_ros.nodes.calibration import CalibrationNode
