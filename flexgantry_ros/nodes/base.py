@@ -59,6 +59,13 @@ GANTRY_JOINTS = ("y1", "y2", "x3")
 #: Seconds between repeated warnings about the same kind of bad input.
 WARN_THROTTLE_S = 5.0
 
+#: Most messages a subscription takes per executor wake-up: a flood cannot keep the executor from returning to
+#: run_node's loop, which checks for a stop request (10,000 dropped messages take about 10 ms).
+MAX_BATCH = 1000
+
+#: Distinct reasons counted per topic between two drop reports; further ones are counted as "other reasons".
+MAX_DROP_REASONS = 100
+
 #: At a node's stop, how long (wall time, all publishers together) its readers get to acknowledge its messages.
 #: A reader acknowledges when the writer's heartbeat asks it to, and Fast DDS's writers send one every 3 s when
 #: no data goes out (measured: up to 2.8 s to the recorder), so 3 s covers one heartbeat.
@@ -123,6 +130,9 @@ class GantryNode(Node):
     def __init__(self, node_name: str, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         self._dropped: collections.Counter[str] = collections.Counter()
+        self._drops_pending: dict[str, collections.Counter[str]] = {}
+        self._drops_reported: dict[str, float] = {}
+        self._drop_timer: Any = None
         self._published: collections.Counter[str] = collections.Counter()
         self._received: collections.Counter[str] = collections.Counter()
         self._sim_time = bool(self.get_parameter("use_sim_time").value)
@@ -177,14 +187,19 @@ class GantryNode(Node):
         (one clock step's worth), and taking the rest of a burst directly from the subscription costs about 70
         instead of 170 µs of CPU per message (measured with rclpy 7.1.6, bursts of 10 JointStates). Messages are
         still handed to ``on_message`` one by one in arrival order; ``after_batch`` (e.g. a catch-up that waited
-        for the data) runs once per burst instead of once per message.
+        for the data) runs once per burst instead of once per message. A burst is at most ``MAX_BATCH`` messages,
+        so that under a flood the executor still returns to `run_node`'s loop, which honours a stop request.
         """
         subscription: Any = None
 
         def drain(first: Any) -> None:
             on_message(first)
+            # At most MAX_BATCH per wake-up: the rest wake the executor again, after run_node has seen a stop.
             with subscription.handle:
-                while (taken := subscription.handle.take_message(subscription.msg_type, subscription.raw)) is not None:
+                for _ in range(MAX_BATCH - 1):
+                    taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+                    if taken is None:
+                        break
                     on_message(taken[0])
             if after_batch is not None:
                 after_batch()
@@ -257,13 +272,40 @@ class GantryNode(Node):
 
     # -- bookkeeping ------------------------------------------------------------------------------------------
     def drop(self, topic: str, reason: str) -> None:
-        """Count a dropped input message and warn, throttled per topic."""
+        """Count a dropped input message; warn at once for the first of a topic, then aggregated.
+
+        Within ``WARN_THROTTLE_S`` (wall time) of a topic's last warning, a drop is only counted by its reason (a
+        dict update: about a microsecond, where a throttled rclpy warning costs about 190 µs); the counts by reason
+        are then reported in one line per topic, by the next drop or a steady timer, so no reason is lost.
+        """
         self._dropped[topic] += 1
-        self.get_logger().warning(
-            f"dropped message on {topic} ({self._dropped[topic]} so far): {reason}",
-            throttle_duration_sec=WARN_THROTTLE_S,
-            throttle_time_source_type=self.get_clock(),
-        )
+        now = time.monotonic()
+        last = self._drops_reported.get(topic)
+        if last is not None and now - last < WARN_THROTTLE_S:
+            pending = self._drops_pending.setdefault(topic, collections.Counter())
+            pending[reason if reason in pending or len(pending) < MAX_DROP_REASONS else "other reasons"] += 1
+            if self._drop_timer is None:
+                self._drop_timer = self.create_timer(WARN_THROTTLE_S, self._report_drops,
+                                                     clock=Clock(clock_type=ClockType.STEADY_TIME))
+            return
+        self._report_drops(topic)
+        self._drops_reported[topic] = now
+        self.get_logger().warning(f"dropped message on {topic} ({self._dropped[topic]} so far): {reason}")
+
+    def _report_drops(self, only: str | None = None, force: bool = False) -> None:
+        """Log the drops counted since each topic's last warning (of ``only``, or of every topic due or, with
+        ``force``, every topic)."""
+        now = time.monotonic()
+        for topic in [only] if only is not None else list(self._drops_pending):
+            pending = self._drops_pending.get(topic)
+            due = force or only is not None or now - self._drops_reported.get(topic, 0.0) >= WARN_THROTTLE_S
+            if not pending or not due:
+                continue
+            del self._drops_pending[topic]
+            self._drops_reported[topic] = now
+            reasons = "; ".join(f"{n} x {reason}" for reason, n in pending.most_common())
+            self.get_logger().warning(f"dropped {sum(pending.values())} more messages on {topic} "
+                                      f"({self._dropped[topic]} so far): {reasons}")
 
     @property
     def dropped(self) -> dict[str, int]:
@@ -302,6 +344,7 @@ class GantryNode(Node):
                                       f"within {SHUTDOWN_ACK_S} s")
 
     def destroy_node(self) -> None:
+        self._report_drops(force=True)
         self.get_logger().info(self.message_counts())
         super().destroy_node()
 
