@@ -35,6 +35,7 @@ from flexgantry_ros.core.iso230 import Iso230Result
 from flexgantry_ros.core.paper import CONFIGURATIONS, TABLE2
 from flexgantry_ros.core.seeds import source_seeds
 from flexgantry_ros.core.sweep_calibration import read_p1
+from flexgantry_ros.core.validation import params_file_problem, pivot_distance_warning
 
 #: Publishers and subscribers each topic has once the whole suite is up (the runner's own subscription included).
 EXPECTED_GRAPH = {
@@ -554,6 +555,15 @@ def _numeric_problem(a: argparse.Namespace) -> str | None:
     return None
 
 
+def _truth_warning(design: Path, emulated: Sequence[Path]) -> str | None:
+    """A warning when the emulated machine's pivot distance lies far from the design the calibration is given."""
+    truth = node_parameters(load_params_files(emulated), "/laser_interferometer").get("truth.pivot_distance")
+    design_d = node_parameters(load_params_files([design]), "/calibration").get("design.pivot_distance")
+    if not (_is_float(truth) and _is_float(design_d)) or not float(design_d) > 0:
+        return None
+    return pivot_distance_warning(float(truth), float(design_d))
+
+
 def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path, float | None, Path | None]:
     """The run's options, the sections to run, the sweep file, and p1 or a result file to take it from."""
     parser = argparse.ArgumentParser(prog="flexgantry-experiment", description=__doc__,
@@ -601,9 +611,15 @@ def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path,
                          ("--pivot-result", a.pivot_result), *(("--machine", m) for m in a.machine)):
         if path is not None and not path.is_file():
             parser.error(f"{option}: no such file {path}")
+        problem = None if path is None or option == "--pivot-result" else params_file_problem(path)
+        if problem is not None:
+            parser.error(f"{option} {path}: {problem}")
     config_dir = package_share() / "config"
     design = a.params or config_dir / f"{a.config}.yaml"
     truth = a.truth or (None if a.params else config_dir / f"{a.config}_truth.yaml")
+    warning = _truth_warning(design, [*([truth] if truth else []), *a.machine])
+    if warning is not None:
+        print(f"{parser.prog}: warning: {warning}", file=sys.stderr)
     label = a.config if a.params is None else a.params.stem
     record = None
     if a.record is not None:

@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.guideway import TRAVEL_MAX, TRAVEL_MIN
 from flexgantry_ros.core.kinematics import drive_positions
 
 FloatArray = NDArray[np.float64]
@@ -487,6 +488,14 @@ class StepProfileParams:
         Acceleration limit of every drive (m/s^2), > 0. Not given in the paper.
     grid : float
         Setpoint period (s), > 0.
+
+    Notes
+    -----
+    Both drives, ``x_lin -+ x_rel_max / 2``, must stay within the Y travel ``[TRAVEL_MIN, TRAVEL_MAX]`` of
+    `flexgantry_ros.core.guideway`, as for the sweep (`flexgantry_ros.core.sweep.SweepParams`): beyond it a drive
+    would run into its end stop, and the encoders and the rails are modelled over the travel only. The profile has
+    at most `MAX_LEVELS` levels and `MAX_WAYPOINTS` dwells (``2 * levels * repetitions + 1``), and lasts at most
+    `MAX_SETPOINTS` grid periods (`plan_point_to_point`).
     """
 
     x_lin: float = 0.0
@@ -499,7 +508,6 @@ class StepProfileParams:
     max_velocity: float = 5e-3
     max_acceleration: float = 0.05
     grid: float = 0.05
-
     def __post_init__(self) -> None:
         _require_finite("StepProfileParams.x_lin", self.x_lin, "m")
         _require_finite("StepProfileParams.x3", self.x3, "m")
@@ -524,6 +532,13 @@ class StepProfileParams:
             raise ConfigurationError(
                 f"StepProfileParams.x_rel_max / step = {self.x_rel_max!r} m / {self.step!r} m gives {levels} levels: "
                 f"at most {MAX_LEVELS} (a larger step or a smaller x_rel_max)"
+            )
+        low, high = self.x_lin - 0.5 * self.x_rel_max, self.x_lin + 0.5 * self.x_rel_max
+        # 1 pm: decimal inputs at the very end of the travel must not fail on rounding (0.3496 + 0.0004 m).
+        if low < TRAVEL_MIN - 1e-12 or high > TRAVEL_MAX + 1e-12:
+            raise ConfigurationError(
+                f"StepProfileParams.x_lin = {self.x_lin!r} m is invalid: with x_rel_max {self.x_rel_max!r} m the "
+                f"drives span [{low!r}, {high!r}] m, beyond the travel [{TRAVEL_MIN!r}, {TRAVEL_MAX!r}] m"
             )
         _whole_multiple(self.dwell, self.grid, "StepProfileParams.dwell", "grid")
         _whole_multiple(self.start_delay, self.grid, "StepProfileParams.start_delay", "grid")

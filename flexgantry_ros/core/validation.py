@@ -76,3 +76,18 @@ def params_file_problem(path: str | os.PathLike[str]) -> str | None:
     except OSError as error:
         return f"cannot be read: {error.strerror or error}"
     return None
+
+
+#: Relative deviation of the emulated machine's pivot distance from the design beyond which a person would want a
+#: warning: Table 2's identified d_G lie within a few percent of the design, so 10 % is a mistyped truth.
+PIVOT_DISTANCE_WARN_FRACTION = 0.10
+
+
+def pivot_distance_warning(truth: float, design: float) -> str | None:
+    """A warning when the truth pivot distance (m) lies more than `PIVOT_DISTANCE_WARN_FRACTION` from the design
+    (m), else None."""
+    deviation = truth / design - 1.0
+    if abs(deviation) <= PIVOT_DISTANCE_WARN_FRACTION:
+        return None
+    return (f"the emulated machine's truth.pivot_distance {truth!r} m is {deviation:+.0%} from the design "
+            f"{design!r} m (more than {PIVOT_DISTANCE_WARN_FRACTION:.0%}): is it mistyped?")

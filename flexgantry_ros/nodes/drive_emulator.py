@@ -40,7 +40,9 @@ from flexgantry_ros.core.drive import (
 )
 from flexgantry_ros.core.encoder import EncoderParams, LinearEncoder
 from flexgantry_ros.core.errors import JointModelError
+from flexgantry_ros.core.joints import CONFIGURATIONS
 from flexgantry_ros.core.timeseries import grid_points_ns, seconds_to_ns
+from flexgantry_ros.core.validation import pivot_distance_warning
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import GANTRY_JOINTS, GantryNode, JointStateInput, ParamSpec, run_node, set_stamp
 
@@ -123,6 +125,9 @@ class DriveEmulatorNode(GantryNode):
         except (JointModelError, OSError) as exc:
             self.refuse(f"the joints cannot be modelled: {exc}")
         self._anchor_axis = other_y_axis(self._axis) if stiffness > 0.0 else None
+        if p["configuration"] in CONFIGURATIONS and (warning := pivot_distance_warning(
+                p["truth.pivot_distance"], CONFIGURATIONS[p["configuration"]].pivot_distance)):
+            self.get_logger().warning(warning)
         params = self.build(DriveParams, mass=self._mass(0.0), coupling_stiffness=stiffness,
                             **{k: p[k] for k in _DRIVE_FIELDS})
         self._model = self.build(DriveModel, params=params, encoder=encoder, frame_period=p["publish_period"],

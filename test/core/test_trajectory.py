@@ -291,3 +291,12 @@ def test_point_to_point_with_too_many_waypoints_is_refused() -> None:
     with pytest.raises(ConfigurationError, match=rf"at most {MAX_WAYPOINTS} waypoints \(dwells\), got "
                                                  rf"{MAX_WAYPOINTS + 1}"):
         plan_point_to_point(np.zeros(3), waypoints, 1.0, 1.0, 0.1)
+
+
+def test_step_profile_beyond_the_travel_is_refused_as_the_sweep_is() -> None:
+    with pytest.raises(ConfigurationError, match=r"x_lin = 0.5 m is invalid: with x_rel_max 0.0008 m the drives span "
+                                                 r"\[0.4996, 0.5004\] m, beyond the travel \[-0.35, 0.35\] m"):
+        StepProfileParams(x_lin=0.5)
+    with pytest.raises(ConfigurationError, match="beyond the travel"):
+        StepProfileParams(x_lin=-0.3497)
+    StepProfileParams(x_lin=0.3496)  # at the end of the travel

@@ -67,3 +67,24 @@ def test_label_from_a_params_file_name_is_passed_as_a_string(stem: str, tmp_path
     assert f"configuration:='{stem}'" in lines["calibration"]
     assert f"output_dir:='{tmp_path / 'results dir'}'" in lines["calibration"]
     assert "name:='bag'" in lines["recorder"]
+
+
+def test_malformed_params_file_is_a_parser_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    params = tmp_path / "design.yaml"
+    params.write_bytes(b"\xff\xfe binary")
+    with pytest.raises(SystemExit) as info:
+        parse_args(["--params", str(params)])
+    assert info.value.code == 2
+    assert f"error: --params {params}: not a UTF-8 text file" in capsys.readouterr().err
+
+
+def test_truth_far_from_the_design_is_warned(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 9: a true pivot distance of 10 m (+1309 % from the design) was accepted without a word."""
+    truth = tmp_path / "truth.yaml"
+    truth.write_text("/**:\n  ros__parameters:\n    truth:\n      pivot_distance: 10.0\n", encoding="utf-8")
+    parse_args(["--truth", str(truth)])
+    err = capsys.readouterr().err
+    assert ("flexgantry-experiment: warning: the emulated machine's truth.pivot_distance 10.0 m is +1309% from the "
+            "design 0.7096 m (more than 10%)") in err
+    parse_args([])  # the installed 1a truth: 0.87 % from the design
+    assert "warning" not in capsys.readouterr().err
