@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import signal
 import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,7 @@ from flexgantry_ros.core.correction import CorrectionTable, correction_csv_text
 from flexgantry_ros.core.joints import max_x_rel
 from flexgantry_ros.core.schedule import PhaseEvent
 from flexgantry_ros.nodes import qos
+from flexgantry_ros.nodes.base import StartupError
 from flexgantry_ros.nodes.trajectory_generator import TrajectoryGeneratorNode
 
 GRID_NS = 50_000_000
@@ -212,3 +214,11 @@ def test_a_bad_correction_file_is_one_log_line_and_the_process_runs_on(tmp_path:
     assert "Traceback" not in output
     refused = [line for line in output.splitlines() if "correction table refused, running uncorrected" in line]
     assert len(refused) == 1 and f"{path}: not a UTF-8 text file" in refused[0], output
+
+
+def test_a_profile_of_unbounded_work_is_refused_at_start(ros: Ros) -> None:
+    """Issue 9: step 1e-9 m with x_rel_max 0.05 m (both in range) reached 2.7 GB in 13 s with no output."""
+    start = time.perf_counter()
+    with pytest.raises(StartupError, match="gives 50000000 levels: at most 10000"):
+        TrajectoryGeneratorNode(context=ros.context, parameter_overrides=overrides(step=1e-9, x_rel_max=0.05))
+    assert time.perf_counter() - start < 5.0
