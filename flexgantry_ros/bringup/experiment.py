@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 import sys
 import tempfile
@@ -34,6 +35,7 @@ from flexgantry_ros.core.iso230 import Iso230Result
 from flexgantry_ros.core.paper import CONFIGURATIONS, TABLE2
 from flexgantry_ros.core.seeds import source_seeds
 from flexgantry_ros.core.sweep_calibration import read_p1
+from flexgantry_ros.core.validation import params_file_problem, pivot_distance_warning
 
 #: Publishers and subscribers each topic has once the whole suite is up (the runner's own subscription included).
 EXPECTED_GRAPH = {
@@ -127,6 +129,12 @@ class RunResult:
     bag: Path | None = None
 
 
+def ros_string(text: object) -> str:
+    """``text`` as a YAML single-quoted scalar: a ``-p name:=value`` that rcl reads as a string whatever the text
+    (``123``, ``true``, ``~``, ``a: b`` would otherwise be an integer, a bool, null or a mapping)."""
+    return "'" + str(text).replace("'", "''") + "'"
+
+
 def _ros_args(params: Sequence[Path], extra: Sequence[str] = (), namespace: str | None = None) -> list[str]:
     args = ["--ros-args"]
     if namespace:
@@ -156,16 +164,16 @@ def command_lines(opts: RunOptions, env: dict[str, str], result_dir: Path) -> di
         "trajectory_generator": [exe["trajectory_generator"], *_ros_args(design_files, [sim])],
         "laser_interferometer": [exe["laser_interferometer"],
                                  *_ros_args(emulator_files, [sim, f"seed:={seeds['laser']}"])],
-        "calibration": [exe["calibration"], *_ros_args(design_files, [sim, f"output_dir:={result_dir}",
-                                                                      f"configuration:={opts.configuration}",
+        "calibration": [exe["calibration"], *_ros_args(design_files, [sim, f"output_dir:={ros_string(result_dir)}",
+                                                                      f"configuration:={ros_string(opts.configuration)}",
                                                                       *sweep])],
     }
     for axis in ("y1", "y2", "x3"):
         lines[axis] = [exe["drive_emulator"], *_ros_args(emulator_files, [sim, f"seed:={seeds[axis]}"],
                                                          namespace=f"/{axis}")]
     if opts.record:
-        lines["recorder"] = [exe["recorder"], *_ros_args([], [sim, f"output_dir:={opts.record.parent}",
-                                                              f"name:={opts.record.name}",
+        lines["recorder"] = [exe["recorder"], *_ros_args([], [sim, f"output_dir:={ros_string(opts.record.parent)}",
+                                                              f"name:={ros_string(opts.record.name)}",
                                                               f"storage:={opts.record_storage}"])]
     return lines
 
@@ -514,6 +522,48 @@ def truth_pivot_distance(truth: Path | None) -> float | None:
     return None if value is None else float(value)
 
 
+#: ROS_DOMAIN_ID values Fast DDS can open ports for with its default port mapping (7400 + 250 * id + offsets must
+#: stay below 65536); ROS 2's "Domain ID" concept page calls 0..101 safe everywhere and up to 232 possible on Linux.
+DOMAIN_ID_RANGE = (0, 232)
+
+
+def _numeric_problem(a: argparse.Namespace) -> str | None:
+    """What is wrong with the numeric options (one line), or None: each is checked here, not by a node later."""
+    # The clock options go to the sim_clock, whose parameter table has their ranges (imported here: it needs rclpy).
+    from flexgantry_ros.nodes.sim_clock import PARAMETERS as CLOCK_PARAMETERS
+
+    clock = {spec.name: spec for spec in CLOCK_PARAMETERS}
+    if a.seed < 0:
+        return f"--seed = {a.seed}: expected an integer >= 0"
+    for name in ("rate", "step", "lag"):
+        value, spec = getattr(a, name), clock[name]
+        assert spec.low is not None and spec.high is not None
+        if not (math.isfinite(value) and spec.low <= value <= spec.high):
+            unit = "" if spec.unit in ("", "1") else f" {spec.unit}"
+            return f"--{name} = {value}: expected a value in [{spec.low:g}, {spec.high:g}]{unit} ({spec.description})"
+    if a.lag < a.step:
+        return f"--lag = {a.lag} s must be >= --step = {a.step} s (the clock must be allowed one step ahead)"
+    if not (math.isfinite(a.timeout) and a.timeout > 0):
+        return f"--timeout = {a.timeout}: expected a finite number of wall seconds > 0"
+    low, high = DOMAIN_ID_RANGE
+    if a.domain_id is not None and not low <= a.domain_id <= high:
+        return (f"--domain-id = {a.domain_id}: expected a ROS_DOMAIN_ID in {low}..{high} (0..101 is safe on every "
+                "platform; up to 232 on Linux)")
+    env = os.environ.get("ROS_DOMAIN_ID")
+    if a.domain_id is None and env is not None and not (env.strip().isdigit() and low <= int(env) <= high):
+        return f"ROS_DOMAIN_ID = {env!r} in the environment: expected an integer in {low}..{high}, or use --domain-id"
+    return None
+
+
+def _truth_warning(design: Path, emulated: Sequence[Path]) -> str | None:
+    """A warning when the emulated machine's pivot distance lies far from the design the calibration is given."""
+    truth = node_parameters(load_params_files(emulated), "/laser_interferometer").get("truth.pivot_distance")
+    design_d = node_parameters(load_params_files([design]), "/calibration").get("design.pivot_distance")
+    if not (_is_float(truth) and _is_float(design_d)) or not float(design_d) > 0:
+        return None
+    return pivot_distance_warning(float(truth), float(design_d))
+
+
 def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path, float | None, Path | None]:
     """The run's options, the sections to run, the sweep file, and p1 or a result file to take it from."""
     parser = argparse.ArgumentParser(prog="flexgantry-experiment", description=__doc__,
@@ -552,15 +602,24 @@ def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path,
     a = parser.parse_args(argv)
     if a.section == "5.2" and a.p1 is None and a.pivot_result is None:
         parser.error("--section 5.2 needs p1: give --p1 or --pivot-result (or run both sections)")
-    if a.p1 is not None and not a.p1 > 0:
-        parser.error(f"--p1 = {a.p1}: expected a slope > 0 rad/m")
+    if a.p1 is not None and not (math.isfinite(a.p1) and a.p1 > 0):
+        parser.error(f"--p1 = {a.p1}: expected a finite slope > 0 rad/m")
+    problem = _numeric_problem(a)
+    if problem is not None:
+        parser.error(problem)
     for option, path in (("--params", a.params), ("--truth", a.truth), ("--sweep", a.sweep),
                          ("--pivot-result", a.pivot_result), *(("--machine", m) for m in a.machine)):
         if path is not None and not path.is_file():
             parser.error(f"{option}: no such file {path}")
+        problem = None if path is None or option == "--pivot-result" else params_file_problem(path)
+        if problem is not None:
+            parser.error(f"{option} {path}: {problem}")
     config_dir = package_share() / "config"
     design = a.params or config_dir / f"{a.config}.yaml"
     truth = a.truth or (None if a.params else config_dir / f"{a.config}_truth.yaml")
+    warning = _truth_warning(design, [*([truth] if truth else []), *a.machine])
+    if warning is not None:
+        print(f"{parser.prog}: warning: {warning}", file=sys.stderr)
     label = a.config if a.params is None else a.params.stem
     record = None
     if a.record is not None:

@@ -22,6 +22,7 @@ from typing import Any, NoReturn
 import numpy as np
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.clock import Clock, ClockType, JumpThreshold
 from rclpy.duration import Duration
 from rclpy.exceptions import (
@@ -46,7 +47,7 @@ from flexgantry_ros.core.timeseries import (
     StampedSeries,
     stamp_from_parts,
 )
-from flexgantry_ros.core.validation import joint_state_problem
+from flexgantry_ros.core.validation import joint_state_problem, params_file_problem
 from flexgantry_ros.nodes import qos
 
 #: Topic on which nodes report, under sim time, the stamp up to which their outputs are complete.
@@ -57,6 +58,13 @@ GANTRY_JOINTS = ("y1", "y2", "x3")
 
 #: Seconds between repeated warnings about the same kind of bad input.
 WARN_THROTTLE_S = 5.0
+
+#: Most messages a subscription takes per executor wake-up: a flood cannot keep the executor from returning to
+#: run_node's loop, which checks for a stop request (10,000 dropped messages take about 10 ms).
+MAX_BATCH = 1000
+
+#: Distinct reasons counted per topic between two drop reports; further ones are counted as "other reasons".
+MAX_DROP_REASONS = 100
 
 #: At a node's stop, how long (wall time, all publishers together) its readers get to acknowledge its messages.
 #: A reader acknowledges when the writer's heartbeat asks it to, and Fast DDS's writers send one every 3 s when
@@ -122,6 +130,9 @@ class GantryNode(Node):
     def __init__(self, node_name: str, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         self._dropped: collections.Counter[str] = collections.Counter()
+        self._drops_pending: dict[str, collections.Counter[str]] = {}
+        self._drops_reported: dict[str, float] = {}
+        self._drop_timer: Any = None
         self._published: collections.Counter[str] = collections.Counter()
         self._received: collections.Counter[str] = collections.Counter()
         self._sim_time = bool(self.get_parameter("use_sim_time").value)
@@ -176,14 +187,19 @@ class GantryNode(Node):
         (one clock step's worth), and taking the rest of a burst directly from the subscription costs about 70
         instead of 170 µs of CPU per message (measured with rclpy 7.1.6, bursts of 10 JointStates). Messages are
         still handed to ``on_message`` one by one in arrival order; ``after_batch`` (e.g. a catch-up that waited
-        for the data) runs once per burst instead of once per message.
+        for the data) runs once per burst instead of once per message. A burst is at most ``MAX_BATCH`` messages,
+        so that under a flood the executor still returns to `run_node`'s loop, which honours a stop request.
         """
         subscription: Any = None
 
         def drain(first: Any) -> None:
             on_message(first)
+            # At most MAX_BATCH per wake-up: the rest wake the executor again, after run_node has seen a stop.
             with subscription.handle:
-                while (taken := subscription.handle.take_message(subscription.msg_type, subscription.raw)) is not None:
+                for _ in range(MAX_BATCH - 1):
+                    taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+                    if taken is None:
+                        break
                     on_message(taken[0])
             if after_batch is not None:
                 after_batch()
@@ -256,13 +272,40 @@ class GantryNode(Node):
 
     # -- bookkeeping ------------------------------------------------------------------------------------------
     def drop(self, topic: str, reason: str) -> None:
-        """Count a dropped input message and warn, throttled per topic."""
+        """Count a dropped input message; warn at once for the first of a topic, then aggregated.
+
+        Within ``WARN_THROTTLE_S`` (wall time) of a topic's last warning, a drop is only counted by its reason (a
+        dict update: about a microsecond, where a throttled rclpy warning costs about 190 µs); the counts by reason
+        are then reported in one line per topic, by the next drop or a steady timer, so no reason is lost.
+        """
         self._dropped[topic] += 1
-        self.get_logger().warning(
-            f"dropped message on {topic} ({self._dropped[topic]} so far): {reason}",
-            throttle_duration_sec=WARN_THROTTLE_S,
-            throttle_time_source_type=self.get_clock(),
-        )
+        now = time.monotonic()
+        last = self._drops_reported.get(topic)
+        if last is not None and now - last < WARN_THROTTLE_S:
+            pending = self._drops_pending.setdefault(topic, collections.Counter())
+            pending[reason if reason in pending or len(pending) < MAX_DROP_REASONS else "other reasons"] += 1
+            if self._drop_timer is None:
+                self._drop_timer = self.create_timer(WARN_THROTTLE_S, self._report_drops,
+                                                     clock=Clock(clock_type=ClockType.STEADY_TIME))
+            return
+        self._report_drops(topic)
+        self._drops_reported[topic] = now
+        self.get_logger().warning(f"dropped message on {topic} ({self._dropped[topic]} so far): {reason}")
+
+    def _report_drops(self, only: str | None = None, force: bool = False) -> None:
+        """Log the drops counted since each topic's last warning (of ``only``, or of every topic due or, with
+        ``force``, every topic)."""
+        now = time.monotonic()
+        for topic in [only] if only is not None else list(self._drops_pending):
+            pending = self._drops_pending.get(topic)
+            due = force or only is not None or now - self._drops_reported.get(topic, 0.0) >= WARN_THROTTLE_S
+            if not pending or not due:
+                continue
+            del self._drops_pending[topic]
+            self._drops_reported[topic] = now
+            reasons = "; ".join(f"{n} x {reason}" for reason, n in pending.most_common())
+            self.get_logger().warning(f"dropped {sum(pending.values())} more messages on {topic} "
+                                      f"({self._dropped[topic]} so far): {reasons}")
 
     @property
     def dropped(self) -> dict[str, int]:
@@ -301,6 +344,7 @@ class GantryNode(Node):
                                       f"within {SHUTDOWN_ACK_S} s")
 
     def destroy_node(self) -> None:
+        self._report_drops(force=True)
         self.get_logger().info(self.message_counts())
         super().destroy_node()
 
@@ -409,6 +453,52 @@ def default_ros_environment() -> None:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 
+def _node_arguments(argv: Sequence[str]) -> list[str]:
+    """The arguments of ``argv`` (program name first) that are the node's own, not within ``--ros-args``."""
+    own, ros = [], False
+    for a in argv[1:]:
+        if a == "--ros-args":
+            ros = True
+        elif a == "--":
+            ros = False
+        elif not ros:
+            own.append(a)
+    return own
+
+
+def params_files_problem(argv: Sequence[str]) -> str | None:
+    """Why a ``--params-file`` argument of ``argv`` cannot be read (one line), or None when all can.
+
+    rcl refuses a missing, unreadable or malformed params file with an RCLError whose text is a C stack; this
+    checks each file before ``rclpy.init`` (exists, a readable file, UTF-8, YAML of the ``node: ros__parameters:
+    {...}`` layout, `flexgantry_ros.core.validation.params_file_problem`), so a node can say what is wrong.
+    """
+    ros = False
+    for i, a in enumerate(argv):
+        if a in ("--ros-args", "--"):
+            ros = a == "--ros-args"
+        elif ros and a == "--params-file":
+            if i + 1 >= len(argv) or argv[i + 1] in ("--", "--ros-args"):
+                return "--params-file needs a file name"
+            problem = params_file_problem(argv[i + 1])
+            if problem is not None:
+                return f"--params-file {argv[i + 1]}: {problem}"
+    return None
+
+
+def usage(factory: Callable[..., Any], program: str = "") -> str:
+    """``<node> --help``: how to start the node and its parameters (from the ``PARAMETERS`` of its module)."""
+    module = sys.modules.get(getattr(factory, "__module__", ""), None)
+    name = os.path.basename(program) or (module.__name__.rsplit(".", 1)[-1] if module else "node")
+    specs: Sequence[ParamSpec] = getattr(module, "PARAMETERS", ())
+    summary = ((module.__doc__ or "") if module else "").strip().split("\n\n")[0]
+    lines = [f"usage: {name} [--help] [--ros-args [-r __ns:=/NAMESPACE] [--params-file FILE]... "
+             "[-p NAME:=VALUE]...]", "", " ".join(summary.split()), "", "parameters (name = default [allowed]: what):"]
+    for spec in specs:
+        lines.append(f"  {spec.name} = {spec.default!r} [{spec.allowed()}]: {spec.description}")
+    return "\n".join(lines)
+
+
 def run_node(factory: Callable[..., GantryNode], args: Sequence[str] | None = None) -> int:
     """The Jazzy main(): init, build the node, spin a SingleThreadedExecutor, finish and shut down cleanly.
 
@@ -419,7 +509,20 @@ def run_node(factory: Callable[..., GantryNode], args: Sequence[str] | None = No
     node shutting its context down itself), 2 when the node refused to start.
     """
     default_ros_environment()
-    rclpy.init(args=list(args) if args is not None else None, signal_handler_options=SignalHandlerOptions.NO)
+    argv = list(args) if args is not None else list(sys.argv)
+    if any(a in ("-h", "--help") for a in _node_arguments(argv)):
+        print(usage(factory, argv[0] if argv else ""))
+        return 0
+    problem = params_files_problem(argv)
+    if problem is not None:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
+    try:
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except RCLError as exc:
+        # rclpy stays the authority on its arguments: whatever the checks above let through and rcl refuses.
+        print(f"error: invalid ROS arguments {argv[1:]}: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
     stop: list[int] = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, frame: stop.append(signum))
