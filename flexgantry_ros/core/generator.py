@@ -85,6 +85,41 @@ class SetpointGenerator:
         self.events: list[PhaseEvent] = phase_events(plan, self.t0_ns, profile, passes)
         self._tables: list[CorrectionTable | None] = [table] + [None] * (passes - 1)
         self._published_ns = self.t0_ns - 1
+        self._hold_from_ns: int | None = None
+        self.stopped: PhaseEvent | None = None
+        """The ``stopped`` event once the experiment was stopped (`stop`)."""
+
+    def stop(self, at_ns: int, announced: int, reason: str) -> PhaseEvent | None:
+        """Stop the experiment at ``at_ns`` (a drive tripped then, or a stop was asked for).
+
+        The events not announced yet give way to one ``stopped`` event (index after the last announced one,
+        start ``at_ns``, which may lie before phases already announced: what follows it never happened), and
+        every setpoint after the last one published holds that one at rest.
+
+        Parameters
+        ----------
+        at_ns : int
+            The instant the testbench stopped, ns.
+        announced : int
+            How many of `events` were announced.
+        reason : str
+            Why, for a person.
+
+        Returns
+        -------
+        PhaseEvent or None
+            The ``stopped`` event, or None when the experiment had ended or stopped before.
+        """
+        if self.stopped is not None or announced >= len(self.events):
+            return None
+        last = self.events[announced - 1] if announced else None
+        index = last.index + 1 if last is not None else 0
+        count = self.events[0].count
+        self.stopped = PhaseEvent("stopped", int(at_ns), int(at_ns), index, count=count,
+                                  profile=self.events[0].profile, reason=reason)
+        self.events = [*self.events[:announced], self.stopped]
+        self._hold_from_ns = self._published_ns
+        return self.stopped
 
     @property
     def boundaries_ns(self) -> list[int]:
@@ -144,6 +179,15 @@ class SetpointGenerator:
         `publishable_until`.
         """
         stamps = np.asarray(stamps_ns, dtype=np.int64)
+        if self._hold_from_ns is not None:
+            # Stopped: everything after the last setpoint published holds it, at rest.
+            stamps = np.minimum(stamps, self._hold_from_ns)
+            positions, velocities = self._setpoints(stamps)
+            velocities[:, stamps == self._hold_from_ns] = 0.0
+            return positions, velocities
+        return self._setpoints(stamps)
+
+    def _setpoints(self, stamps: NDArray[np.int64]) -> tuple[FloatArray, FloatArray]:
         passes = self._pass_of(stamps)
         local = (stamps - self.t0_ns - passes * self.plan.end_ns) / 1e9
         positions, velocities = self.plan.evaluate(local)

@@ -28,6 +28,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 
 from flexgantry_ros.core.drive import (
@@ -40,11 +41,20 @@ from flexgantry_ros.core.drive import (
 )
 from flexgantry_ros.core.encoder import EncoderParams, LinearEncoder
 from flexgantry_ros.core.errors import JointModelError
-from flexgantry_ros.core.joints import CONFIGURATIONS
+from flexgantry_ros.core.joints import CONFIGURATIONS, SPRING_STEEL_ALLOWABLE_STRESS, max_x_rel
+from flexgantry_ros.core.protection import DriveProtection, ProtectionParams, Trip
 from flexgantry_ros.core.timeseries import grid_points_ns, seconds_to_ns
 from flexgantry_ros.core.validation import pivot_distance_warning
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import GANTRY_JOINTS, GantryNode, JointStateInput, ParamSpec, run_node, set_stamp
+from flexgantry_ros.nodes.diagnostics import (
+    DIAGNOSTICS_TOPIC,
+    ERROR,
+    OK,
+    DiagnosticsReporter,
+    level_of,
+    status_values,
+)
 
 PARAMETERS = (
     ParamSpec("axis", "", "which axis this drive is", choices=GANTRY_JOINTS),
@@ -90,6 +100,13 @@ PARAMETERS = (
               0.0, 1.0e-2),
     ParamSpec("truth.pivot_distance", 0.7096, "EMULATED MACHINE TRUTH: effective pivot distance d_G (mass share, "
               "joint spring)", "m", 0.01, 10.0),
+    ParamSpec("following_error_limit", 1.0e-3, "protection: largest |setpoint - encoder reading| before the drive "
+              "trips (stops and holds, reported on /diagnostics); 0: not monitored", "m", 0.0, 1.0),
+    ParamSpec("skew_limit", 0.0, "Y axes, protection: largest |x1 - x2| (this drive's reading against the other's "
+              "setpoint) before the Y drives trip; 0: the joints' limit (of configuration or joints.file, with "
+              "joints.allowable_stress and truth.pivot_distance), not monitored without joints", "m", 0.0, 1.0),
+    ParamSpec("joints.allowable_stress", SPRING_STEEL_ALLOWABLE_STRESS, "Y axes: allowable stress of the joints' "
+              "spring-steel sheets, for the skew limit", "Pa", 1.0e6, 1.0e10),
 )
 
 _DRIVE_FIELDS = ("force_limit", "velocity_limit", "force_constant", "back_emf_constant", "resistance",
@@ -135,12 +152,55 @@ class DriveEmulatorNode(GantryNode):
         self._tick_offsets = (np.arange(self._model.ticks_per_frame, dtype=np.int64)
                               * seconds_to_ns(p["position_period"]))
         self._last_ns = (self.now_ns() // self._frame_ns) * self._frame_ns
-        wanted = [self._axis] + (["x3"] if self._x3_share else []) + ([self._anchor_axis] if self._anchor_axis else [])
+        self._protection = DriveProtection(self._axis, self.build(
+            ProtectionParams, following_error_limit=p["following_error_limit"], skew_limit=self._skew_limit(p)))
+        self._other_y = other_y_axis(self._axis) if self._axis != "x3" else None
+        self._hold: float | None = None
+        self._partner_trip: Trip | None = None
+        wanted = [self._axis] + (["x3"] if self._x3_share else []) + ([self._other_y] if self._other_y else [])
         self._setpoint = JointStateInput(self, "/setpoint", wanted, self._catch_up)
         self._state_pub = self.create_publisher(JointState, "joint_states", qos.SENSOR_STREAM)
         self._truth_pub = self.create_publisher(JointState, "ground_truth", qos.SENSOR_STREAM)
+        self._diagnostics = DiagnosticsReporter(self, self._axis)
+        self._diagnostics.report(OK, "enabled", self._limits())
+        if self._other_y is not None:
+            self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, qos.LATCHED)
         self.every(p["publish_period"], self._catch_up)
         self._catch_up()
+
+    def _skew_limit(self, p: dict[str, Any]) -> float:
+        """The skew limit the parameters give (m), 0 when not monitored (see the ``skew_limit`` parameter)."""
+        if self._axis == "x3" or p["skew_limit"] > 0.0:
+            return 0.0 if self._axis == "x3" else float(p["skew_limit"])
+        if not (p["configuration"] or p["joints.file"]):
+            return 0.0
+        try:
+            return max_x_rel(p["configuration"], joint_file=p["joints.file"], monolithic=p["joints.monolithic"],
+                             pivot_distance=p["truth.pivot_distance"], allowable_stress=p["joints.allowable_stress"])
+        except (JointModelError, OSError) as exc:
+            self.refuse(f"the joints' skew limit cannot be computed: {exc}")
+
+    def _limits(self) -> dict[str, float]:
+        return {"following_error_limit_m": self._protection.params.following_error_limit,
+                "skew_limit_m": self._protection.params.skew_limit}
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            values = status_values(status)
+            if (status.hardware_id == self._other_y and level_of(status) == ERROR and "tripped" in values
+                    and values.get("tripped") != "partner" and self._partner_trip is None):
+                self._partner_trip = Trip(self._other_y, int(values.get("tripped_at_ns", "0")), values["tripped"],
+                                          values.get("trip_reason", ""))
+                self._catch_up()
+
+    def _tripped(self, trip: Trip | None, position: float) -> None:
+        """Stop where the drive is and report the trip (no-op for None)."""
+        if trip is None:
+            return
+        self._hold = position
+        self.get_logger().error(f"{self._axis} tripped at {trip.stamp_ns / 1e9:.3f} s: {trip.reason}; holding "
+                                f"{position:.6f} m")
+        self._diagnostics.report(ERROR, f"tripped: {trip.reason}", {**self._limits(), **trip.to_fields()})
 
     def _mass(self, x3: float) -> float:
         """Moving mass of this axis with the X slide at x3, kg."""
@@ -165,7 +225,10 @@ class DriveEmulatorNode(GantryNode):
         for end in ends:
             start = int(end) - self._frame_ns
             ticks = start + self._tick_offsets
-            if len(series):
+            if self._hold is not None:
+                # Tripped: the quick stop holds the position where the drive was.
+                sp_pos, sp_vel = np.full(len(ticks), self._hold), np.zeros(len(ticks))
+            elif len(series):
                 sp_pos, sp_vel = series.hermite(ticks)
             else:
                 # No setpoint yet: hold the initial position.
@@ -182,6 +245,12 @@ class DriveEmulatorNode(GantryNode):
                 # No setpoint for the other drive yet: the bridge is taken as unyawed.
                 anchor = other.hermite(ticks)[0] if len(other) else self._p["initial_position"]
             state = self._model.step(sp_pos, sp_vel, anchor=anchor)
+            other = self._setpoint.series[self._other_y] if self._other_y is not None else None
+            other_end = float(other.hermite(ticks[-1:])[0][0]) if other is not None and len(other) else None
+            self._tripped(self._protection.check(int(end), float(sp_pos[-1]), state.measured_position, other_end),
+                          state.measured_position)
+            if self._partner_trip is not None:
+                self._tripped(self._protection.trip_with(self._partner_trip, int(end)), state.measured_position)
             self._publish(self._state_pub, int(end), state.measured_position, state.measured_velocity, state.force)
             # Always published: skipping it while no reader is matched would lose samples that a reader which
             # has already matched this writer (matching is not simultaneous on both sides) waits for.

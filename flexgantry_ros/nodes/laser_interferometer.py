@@ -20,6 +20,7 @@ from flexgantry_ros.core.laser import laser_from_parameters
 from flexgantry_ros.core.timeseries import grid_points_ns, seconds_to_ns
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import GantryNode, JointStateInput, ParamSpec, run_node, set_stamp
+from flexgantry_ros.nodes.diagnostics import OK, WARN, DiagnosticsReporter
 
 PARAMETERS = (
     ParamSpec("sample_period", 0.1, "interval between readings", "s", 1.0e-3, 10.0),
@@ -72,6 +73,9 @@ class LaserInterferometerNode(GantryNode):
         self._truth = [JointStateInput(self, f"/{axis}/ground_truth", [axis], self._catch_up) for axis in ("y1", "y2")]
         self._pub = self.create_publisher(Vector3Stamped, "~/yaw", qos.SENSOR_STREAM)
         self._topic = self._pub.topic_name
+        self._diagnostics = DiagnosticsReporter(self, "laser")
+        self._diagnostics.report(OK, "measuring")
+        self._interrupted = 0
         self.every(p["sample_period"], self._catch_up)
         self._catch_up()
 
@@ -89,6 +93,7 @@ class LaserInterferometerNode(GantryNode):
             x1 = self._truth[0].positions_at(stamps)["y1"]
             x2 = self._truth[1].positions_at(stamps)["y2"]
             kept, readings = self._laser.readings(stamps, x1, x2)
+            self._report_beam(stamps, kept)
             for stamp, yaw in zip(kept, readings, strict=True):
                 msg = Vector3Stamped()
                 set_stamp(msg.header.stamp, int(stamp))
@@ -103,6 +108,18 @@ class LaserInterferometerNode(GantryNode):
             self.get_logger().warning("no ground truth from the Y drives: no readings", throttle_duration_sec=5.0)
         self._last_ns = max(self._last_ns, until)
         self.report_progress(self._last_ns)
+
+
+    def _report_beam(self, stamps: Any, kept: Any) -> None:
+        """WARN on /diagnostics while the beam is interrupted (state of the newest sample), OK once it is back."""
+        self._interrupted += len(stamps) - len(kept)
+        interrupted = not len(kept) or kept[-1] != stamps[-1]
+        # Reported when the state changes only: one message per interruption, not one per sample.
+        if interrupted and self._diagnostics.level != WARN:
+            self._diagnostics.report(WARN, f"beam interrupted at {int(stamps[-1]) / 1e9:.3f} s: no readings",
+                                     {"interrupted_readings": self._interrupted})
+        elif not interrupted and self._diagnostics.level != OK:
+            self._diagnostics.report(OK, "measuring", {"interrupted_readings": self._interrupted})
 
 
 def main(args: list[str] | None = None) -> int:

@@ -17,7 +17,13 @@ positions, another layout, positions beyond the travel, a file that is not a tab
 file's, and the generator runs uncorrected; a published one, and the generator keeps waiting for a valid table, the
 drives at rest. So is a table whose relative correction ``|y1 - y2|`` exceeds the joints' skew limit
 (`flexgantry_ros.core.joints.max_x_rel` of ``configuration`` with ``joints.allowable_stress``; for a configuration
-outside Table 1 the fallback bound of `flexgantry_ros.core.correction.check_correction_bound`).
+outside Table 1 the fallback bound of `flexgantry_ros.core.correction.check_correction_bound`). A profile whose
+x_rel exceeds that skew limit is refused at start.
+
+Stop: a drive of the gantry that trips (an ERROR on ``/diagnostics`` with its trip, `flexgantry_ros.core.protection`)
+or a call of ``~/stop`` (std_srvs/Trigger) stops the experiment: a ``stopped`` phase at the instant of the trip
+(or of the last setpoint published) with the reason, and the setpoints hold from then on; the calibration then
+ends with a partial result that says where and why the testbench stopped.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
 
 from flexgantry_ros.core.correction import (
     FALLBACK_MAX_X_REL,
@@ -46,6 +53,7 @@ from flexgantry_ros.core.timeseries import grid_points_ns, seconds_to_ns
 from flexgantry_ros.core.trajectory import StepProfileParams, plan_step_profile
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import GANTRY_JOINTS, GantryNode, ParamSpec, run_node, set_stamp
+from flexgantry_ros.nodes.diagnostics import DIAGNOSTICS_TOPIC, ERROR, level_of, status_values
 
 #: Where the calibration publishes the correction table.
 CORRECTION_TOPIC = "/calibration/correction_table"
@@ -112,6 +120,11 @@ class TrajectoryGeneratorNode(GantryNode):
                               **{field: p[name] for field, name in SWEEP_FIELDS.items()}).trajectory
             passes = p["sweep.passes"]
         limit = self._skew_limit(p["configuration"], p["joints.allowable_stress"])
+        x_rel = p["x_rel_max"] if p["profile"] == "step" else abs(p["sweep.x_rel"])
+        if limit is not None and x_rel > limit:
+            self.refuse(f"the profile's x_rel = {x_rel * 1e3:.3f} mm exceeds the skew limit of the joints of "
+                        f"configuration {p['configuration']}, {limit * 1e3:.3f} mm: the sheets would be "
+                        "overstressed (see joints.allowable_stress)")
         table = None
         if p["correction_file"]:
             try:
@@ -134,6 +147,8 @@ class TrajectoryGeneratorNode(GantryNode):
         self._phase_pub = self.create_publisher(DiagnosticArray, "~/phase", qos.EVENTS)
         self.subscribe(Float64MultiArray, CORRECTION_TOPIC, self._on_table, qos.LATCHED, self._catch_up,
                        required=False)
+        self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, qos.LATCHED)
+        self.create_service(Trigger, "~/stop", self._on_stop)
         self.every(p["grid"], self._catch_up)
         self._catch_up()
         dwells = sum(phase.kind == "dwell" for phase in plan.phases)
@@ -168,6 +183,32 @@ class TrajectoryGeneratorNode(GantryNode):
         else:
             self._waiting_logged = False
             self.get_logger().info(f"correction table of {table.count} positions received: pass {applied} uses it")
+
+    def _stop(self, at_ns: int, reason: str) -> str:
+        """Stop the experiment at ``at_ns`` (`SetpointGenerator.stop`); what happened, for a person."""
+        event = self._generator.stop(at_ns, self._next_event, reason)
+        if event is None:
+            return "the experiment had already ended or stopped"
+        self.get_logger().error(f"experiment stopped at {at_ns / 1e9:.3f} s: {reason}")
+        if event.start_ns <= self._last_ns:
+            # At once: it may lie before setpoints already published (a trip is reported after the fact).
+            self._announce(event)
+            self._next_event += 1
+        self._catch_up()
+        return f"stopped at {at_ns / 1e9:.3f} s: {reason}"
+
+    def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        response.message = self._stop(max(self._last_ns, self._generator.t0_ns), "stop requested (~/stop)")
+        response.success = response.message.startswith("stopped")
+        return response
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        """A drive of the gantry that trips stops the experiment at the instant it tripped."""
+        for status in msg.status:
+            values = status_values(status)
+            if status.hardware_id in GANTRY_JOINTS and level_of(status) == ERROR and "tripped_at_ns" in values:
+                self._stop(int(values["tripped_at_ns"]), f"{status.hardware_id} tripped: "
+                                                        f"{values.get('trip_reason', 'no reason given')}")
 
     def _announce(self, event: PhaseEvent) -> None:
         status = DiagnosticStatus(level=DiagnosticStatus.OK, name=self.get_fully_qualified_name(),

@@ -4,10 +4,12 @@ load the Y drives."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
-from ros_harness import Ros, overrides, stamp_ns
+from diagnostic_msgs.msg import DiagnosticArray
+from ros_harness import Ros, level_of, overrides, stamp_ns
 from sensor_msgs.msg import JointState
 
 from flexgantry_ros.core.joints import bridge_yaw_stiffness
@@ -102,3 +104,31 @@ def test_a_bad_joint_file_stops_the_drive_naming_the_problem(ros: Ros, tmp_path:
     with pytest.raises(StartupError, match="sheet_thickness"):
         DriveEmulatorNode(context=ros.context, namespace="y1",
                           parameter_overrides=overrides(axis="y1", **{"joints.file": str(path)}))
+
+
+def test_a_following_error_beyond_the_limit_trips_the_drive_which_holds_and_reports_it(ros: Ros) -> None:
+    """A 0.2 m setpoint step cannot be followed within a frame (2 m/s velocity limit): the drive trips at the frame
+    that exceeds 1 mm, stops where it is, holds that position and says so on /diagnostics."""
+    ros.add(DriveEmulatorNode(context=ros.context, namespace="y1",
+                              parameter_overrides=overrides(axis="y1", use_sim_time=True)))
+    setpoints = ros.probe.create_publisher(JointState, "/setpoint", qos.COMMAND_STREAM)
+    states: list[JointState] = []
+    statuses: list[Any] = []
+    ros.probe.create_subscription(JointState, "/y1/joint_states", states.append, qos.SENSOR_STREAM)
+    ros.probe.create_subscription(DiagnosticArray, "/diagnostics", lambda m: statuses.extend(m.status), qos.LATCHED)
+    ros.wait_for_clock_subscribers(1)
+    ros.spin_until(lambda: setpoints.get_subscription_count() >= 1 and bool(statuses), what="discovery")
+    assert level_of(statuses[-1]) == 0 and statuses[-1].hardware_id == "y1"
+    for k in range(1, 42):
+        setpoints.publish(_setpoint(k * FRAME_NS, ["y1", "y2", "x3"], [0.2, 0.0, 0.0], [0.0] * 3))
+    ros.set_clock(40 * FRAME_NS)
+    ros.spin_until(lambda: len(states) >= 40 and any(level_of(s) == 2 for s in statuses), what="the trip")
+
+    trip = next(s for s in statuses if level_of(s) == 2)  # repeated every second, unchanged
+    values = {kv.key: kv.value for kv in trip.values}
+    assert values["tripped"] == "following_error" and "beyond the limit 1.000 mm" in trip.message
+    tripped_at = int(values["tripped_at_ns"])
+    positions = {stamp_ns(m.header.stamp): m.position[0] for m in states}
+    assert 0 < positions[tripped_at] < 0.19  # stopped on the way, not at the setpoint
+    after = [p for t, p in positions.items() if t >= tripped_at + 10 * FRAME_NS]
+    assert after and max(abs(p - positions[tripped_at]) for p in after) < 0.5e-3  # holds where it stopped

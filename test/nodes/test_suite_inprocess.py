@@ -28,31 +28,35 @@ def _parameters(key: str, files: tuple[str, ...], **extra: Any) -> list:
     return suite_parameters(key, files, sim_time=True, **extra)
 
 
-def run_suite(ros: Ros, output_dir: Path, seeds: dict[str, int], timeout: float = 30.0) -> dict[str, str]:
-    """Build every node in ``ros``'s context, start the clock once all streams are matched, return the result."""
+def run_suite(ros: Ros, output_dir: Path, seeds: dict[str, int], timeout: float = 30.0,
+              profile: dict[str, Any] = SHORT_PROFILE, drives: dict[str, dict[str, Any]] | None = None,
+              level: int = 0) -> dict[str, str]:
+    """Build every node in ``ros``'s context, start the clock once all streams are matched, return the result
+    (whose level must be ``level``); ``drives`` gives further parameters of drives by axis."""
     design, truth = "1a.yaml", "1a_truth.yaml"
     c = ros.context
     ros.add(TrajectoryGeneratorNode(context=c, parameter_overrides=_parameters(
-        "/trajectory_generator", (design,), **SHORT_PROFILE)))
+        "/trajectory_generator", (design,), **profile)))
     ros.add(LaserInterferometerNode(context=c, parameter_overrides=_parameters(
         "/laser_interferometer", (design, truth), seed=seeds["laser"])))
     calibration = ros.add(CalibrationNode(context=c, parameter_overrides=_parameters(
         "/calibration", (design,), output_dir=str(output_dir))))
     for axis in ("y1", "y2", "x3"):
         ros.add(DriveEmulatorNode(context=c, namespace=axis, parameter_overrides=_parameters(
-            f"/{axis}/drive_emulator", (design, truth), seed=seeds[axis])))
+            f"/{axis}/drive_emulator", (design, truth), seed=seeds[axis], **(drives or {}).get(axis, {}))))
     results: list[DiagnosticArray] = []
     ros.probe.create_subscription(DiagnosticArray, "/calibration/result", results.append, qos.LATCHED)
     ros.spin_until(lambda: all(ros.probe.count_publishers(t) >= p and ros.probe.count_subscribers(t) >= s
                                for t, (p, s) in GRAPH.items()), what="the suite's graph")
     clock = ros.add(SimClock(context=c, parameter_overrides=overrides(step=0.1, lag=0.5, participants=PARTICIPANTS)))
     ros.spin_until(lambda: bool(results), timeout=timeout, what="the calibration result")
-    assert clock.time_ns >= 6_200_000_000
+    if level == 0:
+        assert clock.time_ns >= 6_200_000_000
     assert calibration.dropped == {}
     status = results[0].status[0]
     values = {kv.key: kv.value for kv in status.values}
-    assert level_of(status) == 0, status.message
-    return values
+    assert level_of(status) == level, status.message
+    return {**values, "_message": status.message}
 
 
 SEEDS = {"y1": 11, "y2": 12, "x3": 13, "laser": 14}
@@ -83,3 +87,21 @@ def test_same_seeds_give_the_same_d_g(tmp_path: Path) -> None:
     assert first == second  # as printed by repr: bit for bit
     # The seeds do reach the noise sources: another laser seed gives another d_G.
     assert float(_run_fresh(tmp_path / "c", {**SEEDS, "laser": 15})) != float(first)
+
+
+def test_a_drive_that_trips_stops_the_testbench_and_the_result_is_partial_and_says_why(ros: Ros,
+                                                                                     tmp_path: Path) -> None:
+    """y1's skew limit below the profile's 0.2 mm: it trips moving to the last level, y2 trips with it, the
+    generator stops the experiment at that instant, the calibration fits the dwells before it and says why."""
+    statuses: list[Any] = []
+    ros.probe.create_subscription(DiagnosticArray, "/diagnostics", lambda m: statuses.extend(m.status), qos.LATCHED)
+    result = run_suite(ros, tmp_path, SEEDS, profile={**SHORT_PROFILE, "x_rel_max": 2.0e-4},
+                       drives={"y1": {"skew_limit": 1.7e-4}}, level=1)
+    assert result["status"] == "partial"
+    assert "the testbench stopped at" in result["_message"] and "y1 tripped: skew x1 - x2 = " in result["_message"]
+    assert "beyond the joints' limit 0.170 mm" in result["_message"]
+    assert int(result["n_dwells"]) == 4  # x_rel 0, 0.05, 0.1, 0.15 mm
+    assert int(result["n_samples"]) == 4 * 5
+    trips = {s.hardware_id: {kv.key: kv.value for kv in s.values} for s in statuses if level_of(s) == 2}
+    assert trips["y1"]["tripped"] == "skew" and trips["y2"]["tripped"] == "partner"
+    assert int(trips["y2"]["tripped_at_ns"]) >= int(trips["y1"]["tripped_at_ns"])

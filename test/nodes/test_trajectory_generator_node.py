@@ -222,3 +222,57 @@ def test_a_profile_of_unbounded_work_is_refused_at_start(ros: Ros) -> None:
     with pytest.raises(StartupError, match="gives 50000000 levels: at most 10000"):
         TrajectoryGeneratorNode(context=ros.context, parameter_overrides=overrides(step=1e-9, x_rel_max=0.05))
     assert time.perf_counter() - start < 5.0
+
+
+def test_a_stop_request_or_a_drive_trip_ends_the_experiment_with_a_stopped_phase(ros: Ros) -> None:
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+    from std_srvs.srv import Trigger
+
+    from flexgantry_ros.nodes.diagnostics import DIAGNOSTICS_TOPIC
+
+    def start() -> tuple[list[DiagnosticArray], list[JointState]]:
+        ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=overrides(
+            use_sim_time=True, step=STEP, x_rel_max=4 * STEP, repetitions=1, dwell=0.5, start_delay=0.5)))
+        phases: list[DiagnosticArray] = []
+        setpoints: list[JointState] = []
+        ros.probe.create_subscription(DiagnosticArray, PHASE_TOPIC, phases.append, qos.EVENTS)
+        ros.probe.create_subscription(JointState, "/setpoint", setpoints.append, qos.COMMAND_STREAM)
+        ros.wait_for_clock_subscribers(1)
+        ros.spin_until(lambda: ros.probe.count_publishers("/setpoint") >= 1 and bool(phases), what="discovery")
+        ros.set_clock(1_500_000_000)
+        ros.spin_until(lambda: bool(setpoints) and stamp_ns(setpoints[-1].header.stamp) >= 1_500_000_000,
+                       what="setpoints up to 1.5 s")
+        return phases, setpoints
+
+    phases, setpoints = start()
+    client = ros.probe.create_client(Trigger, "/trajectory_generator/stop")
+    assert client.wait_for_service(timeout_sec=5.0)
+    future = client.call_async(Trigger.Request())
+    ros.spin_until(future.done, what="the stop service")
+    assert future.result().success and "stopped at 1.500 s: stop requested" in future.result().message
+    ros.set_clock(3_000_000_000)
+    ros.spin_until(lambda: any(e.kind == "stopped" for _, e in _events(phases)), what="the stopped phase")
+    ros.spin_until(lambda: stamp_ns(setpoints[-1].header.stamp) >= 3_000_000_000, what="setpoints up to 3 s")
+    events = [e for _, e in _events(phases)]
+    stopped = events[-1]
+    assert stopped.kind == "stopped" and stopped.start_ns == 1_500_000_000 and "stop requested" in stopped.reason
+    assert stopped.index == events[-2].index + 1 and not any(e.kind == "done" for e in events)
+    held = [m.position for m in setpoints if stamp_ns(m.header.stamp) > 1_500_000_000]
+    assert held and all(p == held[0] for p in held)  # the setpoints hold from the stop on
+
+    # A drive's trip (an ERROR with its trip on /diagnostics) stops a second experiment at the trip's instant.
+    for node in list(ros.nodes):
+        if isinstance(node, TrajectoryGeneratorNode):
+            ros.remove(node)
+    phases.clear()
+    ros.spin_until(lambda: ros.probe.count_publishers("/setpoint") == 0, what="the first generator to go")
+    phases, _ = start()
+    diagnostics = ros.probe.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, qos.LATCHED)
+    trip = DiagnosticStatus(level=DiagnosticStatus.ERROR, name="/y2/drive_emulator", hardware_id="y2",
+                            message="tripped", values=[KeyValue(key=k, value=v) for k, v in {
+                                "tripped": "following_error", "tripped_at_ns": "1200000000",
+                                "trip_reason": "following error 2.000 mm beyond the limit 1.000 mm"}.items()])
+    diagnostics.publish(DiagnosticArray(status=[trip]))
+    ros.spin_until(lambda: any(e.kind == "stopped" for _, e in _events(phases)), what="the stopped phase")
+    stopped = [e for _, e in _events(phases)][-1]
+    assert stopped.start_ns == 1_200_000_000 and stopped.reason.startswith("y2 tripped: following error 2.000 mm")

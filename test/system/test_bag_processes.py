@@ -69,10 +69,11 @@ def test_offline_calibration_of_the_recorded_run_equals_the_online_one(recorded_
                            "--configuration", "1a", "--output-dir", str(tmp_path)],
                           env=ament_environment(), capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
-    assert "equal to the online result recorded in the bag: all 25 values identical" in done.stdout
     (file,) = tmp_path.glob("pivot_distance_1a_*.yaml")
     offline = yaml.safe_load(file.read_text())
     assert {k: str(v) for k, v in offline.items()} == _online(outcome)
+    assert (f"equal to the online result recorded in the bag: all {len(offline)} values identical"
+            in done.stdout)
 
 
 def test_the_player_drives_the_calibration_executable_to_the_online_result(
