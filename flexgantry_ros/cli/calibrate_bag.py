@@ -20,10 +20,18 @@ table of the first pass, written as CSV and YAML beside the result and compared 
 ``pivot_result_file`` parameters), else the params file's, else the bag's own Section 5.1 experiment before the
 sweep. A bag holding experiments of one kind gives the other calibration no result.
 
-A bag that cannot be read gives an error that says why, never a traceback; where part of a damaged MCAP bag can
-be recovered (a recorder killed, a file cut short) the command calibrates what can be read and warns.
+A bag that cannot be read gives one line on stderr, ``error: <file>: <what is wrong>``, never a traceback; where
+part of a damaged MCAP bag can be recovered (a recorder killed, a file cut short) the command calibrates what can be
+read, warns, and marks the results as partial with its exit code.
 
-Exit code: 0 when every calibration succeeded, 1 when one failed or the bag cannot be used, 2 for bad arguments.
+Exit code:
+
+- 0: every calibration succeeded on a complete bag;
+- 1: a calibration failed, or the bag cannot be read or holds none of the data needed (one ``error:`` line), or a
+  result file cannot be written;
+- 2: bad arguments, or a params file that cannot be used;
+- 3: every calibration succeeded, but on what could be salvaged from a damaged bag (partial: the warnings say from
+  what).
 """
 
 from __future__ import annotations
@@ -33,6 +41,8 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+
+import yaml
 
 from flexgantry_ros.core.bag_calibration import (
     ANGULAR_EXPERIMENT,
@@ -139,11 +149,31 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     return args
 
 
+#: Exit codes (module docstring).
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_PARTIAL = 0, 1, 2, 3
+
+
+def _error(exc: BaseException) -> str:
+    """One line for stderr."""
+    return "error: " + " ".join(str(exc).split())
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command; returns the exit code (see module docstring)."""
     args = parse_args(argv)
     try:
-        design = args.params if args.params is not None else _default_config_dir() / f"{args.config}.yaml"
+        return _calibrate(args)
+    except ConfigurationError as exc:
+        print(_error(exc), file=sys.stderr)
+        return EXIT_USAGE
+    except (BagError, FileNotFoundError, OSError) as exc:
+        print(_error(exc), file=sys.stderr)
+        return EXIT_FAILED
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    design = args.params if args.params is not None else _default_config_dir() / f"{args.config}.yaml"
+    try:
         sections = load_params_files([design])
         if args.configuration is not None:
             sections["/**"] = {**sections.get("/**", {}), "configuration": args.configuration}
@@ -158,10 +188,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         makers = [lambda name=name: CALIBRATIONS[name](sections) for name in names]
         for make in makers:
             make()  # a parameter of the wrong type is reported before the bag is read
-        report = calibrate_bag(args.bag, makers)
-    except (BagError, ConfigurationError, FileNotFoundError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    except ConfigurationError:
+        raise
+    except (OSError, yaml.YAMLError, ValueError) as exc:  # unreadable, not YAML, not UTF-8
+        raise ConfigurationError(f"cannot use the params file {design}: {exc}") from exc
+    report = calibrate_bag(args.bag, makers)
     print(f"{args.bag}: {report.messages} messages read, parameters from {design}")
     for name in names:
         if not any(r.calibration == name for r in report.results):
@@ -176,7 +207,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 csv_path = write_correction_csv(args.output_dir, stem, result.table)
                 yaml_path = write_correction_yaml(args.output_dir, stem, result.table)
                 print(f"correction table written to {csv_path} and {yaml_path}")
-    return 0 if report.results and all(r.error is None for r in report.results) else 1
+    if not report.results or any(r.error is not None for r in report.results):
+        return EXIT_FAILED
+    return EXIT_PARTIAL if report.salvaged else EXIT_OK
 
 
 if __name__ == "__main__":

@@ -483,7 +483,10 @@ def _run(path: str | Path, calibrations: Sequence[BagCalibration], *, salvage: b
         stopped = str(exc)
         if not count:
             raise
-    results = [r for calibration in calibrations for r in calibration.finish()]
+    try:
+        results = [r for calibration in calibrations for r in calibration.finish()]
+    except BagError as exc:  # the data a calibration needs is not in the bag
+        raise BagError(f"{path}: {exc}") from exc
     if salvage:
         end = "no message" if last_ns is None else f"{count} messages, the last received at {last_ns / NS_PER_S:.3f} s"
         warning = (f"{damage}: calibrated from what could be salvaged ({end})"

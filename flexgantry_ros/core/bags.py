@@ -17,32 +17,53 @@ indexed reader; ``read_messages(path, salvage=True)`` scans the ``.mcap`` files 
 in file order (the order they were written), stopping at the first incomplete or invalid record. The chunk that
 was being written when the file ended is dropped entirely, even where part of it is on disk. ``metadata.yaml`` is
 not needed. Salvage applies to MCAP storage only; sqlite3 bags are read through their database.
+
+Damaged bags. rosbags' readers trust the lengths, offsets and names they read from a file, so a flipped bit or a
+cut file comes out of them as almost any exception (``ReaderError``, but also ``OverflowError``, ``KeyError``,
+``MemoryError`` for a length of exabytes, ``struct.error`` …). Every reading function here turns whatever the reader
+raises into one `BagError` that names the file and the problem; nothing else escapes (the seeded fuzz test
+``test/core/test_bag_fuzz.py`` holds this over hundreds of corrupted bags).
+
+Write failures (a full disk, an I/O error). `BagWriter` keeps a reserve file of `RESERVE_SIZE` bytes in the bag
+directory, removed at close, so that the summary and ``metadata.yaml`` still fit on a disk that has filled up.
+When writing a chunk fails, the writer returns to the end of the last chunk that was written completely (the
+file is cut back there, the message counts and times are those of the messages in it) and raises
+`BagWriteError`; `BagWriter.close` then closes that bag normally: a complete, readable bag of every message up to
+that chunk, its ``metadata.yaml`` counting exactly those. (sqlite3 bags commit at close, when the database can.)
+
+Metadata. ``ros_distro`` is ``jazzy`` (the message definitions stored are Jazzy's), where rosbags writes
+``rosbags``; a bag without messages starts at the time given as ``start_ns`` (default 0, the epoch), where rosbags
+(and rosbag2 itself) write the largest int64, 9223372036854775807 ns.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import re
 import sqlite3
 import struct
+from collections import defaultdict
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
+from io import BytesIO, StringIO
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
-from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.highlevel import AnyReader
 from rosbags.interfaces import Connection, Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-from rosbags.rosbag2 import ReaderError, StoragePlugin, Writer, WriterError
-from rosbags.rosbag2.storage_mcap import decompress  # rosbags' chunk decompressor: none, lz4, zstd, CRC check
-from rosbags.serde import SerdeError
-from rosbags.typesys import Stores, TypesysError, get_types_from_msg, get_typestore
+from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
+from rosbags.rosbag2.storage_mcap import PendingChunk, decompress  # decompress: none, lz4, zstd, CRC check
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
+from ruamel.yaml import YAML
 
 __all__ = [
     "BagError",
+    "BagWriteError",
     "BagMessage",
     "BagTopic",
     "BagWriter",
@@ -63,16 +84,28 @@ JAZZY: Typestore = get_typestore(Stores.ROS2_JAZZY)
 DEFAULT_CHUNK_SIZE = 2**20
 """rosbags' MCAP chunk size, bytes of uncompressed message records."""
 
+RESERVE_SIZE = 256 * 1024
+"""Bytes kept free for the summary and ``metadata.yaml`` while a bag is written (a reserve file, removed at close).
+
+The summary of one of the suite's bags (message definitions, channels, one index entry per chunk, statistics) and
+its ``metadata.yaml`` take about 30 KiB; the reserve leaves room for thousands of chunks more."""
+
+ROS_DISTRO = "jazzy"
+"""``ros_distro`` of the bags written: their message definitions are ROS 2 Jazzy's."""
+
+_RESERVE_NAME = ".reserve"
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_DATA_END = 2, 3, 4, 5, 6, 15
-
-# Everything rosbags (and the sqlite3 and struct modules under it) raises for a bag that is not what it claims to be.
-_DAMAGED = (AnyReaderError, ReaderError, SerdeError, TypesysError, sqlite3.Error, struct.error, EOFError,
-            UnicodeDecodeError)
+_NO_MESSAGE_NS = 2**63 - 1  # rosbags' (and rosbag2's) start time of a file without messages
 
 
 class BagError(ValueError):
     """A bag cannot be written or read as asked: the message names the file and what is wrong."""
+
+
+class BagWriteError(BagError):
+    """Writing to a bag failed (disk full, I/O error): the bag holds what was written up to its last complete chunk
+    and `BagWriter.close` closes it there; the message names the file, the error and what the bag holds."""
 
 
 @dataclass(frozen=True)
@@ -123,6 +156,17 @@ def new_bag_path(directory: str | Path, name: str = "") -> Path:
     raise FileExistsError(f"no free bag name for {stem} in {folder}")
 
 
+@dataclass(frozen=True)
+class _Committed:
+    """The writer's counts and times at the end of the last chunk on disk, and that chunk's end in the file."""
+
+    counts: dict[int, int]
+    min_ns: int
+    max_ns: int
+    chunks: int
+    offset: int
+
+
 class BagWriter:
     """Write a new rosbag2 bag of serialized messages; use as a context manager.
 
@@ -135,14 +179,20 @@ class BagWriter:
     chunk_size : int
         MCAP only: a chunk is written (and flushed) once its message records exceed this many bytes, which bounds
         what a crash of the recorder loses. Ignored for sqlite3.
+    start_ns : int
+        Start time of the recording, ns since the epoch: ``metadata.yaml``'s ``starting_time`` when no message is
+        written (otherwise the first message's time, as rosbag2 does).
+    reserve : int
+        Bytes kept free on the disk for the summary and ``metadata.yaml`` (see the module docstring).
 
     Leaving the ``with`` block normally writes the summary and ``metadata.yaml``: a complete bag. On an exception
-    no summary is written: an MCAP bag keeps its finished chunks (readable with ``salvage=True``), a sqlite3 bag
-    rolls back to empty.
+    other than `BagWriteError` no summary is written: an MCAP bag keeps its finished chunks (readable with
+    ``salvage=True``), a sqlite3 bag rolls back to empty. After a `BagWriteError` the bag is closed at its last
+    complete chunk (module docstring).
     """
 
     def __init__(self, path: str | Path, *, storage: Literal["mcap", "sqlite3"] = "mcap",
-                 chunk_size: int = DEFAULT_CHUNK_SIZE) -> None:
+                 chunk_size: int = DEFAULT_CHUNK_SIZE, start_ns: int = 0, reserve: int = RESERVE_SIZE) -> None:
         self.path = Path(path)
         if self.path.exists():
             raise FileExistsError(f"{self.path} exists already; a bag is always written to a new path")
@@ -151,25 +201,77 @@ class BagWriter:
             raise BagError(f"storage {storage!r} is not supported; expected 'mcap' or 'sqlite3'")
         if chunk_size <= 0:
             raise BagError(f"chunk_size must be a positive number of bytes, got {chunk_size}")
+        if not 0 <= start_ns < _NO_MESSAGE_NS or reserve < 0:
+            raise BagError(f"start_ns must be in [0, 2**63 - 1) ns and reserve >= 0 bytes, got {start_ns}, {reserve}")
         self.storage = storage
         self.chunk_size = chunk_size
+        self.start_ns = start_ns
+        self.reserve = reserve
+        self.failure: str | None = None
+        """Why writing stopped (the `BagWriteError` raised), None while it goes well."""
         self._writer = Writer(self.path, version=9, storage_plugin=plugins[storage])
         self._connections: dict[str, Connection] = {}
         self._open = False
+        self._committed: _Committed | None = None
 
     def open(self) -> None:
-        """Create the bag directory and its storage file."""
+        """Create the bag directory, its storage file and the reserve."""
         try:
             self._writer.open()
         except WriterError as err:
             raise FileExistsError(f"{self.path} exists already; a bag is always written to a new path") from err
         self._open = True
+        if self.reserve:
+            try:
+                (self.path / _RESERVE_NAME).write_bytes(bytes(self.reserve))
+            except OSError as err:
+                self._writer.abort()
+                self._open = False
+                raise BagWriteError(f"{self.path}: no room for the bag's summary, {self.reserve} bytes "
+                                    f"({_reason(err)})") from err
+        self._commit()
 
     def close(self) -> None:
-        """Write the remaining chunk, the summary and ``metadata.yaml``."""
-        if self._open:
-            self._open = False
+        """Write the remaining chunk (unless writing failed), the summary and ``metadata.yaml``.
+
+        Raises
+        ------
+        BagWriteError
+            The summary or ``metadata.yaml`` cannot be written either; the finished chunks stay readable with
+            ``salvage=True``.
+        """
+        if not self._open:
+            return
+        self._open = False
+        self._free_reserve()
+        writer: Any = self._writer  # rosbags' storage writers are internal to rosbags 0.11 (pinned): untyped here
+        if writer.storage is not None and not sum(writer.counts.values()):
+            writer.min_timestamp = self.start_ns  # an empty bag starts when its recording started
+            if self.storage == "mcap":
+                writer.storage.message_start_time = self.start_ns
+        storage_close = writer.storage.close
+
+        def close_with_jazzy_metadata(version: int, metadata: str) -> None:
+            if self.storage == "sqlite3":
+                writer.storage.cursor.execute("UPDATE schema SET ros_distro = ?", (ROS_DISTRO,))
+            storage_close(version, _jazzy_metadata(metadata))
+
+        writer.storage.close = close_with_jazzy_metadata
+        try:
             self._writer.close()
+            meta = self.path / "metadata.yaml"
+            info = _YAML.load(meta.read_text())
+            info["rosbag2_bagfile_information"]["ros_distro"] = ROS_DISTRO
+            text = StringIO()
+            _YAML.dump(info, text)
+            tmp = meta.with_suffix(".yaml.tmp")
+            tmp.write_text(text.getvalue(), "utf8")
+            tmp.replace(meta)
+        except (OSError, sqlite3.Error) as err:
+            with contextlib.suppress(Exception):
+                self._writer.abort()
+            raise BagWriteError(f"{_describe(self.path)}: cannot close the bag ({_reason(err)}); its finished "
+                                "chunks can be read with salvage=True") from err
 
     def __enter__(self) -> BagWriter:
         self.open()
@@ -177,16 +279,16 @@ class BagWriter:
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
-        if exc_type is None:
+        if exc_type is None or issubclass(exc_type, BagWriteError):
             self.close()
         else:
             self._open = False
+            self._free_reserve()
             self._writer.abort()
 
     def add_topic(self, topic: str, msgtype: str, *, qos_profiles: Sequence[Qos] = ()) -> None:
         """Register ``topic`` of ``msgtype`` (e.g. ``"sensor_msgs/msg/JointState"``) with its offered QoS."""
-        if not self._open:
-            raise BagError(f"{self.path}: the bag is not open; use BagWriter as a context manager")
+        self._check_writable()
         if topic in self._connections:
             raise BagError(f"{self.path}: topic {topic!r} was added already")
         if msgtype not in JAZZY.fielddefs:
@@ -195,20 +297,92 @@ class BagWriter:
             topic, msgtype, typestore=JAZZY, offered_qos_profiles=list(qos_profiles))
 
     def write(self, topic: str, t_ns: int, data: bytes | memoryview) -> None:
-        """Append the serialized CDR message ``data`` received on ``topic`` at time ``t_ns`` (ns since epoch)."""
+        """Append the serialized CDR message ``data`` received on ``topic`` at time ``t_ns`` (ns since epoch).
+
+        Raises
+        ------
+        BagWriteError
+            Writing to the disk failed; the bag is back at its last complete chunk (see the module docstring), and
+            every later write raises the same error.
+        """
+        self._check_writable()
         connection = self._connections.get(topic)
-        if not self._open:
-            raise BagError(f"{self.path}: the bag is not open; use BagWriter as a context manager")
         if connection is None:
             raise BagError(f"{self.path}: topic {topic!r} was not added; call add_topic first")
-        self._writer.write(connection, t_ns, data)
         # rosbags closes a chunk only at 1 MiB; closing it here makes the size configurable, and flushing the
         # finished chunk to the OS is what bounds the loss on a crash to the chunk in progress. The MCAP storage
         # writer's chunk attributes are internal to rosbags 0.11 (pinned), hence untyped here.
         storage: Any = self._writer.storage
-        if self.storage == "mcap" and storage is not None and storage.chunk.bio.tell() >= self.chunk_size:
-            storage.close_chunk()
-            storage.bio.flush()
+        try:
+            self._writer.write(connection, t_ns, data)
+            if self.storage == "mcap" and storage.chunk.bio.tell() >= self.chunk_size:
+                storage.close_chunk()
+                storage.bio.flush()
+                self._commit()
+        except (OSError, sqlite3.Error) as err:
+            try:
+                self._roll_back()
+            except OSError as again:
+                self._open = False
+                with contextlib.suppress(Exception):
+                    self._writer.abort()
+                self.failure = (f"{_describe(self.path)}: cannot write to the bag ({_reason(err)}), nor return to "
+                                f"its last chunk ({_reason(again)}); read what it holds with salvage=True")
+                raise BagWriteError(self.failure) from err
+            self.failure = f"{_describe(self.path)}: cannot write to the bag ({_reason(err)}); " + (
+                f"it holds the {sum(self._committed.counts.values())} messages of its complete chunks"
+                if self._committed is not None else "closing it commits the messages before, if the database can")
+            raise BagWriteError(self.failure) from err
+
+    def _check_writable(self) -> None:
+        if self.failure is not None:
+            raise BagWriteError(self.failure)
+        if not self._open:
+            raise BagError(f"{self.path}: the bag is not open; use BagWriter as a context manager")
+
+    def _commit(self) -> None:
+        """Remember where the last complete chunk ends (MCAP): a failed write returns there."""
+        writer: Any = self._writer
+        if self.storage == "mcap":
+            self._committed = _Committed(dict(writer.counts), writer.min_timestamp, writer.max_timestamp,
+                                         len(writer.storage.chunks), writer.storage.bio.tell())
+
+    def _roll_back(self) -> None:
+        """Forget every message after the last complete chunk: in the counts, the times and the file."""
+        writer: Any = self._writer
+        saved, storage = self._committed, writer.storage
+        if self.storage != "mcap" or saved is None or storage is None:
+            return
+        writer.counts.update({cid: saved.counts.get(cid, 0) for cid in writer.counts})
+        storage.channel_stats.update({cid: saved.counts.get(cid, 0) for cid in storage.channel_stats})
+        writer.min_timestamp = storage.message_start_time = saved.min_ns
+        writer.max_timestamp = storage.message_end_time = saved.max_ns
+        del storage.chunks[saved.chunks:]
+        storage.chunk = PendingChunk(_NO_MESSAGE_NS, 0, BytesIO(), defaultdict(list))
+        # The buffered file may hold part of the failed chunk: drop it and cut the file back to the last chunk.
+        with contextlib.suppress(OSError):
+            storage.bio.close()
+        self._free_reserve()
+        storage.bio = storage.path.open("r+b")
+        storage.bio.truncate(saved.offset)
+        storage.bio.seek(saved.offset)
+
+    def _free_reserve(self) -> None:
+        with contextlib.suppress(FileNotFoundError):
+            (self.path / _RESERVE_NAME).unlink()
+
+
+_YAML = YAML(typ="safe")
+_YAML.default_flow_style = False
+
+
+def _jazzy_metadata(text: str) -> str:
+    """The bag information YAML that rosbags stores in the storage file, with Jazzy's ``ros_distro``."""
+    info = _YAML.load(text)
+    info["ros_distro"] = ROS_DISTRO
+    out = StringIO()
+    _YAML.dump(info, out)
+    return out.getvalue().strip()
 
 
 def read_messages(path: str | Path, topics: Iterable[str] | None = None, *,
@@ -285,8 +459,8 @@ def bag_topics(path: str | Path) -> list[BagTopic]:
         with AnyReader([path], default_typestore=JAZZY) as reader:
             return [BagTopic(c.topic, c.msgtype, tuple(getattr(c.ext, "offered_qos_profiles", ())), c.msgcount)
                     for c in reader.connections]
-    except _DAMAGED as err:
-        raise BagError(f"{_describe(path)}: cannot be read, the bag is truncated or corrupt ({_reason(err)})") from err
+    except Exception as err:  # whatever rosbags raises on a damaged file (module docstring)
+        raise _damaged(_describe(path), err) from err
 
 
 def _read(path: Path, wanted: set[str] | None, serialized: bool) -> Iterator[BagMessage]:
@@ -305,8 +479,8 @@ def _read(path: Path, wanted: set[str] | None, serialized: bool) -> Iterator[Bag
                 yield BagMessage(connection.topic, t_ns, connection.msgtype,
                                  bytes(data) if serialized else reader.deserialize(data, connection.msgtype))
             listed = sum(c.msgcount for c in connections)
-    except _DAMAGED as err:
-        raise BagError(f"{where}: cannot be read, the bag is truncated or corrupt ({_reason(err)})") from err
+    except Exception as err:  # whatever rosbags raises on a damaged file (module docstring)
+        raise _damaged(where, err) from err
     # An index or summary that was overwritten can read as "no messages"; metadata.yaml is the independent count.
     if count != listed:
         raise BagError(f"{where}: holds {count} messages on the topics read but metadata.yaml lists {listed}; "
@@ -320,7 +494,19 @@ def _describe(path: Path) -> str:
 
 
 def _reason(err: BaseException) -> str:
-    return f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
+    text = " ".join(str(err).split())  # one line, whatever the reader put in its message
+    if len(text) > 200:
+        text = text[:200] + " …"
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
+
+
+def _damaged(where: str, err: Exception) -> BagError:
+    """The `BagError` for what a reader raised on the bag ``where``."""
+    if isinstance(err, BagError):
+        return err
+    if isinstance(err, OSError) and not isinstance(err, FileNotFoundError):
+        return BagError(f"{where}: cannot be read ({_reason(err)})")
+    return BagError(f"{where}: cannot be read, the bag is truncated or corrupt ({_reason(err)})")
 
 
 def _salvage(path: Path, wanted: set[str] | None, serialized: bool) -> Iterator[BagMessage]:
@@ -332,7 +518,10 @@ def _salvage(path: Path, wanted: set[str] | None, serialized: bool) -> Iterator[
 
 
 def _salvage_file(file: Path, wanted: set[str] | None, serialized: bool) -> Iterator[BagMessage]:
-    data = file.read_bytes()
+    try:
+        data = file.read_bytes()
+    except OSError as err:
+        raise _damaged(str(file), err) from err
     if not data.startswith(_MCAP_MAGIC):
         raise BagError(f"{file}: not an MCAP file (the magic bytes are missing)")
     schemas: dict[int, tuple[str, str, str]] = {}
@@ -351,7 +540,7 @@ def _salvage_file(file: Path, wanted: set[str] | None, serialized: bool) -> Iter
                 compression = record[32:32 + n].decode()
                 (length,) = struct.unpack_from("<Q", record, 32 + n)
                 body = decompress(record[40 + n:40 + n + length], compression, size, crc)
-            except (ReaderError, struct.error, UnicodeDecodeError, RuntimeError, ValueError):
+            except Exception:  # whatever the decompressor raises: the chunk is damaged
                 return  # a damaged chunk ends what can be trusted
             inner = list(_records(body, 0))
         for iop, irec in inner:
@@ -367,7 +556,7 @@ def _salvage_file(file: Path, wanted: set[str] | None, serialized: bool) -> Iter
                     channels[cid] = (topic, schemas[sid][0] if sid in schemas else "")
                 elif iop == _OP_MESSAGE:
                     cid, t_ns = struct.unpack_from("<H4xQ", irec)
-            except (struct.error, UnicodeDecodeError, TypesysError):
+            except Exception:  # a record or message definition that does not parse
                 return  # an invalid record ends what can be trusted
             if iop == _OP_MESSAGE:
                 topic, msgtype = channels.get(cid, ("", ""))
@@ -376,15 +565,24 @@ def _salvage_file(file: Path, wanted: set[str] | None, serialized: bool) -> Iter
                 if serialized:
                     yield BagMessage(topic, t_ns, msgtype, bytes(irec[22:]))
                     continue
-                if store is None:
-                    store = get_typestore(Stores.EMPTY)
-                    store.register({**JAZZY.fielddefs, **types})
                 try:
+                    if store is None:
+                        store = _typestore(types)
                     message = store.deserialize_cdr(irec[22:], msgtype)
-                except _DAMAGED as err:
+                except Exception as err:  # whatever rosbags raises on a damaged definition or message
                     raise BagError(f"{file}: message on {topic!r} at t = {t_ns} ns does not decode as {msgtype} "
                                    f"({_reason(err)})") from err
                 yield BagMessage(topic, t_ns, msgtype, message)
+
+
+def _typestore(types: dict[str, Any]) -> Typestore:
+    """A typestore with the definitions stored in a bag: Jazzy's own when they are Jazzy's (building one costs
+    about 0.1 s), else Jazzy's types with the bag's in their place."""
+    if all(JAZZY.fielddefs.get(name) == definition for name, definition in types.items()):
+        return JAZZY
+    store = get_typestore(Stores.EMPTY)
+    store.register({**JAZZY.fielddefs, **types})
+    return store
 
 
 def _records(data: bytes, offset: int) -> Iterator[tuple[int, bytes]]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import pytest
@@ -33,7 +34,8 @@ def phase_message(event: PhaseEvent) -> bytes:
                                                                   "flexgantry", event.to_fields())]))
 
 
-def write_bag(path: Path, data: Streams, chunk_size: int = bags.DEFAULT_CHUNK_SIZE) -> None:
+def write_bag(path: Path, data: Streams, chunk_size: int = bags.DEFAULT_CHUNK_SIZE,
+              storage: Literal["mcap", "sqlite3"] = "mcap") -> None:
     """The streams as the suite publishes them (stamps on T0), received LATENCY_NS later, in receive order."""
     out = [(e.start_ns + LATENCY_NS, PHASE_TOPIC, phase_message(e)) for e in map(on_t0, data.events)]
     for t, phi in zip(*data.yaw, strict=True):
@@ -45,7 +47,7 @@ def write_bag(path: Path, data: Streams, chunk_size: int = bags.DEFAULT_CHUNK_SI
                         bags.serialize(bags.joint_state(T0 + int(t), [axis], [x], [0.0], [0.0]))))
             out.append((T0 + int(t) + LATENCY_NS, "/setpoint",
                         bags.serialize(bags.joint_state(T0 + int(t), ["y1", "y2", "x3"], [x, -x, 0.0]))))
-    with bags.BagWriter(path, chunk_size=chunk_size) as writer:
+    with bags.BagWriter(path, chunk_size=chunk_size, storage=storage) as writer:
         for topic, msgtype in TYPES.items():
             writer.add_topic(topic, msgtype)
         for t_ns, topic, raw in sorted(out, key=lambda m: m[0]):
