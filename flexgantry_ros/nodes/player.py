@@ -12,8 +12,16 @@ result at any rate.
 Playback starts once every topic of ``wait_for_subscribers`` has a subscriber (so nothing is published before
 its reader is matched). Messages are read from the bag one at a time as they are due: memory does not grow
 with the bag. At the end the player waits until every subscriber has acknowledged every reliable message (at
-most ``ack_timeout``), then exits (``exit_when_done``). A bag that cannot be read gives an error naming the file
-and the problem, at start or when playback reaches the damage, and exit code 1.
+most ``ack_timeout``), then exits (``exit_when_done``).
+
+A topic is played only if its message type is an installed ROS interface: the ament index lists it (its package's
+``rosidl_interfaces`` resource), and only then is its Python module imported; a type named by a bag is not code
+to run. A topic of any other type is not played (a warning says why); the player refuses to start when such a
+topic is named in ``topics`` or no topic would be left.
+
+Exit codes: 0 when the bag was played to its end; 1 when playback stopped at damage in the bag (one ``error:``
+line naming the file and the problem); 2 when the player refused to start (a parameter, a bag that cannot be
+opened, a message type that is not installed: one ``error:`` line).
 """
 
 from __future__ import annotations
@@ -33,7 +41,7 @@ from flexgantry_ros.core.bags import BagError, BagMessage, bag_topics, read_mess
 from flexgantry_ros.core.timeseries import seconds_to_ns
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import GantryNode, ParamSpec, run_node, set_stamp
-from flexgantry_ros.nodes.recorder import describe_qos, matching_qos, message_class
+from flexgantry_ros.nodes.recorder import UnknownMessageType, describe_qos, matching_qos, message_class
 
 CLOCK_TOPIC = "/clock"
 
@@ -95,18 +103,27 @@ class PlayerNode(GantryNode):
         self._exit_when_done = bool(p["exit_when_done"])
         self._wait_for = [t for t in p["wait_for_subscribers"] if t]
         self._outputs: dict[str, Any] = {}
+        refused: dict[str, str] = {}
         for t in topics:
             if not (t.topic in wanted if wanted else t.topic not in exclude):
                 continue
             try:
                 msg_class = message_class(t.msgtype)
-            except (ImportError, AttributeError, ValueError) as exc:
-                self.get_logger().warning(f"not playing {t.topic}: its type {t.msgtype} cannot be imported ({exc})")
+            except UnknownMessageType as exc:
+                refused[t.topic] = str(exc)
+                continue
+            except (ImportError, AttributeError) as exc:
+                refused[t.topic] = f"its type {t.msgtype} is listed but cannot be imported ({exc})"
                 continue
             profile = matching_qos([qos_from_bag(q) for q in t.qos_profiles], int(p["max_queue_depth"]))
             self._outputs[t.topic] = self.create_publisher(msg_class, t.topic, profile)
             self.get_logger().info(f"playing {t.topic} ({t.msgtype}, {t.message_count} messages, "
                                    f"{describe_qos(profile)})")
+        if refused and (wanted or not self._outputs):
+            self.refuse(f"cannot play parameter 'bag' = {p['bag']!r}: "
+                        + "; ".join(f"topic {topic}: {why}" for topic, why in refused.items()))
+        for topic, why in refused.items():
+            self.get_logger().warning(f"not playing {topic}: {why}")
         unknown = [t for t in self._wait_for if t not in self._outputs and t != CLOCK_TOPIC]
         if unknown:
             self.refuse(f"parameter 'wait_for_subscribers' names {unknown}, which this player does not publish")

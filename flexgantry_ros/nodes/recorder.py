@@ -23,6 +23,8 @@ sim_clock that waits for it never runs further ahead of the recording than its `
 from __future__ import annotations
 
 import importlib
+import os
+import re
 from collections.abc import Sequence
 from typing import Any, Literal
 
@@ -62,10 +64,63 @@ def _never(message: bytes) -> None:
     raise AssertionError("the recorder's subscriptions are read by its timer, never by an executor")
 
 
+class UnknownMessageType(ValueError):
+    """A message type is not an installed ROS interface (the ament index does not list it): nothing was imported."""
+
+
+#: ROS 2 names (REP 144): a package is lower case, a message type name CamelCase.
+_PACKAGE_NAME = re.compile(r"[a-z][a-z0-9_]*")
+_MESSAGE_NAME = re.compile(r"[A-Z][A-Za-z0-9]*")
+
+
+def installed_interfaces(package: str) -> set[str]:
+    """The interfaces the ament index lists for ``package`` (its ``rosidl_interfaces`` resource), e.g.
+    ``{"msg/JointState.msg", "msg/JointState.idl", …}``; empty when it lists none.
+
+    Looked up as ``ros2 run`` would: in ``AMENT_PREFIX_PATH``, plus this interpreter's prefix when it is an ament
+    prefix (a pip virtual environment, where nothing sets the variable).
+    """
+    from ament_index_python.resources import get_resource
+
+    from flexgantry_ros.bringup.processes import ament_environment
+
+    saved = os.environ.get("AMENT_PREFIX_PATH")
+    os.environ["AMENT_PREFIX_PATH"] = ament_environment()["AMENT_PREFIX_PATH"]
+    try:
+        content, _ = get_resource("rosidl_interfaces", package)
+    except (LookupError, OSError, ValueError):  # not listed, unreadable, no prefix at all
+        return set()
+    finally:
+        if saved is None:
+            del os.environ["AMENT_PREFIX_PATH"]
+        else:
+            os.environ["AMENT_PREFIX_PATH"] = saved
+    return {line.strip() for line in content.splitlines() if line.strip()}
+
+
 def message_class(type_name: str) -> Any:
-    """The rclpy message class of ``pkg/msg/Name``; raises ImportError or AttributeError when not installed."""
-    package, kind, name = type_name.split("/")
-    return getattr(importlib.import_module(f"{package}.{kind}"), name)
+    """The rclpy message class of ``pkg/msg/Name``, imported only if the ament index lists it as an installed ROS
+    interface (``pkg``'s ``rosidl_interfaces`` resource names ``msg/Name.msg`` or ``msg/Name.idl``).
+
+    A type name comes from a bag or from the graph, so it is not trusted: importing whatever module it names
+    would run that module's code (a bag of type ``this/msg/Zen`` ran ``import this``).
+
+    Raises
+    ------
+    UnknownMessageType
+        The name is not of the form ``pkg/msg/Name``, or the ament index does not list it; nothing was imported.
+    ImportError, AttributeError
+        The index lists it but its Python module cannot be imported.
+    """
+    parts = type_name.split("/")
+    if len(parts) != 3 or parts[1] != "msg" or not (_PACKAGE_NAME.fullmatch(parts[0])
+                                                    and _MESSAGE_NAME.fullmatch(parts[2])):
+        raise UnknownMessageType(f"{type_name!r} is not a ROS message type name (package/msg/Name)")
+    package, _, name = parts
+    if not {f"msg/{name}.msg", f"msg/{name}.idl"} & installed_interfaces(package):
+        raise UnknownMessageType(f"{type_name} is not an installed ROS interface: the ament index lists no "
+                                 f"msg/{name} in package {package!r}")
+    return getattr(importlib.import_module(f"{package}.msg"), name)
 
 
 def matching_qos(offered: list[QoSProfile], max_depth: int) -> QoSProfile:
