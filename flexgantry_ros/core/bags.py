@@ -29,7 +29,8 @@ directory, removed at close, so that the summary and ``metadata.yaml`` still fit
 When writing a chunk fails, the writer returns to the end of the last chunk that was written completely (the
 file is cut back there, the message counts and times are those of the messages in it) and raises
 `BagWriteError`; `BagWriter.close` then closes that bag normally: a complete, readable bag of every message up to
-that chunk, its ``metadata.yaml`` counting exactly those. (sqlite3 bags commit at close, when the database can.)
+that chunk, its ``metadata.yaml`` counting exactly those and saying why writing stopped (``custom_data``,
+`WRITE_FAILURE_KEY`). (sqlite3 bags commit at close, when the database can.)
 
 Metadata. ``ros_distro`` is ``jazzy`` (the message definitions stored are Jazzy's), where rosbags writes
 ``rosbags``; a bag without messages starts at the time given as ``start_ns`` (default 0, the epoch), where rosbags
@@ -92,6 +93,10 @@ its ``metadata.yaml`` take about 30 KiB; the reserve leaves room for thousands o
 
 ROS_DISTRO = "jazzy"
 """``ros_distro`` of the bags written: their message definitions are ROS 2 Jazzy's."""
+
+WRITE_FAILURE_KEY = "write_failure"
+"""Key of ``metadata.yaml``'s ``custom_data`` that says why writing stopped early, in a bag closed after a
+`BagWriteError` (absent in a complete recording)."""
 
 _RESERVE_NAME = ".reserve"
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -293,8 +298,12 @@ class BagWriter:
             raise BagError(f"{self.path}: topic {topic!r} was added already")
         if msgtype not in JAZZY.fielddefs:
             raise BagError(f"{self.path}: message type {msgtype!r} of {topic!r} is not a ROS 2 Jazzy type")
-        self._connections[topic] = self._writer.add_connection(
-            topic, msgtype, typestore=JAZZY, offered_qos_profiles=list(qos_profiles))
+        try:
+            self._connections[topic] = self._writer.add_connection(
+                topic, msgtype, typestore=JAZZY, offered_qos_profiles=list(qos_profiles))
+        except (OSError, sqlite3.Error) as err:  # sqlite3 writes at once; MCAP keeps the record for the next chunk
+            self.failure = f"{_describe(self.path)}: cannot add topic {topic!r} to the bag ({_reason(err)})"
+            raise BagWriteError(self.failure) from err
 
     def write(self, topic: str, t_ns: int, data: bytes | memoryview) -> None:
         """Append the serialized CDR message ``data`` received on ``topic`` at time ``t_ns`` (ns since epoch).
@@ -330,9 +339,16 @@ class BagWriter:
                                 f"its last chunk ({_reason(again)}); read what it holds with salvage=True")
                 raise BagWriteError(self.failure) from err
             self.failure = f"{_describe(self.path)}: cannot write to the bag ({_reason(err)}); " + (
-                f"it holds the {sum(self._committed.counts.values())} messages of its complete chunks"
+                f"it holds the {self.message_count} messages of its complete chunks"
                 if self._committed is not None else "closing it commits the messages before, if the database can")
+            self._writer.set_custom_data(WRITE_FAILURE_KEY, self.failure)
             raise BagWriteError(self.failure) from err
+
+    @property
+    def message_count(self) -> int:
+        """Messages in the bag so far (after a `BagWriteError`: those of its complete chunks)."""
+        counts: dict[int, int] = self._writer.counts
+        return sum(counts.values())
 
     def _check_writable(self) -> None:
         if self.failure is not None:

@@ -18,6 +18,14 @@ Memory is bounded by the chunk size and the subscriptions' histories.
 
 Under sim time the node reports on ``/sim_progress`` how far it has taken everything that arrived, so a
 sim_clock that waits for it never runs further ahead of the recording than its ``lag``.
+
+A failing disk (full, an I/O error) stops the recording, not the experiment: the recorder logs one error naming
+the bag and the reason, closes the bag at its last complete chunk (a complete bag with ``metadata.yaml``, holding
+every message up to that chunk; its ``custom_data`` says that and why the recording stopped), unsubscribes, keeps
+reporting progress so that the sim_clock does not wait for it, reports the error on ``/diagnostics``
+(diagnostic_msgs/DiagnosticArray, level ERROR, the bag's path and message count as values) and exits with code 1
+when it is stopped. The run it recorded goes on: its result does not depend on the recording, and a recorder
+that aborted the run would turn a full disk into a lost experiment.
 """
 
 from __future__ import annotations
@@ -25,15 +33,29 @@ from __future__ import annotations
 import importlib
 import os
 import re
+import sys
 from collections.abc import Sequence
 from typing import Any, Literal
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from flexgantry_ros.core.bags import DEFAULT_CHUNK_SIZE, JAZZY, BagWriter, new_bag_path, offered_qos
+from flexgantry_ros.core.bags import (
+    DEFAULT_CHUNK_SIZE,
+    JAZZY,
+    BagError,
+    BagWriteError,
+    BagWriter,
+    new_bag_path,
+    offered_qos,
+)
+from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import GantryNode, ParamSpec, run_node
+
+#: Where the recorder reports its state (ROS's diagnostics topic, as diagnostic tools read it).
+DIAGNOSTICS_TOPIC = "/diagnostics"
 
 PARAMETERS = (
     ParamSpec("output_dir", "~/.ros/flexgantry_ros/bags", "directory in which each recording gets a new bag "
@@ -163,6 +185,9 @@ class RecorderNode(GantryNode):
         self._writer = self._open_bag(p)
         self._open = True
         self.path = self._writer.path
+        self.error: str | None = None
+        """Why the recording stopped early (a write to the bag failed), None while it goes well."""
+        self._status_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, qos.LATCHED)
         self._recorded: dict[str, Any] = {}
         self._skipped: set[str] = set()
         self._node_clock = self.get_clock()
@@ -176,6 +201,7 @@ class RecorderNode(GantryNode):
         self.create_timer(p["take_period"], self._take, clock=wall)
         self.get_logger().info(f"recording to {self.path} ({p['storage']}): "
                                + (", ".join(sorted(self._wanted)) if self._wanted else "every topic"))
+        self._publish_status(DiagnosticStatus.OK, "recording")
         self._discover()
 
     def _open_bag(self, p: dict[str, Any]) -> BagWriter:
@@ -186,11 +212,12 @@ class RecorderNode(GantryNode):
                 self.refuse(str(exc))
             try:
                 path.parent.mkdir(parents=True, exist_ok=True)
-                writer = BagWriter(path, storage=p["storage"], chunk_size=p["chunk_size"])
+                writer = BagWriter(path, storage=p["storage"], chunk_size=p["chunk_size"],
+                                   start_ns=max(self.get_clock().now().nanoseconds, 0))
                 writer.open()
             except FileExistsError:
                 continue  # taken by a concurrent recorder between the check and the open: next name
-            except OSError as exc:
+            except (OSError, BagError) as exc:
                 self.refuse(f"cannot create the bag in parameter 'output_dir' = {p['output_dir']!r}: {exc}")
             return writer
         self.refuse(f"found no free bag directory name in {p['output_dir']!r}")
@@ -201,6 +228,9 @@ class RecorderNode(GantryNode):
         return sorted(self._recorded)
 
     def _discover(self) -> None:
+        if self.error is not None:
+            self._report()
+            return
         for topic, types in self.get_topic_names_and_types():
             if topic in self._recorded or topic in self._skipped or not self._wants(topic):
                 continue
@@ -230,10 +260,14 @@ class RecorderNode(GantryNode):
             return
         offered = [p.qos_profile for p in publishers]
         profile = matching_qos(offered, self._max_depth)
-        self._writer.add_topic(topic, type_name, qos_profiles=[
-            offered_qos(depth=q.depth, reliable=q.reliability == ReliabilityPolicy.RELIABLE,
-                        transient_local=q.durability == DurabilityPolicy.TRANSIENT_LOCAL,
-                        history=_HISTORY.get(q.history, "unknown")) for q in offered])
+        try:
+            self._writer.add_topic(topic, type_name, qos_profiles=[
+                offered_qos(depth=q.depth, reliable=q.reliability == ReliabilityPolicy.RELIABLE,
+                            transient_local=q.durability == DurabilityPolicy.TRANSIENT_LOCAL,
+                            history=_HISTORY.get(q.history, "unknown")) for q in offered])
+        except BagWriteError as exc:
+            self._stop_recording(exc)
+            return
         # Never called: the timer takes the messages (see __init__).
         self._recorded[topic] = self._inputs.create_subscription(msg_class, topic, _never, profile, raw=True)
         self.get_logger().info(f"recording {topic} ({type_name}, {describe_qos(profile)})")
@@ -245,30 +279,67 @@ class RecorderNode(GantryNode):
     def take_queued(self) -> int:
         """Write what DDS has received and the node has not taken yet, on every topic (at most one history per
         topic), stamped with the node clock now; returns how many messages that was."""
+        if self.error is not None:
+            return 0
         now = self._node_clock.now().nanoseconds
         write = self._writer.write
         taken = 0
-        for topic, subscription in self._recorded.items():
-            n = 0
-            with subscription.handle:
-                while n < subscription.qos_profile.depth:
-                    message = subscription.handle.take_message(subscription.msg_type, True)
-                    if message is None:
-                        break
-                    write(topic, now, message[0])
-                    n += 1
-            if n:
-                self.count_received(topic, n)
-                taken += n
+        try:
+            for topic, subscription in self._recorded.items():
+                n = 0
+                with subscription.handle:
+                    while n < subscription.qos_profile.depth:
+                        message = subscription.handle.take_message(subscription.msg_type, True)
+                        if message is None:
+                            break
+                        n += 1
+                        write(topic, now, message[0])
+                if n:
+                    self.count_received(topic, n)
+                    taken += n
+        except BagWriteError as exc:
+            self.count_received(topic, n)
+            self._stop_recording(exc)
         return taken
+
+    def _stop_recording(self, failure: BagWriteError) -> None:
+        """Writing failed: close the bag at its last complete chunk, stop taking messages, say so once."""
+        self.error = str(failure)
+        for subscription in self._recorded.values():
+            self._inputs.destroy_subscription(subscription)
+        self._recorded.clear()
+        self._close_bag()
+        self.get_logger().error(f"recording stopped: {self.error}; the bag {self.path} is closed there, the "
+                                "experiment goes on without recording")
+        self._publish_status(DiagnosticStatus.ERROR, f"recording stopped: {self.error}")
+
+    def _close_bag(self) -> None:
+        if not self._open:
+            return
+        self._open = False
+        try:
+            self._writer.close()
+        except BagWriteError as exc:
+            self.error = f"{self.error}; {exc}" if self.error else str(exc)
+            self.get_logger().error(f"the bag {self.path} could not be closed: {exc}")
+
+    def _publish_status(self, level: bytes, message: str) -> None:
+        values = {"bag": str(self.path), "messages_in_bag": str(self._writer.message_count)}
+        status = DiagnosticStatus(level=level, name=self.get_fully_qualified_name(), message=message,
+                                  hardware_id="flexgantry_ros",
+                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._status_pub.publish(array)
 
     def _skip(self, topic: str, reason: str) -> None:
         self._skipped.add(topic)
         self.get_logger().warning(f"not recording {topic}: {reason}")
 
     def _report(self) -> None:
-        # Everything that had arrived by now is taken; a chosen topic not subscribed yet holds the clock.
-        if self._wanted <= set(self._recorded):
+        # Everything that had arrived by now is taken; a chosen topic not subscribed yet holds the clock. Once the
+        # recording has stopped, nothing does: the experiment goes on.
+        if self.error is not None or self._wanted <= set(self._recorded):
             self.report_progress(self.now_ns())
 
     def finish(self) -> None:
@@ -278,14 +349,25 @@ class RecorderNode(GantryNode):
 
     def destroy_node(self) -> None:
         if self._open:
-            self._open = False
-            self._writer.close()
-            self.get_logger().info(f"bag closed: {self.path}")
+            self._close_bag()
+            if self.error is None:
+                self.get_logger().info(f"bag closed: {self.path}")
         self._inputs.destroy_node()
         super().destroy_node()
 
 
 def main(args: Sequence[str] | None = None) -> int:
     """The Jazzy main() of every node: SIGINT and SIGTERM end the spin loop between callbacks, the messages already
-    received are written (:meth:`RecorderNode.finish`), and the bag is closed."""
-    return run_node(RecorderNode, args)
+    received are written (:meth:`RecorderNode.finish`), and the bag is closed. Exit code 1, with one ``error:``
+    line, when the recording stopped early (module docstring); 2 when the recorder refused to start."""
+    nodes: list[RecorderNode] = []
+
+    def build() -> RecorderNode:
+        nodes.append(RecorderNode())
+        return nodes[-1]
+
+    code = run_node(build, args)
+    if code == 0 and nodes and nodes[0].error is not None:
+        print(f"error: {nodes[0].error}", file=sys.stderr)
+        return 1
+    return code

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import errno
 import os
 import pickle
 import shutil
@@ -239,3 +240,106 @@ def test_bag_is_readable_by_an_independent_reader(tmp_path: Path) -> None:
         assert msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec == t_ns
         if msgtype == JOINT_STATE:
             assert list(msg.position) == plain["position"][1] and list(msg.name) == plain["name"]
+
+
+def test_metadata_says_jazzy_and_an_empty_bag_starts_at_its_recording(tmp_path: Path) -> None:
+    start = T0 - 5_000_000_000
+    for storage in ("mcap", "sqlite3"):
+        with bags.BagWriter(tmp_path / f"empty_{storage}", storage=storage, start_ns=start) as writer:  # type: ignore[arg-type]
+            writer.add_topic("/joint_states", JOINT_STATE)
+        _write(tmp_path / f"full_{storage}", _recording(30), storage=storage)
+        for name, first in ((f"empty_{storage}", start), (f"full_{storage}", T0)):
+            info = YAML(typ="safe").load((tmp_path / name / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+            assert info["ros_distro"] == "jazzy"  # rosbags writes 'rosbags'
+            assert info["starting_time"]["nanoseconds_since_epoch"] == first  # rosbags: 2**63 - 1 when empty
+            assert info["files"][0]["starting_time"]["nanoseconds_since_epoch"] == first
+            assert not (tmp_path / name / ".reserve").exists()
+            with AnyReader([tmp_path / name]) as reader:
+                assert [r.ros_distro for r in reader.readers] == ["jazzy"]
+                assert reader.message_count == (0 if name.startswith("empty") else 30)
+    # The copy of the metadata inside the MCAP file (what `ros2 bag` reads when metadata.yaml is lost) agrees.
+    reader_module = pytest.importorskip("mcap.reader", reason="the mcap package is not installed")
+    with _mcap_file(tmp_path / "empty_mcap").open("rb") as f:
+        reader = reader_module.make_reader(f)
+        (stored,) = [m.metadata["serialized_metadata"] for m in reader.iter_metadata()]
+        assert reader.get_summary().statistics.message_start_time == start
+    assert YAML(typ="safe").load(stored)["ros_distro"] == "jazzy"
+
+
+class _FillingFile:
+    """A file that takes ``room`` more bytes and then fails as a full disk does: a partial write, then ENOSPC."""
+
+    def __init__(self, file: Any, room: int) -> None:
+        self._file, self.room = file, room
+
+    def write(self, data: Any) -> int:
+        data = memoryview(data).cast("B")
+        if len(data) > self.room:
+            self._file.write(data[:self.room])
+            self.room = 0
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        self.room -= len(data)
+        return int(self._file.write(data))
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._file, name)
+
+
+def _fill_until_failure(writer: bags.BagWriter, recording: Recorded) -> int:
+    """Write ``recording`` until the disk fails; how many messages went to the writer before that."""
+    for topic, msgtype in TOPICS.items():
+        writer.add_topic(topic, msgtype, qos_profiles=[QOS[topic]])
+    for i, (topic, t_ns, _, data) in enumerate(recording):
+        try:
+            writer.write(topic, t_ns, data)
+        except bags.BagWriteError:
+            return i
+    raise AssertionError("the disk never filled up")
+
+
+def _assert_closed_at_a_chunk(bag: Path, writer: bags.BagWriter, recording: Recorded, sent: int) -> None:
+    """The bag is complete (indexed reading, metadata.yaml) and holds exactly the messages of its whole chunks."""
+    got = _decoded(bags.read_messages(bag))
+    assert 0 < len(got) == writer.message_count <= sent < len(recording)
+    assert got == _expected(recording[:len(got)])
+    info = YAML(typ="safe").load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["message_count"] == len(got)
+    assert "No space left on device" in info["custom_data"][bags.WRITE_FAILURE_KEY]
+    assert not (bag / ".reserve").exists()
+    assert sum(1 for _ in bags.read_messages(bag, salvage=True)) == len(got)
+
+
+def test_a_disk_that_fills_up_leaves_a_complete_bag_of_the_chunks_before(tmp_path: Path) -> None:
+    recording = _recording(2000)
+    writer = bags.BagWriter(tmp_path / "bag", chunk_size=4096)
+    with writer:
+        storage: Any = writer._writer.storage  # rosbags' MCAP file object: the one place a full disk shows
+        storage.bio = _FillingFile(storage.bio, 40_000)
+        sent = _fill_until_failure(writer, recording)
+        with pytest.raises(bags.BagWriteError, match=r"bag\.mcap: cannot write to the bag \(OSError: \[Errno 28\] "
+                                                     r"No space left on device\); it holds the \d+ messages"):
+            writer.write("/joint_states", T0, recording[0][3])
+    _assert_closed_at_a_chunk(tmp_path / "bag", writer, recording, sent)
+
+
+@pytest.fixture
+def small_disk(tmp_path: Path) -> Any:
+    """A 600 KiB tmpfs (needs root: skipped elsewhere)."""
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(mount)], capture_output=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()}")
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", str(mount)], check=True)
+
+
+def test_a_real_full_disk_leaves_a_complete_bag(small_disk: Path) -> None:
+    recording = _recording(8000)
+    writer = bags.BagWriter(small_disk / "bag", chunk_size=16384)
+    with writer:
+        sent = _fill_until_failure(writer, recording)
+    assert writer.failure is not None and "No space left on device" in writer.failure
+    _assert_closed_at_a_chunk(small_disk / "bag", writer, recording, sent)

@@ -3,20 +3,31 @@ as an installed ROS interface; the recorder survives a disk that fills up, with 
 
 from __future__ import annotations
 
+import errno
 import importlib
+import os
+import re
+import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from ros_harness import Ros, overrides
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from sensor_msgs.msg import JointState
 
 from flexgantry_ros.core import bags
+from flexgantry_ros.nodes import qos
+from flexgantry_ros.nodes import recorder as recorder_module
 from flexgantry_ros.nodes.base import StartupError
 from flexgantry_ros.nodes.player import PlayerNode
-from flexgantry_ros.nodes.recorder import UnknownMessageType, installed_interfaces, message_class
+from flexgantry_ros.nodes.recorder import RecorderNode, UnknownMessageType, installed_interfaces, message_class
 
 T0 = 1_765_000_000_000_000_000
 MARKER_TYPE = "flexgantry_marker/msg/Marker"
@@ -95,3 +106,87 @@ def test_the_player_plays_the_installed_types_and_says_which_topic_it_leaves_out
         PlayerNode(context=ros.context, parameter_overrides=overrides(bag=str(tmp_path / "bag"),
                                                                       topics=["/marker", "/joint_states"]))
     _assert_not_imported(marker_module)
+
+
+class _FillingFile:
+    """A file that takes ``room`` more bytes and then fails as a full disk does: a partial write, then ENOSPC."""
+
+    def __init__(self, file: Any, room: int) -> None:
+        self._file, self.room = file, room
+
+    def write(self, data: Any) -> int:
+        data = memoryview(data).cast("B")
+        if len(data) > self.room:
+            self._file.write(data[:self.room])
+            self.room = 0
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        self.room -= len(data)
+        return int(self._file.write(data))
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._file, name)
+
+
+class _FillingBagWriter(bags.BagWriter):
+    """A BagWriter whose disk fills up after 30 kB (rosbags' MCAP file object is the one place a full disk shows)."""
+
+    def open(self) -> None:
+        super().open()
+        storage: Any = self._writer.storage
+        storage.bio = _FillingFile(storage.bio, 30_000)
+
+
+@pytest.fixture(params=["tmpfs", "simulated"])
+def full_disk(request: pytest.FixtureRequest, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
+    """A directory on a disk that fills up: a 600 KiB tmpfs (needs root), or a writer whose file fails at 30 kB."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    if request.param == "simulated":
+        monkeypatch.setattr(recorder_module, "BagWriter", _FillingBagWriter)
+        yield disk
+        return
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(disk)], capture_output=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()}")
+    try:
+        yield disk
+    finally:
+        subprocess.run(["umount", str(disk)], check=True)
+
+
+def test_a_full_disk_stops_the_recording_with_one_error_and_a_closed_bag_not_the_node(
+        full_disk: Path, ros: Ros) -> None:
+    statuses: list[DiagnosticArray] = []
+    ros.probe.create_subscription(DiagnosticArray, recorder_module.DIAGNOSTICS_TOPIC, statuses.append, qos.LATCHED)
+    recorder = ros.add(RecorderNode(context=ros.context, parameter_overrides=overrides(
+        output_dir=str(full_disk), name="run", chunk_size=4096, topics=["/joint_states"])))
+    publisher = ros.probe.create_publisher(JointState, "/joint_states", qos.SENSOR_STREAM)
+    ros.spin_until(lambda: recorder.recording == ["/joint_states"], what="the recorder's subscription")
+    names = [f"joint_{i}" for i in range(40)]
+    sent = 0
+    deadline = time.monotonic() + 30.0
+    while recorder.error is None and time.monotonic() < deadline:
+        for _ in range(50):
+            msg = JointState(name=names, position=[float(sent)] * len(names))
+            publisher.publish(msg)
+            sent += 1
+        ros.spin_for(0.02)
+    assert recorder.error is not None, f"{sent} messages recorded and no error"
+    assert re.fullmatch(r".*/run/run\.mcap: cannot write to the bag \(OSError: \[Errno 28\] No space left on "
+                        r"device\); it holds the \d+ messages of its complete chunks", recorder.error)
+    # The bag is closed at once, complete: every message of its chunks, in order, and metadata.yaml says why.
+    bag = full_disk / "run"
+    positions = [float(m.message.position[0]) for m in bags.read_messages(bag)]
+    assert 0 < len(positions) < sent and positions == [float(i) for i in range(len(positions))]
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["custom_data"][bags.WRITE_FAILURE_KEY] == recorder.error.split("; the bag")[0]
+    # The node is still up and says what happened; more messages change nothing.
+    ros.spin_until(lambda: any(s.status[0].level == DiagnosticStatus.ERROR for s in statuses), what="the error")
+    error = next(s.status[0] for s in statuses if s.status[0].level == DiagnosticStatus.ERROR)
+    assert error.message == f"recording stopped: {recorder.error}"
+    assert {kv.key: kv.value for kv in error.values} == {"bag": str(bag), "messages_in_bag": str(len(positions))}
+    for _ in range(100):
+        publisher.publish(JointState(name=names, position=[0.0] * len(names)))
+    ros.spin_for(0.3)
+    ros.remove(recorder)
+    assert sum(1 for _ in bags.read_messages(bag)) == len(positions)
