@@ -30,8 +30,8 @@ Exit code:
 - 1: a calibration failed, or the bag cannot be read or holds none of the data needed (one ``error:`` line), or a
   result file cannot be written;
 - 2: bad arguments, or a params file that cannot be used;
-- 3: every calibration succeeded, but on what could be salvaged from a damaged bag (partial: the warnings say from
-  what).
+- 3: every calibration succeeded, but on part of the recording only (partial: the warnings say which): what could
+  be salvaged from a damaged bag, or a bag whose recorder stopped writing early (a full disk).
 """
 
 from __future__ import annotations
@@ -209,7 +209,7 @@ def _calibrate(args: argparse.Namespace) -> int:
                 print(f"correction table written to {csv_path} and {yaml_path}")
     if not report.results or any(r.error is not None for r in report.results):
         return EXIT_FAILED
-    return EXIT_PARTIAL if report.salvaged else EXIT_OK
+    return EXIT_PARTIAL if report.partial else EXIT_OK
 
 
 if __name__ == "__main__":

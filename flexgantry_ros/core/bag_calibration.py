@@ -17,7 +17,9 @@ bag none is. A bag holding experiments of one kind only gives the other calibrat
 
 A bag that cannot be read to its end (recorder killed, file cut short or corrupt) raises `BagError` from the
 indexed reader; for MCAP bags `calibrate_bag` then starts over on what `read_messages(..., salvage=True)` can
-recover, and says so in each result's warnings.
+recover, and says so in each result's warnings. A bag whose recorder stopped writing early (a full disk: the bag
+is complete but ends there, `flexgantry_ros.core.bags.write_failure`) is calibrated as it is, and each result's
+warnings say so too; `BagReport.partial` is true in both cases.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Protocol
 
-from flexgantry_ros.core.bags import BagError, BagMessage, read_messages
+from flexgantry_ros.core.bags import BagError, BagMessage, read_messages, write_failure
 from flexgantry_ros.core.correction import CorrectionTable
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.experiment import CALIBRATION_NODE, node_parameters
@@ -426,11 +428,20 @@ class BagReport:
         Messages read from the bag (on the topics the calibrations read).
     salvaged : bool
         The bag could not be read to its end and the results come from what could be recovered.
+    write_failure : str or None
+        Why the recorder stopped writing the bag early (a full disk), as the bag's metadata says; None for a
+        complete recording.
     """
 
     results: list[BagResult]
     messages: int
     salvaged: bool
+    write_failure: str | None = None
+
+    @property
+    def partial(self) -> bool:
+        """The results come from part of the recording only (salvaged, or a recording that stopped early)."""
+        return self.salvaged or self.write_failure is not None
 
 
 def calibrate_bag(path: str | Path, factories: Iterable[Callable[[], BagCalibration]]) -> BagReport:
@@ -493,4 +504,9 @@ def _run(path: str | Path, calibrations: Sequence[BagCalibration], *, salvage: b
                    + (f"; reading stopped at: {stopped}" if stopped else ""))
         for r in results:
             r.warnings.insert(0, warning)
-    return BagReport(results, count, salvage)
+    stopped_early = write_failure(path)
+    if stopped_early is not None:
+        for r in results:
+            r.warnings.insert(0, f"the recording stopped early, the bag holds only what was written before: "
+                                 f"{stopped_early}")
+    return BagReport(results, count, salvage, stopped_early)

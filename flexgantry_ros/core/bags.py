@@ -77,6 +77,7 @@ __all__ = [
     "read_messages",
     "serialize",
     "vector3_stamped",
+    "write_failure",
 ]
 
 JAZZY: Typestore = get_typestore(Stores.ROS2_JAZZY)
@@ -477,6 +478,17 @@ def bag_topics(path: str | Path) -> list[BagTopic]:
                     for c in reader.connections]
     except Exception as err:  # whatever rosbags raises on a damaged file (module docstring)
         raise _damaged(_describe(path), err) from err
+
+
+def write_failure(path: str | Path) -> str | None:
+    """Why writing the bag stopped early, as its writer recorded in ``metadata.yaml`` (`WRITE_FAILURE_KEY`), or None:
+    a complete recording, or no readable ``metadata.yaml`` (which reading the bag reports)."""
+    try:
+        info = _YAML.load((Path(path) / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        reason = (info.get("custom_data") or {}).get(WRITE_FAILURE_KEY)
+    except Exception:  # unreadable, not YAML, not a mapping: no statement about the recording
+        return None
+    return reason if isinstance(reason, str) else None
 
 
 def _read(path: Path, wanted: set[str] | None, serialized: bool) -> Iterator[BagMessage]:

@@ -163,3 +163,23 @@ def test_the_command_prints_and_files_the_result(tmp_path: Path, design: Path,
     assert "identified d_G (mm)" in out and "holds no online result" in out
     (file,) = (tmp_path / "results").glob("pivot_distance_synthetic_*.yaml")
     assert "pivot_distance_m" in file.read_text()
+
+
+def test_a_recording_that_stopped_early_is_calibrated_and_marked_partial(
+        tmp_path: Path, design: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A bag closed after a full disk (`BagWriter` says so in metadata.yaml) is no normal-looking success."""
+    write_bag(tmp_path / "bag", streams())
+    meta = tmp_path / "bag" / "metadata.yaml"
+    reason = f"{tmp_path / 'bag' / 'bag.mcap'}: cannot write to the bag (OSError: [Errno 28] No space left on device)"
+    stopped = f"custom_data:\n    {bags.WRITE_FAILURE_KEY}: '{reason}'"
+    meta.write_text(meta.read_text().replace("custom_data: null", stopped))
+    assert bags.write_failure(tmp_path / "bag") == reason
+    report = calibrate_bag(tmp_path / "bag", [pivot])
+    assert report.partial and not report.salvaged and report.write_failure == reason
+    assert report.results[0].warnings[0] == ("the recording stopped early, the bag holds only what was written "
+                                             f"before: {reason}")
+    code, out, err = run_command([str(tmp_path / "bag"), "--params", str(design), "--no-files"], capsys)
+    assert code == command.EXIT_PARTIAL and err == "", out + err
+    assert f"warning: the recording stopped early, the bag holds only what was written before: {reason}" in out
+    write_bag(tmp_path / "complete", streams())
+    assert not calibrate_bag(tmp_path / "complete", [pivot]).partial
