@@ -30,7 +30,8 @@ When writing a chunk fails, the writer returns to the end of the last chunk that
 file is cut back there, the message counts and times are those of the messages in it) and raises
 `BagWriteError`; `BagWriter.close` then closes that bag normally: a complete, readable bag of every message up to
 that chunk, its ``metadata.yaml`` counting exactly those and saying why writing stopped (``custom_data``,
-`WRITE_FAILURE_KEY`). (sqlite3 bags commit at close, when the database can.)
+`WRITE_FAILURE_KEY`). A sqlite3 bag is committed every ``chunk_size`` bytes of messages and rolls back to its
+last commit in the same way.
 
 Metadata. ``ros_distro`` is ``jazzy`` (the message definitions stored are Jazzy's), where rosbags writes
 ``rosbags``; a bag without messages starts at the time given as ``start_ns`` (default 0, the epoch), where rosbags
@@ -183,8 +184,9 @@ class BagWriter:
     storage : {"mcap", "sqlite3"}
         Storage plugin; MCAP is Jazzy's default.
     chunk_size : int
-        MCAP only: a chunk is written (and flushed) once its message records exceed this many bytes, which bounds
-        what a crash of the recorder loses. Ignored for sqlite3.
+        MCAP: a chunk is written (and flushed) once its message records exceed this many bytes, which bounds what a
+        crash of the recorder loses. sqlite3: the messages are committed once they exceed this many bytes (what a
+        failing disk loses).
     start_ns : int
         Start time of the recording, ns since the epoch: ``metadata.yaml``'s ``starting_time`` when no message is
         written (otherwise the first message's time, as rosbag2 does).
@@ -193,8 +195,8 @@ class BagWriter:
 
     Leaving the ``with`` block normally writes the summary and ``metadata.yaml``: a complete bag. On an exception
     other than `BagWriteError` no summary is written: an MCAP bag keeps its finished chunks (readable with
-    ``salvage=True``), a sqlite3 bag rolls back to empty. After a `BagWriteError` the bag is closed at its last
-    complete chunk (module docstring).
+    ``salvage=True``), a sqlite3 bag rolls back to its last commit. After a `BagWriteError` the bag is closed at
+    its last complete chunk or commit (module docstring).
     """
 
     def __init__(self, path: str | Path, *, storage: Literal["mcap", "sqlite3"] = "mcap",
@@ -219,6 +221,7 @@ class BagWriter:
         self._connections: dict[str, Connection] = {}
         self._open = False
         self._committed: _Committed | None = None
+        self._uncommitted = 0
 
     def open(self) -> None:
         """Create the bag directory, its storage file and the reserve."""
@@ -302,6 +305,10 @@ class BagWriter:
         try:
             self._connections[topic] = self._writer.add_connection(
                 topic, msgtype, typestore=JAZZY, offered_qos_profiles=list(qos_profiles))
+            if self.storage == "sqlite3":  # the topic's row, so that a rollback never loses it
+                storage: Any = self._writer.storage
+                storage.conn.commit()
+                self._commit()
         except (OSError, sqlite3.Error) as err:  # sqlite3 writes at once; MCAP keeps the record for the next chunk
             self.failure = f"{_describe(self.path)}: cannot add topic {topic!r} to the bag ({_reason(err)})"
             raise BagWriteError(self.failure) from err
@@ -325,23 +332,29 @@ class BagWriter:
         storage: Any = self._writer.storage
         try:
             self._writer.write(connection, t_ns, data)
-            if self.storage == "mcap" and storage.chunk.bio.tell() >= self.chunk_size:
-                storage.close_chunk()
-                storage.bio.flush()
-                self._commit()
+            if self.storage == "mcap":
+                if storage.chunk.bio.tell() >= self.chunk_size:
+                    storage.close_chunk()
+                    storage.bio.flush()
+                    self._commit()
+            else:
+                self._uncommitted += len(data)
+                if self._uncommitted >= self.chunk_size:
+                    storage.conn.commit()
+                    self._commit()
         except (OSError, sqlite3.Error) as err:
             try:
                 self._roll_back()
-            except OSError as again:
+            except (OSError, sqlite3.Error) as again:
                 self._open = False
                 with contextlib.suppress(Exception):
                     self._writer.abort()
                 self.failure = (f"{_describe(self.path)}: cannot write to the bag ({_reason(err)}), nor return to "
                                 f"its last chunk ({_reason(again)}); read what it holds with salvage=True")
                 raise BagWriteError(self.failure) from err
-            self.failure = f"{_describe(self.path)}: cannot write to the bag ({_reason(err)}); " + (
-                f"it holds the {self.message_count} messages of its complete chunks"
-                if self._committed is not None else "closing it commits the messages before, if the database can")
+            self.failure = (f"{_describe(self.path)}: cannot write to the bag ({_reason(err)}); it holds the "
+                            f"{self.message_count} messages of its complete "
+                            + ("chunks" if self.storage == "mcap" else "commits"))
             self._writer.set_custom_data(WRITE_FAILURE_KEY, self.failure)
             raise BagWriteError(self.failure) from err
 
@@ -358,28 +371,34 @@ class BagWriter:
             raise BagError(f"{self.path}: the bag is not open; use BagWriter as a context manager")
 
     def _commit(self) -> None:
-        """Remember where the last complete chunk ends (MCAP): a failed write returns there."""
+        """Remember the writer's state at the last complete chunk (MCAP) or commit (sqlite3): a failed write returns
+        there."""
         writer: Any = self._writer
-        if self.storage == "mcap":
-            self._committed = _Committed(dict(writer.counts), writer.min_timestamp, writer.max_timestamp,
-                                         len(writer.storage.chunks), writer.storage.bio.tell())
+        mcap = self.storage == "mcap"
+        self._committed = _Committed(dict(writer.counts), writer.min_timestamp, writer.max_timestamp,
+                                     len(writer.storage.chunks) if mcap else 0,
+                                     writer.storage.bio.tell() if mcap else 0)
+        self._uncommitted = 0
 
     def _roll_back(self) -> None:
-        """Forget every message after the last complete chunk: in the counts, the times and the file."""
+        """Forget every message after the last complete chunk or commit: in the counts, the times and the file."""
         writer: Any = self._writer
         saved, storage = self._committed, writer.storage
-        if self.storage != "mcap" or saved is None or storage is None:
+        if saved is None or storage is None:
             return
         writer.counts.update({cid: saved.counts.get(cid, 0) for cid in writer.counts})
+        writer.min_timestamp, writer.max_timestamp = saved.min_ns, saved.max_ns
+        self._free_reserve()
+        if self.storage == "sqlite3":
+            storage.conn.rollback()
+            return
         storage.channel_stats.update({cid: saved.counts.get(cid, 0) for cid in storage.channel_stats})
-        writer.min_timestamp = storage.message_start_time = saved.min_ns
-        writer.max_timestamp = storage.message_end_time = saved.max_ns
+        storage.message_start_time, storage.message_end_time = saved.min_ns, saved.max_ns
         del storage.chunks[saved.chunks:]
         storage.chunk = PendingChunk(_NO_MESSAGE_NS, 0, BytesIO(), defaultdict(list))
         # The buffered file may hold part of the failed chunk: drop it and cut the file back to the last chunk.
         with contextlib.suppress(OSError):
             storage.bio.close()
-        self._free_reserve()
         storage.bio = storage.path.open("r+b")
         storage.bio.truncate(saved.offset)
         storage.bio.seek(saved.offset)

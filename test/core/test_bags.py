@@ -297,16 +297,22 @@ def _fill_until_failure(writer: bags.BagWriter, recording: Recorded) -> int:
     raise AssertionError("the disk never filled up")
 
 
+#: How a full disk reads in the writer's error, by storage.
+DISK_FULL = {"mcap": "[Errno 28] No space left on device", "sqlite3": "OperationalError: database or disk is full"}
+
+
 def _assert_closed_at_a_chunk(bag: Path, writer: bags.BagWriter, recording: Recorded, sent: int) -> None:
-    """The bag is complete (indexed reading, metadata.yaml) and holds exactly the messages of its whole chunks."""
+    """The bag is complete (indexed reading, metadata.yaml) and holds exactly the messages of its whole chunks (or
+    commits)."""
     got = _decoded(bags.read_messages(bag))
     assert 0 < len(got) == writer.message_count <= sent < len(recording)
     assert got == _expected(recording[:len(got)])
     info = YAML(typ="safe").load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert info["message_count"] == len(got)
-    assert "No space left on device" in info["custom_data"][bags.WRITE_FAILURE_KEY]
+    assert DISK_FULL[writer.storage] in info["custom_data"][bags.WRITE_FAILURE_KEY] == writer.failure
     assert not (bag / ".reserve").exists()
-    assert sum(1 for _ in bags.read_messages(bag, salvage=True)) == len(got)
+    if writer.storage == "mcap":
+        assert sum(1 for _ in bags.read_messages(bag, salvage=True)) == len(got)
 
 
 def test_a_disk_that_fills_up_leaves_a_complete_bag_of_the_chunks_before(tmp_path: Path) -> None:
@@ -336,10 +342,11 @@ def small_disk(tmp_path: Path) -> Any:
         subprocess.run(["umount", str(mount)], check=True)
 
 
-def test_a_real_full_disk_leaves_a_complete_bag(small_disk: Path) -> None:
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_a_real_full_disk_leaves_a_complete_bag(small_disk: Path, storage: str) -> None:
     recording = _recording(8000)
-    writer = bags.BagWriter(small_disk / "bag", chunk_size=16384)
+    writer = bags.BagWriter(small_disk / "bag", chunk_size=16384, storage=storage)  # type: ignore[arg-type]
     with writer:
         sent = _fill_until_failure(writer, recording)
-    assert writer.failure is not None and "No space left on device" in writer.failure
+    assert writer.failure is not None and DISK_FULL[storage] in writer.failure
     _assert_closed_at_a_chunk(small_disk / "bag", writer, recording, sent)
