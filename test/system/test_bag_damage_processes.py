@@ -1,18 +1,28 @@
 """Damaged and hostile bags at the installed executables (issue 9's reproductions): a corrupt MCAP index gave an
 ``OverflowError`` traceback in ``calibrate_bag`` and the player; a bag of type ``this/msg/Zen`` made the player run
-``import this``. Now: one ``error:`` line each, the documented exit code, nothing imported."""
+``import this``; a full disk aborted the recorder. Now: one ``error:`` line each, the documented exit code, nothing
+imported, and a recorder that stops recording but runs on until it is stopped."""
 
 from __future__ import annotations
 
+import signal
 import struct
 import subprocess
+import time
 from pathlib import Path
+from typing import Any
 
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from process_helpers import end_process
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from sensor_msgs.msg import JointState
 
 from flexgantry_ros.bringup.processes import ament_environment, package_executable
 from flexgantry_ros.core import bags
+from flexgantry_ros.nodes import qos
+from flexgantry_ros.nodes.recorder import DIAGNOSTICS_TOPIC
 
 T0 = 1_765_000_000_000_000_000
 ZEN = "Beautiful is better than ugly"  # what `import this` prints
@@ -65,3 +75,61 @@ def test_the_player_does_not_import_the_module_a_bag_type_names(tmp_path: Path) 
     assert ZEN not in done.stdout + done.stderr  # `import this` prints the Zen of Python
     assert done.returncode == 2
     _one_error_line(done, "topic /zen: this/msg/Zen is not an installed ROS interface")
+
+
+@pytest.fixture
+def small_disk(tmp_path: Path) -> Any:
+    """A 600 KiB tmpfs (needs root: skipped elsewhere)."""
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(mount)], capture_output=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()}")
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", str(mount)], check=True)
+
+
+def test_a_full_disk_stops_the_recorder_s_recording_not_the_recorder(small_disk: Path, probe: Any) -> None:
+    node, executor = probe
+    topic = "/bag_damage_test/joint_states"
+    errors: list[DiagnosticStatus] = []
+    node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, lambda m: errors.extend(
+        s for s in m.status if s.level == DiagnosticStatus.ERROR), qos.LATCHED)
+    publisher = node.create_publisher(JointState, topic, qos.SENSOR_STREAM)
+    recorder = subprocess.Popen([str(package_executable("recorder")), "--ros-args", "-p", f"output_dir:={small_disk}",
+                                 "-p", "name:=bag", "-p", f"topics:=['{topic}']", "-p", "chunk_size:=4096"],
+                                env=ament_environment(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30.0
+        while publisher.get_subscription_count() < 1:
+            assert time.monotonic() < deadline and recorder.poll() is None, "the recorder did not subscribe"
+            executor.spin_once(timeout_sec=0.05)
+        names = [f"joint_{i}" for i in range(40)]
+        sent = 0
+        while not errors:
+            assert time.monotonic() < deadline, f"no error on {DIAGNOSTICS_TOPIC} after {sent} messages"
+            assert recorder.poll() is None, "the recorder exited at the full disk"
+            for _ in range(100):
+                publisher.publish(JointState(name=names, position=[float(sent)] * len(names)))
+                sent += 1
+            executor.spin_once(timeout_sec=0.05)
+        # It runs on, taking no more messages: what it is sent now changes nothing.
+        until = time.monotonic() + 0.5
+        while time.monotonic() < until:
+            publisher.publish(JointState(name=names, position=[-1.0] * len(names)))
+            executor.spin_once(timeout_sec=0.01)
+        assert recorder.poll() is None, "the recorder exited at the full disk"
+        recorder.send_signal(signal.SIGINT)
+        _, stderr = recorder.communicate(timeout=20)
+    finally:
+        end_process(recorder)
+        node.destroy_publisher(publisher)
+    assert recorder.returncode == 1
+    assert "Traceback" not in stderr
+    last = stderr.strip().splitlines()[-1]
+    assert last.startswith("error: ") and "No space left on device" in last and str(small_disk / "bag") in last
+    assert errors[0].message == "recording stopped: " + last.removeprefix("error: ")
+    positions = [float(m.message.position[0]) for m in bags.read_messages(small_disk / "bag")]
+    assert 0 < len(positions) < sent and positions == [float(i) for i in range(len(positions))]
