@@ -246,8 +246,8 @@ class BagWriter:
         Raises
         ------
         BagWriteError
-            The summary or ``metadata.yaml`` cannot be written either; the finished chunks stay readable with
-            ``salvage=True``.
+            The summary or ``metadata.yaml`` cannot be written either; an MCAP bag's finished chunks stay readable
+            with ``salvage=True``.
         """
         if not self._open:
             return
@@ -279,8 +279,9 @@ class BagWriter:
         except (OSError, sqlite3.Error) as err:
             with contextlib.suppress(Exception):
                 self._writer.abort()
-            raise BagWriteError(f"{_describe(self.path)}: cannot close the bag ({_reason(err)}); its finished "
-                                "chunks can be read with salvage=True") from err
+            left = ("its finished chunks can be read with salvage=True" if self.storage == "mcap"
+                    else "its database holds what was committed, without metadata.yaml")
+            raise BagWriteError(f"{_describe(self.path)}: cannot close the bag ({_reason(err)}); {left}") from err
 
     def __enter__(self) -> BagWriter:
         self.open()
