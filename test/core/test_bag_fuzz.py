@@ -40,7 +40,7 @@ _MAGIC = b"\x89MCAP0\r\n"
 
 
 def small_streams() -> Streams:
-    """A short step experiment (three x_rel levels, 8.5 s): encoders every 100 ms, yaw every 200 ms."""
+    """A short step experiment (three x_rel levels, 8.5 s): encoders and yaw every 100 ms."""
     rng = np.random.default_rng(11)
     events = schedule([0.0, 1e-4, 2e-4])
     end = events[-1].start_ns + S // 2
@@ -53,7 +53,7 @@ def small_streams() -> Streams:
     for axis, sign in (("y1", 0.5), ("y2", -0.5)):
         t = np.arange(100_000_000, end, 100_000_000)
         encoders[axis] = (t, 1e-3 + sign * np.interp(t, knots_t, knots_x))
-    t = np.arange(200_000_000, end, 200_000_000)
+    t = np.arange(100_000_000, end, 100_000_000)
     return Streams(events, encoders, (t, np.interp(t, knots_t, knots_x) / 0.7158 + rng.normal(0.0, 3e-7, len(t))))
 
 
