@@ -30,8 +30,9 @@ Exit code:
 - 1: a calibration failed, or the bag cannot be read or holds none of the data needed (one ``error:`` line), or a
   result file cannot be written;
 - 2: bad arguments, or a params file that cannot be used;
-- 3: every calibration succeeded, but on part of the recording only (partial: the warnings say which): what could
-  be salvaged from a damaged bag, or a bag whose recorder stopped writing early (a full disk).
+- 3: every calibration gave a result, but a partial one (the warnings and the result say why): from what could be
+  salvaged of a damaged bag, from a bag whose recorder stopped writing early (a full disk), or a result that
+  marks itself partial (``status: partial``: dwells without their samples, an experiment stopped).
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ import yaml
 from flexgantry_ros.core.bag_calibration import (
     ANGULAR_EXPERIMENT,
     CALIBRATIONS,
+    BagReport,
     BagResult,
     calibrate_bag,
     correction_table_stem,
@@ -207,9 +209,16 @@ def _calibrate(args: argparse.Namespace) -> int:
                 csv_path = write_correction_csv(args.output_dir, stem, result.table)
                 yaml_path = write_correction_yaml(args.output_dir, stem, result.table)
                 print(f"correction table written to {csv_path} and {yaml_path}")
+    return exit_code(report)
+
+
+def exit_code(report: BagReport) -> int:
+    """The exit code of a calibration report (module docstring)."""
     if not report.results or any(r.error is not None for r in report.results):
         return EXIT_FAILED
-    return EXIT_PARTIAL if report.partial else EXIT_OK
+    if report.partial or any(r.document.get("status") == "partial" for r in report.results):
+        return EXIT_PARTIAL
+    return EXIT_OK
 
 
 if __name__ == "__main__":

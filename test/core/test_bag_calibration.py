@@ -13,7 +13,7 @@ from test_pivot_calibration import PARAMS, S, Streams, one_pass, streams
 
 from flexgantry_ros.cli import calibrate_bag as command
 from flexgantry_ros.core import bags
-from flexgantry_ros.core.bag_calibration import PivotDistanceFromBag, calibrate_bag
+from flexgantry_ros.core.bag_calibration import BagReport, BagResult, PivotDistanceFromBag, calibrate_bag
 from flexgantry_ros.core.calibration import fit_pivot_distance
 from flexgantry_ros.core.pivot_calibration import ENCODER_TOPICS, PHASE_TOPIC, YAW_TOPIC
 from flexgantry_ros.core.schedule import PhaseEvent
@@ -183,3 +183,18 @@ def test_a_recording_that_stopped_early_is_calibrated_and_marked_partial(
     assert f"warning: the recording stopped early, the bag holds only what was written before: {reason}" in out
     write_bag(tmp_path / "complete", streams())
     assert not calibrate_bag(tmp_path / "complete", [pivot]).partial
+
+
+def test_the_exit_code_tells_complete_failed_and_partial_results() -> None:
+    def report(*documents: dict[str, object], error: str | None = None, salvaged: bool = False,
+               write_failure: str | None = None) -> BagReport:
+        results = [BagResult("pivot_distance", "stem", dict(d), error) for d in documents]
+        return BagReport(results, 10, salvaged, write_failure)
+
+    assert command.exit_code(report({"status": "complete"})) == command.EXIT_OK
+    assert command.exit_code(report({})) == command.EXIT_OK
+    assert command.exit_code(report({"status": "partial"}, {"status": "complete"})) == command.EXIT_PARTIAL
+    assert command.exit_code(report({}, salvaged=True)) == command.EXIT_PARTIAL
+    assert command.exit_code(report({}, write_failure="disk full")) == command.EXIT_PARTIAL
+    assert command.exit_code(report({"status": "error"}, error="no samples")) == command.EXIT_FAILED
+    assert command.exit_code(report()) == command.EXIT_FAILED
