@@ -25,7 +25,8 @@ raises into one `BagError` that names the file and the problem; nothing else esc
 ``test/core/test_bag_fuzz.py`` holds this over hundreds of corrupted bags).
 
 Write failures (a full disk, an I/O error). `BagWriter` keeps a reserve file of `RESERVE_SIZE` bytes in the bag
-directory, removed at close, so that the summary and ``metadata.yaml`` still fit on a disk that has filled up.
+directory, freed at close (all but `METADATA_RESERVE` for the last chunk and the summary, the rest for
+``metadata.yaml``), so that a bag can still be closed on a disk that has filled up.
 When writing a chunk fails, the writer returns to the end of the last chunk that was written completely (the
 file is cut back there, the message counts and times are those of the messages in it) and raises
 `BagWriteError`; `BagWriter.close` then closes that bag normally: a complete, readable bag of every message up to
@@ -42,6 +43,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import os
 import re
 import sqlite3
 import struct
@@ -92,6 +94,10 @@ RESERVE_SIZE = 256 * 1024
 
 The summary of one of the suite's bags (message definitions, channels, one index entry per chunk, statistics) and
 its ``metadata.yaml`` take about 30 KiB; the reserve leaves room for thousands of chunks more."""
+
+METADATA_RESERVE = 64 * 1024
+"""The part of the reserve kept until the storage file is closed, for ``metadata.yaml`` (about 3 KiB for the suite's
+bags; a topic adds about 600 bytes)."""
 
 ROS_DISTRO = "jazzy"
 """``ros_distro`` of the bags written: their message definitions are ROS 2 Jazzy's."""
@@ -243,18 +249,56 @@ class BagWriter:
     def close(self) -> None:
         """Write the remaining chunk (unless writing failed), the summary and ``metadata.yaml``.
 
+        The reserve is freed first, for the remaining chunk and the summary. When the remaining chunk, or then the
+        summary, does not fit, the bag returns to its last complete chunk (cutting the file back frees at least the
+        reserve again) and is closed there.
+
         Raises
         ------
         BagWriteError
-            The summary or ``metadata.yaml`` cannot be written either; an MCAP bag's finished chunks stay readable
-            with ``salvage=True``.
+            The remaining chunk could not be written: the bag is closed at its last complete chunk, as after a
+            failed `write`. Or the summary or ``metadata.yaml`` cannot be written either: an MCAP bag's finished
+            chunks stay readable with ``salvage=True``.
         """
         if not self._open:
             return
+        self._free_reserve(keep=min(self.reserve, METADATA_RESERVE))
+        before = self._committed
+        lost: BagWriteError | None = None
+        if self.failure is None:
+            try:
+                self._flush(force=True)
+            except (OSError, sqlite3.Error) as err:
+                lost = self._fail(err)
+        if not self._open:  # could not even return to the last complete chunk
+            assert lost is not None
+            raise lost
         self._open = False
-        self._free_reserve()
+        try:
+            self._close_storage()
+        except (OSError, sqlite3.Error) as err:
+            if self._writer.storage is None:  # the storage file is closed, complete: metadata.yaml did not fit
+                raise BagWriteError(f"{self.path}: cannot write metadata.yaml ({_reason(err)}); the storage file "
+                                    f"{_describe(self.path)} is complete") from err
+            if lost is None and self.storage == "mcap" and before is not None and before != self._committed:
+                # The remaining chunk fitted but then the summary did not: close without that chunk.
+                self._committed = before
+                lost = self._fail(err)
+                if self._writer.storage is None:  # could not return to the last complete chunk either
+                    raise lost from err
+                try:
+                    self._close_storage()
+                except (OSError, sqlite3.Error) as again:
+                    raise self._not_closed(again) from again
+            else:
+                raise self._not_closed(err) from err
+        if lost is not None:
+            raise lost
+
+    def _close_storage(self) -> None:
+        """rosbags' close, with Jazzy's ``ros_distro`` and the start time of an empty bag (module docstring)."""
         writer: Any = self._writer  # rosbags' storage writers are internal to rosbags 0.11 (pinned): untyped here
-        if writer.storage is not None and not sum(writer.counts.values()):
+        if not sum(writer.counts.values()):
             writer.min_timestamp = self.start_ns  # an empty bag starts when its recording started
             if self.storage == "mcap":
                 writer.storage.message_start_time = self.start_ns
@@ -263,25 +307,29 @@ class BagWriter:
         def close_with_jazzy_metadata(version: int, metadata: str) -> None:
             if self.storage == "sqlite3":
                 writer.storage.cursor.execute("UPDATE schema SET ros_distro = ?", (ROS_DISTRO,))
-            storage_close(version, _jazzy_metadata(metadata))
+            try:
+                storage_close(version, _jazzy_metadata(metadata))
+            finally:
+                writer.storage.close = storage_close
+            self._free_reserve()  # the rest of the reserve, for metadata.yaml
 
         writer.storage.close = close_with_jazzy_metadata
-        try:
-            self._writer.close()
-            meta = self.path / "metadata.yaml"
-            info = _YAML.load(meta.read_text())
-            info["rosbag2_bagfile_information"]["ros_distro"] = ROS_DISTRO
-            text = StringIO()
-            _YAML.dump(info, text)
-            tmp = meta.with_suffix(".yaml.tmp")
-            tmp.write_text(text.getvalue(), "utf8")
-            tmp.replace(meta)
-        except (OSError, sqlite3.Error) as err:
-            with contextlib.suppress(Exception):
-                self._writer.abort()
-            left = ("its finished chunks can be read with salvage=True" if self.storage == "mcap"
-                    else "its database holds what was committed, without metadata.yaml")
-            raise BagWriteError(f"{_describe(self.path)}: cannot close the bag ({_reason(err)}); {left}") from err
+        self._writer.close()
+        meta = self.path / "metadata.yaml"
+        info = _YAML.load(meta.read_text())
+        info["rosbag2_bagfile_information"]["ros_distro"] = ROS_DISTRO
+        text = StringIO()
+        _YAML.dump(info, text)
+        tmp = meta.with_suffix(".yaml.tmp")
+        tmp.write_text(text.getvalue(), "utf8")
+        tmp.replace(meta)
+
+    def _not_closed(self, err: BaseException) -> BagWriteError:
+        with contextlib.suppress(Exception):
+            self._writer.abort()
+        left = ("its finished chunks can be read with salvage=True" if self.storage == "mcap"
+                else "its database holds what was committed, without metadata.yaml")
+        return BagWriteError(f"{_describe(self.path)}: cannot close the bag ({_reason(err)}); {left}")
 
     def __enter__(self) -> BagWriter:
         self.open()
@@ -327,37 +375,45 @@ class BagWriter:
         connection = self._connections.get(topic)
         if connection is None:
             raise BagError(f"{self.path}: topic {topic!r} was not added; call add_topic first")
-        # rosbags closes a chunk only at 1 MiB; closing it here makes the size configurable, and flushing the
-        # finished chunk to the OS is what bounds the loss on a crash to the chunk in progress. The MCAP storage
-        # writer's chunk attributes are internal to rosbags 0.11 (pinned), hence untyped here.
-        storage: Any = self._writer.storage
         try:
             self._writer.write(connection, t_ns, data)
-            if self.storage == "mcap":
-                if storage.chunk.bio.tell() >= self.chunk_size:
-                    storage.close_chunk()
-                    storage.bio.flush()
-                    self._commit()
-            else:
-                self._uncommitted += len(data)
-                if self._uncommitted >= self.chunk_size:
-                    storage.conn.commit()
-                    self._commit()
+            self._uncommitted += len(data)
+            self._flush(force=False)
         except (OSError, sqlite3.Error) as err:
-            try:
-                self._roll_back()
-            except (OSError, sqlite3.Error) as again:
-                self._open = False
-                with contextlib.suppress(Exception):
-                    self._writer.abort()
-                self.failure = (f"{_describe(self.path)}: cannot write to the bag ({_reason(err)}), nor return to "
-                                f"its last chunk ({_reason(again)}); read what it holds with salvage=True")
-                raise BagWriteError(self.failure) from err
-            self.failure = (f"{_describe(self.path)}: cannot write to the bag ({_reason(err)}); it holds the "
-                            f"{self.message_count} messages of its complete "
-                            + ("chunks" if self.storage == "mcap" else "commits"))
-            self._writer.set_custom_data(WRITE_FAILURE_KEY, self.failure)
-            raise BagWriteError(self.failure) from err
+            raise self._fail(err) from err
+
+    def _flush(self, *, force: bool) -> None:
+        """Write the chunk in progress (MCAP) or commit (sqlite3) once it holds ``chunk_size`` bytes of messages, or
+        whatever it holds with ``force``."""
+        # rosbags closes a chunk only at 1 MiB; closing it here makes the size configurable, and flushing the
+        # finished chunk to the OS is what bounds the loss on a crash to the chunk in progress. The storage
+        # writers' attributes are internal to rosbags 0.11 (pinned), hence untyped here.
+        storage: Any = self._writer.storage
+        if self.storage == "mcap":
+            if storage.chunk.bio.tell() >= (1 if force else self.chunk_size):
+                storage.close_chunk()
+                storage.bio.flush()
+                self._commit()
+        elif self._uncommitted >= (1 if force else self.chunk_size):
+            storage.conn.commit()
+            self._commit()
+
+    def _fail(self, err: BaseException) -> BagWriteError:
+        """After a failed write: back to the last complete chunk or commit, the reason recorded; the error to raise."""
+        try:
+            self._roll_back()
+        except (OSError, sqlite3.Error) as again:
+            self._open = False
+            with contextlib.suppress(Exception):
+                self._writer.abort()
+            self.failure = (f"{_describe(self.path)}: cannot write to the bag ({_reason(err)}), nor return to its "
+                            f"last chunk ({_reason(again)}); read what it holds with salvage=True")
+            return BagWriteError(self.failure)
+        self.failure = (f"{_describe(self.path)}: cannot write to the bag ({_reason(err)}); it holds the "
+                        f"{self.message_count} messages of its complete "
+                        + ("chunks" if self.storage == "mcap" else "commits"))
+        self._writer.set_custom_data(WRITE_FAILURE_KEY, self.failure)
+        return BagWriteError(self.failure)
 
     @property
     def message_count(self) -> int:
@@ -404,9 +460,13 @@ class BagWriter:
         storage.bio.truncate(saved.offset)
         storage.bio.seek(saved.offset)
 
-    def _free_reserve(self) -> None:
+    def _free_reserve(self, keep: int = 0) -> None:
+        """Give the reserve's room back to the disk, all of it or all but ``keep`` bytes."""
         with contextlib.suppress(FileNotFoundError):
-            (self.path / _RESERVE_NAME).unlink()
+            if keep:
+                os.truncate(self.path / _RESERVE_NAME, keep)
+            else:
+                (self.path / _RESERVE_NAME).unlink()
 
 
 _YAML = YAML(typ="safe")

@@ -321,7 +321,7 @@ class RecorderNode(GantryNode):
             self._writer.close()
         except BagWriteError as exc:
             self.error = f"{self.error}; {exc}" if self.error else str(exc)
-            self.get_logger().error(f"the bag {self.path} could not be closed: {exc}")
+            self.get_logger().error(f"closing the bag: {exc}")
 
     def _publish_status(self, level: bytes, message: str) -> None:
         values = {"bag": str(self.path), "messages_in_bag": str(self._writer.message_count)}

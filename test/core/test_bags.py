@@ -350,3 +350,45 @@ def test_a_real_full_disk_leaves_a_complete_bag(small_disk: Path, storage: str) 
         sent = _fill_until_failure(writer, recording)
     assert writer.failure is not None and DISK_FULL[storage] in writer.failure
     _assert_closed_at_a_chunk(small_disk / "bag", writer, recording, sent)
+
+
+def test_a_disk_full_at_close_closes_the_bag_at_its_last_complete_chunk(tmp_path: Path) -> None:
+    """The chunk in progress and the summary are written at close; when the disk fills up there (the last chunk
+    does not fit, or it does and the summary then does not), the bag is closed at the chunk before, complete.
+
+    On a 600 KiB tmpfs, one 300 kB chunk written during the recording and the second, 140 to 260 kB, in progress at
+    close: from the whole bag closed normally to the second chunk lost (around 190 kB the second chunk fits and the
+    summary does not)."""
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(mount)], capture_output=True).returncode:
+        pytest.skip("cannot mount a tmpfs here (needs root)")
+    subprocess.run(["umount", str(mount)], check=True)
+    recording = _recording(8000)
+    outcomes = set()
+    for stop in range(440_000, 560_000, 5_000):
+        subprocess.run(["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(mount)], check=True)
+        try:
+            writer = bags.BagWriter(mount / "bag", chunk_size=300_000)
+            written = sent = 0
+            try:
+                with writer:
+                    for topic, msgtype in TOPICS.items():
+                        writer.add_topic(topic, msgtype, qos_profiles=[QOS[topic]])
+                    for topic, t_ns, _, data in recording:
+                        writer.write(topic, t_ns, data)
+                        written, sent = written + 31 + len(data), sent + 1
+                        if written > stop:
+                            break
+            except bags.BagWriteError:
+                assert writer.message_count < sent
+                _assert_closed_at_a_chunk(mount / "bag", writer, recording, sent)
+                outcomes.add("closed at the chunk before")
+            else:
+                assert writer.failure is None and writer.message_count == sent
+                assert [t for _, t, _, _ in bags.read_messages(mount / "bag", serialized=True)] == [
+                    t for _, t, _, _ in recording[:sent]]
+                outcomes.add("complete")
+        finally:
+            subprocess.run(["umount", str(mount)], check=True)
+    assert outcomes == {"complete", "closed at the chunk before"}
