@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from test_pivot_calibration import PARAMS, S, Streams, one_pass, streams
 
 from flexgantry_ros.cli import calibrate_bag as command
 from flexgantry_ros.core import bags
-from flexgantry_ros.core.bag_calibration import PivotDistanceFromBag, calibrate_bag
+from flexgantry_ros.core.bag_calibration import BagReport, BagResult, PivotDistanceFromBag, calibrate_bag
 from flexgantry_ros.core.calibration import fit_pivot_distance
 from flexgantry_ros.core.pivot_calibration import ENCODER_TOPICS, PHASE_TOPIC, YAW_TOPIC
 from flexgantry_ros.core.schedule import PhaseEvent
@@ -33,7 +34,8 @@ def phase_message(event: PhaseEvent) -> bytes:
                                                                   "flexgantry", event.to_fields())]))
 
 
-def write_bag(path: Path, data: Streams, chunk_size: int = bags.DEFAULT_CHUNK_SIZE) -> None:
+def write_bag(path: Path, data: Streams, chunk_size: int = bags.DEFAULT_CHUNK_SIZE,
+              storage: Literal["mcap", "sqlite3"] = "mcap") -> None:
     """The streams as the suite publishes them (stamps on T0), received LATENCY_NS later, in receive order."""
     out = [(e.start_ns + LATENCY_NS, PHASE_TOPIC, phase_message(e)) for e in map(on_t0, data.events)]
     for t, phi in zip(*data.yaw, strict=True):
@@ -45,7 +47,7 @@ def write_bag(path: Path, data: Streams, chunk_size: int = bags.DEFAULT_CHUNK_SI
                         bags.serialize(bags.joint_state(T0 + int(t), [axis], [x], [0.0], [0.0]))))
             out.append((T0 + int(t) + LATENCY_NS, "/setpoint",
                         bags.serialize(bags.joint_state(T0 + int(t), ["y1", "y2", "x3"], [x, -x, 0.0]))))
-    with bags.BagWriter(path, chunk_size=chunk_size) as writer:
+    with bags.BagWriter(path, chunk_size=chunk_size, storage=storage) as writer:
         for topic, msgtype in TYPES.items():
             writer.add_topic(topic, msgtype)
         for t_ns, topic, raw in sorted(out, key=lambda m: m[0]):
@@ -162,3 +164,38 @@ def test_the_command_prints_and_files_the_result(tmp_path: Path, design: Path,
     assert "identified d_G (mm)" in out and "holds no online result" in out
     (file,) = (tmp_path / "results").glob("pivot_distance_synthetic_*.yaml")
     assert "pivot_distance_m" in file.read_text()
+
+
+def test_a_recording_that_stopped_early_is_calibrated_and_marked_partial(
+        tmp_path: Path, design: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A bag closed after a full disk (`BagWriter` says so in metadata.yaml) is no normal-looking success."""
+    write_bag(tmp_path / "bag", streams())
+    meta = tmp_path / "bag" / "metadata.yaml"
+    reason = f"{tmp_path / 'bag' / 'bag.mcap'}: cannot write to the bag (OSError: [Errno 28] No space left on device)"
+    stopped = f"custom_data:\n    {bags.WRITE_FAILURE_KEY}: '{reason}'"
+    meta.write_text(meta.read_text().replace("custom_data: null", stopped))
+    assert bags.write_failure(tmp_path / "bag") == reason
+    report = calibrate_bag(tmp_path / "bag", [pivot])
+    assert report.partial and not report.salvaged and report.write_failure == reason
+    assert report.results[0].warnings[0] == ("the recording stopped early, the bag holds only what was written "
+                                             f"before: {reason}")
+    code, out, err = run_command([str(tmp_path / "bag"), "--params", str(design), "--no-files"], capsys)
+    assert code == command.EXIT_PARTIAL and err == "", out + err
+    assert f"warning: the recording stopped early, the bag holds only what was written before: {reason}" in out
+    write_bag(tmp_path / "complete", streams())
+    assert not calibrate_bag(tmp_path / "complete", [pivot]).partial
+
+
+def test_the_exit_code_tells_complete_failed_and_partial_results() -> None:
+    def report(*documents: dict[str, object], error: str | None = None, salvaged: bool = False,
+               write_failure: str | None = None) -> BagReport:
+        results = [BagResult("pivot_distance", "stem", dict(d), error) for d in documents]
+        return BagReport(results, 10, salvaged, write_failure)
+
+    assert command.exit_code(report({"status": "complete"})) == command.EXIT_OK
+    assert command.exit_code(report({})) == command.EXIT_OK
+    assert command.exit_code(report({"status": "partial"}, {"status": "complete"})) == command.EXIT_PARTIAL
+    assert command.exit_code(report({}, salvaged=True)) == command.EXIT_PARTIAL
+    assert command.exit_code(report({}, write_failure="disk full")) == command.EXIT_PARTIAL
+    assert command.exit_code(report({"status": "error"}, error="no samples")) == command.EXIT_FAILED
+    assert command.exit_code(report()) == command.EXIT_FAILED

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import errno
 import os
 import pickle
 import shutil
@@ -239,3 +240,155 @@ def test_bag_is_readable_by_an_independent_reader(tmp_path: Path) -> None:
         assert msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec == t_ns
         if msgtype == JOINT_STATE:
             assert list(msg.position) == plain["position"][1] and list(msg.name) == plain["name"]
+
+
+def test_metadata_says_jazzy_and_an_empty_bag_starts_at_its_recording(tmp_path: Path) -> None:
+    start = T0 - 5_000_000_000
+    for storage in ("mcap", "sqlite3"):
+        with bags.BagWriter(tmp_path / f"empty_{storage}", storage=storage, start_ns=start) as writer:  # type: ignore[arg-type]
+            writer.add_topic("/joint_states", JOINT_STATE)
+        _write(tmp_path / f"full_{storage}", _recording(30), storage=storage)
+        for name, first in ((f"empty_{storage}", start), (f"full_{storage}", T0)):
+            info = YAML(typ="safe").load((tmp_path / name / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+            assert info["ros_distro"] == "jazzy"  # rosbags writes 'rosbags'
+            assert info["starting_time"]["nanoseconds_since_epoch"] == first  # rosbags: 2**63 - 1 when empty
+            assert info["files"][0]["starting_time"]["nanoseconds_since_epoch"] == first
+            assert not (tmp_path / name / ".reserve").exists()
+            with AnyReader([tmp_path / name]) as reader:
+                assert [r.ros_distro for r in reader.readers] == ["jazzy"]
+                assert reader.message_count == (0 if name.startswith("empty") else 30)
+    # The copy of the metadata inside the MCAP file (what `ros2 bag` reads when metadata.yaml is lost) agrees.
+    reader_module = pytest.importorskip("mcap.reader", reason="the mcap package is not installed")
+    with _mcap_file(tmp_path / "empty_mcap").open("rb") as f:
+        reader = reader_module.make_reader(f)
+        (stored,) = [m.metadata["serialized_metadata"] for m in reader.iter_metadata()]
+        assert reader.get_summary().statistics.message_start_time == start
+    assert YAML(typ="safe").load(stored)["ros_distro"] == "jazzy"
+
+
+class _FillingFile:
+    """A file that takes ``room`` more bytes and then fails as a full disk does: a partial write, then ENOSPC."""
+
+    def __init__(self, file: Any, room: int) -> None:
+        self._file, self.room = file, room
+
+    def write(self, data: Any) -> int:
+        data = memoryview(data).cast("B")
+        if len(data) > self.room:
+            self._file.write(data[:self.room])
+            self.room = 0
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        self.room -= len(data)
+        return int(self._file.write(data))
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._file, name)
+
+
+def _fill_until_failure(writer: bags.BagWriter, recording: Recorded) -> int:
+    """Write ``recording`` until the disk fails; how many messages went to the writer before that."""
+    for topic, msgtype in TOPICS.items():
+        writer.add_topic(topic, msgtype, qos_profiles=[QOS[topic]])
+    for i, (topic, t_ns, _, data) in enumerate(recording):
+        try:
+            writer.write(topic, t_ns, data)
+        except bags.BagWriteError:
+            return i
+    raise AssertionError("the disk never filled up")
+
+
+#: How a full disk reads in the writer's error, by storage.
+DISK_FULL = {"mcap": "[Errno 28] No space left on device", "sqlite3": "OperationalError: database or disk is full"}
+
+
+def _assert_closed_at_a_chunk(bag: Path, writer: bags.BagWriter, recording: Recorded, sent: int) -> None:
+    """The bag is complete (indexed reading, metadata.yaml) and holds exactly the messages of its whole chunks (or
+    commits)."""
+    got = _decoded(bags.read_messages(bag))
+    assert 0 < len(got) == writer.message_count <= sent < len(recording)
+    assert got == _expected(recording[:len(got)])
+    info = YAML(typ="safe").load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["message_count"] == len(got)
+    assert DISK_FULL[writer.storage] in info["custom_data"][bags.WRITE_FAILURE_KEY] == writer.failure
+    assert not (bag / ".reserve").exists()
+    if writer.storage == "mcap":
+        assert sum(1 for _ in bags.read_messages(bag, salvage=True)) == len(got)
+
+
+def test_a_disk_that_fills_up_leaves_a_complete_bag_of_the_chunks_before(tmp_path: Path) -> None:
+    recording = _recording(2000)
+    writer = bags.BagWriter(tmp_path / "bag", chunk_size=4096)
+    with writer:
+        storage: Any = writer._writer.storage  # rosbags' MCAP file object: the one place a full disk shows
+        storage.bio = _FillingFile(storage.bio, 40_000)
+        sent = _fill_until_failure(writer, recording)
+        with pytest.raises(bags.BagWriteError, match=r"bag\.mcap: cannot write to the bag \(OSError: \[Errno 28\] "
+                                                     r"No space left on device\); it holds the \d+ messages"):
+            writer.write("/joint_states", T0, recording[0][3])
+    _assert_closed_at_a_chunk(tmp_path / "bag", writer, recording, sent)
+
+
+@pytest.fixture
+def small_disk(tmp_path: Path) -> Any:
+    """A 600 KiB tmpfs (needs root: skipped elsewhere)."""
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(mount)], capture_output=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()}")
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", str(mount)], check=True)
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_a_real_full_disk_leaves_a_complete_bag(small_disk: Path, storage: str) -> None:
+    recording = _recording(8000)
+    writer = bags.BagWriter(small_disk / "bag", chunk_size=16384, storage=storage)  # type: ignore[arg-type]
+    with writer:
+        sent = _fill_until_failure(writer, recording)
+    assert writer.failure is not None and DISK_FULL[storage] in writer.failure
+    _assert_closed_at_a_chunk(small_disk / "bag", writer, recording, sent)
+
+
+def test_a_disk_full_at_close_closes_the_bag_at_its_last_complete_chunk(tmp_path: Path) -> None:
+    """The chunk in progress and the summary are written at close; when the disk fills up there (the last chunk
+    does not fit, or it does and the summary then does not), the bag is closed at the chunk before, complete.
+
+    On a 600 KiB tmpfs, one 300 kB chunk written during the recording and the second, 140 to 260 kB, in progress at
+    close: from the whole bag closed normally to the second chunk lost (around 190 kB the second chunk fits and the
+    summary does not)."""
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(mount)], capture_output=True).returncode:
+        pytest.skip("cannot mount a tmpfs here (needs root)")
+    subprocess.run(["umount", str(mount)], check=True)
+    recording = _recording(8000)
+    outcomes = set()
+    for stop in range(440_000, 560_000, 5_000):
+        subprocess.run(["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(mount)], check=True)
+        try:
+            writer = bags.BagWriter(mount / "bag", chunk_size=300_000)
+            written = sent = 0
+            try:
+                with writer:
+                    for topic, msgtype in TOPICS.items():
+                        writer.add_topic(topic, msgtype, qos_profiles=[QOS[topic]])
+                    for topic, t_ns, _, data in recording:
+                        writer.write(topic, t_ns, data)
+                        written, sent = written + 31 + len(data), sent + 1
+                        if written > stop:
+                            break
+            except bags.BagWriteError:
+                assert writer.message_count < sent
+                _assert_closed_at_a_chunk(mount / "bag", writer, recording, sent)
+                outcomes.add("closed at the chunk before")
+            else:
+                assert writer.failure is None and writer.message_count == sent
+                assert [t for _, t, _, _ in bags.read_messages(mount / "bag", serialized=True)] == [
+                    t for _, t, _, _ in recording[:sent]]
+                outcomes.add("complete")
+        finally:
+            subprocess.run(["umount", str(mount)], check=True)
+    assert outcomes == {"complete", "closed at the chunk before"}
