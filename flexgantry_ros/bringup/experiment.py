@@ -28,7 +28,7 @@ from typing import Any
 import yaml
 
 from flexgantry_ros.bringup.processes import ProcessGroup, package_executable, package_share, suite_environment
-from flexgantry_ros.core.bags import new_bag_path
+from flexgantry_ros.core.bags import new_bag_path, write_failure
 from flexgantry_ros.core.errors import CalibrationError
 from flexgantry_ros.core.experiment import load_params_files, node_parameters
 from flexgantry_ros.core.iso230 import Iso230Result
@@ -436,6 +436,9 @@ def run(opts: RunOptions) -> RunResult:
         raise RuntimeError(f"the recorder did not close the bag {opts.record} (exit code "
                            f"{exit_codes.get('recorder')}); see {log_dir / 'recorder.log'}")
     outcome = RunResult(result, wall_time, sim_time, log_dir, exit_codes, cpu, opts.record)
+    if opts.record is not None and (failure := write_failure(opts.record)) is not None:
+        raise PartialResultError(f"the recording stopped early ({failure}); the bag {opts.record} holds the run up to "
+                                 f"then; the calibration's result is in {result.get('result_file')}", outcome)
     if result.get("status") != "complete" or result.get("_level", 0) != 0:
         raise PartialResultError(f"the calibration's result is partial: {result.get('_message')}; result in "
                                  f"{result.get('result_file')}", outcome)

@@ -37,7 +37,6 @@ import sys
 from collections.abc import Sequence
 from typing import Any, Literal
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -51,11 +50,8 @@ from flexgantry_ros.core.bags import (
     new_bag_path,
     offered_qos,
 )
-from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import GantryNode, ParamSpec, run_node
-
-#: Where the recorder reports its state (ROS's diagnostics topic, as diagnostic tools read it).
-DIAGNOSTICS_TOPIC = "/diagnostics"
+from flexgantry_ros.nodes.diagnostics import ERROR, OK, DiagnosticsReporter
 
 PARAMETERS = (
     ParamSpec("output_dir", "~/.ros/flexgantry_ros/bags", "directory in which each recording gets a new bag "
@@ -68,7 +64,8 @@ PARAMETERS = (
     ParamSpec("storage", "mcap", "storage plugin of the bag (mcap is Jazzy's ros2 bag default)",
               choices=("mcap", "sqlite3")),
     ParamSpec("chunk_size", DEFAULT_CHUNK_SIZE, "MCAP: a chunk is written and flushed once its messages exceed "
-              "this; bounds what a SIGKILL of the recorder loses", "bytes", 1024, 2**30),
+              "this; sqlite3: the messages are committed then; bounds what a SIGKILL or a full disk loses", "bytes",
+              1024, 2**30),
     ParamSpec("max_queue_depth", 10000, "largest history of a subscription, in messages (bounds memory when "
               "the recorder falls behind)", "", 1, 1000000),
     ParamSpec("discovery_period", 0.1, "interval of the looks at the graph for new topics (wall time)", "s", 0.01,
@@ -189,7 +186,7 @@ class RecorderNode(GantryNode):
         self.path = self._writer.path
         self.error: str | None = None
         """Why the recording stopped early (a write to the bag failed), None while it goes well."""
-        self._status_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, qos.LATCHED)
+        self._diagnostics = DiagnosticsReporter(self, "recorder")
         self._recorded: dict[str, Any] = {}
         self._skipped: set[str] = set()
         self._node_clock = self.get_clock()
@@ -203,7 +200,7 @@ class RecorderNode(GantryNode):
         self.create_timer(p["take_period"], self._take, clock=wall)
         self.get_logger().info(f"recording to {self.path} ({p['storage']}): "
                                + (", ".join(sorted(self._wanted)) if self._wanted else "every topic"))
-        self._publish_status(DiagnosticStatus.OK, "recording")
+        self._publish_status(OK, "recording")
         self._discover()
 
     def _open_bag(self, p: dict[str, Any]) -> BagWriter:
@@ -313,7 +310,7 @@ class RecorderNode(GantryNode):
         self._close_bag()
         self.get_logger().error(f"recording stopped: {self.error}; the bag {self.path} is closed there, the "
                                 "experiment goes on without recording")
-        self._publish_status(DiagnosticStatus.ERROR, f"recording stopped: {self.error}")
+        self._publish_status(ERROR, f"recording stopped: {self.error}")
 
     def _close_bag(self) -> None:
         if not self._open:
@@ -325,14 +322,9 @@ class RecorderNode(GantryNode):
             self.error = f"{self.error}; {exc}" if self.error else str(exc)
             self.get_logger().error(f"closing the bag: {exc}")
 
-    def _publish_status(self, level: bytes, message: str) -> None:
-        values = {"bag": str(self.path), "messages_in_bag": str(self._writer.message_count)}
-        status = DiagnosticStatus(level=level, name=self.get_fully_qualified_name(), message=message,
-                                  hardware_id="flexgantry_ros",
-                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
-        array = DiagnosticArray(status=[status])
-        array.header.stamp = self.get_clock().now().to_msg()
-        self._status_pub.publish(array)
+    def _publish_status(self, level: int, message: str) -> None:
+        self._diagnostics.report(level, message, {"bag": str(self.path),
+                                                  "messages_in_bag": str(self._writer.message_count)})
 
     def _skip(self, topic: str, reason: str) -> None:
         self._skipped.add(topic)

@@ -26,6 +26,7 @@ from flexgantry_ros.core import bags
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes import recorder as recorder_module
 from flexgantry_ros.nodes.base import StartupError
+from flexgantry_ros.nodes.diagnostics import DIAGNOSTICS_TOPIC
 from flexgantry_ros.nodes.player import PlayerNode
 from flexgantry_ros.nodes.recorder import RecorderNode, UnknownMessageType, installed_interfaces, message_class
 
@@ -157,7 +158,7 @@ def full_disk(request: pytest.FixtureRequest, tmp_path: Path, monkeypatch: pytes
 def test_a_full_disk_stops_the_recording_with_one_error_and_a_closed_bag_not_the_node(
         full_disk: Path, ros: Ros) -> None:
     statuses: list[DiagnosticArray] = []
-    ros.probe.create_subscription(DiagnosticArray, recorder_module.DIAGNOSTICS_TOPIC, statuses.append, qos.LATCHED)
+    ros.probe.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, statuses.append, qos.LATCHED)
     recorder = ros.add(RecorderNode(context=ros.context, parameter_overrides=overrides(
         output_dir=str(full_disk), name="run", chunk_size=4096, topics=["/joint_states"])))
     publisher = ros.probe.create_publisher(JointState, "/joint_states", qos.SENSOR_STREAM)

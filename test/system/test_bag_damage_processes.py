@@ -22,7 +22,7 @@ from sensor_msgs.msg import JointState
 from flexgantry_ros.bringup.processes import ament_environment, package_executable
 from flexgantry_ros.core import bags
 from flexgantry_ros.nodes import qos
-from flexgantry_ros.nodes.recorder import DIAGNOSTICS_TOPIC
+from flexgantry_ros.nodes.diagnostics import DIAGNOSTICS_TOPIC
 
 T0 = 1_765_000_000_000_000_000
 ZEN = "Beautiful is better than ugly"  # what `import this` prints
