@@ -80,6 +80,7 @@ def test_offline_calibration_of_a_bag_is_the_selection_and_fit_of_the_online_cod
     assert result.document["dropped_messages"] == {} and result.online is None
 
 
+@pytest.mark.fault("files")
 def test_a_truncated_bag_is_calibrated_from_what_can_be_salvaged_with_a_warning(tmp_path: Path) -> None:
     write_bag(tmp_path / "bag", streams(loss=0.0), chunk_size=4096)
     (mcap,) = (tmp_path / "bag").glob("*.mcap")
@@ -137,6 +138,7 @@ def design(tmp_path: Path) -> Path:
     return path
 
 
+@pytest.mark.fault("files")
 @pytest.mark.parametrize("damage", ["garbage", "empty", "missing", "no_topics"])
 def test_the_command_reports_a_bad_bag_in_one_line_without_a_traceback(
         tmp_path: Path, design: Path, capsys: pytest.CaptureFixture[str], damage: str) -> None:
@@ -166,6 +168,7 @@ def test_the_command_prints_and_files_the_result(tmp_path: Path, design: Path,
     assert "pivot_distance_m" in file.read_text()
 
 
+@pytest.mark.fault("files")
 def test_a_recording_that_stopped_early_is_calibrated_and_marked_partial(
         tmp_path: Path, design: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """A bag closed after a full disk (`BagWriter` says so in metadata.yaml) is no normal-looking success."""

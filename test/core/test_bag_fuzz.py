@@ -251,10 +251,13 @@ def test_the_intact_bags_calibrate(originals: dict[str, Path], capsys: pytest.Ca
         assert "identified d_G (mm)" in out
 
 
+@pytest.mark.fault("files")
 @pytest.mark.parametrize("family", [*STORAGE_DAMAGE, "metadata"])
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
 def test_damaged_bags_raise_bag_error_or_salvage_and_the_command_answers_in_one_line(
-        storage: str, family: str, originals: dict[str, Path], tmp_path: Path) -> None:
+        storage: str, family: str, originals: dict[str, Path], tmp_path: Path,
+        record_property: Callable[[str, object], None]) -> None:
+    record_property("inputs", CASES)  # for test/fault_catalogue.py
     started = time.monotonic()
     outcomes = _run_family(storage, family, originals, tmp_path)
     assert time.monotonic() - started < 30.0, f"{CASES} cases took {time.monotonic() - started:.1f} s"
@@ -262,6 +265,7 @@ def test_damaged_bags_raise_bag_error_or_salvage_and_the_command_answers_in_one_
         assert outcomes["refused"] > CASES // 2, outcomes  # the damage is seen, not read past
 
 
+@pytest.mark.fault("files")
 def test_a_bag_cut_in_its_summary_is_calibrated_from_every_chunk_and_marked_partial(
         originals: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """Salvage where it worked before: a cut index loses no message of the data section, and says so."""

@@ -160,6 +160,7 @@ def truncated(tmp_path: Path) -> tuple[Path, Recorded, int]:
     return tmp_path / "bag", recording, in_whole_chunks
 
 
+@pytest.mark.fault("files")
 def test_truncated_bag_raises_bag_error_naming_the_file(truncated: tuple[Path, Recorded, int]) -> None:
     bag, _, _ = truncated
     with pytest.raises(bags.BagError, match=r"bag\.mcap.*truncated or corrupt"):
@@ -173,6 +174,7 @@ def test_salvage_yields_the_complete_chunks_in_order(truncated: tuple[Path, Reco
     assert got == _expected(recording[:in_whole_chunks])
 
 
+@pytest.mark.fault("files")
 def test_salvage_without_metadata_after_sigkill(tmp_path: Path) -> None:
     """A recorder killed mid-recording loses at most the chunk it was filling."""
     recording = _recording(300)
@@ -205,6 +207,7 @@ def test_salvage_without_metadata_after_sigkill(tmp_path: Path) -> None:
     assert sum(31 + len(data) for *_, data in lost) < chunk_size  # 31 bytes: MCAP message record overhead
 
 
+@pytest.mark.fault("files")
 @pytest.mark.parametrize("damage", ["magic", "garbage"])
 def test_corrupt_bag_raises_bag_error(tmp_path: Path, damage: str) -> None:
     _write(tmp_path / "bag", _recording(50))
@@ -219,6 +222,7 @@ def test_corrupt_bag_raises_bag_error(tmp_path: Path, damage: str) -> None:
         list(bags.read_messages(tmp_path / "bag"))
 
 
+@pytest.mark.fault("files")
 def test_missing_bag_raises_bag_error(tmp_path: Path) -> None:
     with pytest.raises(bags.BagError, match="no such bag directory"):
         bags.read_messages(tmp_path / "absent")
@@ -315,6 +319,7 @@ def _assert_closed_at_a_chunk(bag: Path, writer: bags.BagWriter, recording: Reco
         assert sum(1 for _ in bags.read_messages(bag, salvage=True)) == len(got)
 
 
+@pytest.mark.fault("files")
 def test_a_disk_that_fills_up_leaves_a_complete_bag_of_the_chunks_before(tmp_path: Path) -> None:
     recording = _recording(2000)
     writer = bags.BagWriter(tmp_path / "bag", chunk_size=4096)
@@ -342,6 +347,7 @@ def small_disk(tmp_path: Path) -> Any:
         subprocess.run(["umount", str(mount)], check=True)
 
 
+@pytest.mark.fault("files")
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
 def test_a_real_full_disk_leaves_a_complete_bag(small_disk: Path, storage: str) -> None:
     recording = _recording(8000)
@@ -352,6 +358,7 @@ def test_a_real_full_disk_leaves_a_complete_bag(small_disk: Path, storage: str) 
     _assert_closed_at_a_chunk(small_disk / "bag", writer, recording, sent)
 
 
+@pytest.mark.fault("files")
 def test_a_disk_full_at_close_closes_the_bag_at_its_last_complete_chunk(tmp_path: Path) -> None:
     """The chunk in progress and the summary are written at close; when the disk fills up there (the last chunk
     does not fit, or it does and the summary then does not), the bag is closed at the chunk before, complete.

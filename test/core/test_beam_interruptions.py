@@ -28,6 +28,7 @@ def test_scheduled_windows_are_half_open_and_parsed_from_their_text() -> None:
     assert BeamInterruptions.parse("").none
 
 
+@pytest.mark.fault("arguments")
 @pytest.mark.parametrize("text", ["1-", "a-b", "2", "3-1", "-1-2"])
 def test_a_malformed_window_is_refused_with_the_expected_form(text: str) -> None:
     with pytest.raises(ConfigurationError, match="truth.beam.interruptions"):
@@ -45,6 +46,7 @@ def test_random_interruptions_are_seeded_independent_of_how_stamps_are_asked_and
     assert not np.array_equal(BeamInterruptions(rate=0.02, duration=2.0, seed=8).blocked(t), at_once)
 
 
+@pytest.mark.fault("protections")
 def test_an_interrupted_dwell_is_left_out_and_the_rest_is_the_uninterrupted_run(tmp_path: Path) -> None:
     clean = simulate_pivot_experiment(CONFIG / "1a.yaml", CONFIG / "1a_truth.yaml", 2)
     dwell = 10

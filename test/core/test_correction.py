@@ -98,6 +98,7 @@ def test_corrected_setpoints_read_the_table_at_x_lin_and_rates_match_them() -> N
         assert_allclose(rates[k][away], ((plus[k] - minus[k]) / (2 * h))[away], rtol=1e-6)
 
 
+@pytest.mark.fault("files")
 @pytest.mark.parametrize(
     ("changes", "match"),
     [
@@ -168,6 +169,7 @@ def test_writers_never_overwrite(tmp_path: os.PathLike[str]) -> None:
     assert sorted(p.name for p in paths) == sorted(os.listdir(tmp_path))
 
 
+@pytest.mark.fault("files")
 @pytest.mark.parametrize(
     ("edit", "match"),
     [
@@ -191,6 +193,7 @@ def test_csv_reader_validates(tmp_path: os.PathLike[str], edit, match: str) -> N
         read_correction_csv(path)
 
 
+@pytest.mark.fault("files")
 def test_yaml_reader_validates(tmp_path: os.PathLike[str]) -> None:
     path = write_correction_yaml(tmp_path, "t", small_table())
     document = yaml.safe_load(path.read_text())
@@ -239,6 +242,7 @@ MALFORMED = {
 }
 
 
+@pytest.mark.fault("files")
 @pytest.mark.parametrize("case", MALFORMED.values(), ids=MALFORMED.keys())
 def test_malformed_file_is_one_configuration_error(tmp_path: os.PathLike[str], case: tuple[str, bytes, str]) -> None:
     suffix, data, match = case
@@ -251,6 +255,7 @@ def test_malformed_file_is_one_configuration_error(tmp_path: os.PathLike[str], c
     assert str(info.value).startswith(path)
 
 
+@pytest.mark.fault("files")
 def test_table_of_too_many_rows_is_refused() -> None:
     n = MAX_ROWS + 1
     with pytest.raises(ConfigurationError, match=f"at most {MAX_ROWS} positions"):
@@ -258,6 +263,7 @@ def test_table_of_too_many_rows_is_refused() -> None:
 
 
 # -- physical bound ------------------------------------------------------------------------------------------------
+@pytest.mark.fault("files")
 def test_huge_corrections_are_refused_with_the_fallback_bound() -> None:
     """Issue 9: a table with +-1e6 m corrections was sent as setpoints."""
     table = small_table(y1=[0.0, 1e6, 0.0], y2=[0.0, -1e6, 0.0])
@@ -266,6 +272,7 @@ def test_huge_corrections_are_refused_with_the_fallback_bound() -> None:
         check_correction_bound(table)
 
 
+@pytest.mark.fault("protections")
 def test_relative_bound_is_the_joints_skew_limit() -> None:
     limit = max_x_rel("1a")
     half = 0.5 * limit
@@ -280,6 +287,7 @@ def test_relative_bound_is_the_joints_skew_limit() -> None:
         check_correction_bound(table)
 
 
+@pytest.mark.fault("files")
 def test_common_correction_is_bounded() -> None:
     table = small_table(y1=[0.0, 2e-3, 0.0], y2=[0.0, 2e-3, 0.0])
     with pytest.raises(ConfigurationError, match=rf"\|y1 \+ y2\| / 2 = 0.002 m at row 1 .* {MAX_COMMON_CORRECTION!r}"):

@@ -124,6 +124,7 @@ def test_passes_need_a_plan_that_ends_where_it_starts() -> None:
         SetpointGenerator(sweep_plan(), 0, passes=0)
 
 
+@pytest.mark.fault("files")
 def test_table_beyond_the_bound_is_refused_and_the_pass_keeps_waiting() -> None:
     generator = SetpointGenerator(sweep_plan(), 0, "sweep", passes=2, wait_for_table=True, max_x_rel=1e-5)
     generator.mark_published(generator.boundaries_ns[1])
@@ -134,6 +135,7 @@ def test_table_beyond_the_bound_is_refused_and_the_pass_keeps_waiting() -> None:
     assert generator.accept_table(table(offset=2e-6)) == 1
 
 
+@pytest.mark.fault("files")
 def test_initial_table_beyond_the_fallback_bound_is_refused() -> None:
     with pytest.raises(ConfigurationError, match=r"\|y1 - y2\| = 2.0 m"):
         SetpointGenerator(sweep_plan(), 0, "sweep", table=table(offset=2.0))

@@ -305,6 +305,7 @@ def test_three_links_that_do_not_meet_in_one_point() -> None:
         Joint(links).geometric_centre()
 
 
+@pytest.mark.fault("files")
 @pytest.mark.parametrize(
     ("field", "value"),
     [
@@ -409,6 +410,7 @@ def test_cli_reports_parallel_links_about_the_given_pivot(tmp_path: Path, capsys
     assert_allclose(printed_matrix(out), joint.stiffness(pivot), rtol=1e-6)
 
 
+@pytest.mark.fault("files")
 @pytest.mark.parametrize(
     ("content", "message"),
     [
@@ -512,6 +514,7 @@ def test_paper_profile_is_within_the_skew_limit_of_the_sheet_packages(name: str)
     assert max_x_rel(name, monolithic=True) < limit
 
 
+@pytest.mark.fault("arguments")
 def test_skew_limit_needs_joints() -> None:
     with pytest.raises(JointModelError, match="needs a configuration or a joint file"):
         max_x_rel()

@@ -36,6 +36,7 @@ def test_valid_files_pass(tmp_path: Path, text: bytes) -> None:
     assert params_file_problem(path) is None
 
 
+@pytest.mark.fault("files")
 @pytest.mark.parametrize("case", INVALID.values(), ids=INVALID.keys())
 def test_malformed_file_is_one_line_with_the_reason(tmp_path: Path, case: tuple[bytes, list[str]]) -> None:
     text, words = case
@@ -47,14 +48,17 @@ def test_malformed_file_is_one_line_with_the_reason(tmp_path: Path, case: tuple[
         assert word in problem, problem
 
 
+@pytest.mark.fault("files")
 def test_missing_file(tmp_path: Path) -> None:
     assert params_file_problem(tmp_path / "nope.yaml") == "no such file"
 
 
+@pytest.mark.fault("files")
 def test_directory(tmp_path: Path) -> None:
     assert params_file_problem(tmp_path) == "is a directory, not a params file"
 
 
+@pytest.mark.fault("files")
 def test_broken_link(tmp_path: Path) -> None:
     (tmp_path / "link.yaml").symlink_to(tmp_path / "gone.yaml")
     assert params_file_problem(tmp_path / "link.yaml") == "is a broken link"

@@ -160,6 +160,7 @@ def test_the_opening_hold_of_a_new_experiment_restarts_the_selection() -> None:
     assert selector.samples.stamps_ns.size == 0 and selector.done is None
 
 
+@pytest.mark.fault("results")
 @pytest.mark.parametrize(("call", "match"), [
     (lambda s: s.add_yaw(S, float("nan")), "non-finite yaw"),
     (lambda s: (s.add_yaw(S, 0.0), s.add_yaw(S, 1e-6)), "other values: two sources disagree"),
@@ -204,12 +205,14 @@ def test_a_whole_record_gives_a_complete_result() -> None:
     assert result.document["samples_expected"] == 10 * len(dwells) == result.document["samples_used"]
 
 
+@pytest.mark.fault("results")
 def test_lost_encoder_samples_make_the_result_partial() -> None:
     result = pivot_result(run_selector(streams()), {})
     assert result.status == "partial" and result.document["samples_without_encoder_data"] > 0
     assert any("had no encoder samples of both Y drives" in m for m in result.document["missing"])
 
 
+@pytest.mark.fault("results")
 def test_a_record_received_twice_gives_the_same_samples_and_says_so() -> None:
     data = streams(loss=0.0)
     once, twice = run_selector(data), run_selector(data, again=True)
@@ -218,6 +221,7 @@ def test_a_record_received_twice_gives_the_same_samples_and_says_so() -> None:
     assert twice.duplicates["yaw"] == len(data.yaw[0]) and twice.duplicates["phase"] == len(data.events)
 
 
+@pytest.mark.fault("results")
 def test_lost_laser_samples_make_the_result_partial_and_say_where() -> None:
     data = streams(loss=0.0)
     dwell = next(e for e in data.events if e.kind == "dwell" and e.dwell_index == 2)
@@ -228,6 +232,7 @@ def test_lost_laser_samples_make_the_result_partial_and_say_where() -> None:
     assert any("1 of 6 dwells lack samples (10 of 60" in m for m in result.document["missing"])
 
 
+@pytest.mark.fault("results")
 def test_a_lost_phase_event_or_a_missing_done_makes_the_result_partial() -> None:
     data = streams(loss=0.0)
     no_move = pivot_result(run_selector(data, lambda kind, item: kind == "phase" and item.index == 3), {})  # type: ignore[attr-defined]
@@ -236,6 +241,7 @@ def test_a_lost_phase_event_or_a_missing_done_makes_the_result_partial() -> None
     assert unfinished.status == "partial" and "no done event" in unfinished.document["missing"][0]
 
 
+@pytest.mark.fault("foreign")
 @pytest.mark.parametrize("decided", [False, True])
 def test_a_conflicting_sample_makes_the_result_partial(decided: bool) -> None:
     """A second reading of one stamp with another value, whether the first was decided already or not."""
@@ -252,6 +258,7 @@ def test_a_conflicting_sample_makes_the_result_partial(decided: bool) -> None:
     assert result.status == "partial" and selector.completeness().conflicts == {"yaw": 1}
 
 
+@pytest.mark.fault("results")
 def test_the_result_document_of_too_few_samples_says_why() -> None:
     result = pivot_result(PivotSampleSelector(PARAMS, JOINT_NAMES), {"/x": 2})
     assert result.fit is None and result.error is not None and "at least 3 samples" in result.error
@@ -259,6 +266,7 @@ def test_the_result_document_of_too_few_samples_says_why() -> None:
     assert result.status == "error"
 
 
+@pytest.mark.fault("arguments")
 def test_parameters_of_the_wrong_type_are_refused() -> None:
     with pytest.raises(ValueError, match=r"'settling_time' of /calibration = 1 is invalid: expected a float"):
         PivotCalibrationParams.from_parameters({"settling_time": 1})
@@ -276,6 +284,7 @@ def test_the_parameters_are_the_calibration_nodes() -> None:
     assert tuple(JOINT_NAMES) == tuple(GANTRY_JOINTS)
 
 
+@pytest.mark.fault("protections")
 @pytest.mark.parametrize("stop_first", [False, True])
 def test_a_stop_cuts_the_experiment_at_its_instant_whenever_it_arrives(stop_first: bool) -> None:
     """Samples and phases from the stop on never happened, whether the stop came before they were decided or

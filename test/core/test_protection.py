@@ -8,6 +8,8 @@ import pytest
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.protection import DriveProtection, ProtectionParams
 
+pytestmark = pytest.mark.fault("protections")
+
 MM = 1e-3
 
 

@@ -21,6 +21,7 @@ def test_written_in_full_and_never_over_an_earlier_file(tmp_path: Path) -> None:
     assert sorted(os.listdir(tmp_path)) == sorted([first.name, second.name])
 
 
+@pytest.mark.fault("files")
 def test_directory_that_is_a_file(tmp_path: Path) -> None:
     target = tmp_path / "results"
     target.write_text("not a directory")
@@ -30,12 +31,14 @@ def test_directory_that_is_a_file(tmp_path: Path) -> None:
     assert target.read_text() == "not a directory"
 
 
+@pytest.mark.fault("files")
 def test_directory_below_a_file(tmp_path: Path) -> None:
     (tmp_path / "file").write_text("")
     with pytest.raises(ResultFileError, match="cannot create the directory: Not a directory"):
         write_new_yaml(tmp_path / "file" / "results", "r", {"a": 1})
 
 
+@pytest.mark.fault("files")
 def test_empty_directory_name_is_not_the_working_directory(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)
     with pytest.raises(ResultFileError, match="the result directory is empty"):
@@ -49,6 +52,7 @@ def _fail(code: int) -> object:
     return fail
 
 
+@pytest.mark.fault("files")
 def test_full_disk_leaves_no_temporary_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A full disk shows when the data goes out (fsync): the error names the file, nothing is left."""
     monkeypatch.setattr(os, "fsync", _fail(errno.ENOSPC))
@@ -59,6 +63,7 @@ def test_full_disk_leaves_no_temporary_file(tmp_path: Path, monkeypatch: pytest.
     assert os.listdir(tmp_path) == []
 
 
+@pytest.mark.fault("files")
 def test_read_only_directory(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """Read-only (root ignores permission bits, so the refusal is the open's): the reason and the path."""
     real_open = open
@@ -75,6 +80,7 @@ def test_read_only_directory(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) ->
     assert os.listdir(tmp_path) == []
 
 
+@pytest.mark.fault("files")
 def test_link_refused_leaves_no_temporary_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(os, "link", _fail(errno.EPERM))
     with pytest.raises(ResultFileError, match="Operation not permitted"):
@@ -82,6 +88,7 @@ def test_link_refused_leaves_no_temporary_file(tmp_path: Path, monkeypatch: pyte
     assert os.listdir(tmp_path) == []
 
 
+@pytest.mark.fault("files")
 def test_correction_table_writers_raise_the_same(tmp_path: Path) -> None:
     table = CorrectionTable(np.array([-0.1, 0.1]), np.array([1e-6, 0.0]), np.array([-1e-6, 0.0]), 1.4)
     target = tmp_path / "results"

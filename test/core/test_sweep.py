@@ -107,6 +107,7 @@ def test_sample_keys_group_settled_dwell_samples_and_mark_the_rest() -> None:
         plan.sample_keys(t, settling_time=-1.0)
 
 
+@pytest.mark.fault("arguments")
 @pytest.mark.parametrize(
     ("changes", "field"),
     [
@@ -125,12 +126,14 @@ def test_invalid_sweeps_are_refused_naming_the_field(changes: dict[str, float], 
         dataclasses.replace(DEFAULT, **changes)
 
 
+@pytest.mark.fault("arguments")
 def test_sweep_with_too_many_targets_is_refused() -> None:
     with pytest.raises(ConfigurationError, match=rf"count = {MAX_TARGETS + 1} is invalid: expected at most "
                                                  rf"{MAX_TARGETS} targets"):
         SweepParams(start=-0.3, interval=1e-5, count=MAX_TARGETS + 1)
 
 
+@pytest.mark.fault("arguments")
 def test_sweep_with_too_many_dwells_is_refused_before_planning() -> None:
     """10,000 targets (in range) and 1000 repetitions (in range) would be 20 million waypoints."""
     with pytest.raises(ConfigurationError, match=rf"repetitions = 1000 is invalid: expected at most {MAX_WAYPOINTS} "

@@ -190,6 +190,7 @@ def test_waypoint_at_the_start_needs_no_move():
     assert plan.start_ns == 0 and plan.duration == 1.0
 
 
+@pytest.mark.fault("arguments")
 @pytest.mark.parametrize(
     ("changes", "field"),
     [
@@ -223,6 +224,7 @@ def test_x_rel_max_tolerates_decimal_rounding():
     assert StepProfileParams(step=0.05e-3, x_rel_max=0.8e-3 * (1 + 5e-10)).n_steps == 16
 
 
+@pytest.mark.fault("arguments")
 @pytest.mark.parametrize(
     ("kwargs", "field"),
     [
@@ -262,6 +264,7 @@ def test_waypoint_is_validated_and_read_only():
 
 
 # -- bounds: parameters each in range must not imply unbounded work or memory ----------------------------------
+@pytest.mark.fault("arguments")
 def test_step_profile_with_too_many_levels_is_refused_at_once() -> None:
     """Issue 9: step 1e-9 m with x_rel_max 0.05 m (both in the node's ranges) reached 2.7 GB in 13 s."""
     start = time.perf_counter()
@@ -274,18 +277,21 @@ def test_step_profile_at_the_level_bound_is_accepted() -> None:
     assert StepProfileParams(step=1e-7, x_rel_max=MAX_LEVELS * 1e-7, repetitions=1).n_steps == MAX_LEVELS
 
 
+@pytest.mark.fault("arguments")
 def test_step_profile_with_too_many_dwells_is_refused() -> None:
     with pytest.raises(ConfigurationError, match=rf"5000 levels and 3 repetitions give 30001 dwells: at most "
                                                  rf"{MAX_WAYPOINTS}"):
         StepProfileParams(step=1e-6, x_rel_max=5e-3, repetitions=3)
 
 
+@pytest.mark.fault("arguments")
 def test_plan_longer_than_the_setpoint_bound_is_refused() -> None:
     params = StepProfileParams(step=1e-6, x_rel_max=1e-3, repetitions=10, dwell=3600.0, grid=0.05)
     with pytest.raises(ConfigurationError, match=rf"at most {MAX_SETPOINTS} setpoint periods \(500000.0 s"):
         plan_step_profile(params)
 
 
+@pytest.mark.fault("arguments")
 def test_point_to_point_with_too_many_waypoints_is_refused() -> None:
     waypoints = [Waypoint(target=np.zeros(3), dwell=0.1)] * (MAX_WAYPOINTS + 1)
     with pytest.raises(ConfigurationError, match=rf"at most {MAX_WAYPOINTS} waypoints \(dwells\), got "
@@ -293,6 +299,7 @@ def test_point_to_point_with_too_many_waypoints_is_refused() -> None:
         plan_point_to_point(np.zeros(3), waypoints, 1.0, 1.0, 0.1)
 
 
+@pytest.mark.fault("warnings")
 def test_step_profile_beyond_the_travel_is_refused_as_the_sweep_is() -> None:
     with pytest.raises(ConfigurationError, match=r"x_lin = 0.5 m is invalid: with x_rel_max 0.0008 m the drives span "
                                                  r"\[0.4996, 0.5004\] m, beyond the travel \[-0.35, 0.35\] m"):

@@ -30,6 +30,8 @@ from flexgantry_ros.nodes.diagnostics import DIAGNOSTICS_TOPIC
 from flexgantry_ros.nodes.player import PlayerNode
 from flexgantry_ros.nodes.recorder import RecorderNode, UnknownMessageType, installed_interfaces, message_class
 
+pytestmark = pytest.mark.fault("files")
+
 T0 = 1_765_000_000_000_000_000
 MARKER_TYPE = "flexgantry_marker/msg/Marker"
 

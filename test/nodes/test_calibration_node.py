@@ -182,6 +182,7 @@ def test_publishes_the_core_fit_latched_and_writes_result_files(ros: Ros, tmp_pa
     assert yaml.safe_load(new.read_text())["pivot_distance_m"] == pytest.approx(expected.pivot_distance, rel=1e-12)
 
 
+@pytest.mark.fault("results")
 def test_one_x_rel_level_gives_an_error_result_and_no_pivot_distance(ros: Ros, tmp_path: Path) -> None:
     events = _schedule([5e-5, 5e-5])
     _calibration(ros, tmp_path)
@@ -201,6 +202,7 @@ def test_one_x_rel_level_gives_an_error_result_and_no_pivot_distance(ros: Ros, t
     assert len(files) == 1 and "distinct x_rel levels" in yaml.safe_load(files[0].read_text())["error"]
 
 
+@pytest.mark.fault("results")
 def test_lost_readings_give_a_partial_result_that_says_where_and_no_pivot_distance(ros: Ros, tmp_path: Path) -> None:
     events = _schedule([0.0, 5e-5, 1e-4, 1.5e-4, 5e-5])
     lost = next(e for e in events if e.kind == "dwell" and e.dwell_index == 2)
@@ -234,6 +236,7 @@ def test_lost_readings_give_a_partial_result_that_says_where_and_no_pivot_distan
     assert document["status"] == "partial" and document["samples_used"] == 40 and document["samples_expected"] == 50
 
 
+@pytest.mark.fault("foreign")
 def test_a_second_publisher_on_an_input_is_named_and_the_result_is_partial(ros: Ros, tmp_path: Path) -> None:
     events = _schedule([0.0, 5e-5, 1e-4])
     calibration = _calibration(ros, tmp_path)
@@ -252,6 +255,7 @@ def test_a_second_publisher_on_an_input_is_named_and_the_result_is_partial(ros: 
     assert inputs.d == []
 
 
+@pytest.mark.fault("results")
 def test_a_reading_stamped_far_ahead_or_invalid_is_refused_and_blocks_nothing(ros: Ros, tmp_path: Path) -> None:
     events = _schedule([0.0, 5e-5, 1e-4, 1.5e-4, 5e-5])
     calibration = _calibration(ros, tmp_path)

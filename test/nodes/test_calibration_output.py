@@ -15,6 +15,8 @@ from flexgantry_ros.nodes.base import StartupError
 from flexgantry_ros.nodes.calibration import CalibrationNode
 from flexgantry_ros.nodes.recorder import RecorderNode
 
+pytestmark = pytest.mark.fault("files")
+
 
 def test_output_dir_that_is_a_file_still_publishes_the_result(ros: Ros, tmp_path: Path) -> None:
     target = tmp_path / "results"

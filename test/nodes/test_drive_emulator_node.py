@@ -27,6 +27,7 @@ def _setpoint(t_ns: int, names: list[str], position: list[float], velocity: list
     return msg
 
 
+@pytest.mark.fault("results")
 def test_bad_setpoints_are_dropped_and_counted(ros: Ros) -> None:
     drive = ros.add(DriveEmulatorNode(context=ros.context, namespace="y1",
                                       parameter_overrides=overrides(axis="y1", use_sim_time=True)))
@@ -98,6 +99,7 @@ def test_joints_load_the_y_drives_with_their_reaction_force(ros: Ros) -> None:
     assert spring * x_rel > 90.0  # ~98 N: the monolithic joints are some forty times stiffer than the packages
 
 
+@pytest.mark.fault("files")
 def test_a_bad_joint_file_stops_the_drive_naming_the_problem(ros: Ros, tmp_path: Path) -> None:
     path = tmp_path / "joint.yaml"
     path.write_text("links:\n  - n_sheets: 8\n    sheet_thickness: -0.2e-3\n    free_length: 11.7e-3\n")
@@ -106,6 +108,7 @@ def test_a_bad_joint_file_stops_the_drive_naming_the_problem(ros: Ros, tmp_path:
                           parameter_overrides=overrides(axis="y1", **{"joints.file": str(path)}))
 
 
+@pytest.mark.fault("protections")
 def test_a_following_error_beyond_the_limit_trips_the_drive_which_holds_and_reports_it(ros: Ros) -> None:
     """A 0.2 m setpoint step cannot be followed within a frame (2 m/s velocity limit): the drive trips at the frame
     that exceeds 1 mm, stops where it is, holds that position and says so on /diagnostics."""

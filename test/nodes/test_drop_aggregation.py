@@ -37,6 +37,7 @@ def _logged(ros: Ros, node: GantryNode, monkeypatch: pytest.MonkeyPatch) -> Warn
     return log
 
 
+@pytest.mark.fault("floods")
 def test_first_drop_warned_then_aggregated_by_reason(ros: Ros, monkeypatch: pytest.MonkeyPatch) -> None:
     node = ros.add(GantryNode("dropper", context=ros.context))
     log = _logged(ros, node, monkeypatch)
@@ -73,6 +74,7 @@ def test_the_timer_reports_when_no_further_drop_comes(ros: Ros, monkeypatch: pyt
     assert log.lines[1] == "dropped 1 more messages on /a (2 so far): 1 x r2"
 
 
+@pytest.mark.fault("floods")
 def test_distinct_reasons_are_bounded(ros: Ros, monkeypatch: pytest.MonkeyPatch) -> None:
     node = ros.add(GantryNode("dropper", context=ros.context))
     log = _logged(ros, node, monkeypatch)
@@ -83,6 +85,7 @@ def test_distinct_reasons_are_bounded(ros: Ros, monkeypatch: pytest.MonkeyPatch)
     assert log.lines[-1].count(" x reason ") == MAX_DROP_REASONS
 
 
+@pytest.mark.fault("floods")
 def test_a_drop_costs_microseconds(ros: Ros) -> None:
     """In-process, a malformed JointState through the subscription callback (measured: about 2 to 5 us, where the
     throttled rclpy warning cost about 190 us). The bound is loose for loaded machines."""
@@ -105,6 +108,7 @@ def _table(n: int) -> Float64MultiArray:
     return msg
 
 
+@pytest.mark.fault("warnings")
 def test_every_table_refusal_reason_reaches_the_log(ros: Ros, monkeypatch: pytest.MonkeyPatch) -> None:
     """Issue 9: 14 of 18 refusal reasons never reached the log (rate limit)."""
     generator = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=overrides(

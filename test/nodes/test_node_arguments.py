@@ -44,6 +44,7 @@ def test_help_prints_the_parameters_and_exits_0(node: str) -> None:
     assert "Traceback" not in done.stderr
 
 
+@pytest.mark.fault("files")
 @pytest.mark.parametrize("node", NODES)
 def test_missing_params_file_is_one_line(node: str, tmp_path: Path) -> None:
     missing = tmp_path / "missing.yaml"
@@ -62,6 +63,7 @@ BAD_FILES = {
 }
 
 
+@pytest.mark.fault("files")
 @pytest.mark.parametrize("case", BAD_FILES.values(), ids=BAD_FILES.keys())
 def test_bad_params_file_is_one_line(case: tuple[bytes | None, list[str]], tmp_path: Path) -> None:
     text, words = case
@@ -78,6 +80,7 @@ def test_bad_params_file_is_one_line(case: tuple[bytes | None, list[str]], tmp_p
         assert word in lines[0]
 
 
+@pytest.mark.fault("arguments")
 def test_ros_argument_rcl_refuses_is_one_error_line() -> None:
     done = _run(["sim_clock", "--ros-args", "-p", "rate"])
     assert done.returncode == 2, done.stderr
@@ -85,6 +88,7 @@ def test_ros_argument_rcl_refuses_is_one_error_line() -> None:
     assert [line for line in done.stderr.splitlines() if line.startswith("error: invalid ROS arguments")]
 
 
+@pytest.mark.fault("files")
 @pytest.mark.parametrize("text", [b"links: [\n", b"\xff\xfe\x00"], ids=["malformed YAML", "binary"])
 def test_malformed_joint_file_is_one_line(text: bytes, tmp_path: Path) -> None:
     path = tmp_path / "joint.yaml"
@@ -95,6 +99,7 @@ def test_malformed_joint_file_is_one_line(text: bytes, tmp_path: Path) -> None:
     assert len(done.stderr.splitlines()) == 1, done.stderr
 
 
+@pytest.mark.fault("arguments")
 @pytest.mark.parametrize("label", ["123", "true", "~", "a: b", "it's"])
 def test_quoted_label_is_a_string(label: str) -> None:
     """The runner quotes labels (`flexgantry_ros.bringup.experiment.ros_string`): rcl then reads a string."""

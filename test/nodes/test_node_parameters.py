@@ -14,6 +14,8 @@ from flexgantry_ros.nodes.drive_emulator import DriveEmulatorNode
 from flexgantry_ros.nodes.sim_clock import SimClock
 from flexgantry_ros.nodes.trajectory_generator import TrajectoryGeneratorNode
 
+pytestmark = pytest.mark.fault("arguments")
+
 # (node class, executable, parameters, words the message must contain)
 INVALID = {
     "drive publish_period below range": (DriveEmulatorNode, "drive_emulator", {"axis": "y1", "publish_period": -1.0},

@@ -154,6 +154,7 @@ def test_the_player_drives_a_calibration_node_to_the_online_result(recorded: dic
         ros.close()
 
 
+@pytest.mark.fault("files")
 def test_the_player_refuses_a_truncated_bag_with_the_reason(recorded: dict[str, Any], tmp_path: Path,
                                                             ros: Ros) -> None:
     import shutil

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from ros_harness import Ros, level_of, overrides, suite_parameters
 
@@ -89,6 +90,7 @@ def test_same_seeds_give_the_same_d_g(tmp_path: Path) -> None:
     assert float(_run_fresh(tmp_path / "c", {**SEEDS, "laser": 15})) != float(first)
 
 
+@pytest.mark.fault("protections")
 def test_a_drive_that_trips_stops_the_testbench_and_the_result_is_partial_and_says_why(ros: Ros,
                                                                                      tmp_path: Path) -> None:
     """y1's skew limit below the profile's 0.2 mm: it trips moving to the last level, y2 trips with it, the

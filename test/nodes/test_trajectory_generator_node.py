@@ -104,6 +104,7 @@ def _table_message(positions: list[float], y1: list[float]) -> Float64MultiArray
     return msg
 
 
+@pytest.mark.fault("files")
 def test_a_malformed_table_is_refused_and_the_second_pass_waits_for_a_valid_one(ros: Ros) -> None:
     sweep = {"profile": "sweep", "grid": 0.1, "dwell": 0.5, "repetitions": 2, "max_velocity": 0.05,
              "max_acceleration": 0.2, "sweep__start": -0.1, "sweep__interval": 0.1, "sweep__count": 3,
@@ -129,6 +130,7 @@ def test_a_malformed_table_is_refused_and_the_second_pass_waits_for_a_valid_one(
     assert generator._generator.table(1) is not None
 
 
+@pytest.mark.fault("files")
 def test_an_unreadable_correction_file_leaves_the_generator_running_uncorrected(ros: Ros, tmp_path: Path) -> None:
     bad = tmp_path / "table.csv"
     bad.write_text("position,y1_correction,y2_correction\n0.0,nan,0.0\n")
@@ -152,6 +154,7 @@ BAD_FILES = {
 }
 
 
+@pytest.mark.fault("files")
 @pytest.mark.parametrize("case", BAD_FILES.values(), ids=BAD_FILES.keys())
 def test_a_bad_correction_file_leaves_the_generator_running_uncorrected(ros: Ros, tmp_path: Path,
                                                                         case: tuple[str, bytes]) -> None:
@@ -172,6 +175,7 @@ def test_the_valid_file_of_these_cases_is_taken(ros: Ros, tmp_path: Path) -> Non
     assert generator._generator.table(0) is not None
 
 
+@pytest.mark.fault("protections")
 def test_a_table_beyond_the_skew_limit_of_the_configuration_is_refused_on_the_topic(ros: Ros) -> None:
     sweep = {"profile": "sweep", "grid": 0.1, "dwell": 0.5, "repetitions": 2, "max_velocity": 0.05,
              "max_acceleration": 0.2, "sweep__start": -0.1, "sweep__interval": 0.1, "sweep__count": 3,
@@ -190,6 +194,7 @@ def test_a_table_beyond_the_skew_limit_of_the_configuration_is_refused_on_the_to
     ros.spin_until(lambda: generator._generator.table(1) is not None, what="the valid table")
 
 
+@pytest.mark.fault("files")
 def test_a_bad_correction_file_is_one_log_line_and_the_process_runs_on(tmp_path: Path) -> None:
     """As a process: the error is one line naming the file and the reason; no traceback; still running."""
     path = tmp_path / "table.yaml"
@@ -216,6 +221,7 @@ def test_a_bad_correction_file_is_one_log_line_and_the_process_runs_on(tmp_path:
     assert len(refused) == 1 and f"{path}: not a UTF-8 text file" in refused[0], output
 
 
+@pytest.mark.fault("arguments")
 def test_a_profile_of_unbounded_work_is_refused_at_start(ros: Ros) -> None:
     """Issue 9: step 1e-9 m with x_rel_max 0.05 m (both in range) reached 2.7 GB in 13 s with no output."""
     start = time.perf_counter()
@@ -224,6 +230,7 @@ def test_a_profile_of_unbounded_work_is_refused_at_start(ros: Ros) -> None:
     assert time.perf_counter() - start < 5.0
 
 
+@pytest.mark.fault("protections")
 def test_a_stop_request_or_a_drive_trip_ends_the_experiment_with_a_stopped_phase(ros: Ros) -> None:
     from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
     from std_srvs.srv import Trigger

@@ -9,6 +9,8 @@ from ros_harness import Ros, overrides
 
 from flexgantry_ros.nodes.drive_emulator import DriveEmulatorNode
 
+pytestmark = pytest.mark.fault("warnings")
+
 
 class Log:
     def __init__(self) -> None:

@@ -24,6 +24,8 @@ from flexgantry_ros.core import bags
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.diagnostics import DIAGNOSTICS_TOPIC
 
+pytestmark = pytest.mark.fault("files")
+
 T0 = 1_765_000_000_000_000_000
 ZEN = "Beautiful is better than ugly"  # what `import this` prints
 

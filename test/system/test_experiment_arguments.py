@@ -28,6 +28,7 @@ INVALID = {
 }
 
 
+@pytest.mark.fault("arguments")
 @pytest.mark.parametrize("case", INVALID.values(), ids=INVALID.keys())
 def test_invalid_argument_is_a_parser_error(case: tuple[list[str], list[str]], capsys: pytest.CaptureFixture[str]
                                             ) -> None:
@@ -41,6 +42,7 @@ def test_invalid_argument_is_a_parser_error(case: tuple[list[str], list[str]], c
         assert word in err, err
 
 
+@pytest.mark.fault("arguments")
 def test_invalid_domain_in_the_environment(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
                                            ) -> None:
     monkeypatch.setenv("ROS_DOMAIN_ID", "500")
@@ -49,6 +51,7 @@ def test_invalid_domain_in_the_environment(monkeypatch: pytest.MonkeyPatch, caps
     assert "ROS_DOMAIN_ID = '500'" in capsys.readouterr().err
 
 
+@pytest.mark.fault("arguments")
 def test_main_job_exits_2_without_traceback() -> None:
     done = subprocess.run([sys.executable, "-m", "flexgantry_ros.bringup.experiment", "--seed", "-1"],
                           capture_output=True, text=True, timeout=60)
@@ -57,6 +60,7 @@ def test_main_job_exits_2_without_traceback() -> None:
     assert "error: --seed = -1" in done.stderr
 
 
+@pytest.mark.fault("arguments")
 @pytest.mark.parametrize("stem", ["123", "true", "null", "1e3"])
 def test_label_from_a_params_file_name_is_passed_as_a_string(stem: str, tmp_path: Path) -> None:
     params = tmp_path / f"{stem}.yaml"
@@ -69,6 +73,7 @@ def test_label_from_a_params_file_name_is_passed_as_a_string(stem: str, tmp_path
     assert "name:='bag'" in lines["recorder"]
 
 
+@pytest.mark.fault("files")
 def test_malformed_params_file_is_a_parser_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     params = tmp_path / "design.yaml"
     params.write_bytes(b"\xff\xfe binary")
@@ -78,6 +83,7 @@ def test_malformed_params_file_is_a_parser_error(tmp_path: Path, capsys: pytest.
     assert f"error: --params {params}: not a UTF-8 text file" in capsys.readouterr().err
 
 
+@pytest.mark.fault("warnings")
 def test_truth_far_from_the_design_is_warned(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """Issue 9: a true pivot distance of 10 m (+1309 % from the design) was accepted without a word."""
     truth = tmp_path / "truth.yaml"

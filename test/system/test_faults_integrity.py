@@ -10,6 +10,7 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
@@ -98,6 +99,7 @@ def _wait_for_phase(probe: tuple[Node, SingleThreadedExecutor], index: int, time
         node.destroy_subscription(subscription)
 
 
+@pytest.mark.fault("results")
 def test_a_drive_frozen_past_its_lease_makes_the_run_wait_and_changes_nothing(
         tmp_path: Path, probe: tuple[Node, SingleThreadedExecutor]) -> None:
     opts = _options(tmp_path / "frozen", timeout=180.0, stall_timeout=120.0)
@@ -115,6 +117,7 @@ def test_a_drive_frozen_past_its_lease_makes_the_run_wait_and_changes_nothing(
     assert int(result["n_samples"]) == undisturbed.fit.n_samples
 
 
+@pytest.mark.fault("results")
 def test_a_frozen_drive_ends_the_run_with_an_error_naming_it_after_the_stall_timeout(
         tmp_path: Path, probe: tuple[Node, SingleThreadedExecutor]) -> None:
     opts = _options(tmp_path / "stalled", timeout=120.0, stall_timeout=5.0)
@@ -136,6 +139,7 @@ def test_a_frozen_drive_ends_the_run_with_an_error_naming_it_after_the_stall_tim
     assert not list((opts.output_dir / "results").glob("*.yaml"))
 
 
+@pytest.mark.fault("foreign")
 def test_two_runs_started_at_once_on_one_domain_exactly_one_runs(tmp_path: Path) -> None:
     runs = [Background(_options(tmp_path / name, timeout=120.0)) for name in ("a", "b")]
     for r in runs:

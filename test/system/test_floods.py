@@ -11,11 +11,14 @@ import subprocess
 import threading
 import time
 
+import pytest
 from process_helpers import end_process
 from sensor_msgs.msg import JointState
 
 from flexgantry_ros.bringup.processes import ament_environment, package_executable
 from flexgantry_ros.nodes import qos
+
+pytestmark = pytest.mark.fault("floods")
 
 FLOOD = 10_000
 
