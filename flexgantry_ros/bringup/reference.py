@@ -131,9 +131,17 @@ TOPIC_FIELDS: dict[str, str] = {
                                     "{phase_fields}"),
     "/laser_interferometer/yaw": ("`vector.z`: yaw of the X slide, rad<br>`vector.x`, `vector.y`: NaN (roll and "
                                   "pitch are not measured)<br>`header.frame_id`: parameter `frame_id`"),
-    "/calibration/pivot_distance": "`data`: identified pivot distance d_G, m (sent only when the fit succeeds)",
-    "/calibration/result": ("one `status`: `level` OK or ERROR, `message`<br>`status.values` (strings): the keys of "
-                            "the result file (see Files) and `result_file`, the path written"),
+    "/calibration/pivot_distance": ("`data`: identified pivot distance d_G, m (sent only for a complete result: not "
+                                    "for a partial one, nor when the fit fails)"),
+    "/calibration/result": ("one `status`: `level` OK (complete), WARN (partial: `message` says what is missing) or "
+                            "ERROR, `message`<br>`status.values` (strings): the keys of the result file (see Files, "
+                            "`status` among them) and `result_file`, the path written"),
+    "/diagnostics": ("one `status` per node, on change and every second: `hardware_id` the axis (`y1`, `y2`, `x3`), "
+                     "`laser` or `recorder`; `level` OK, WARN (the laser's beam interrupted) or ERROR (a drive "
+                     "tripped, a recording stopped); `message` for a person<br>`status.values` (strings): a drive's "
+                     "limits (`following_error_limit_m`, `skew_limit_m`) and, once tripped, `tripped` (the kind: "
+                     "`following_error`, `skew`, `partner`), `tripped_at_ns`, `tripped_axis`, `trip_reason`, "
+                     "`trip_value_m`; the laser's `interrupted_readings`; the recorder's `bag`, `messages_in_bag`"),
     "/calibration/correction_table": ("Section 5.2: `layout.dim`: (`position`, n, 3n), "
                                       "(`position,y1_correction,y2_correction`, 3, 3)<br>`data`: row-major, per "
                                       "row the position x_lin and the corrections added to the y1 and y2 "
@@ -149,9 +157,11 @@ for _axis in GANTRY_JOINTS:
 #: What each of the suite's own services does (all std_srvs/Trigger: the response says what happened).
 SERVICE_EFFECTS: dict[str, str] = {
     "/calibration/fit": ("fit now with the samples collected so far; publish and write the result (response: d_G "
-                         "or why the fit failed)"),
+                         "or why the fit failed; `success` only for a complete result)"),
     "/calibration/reset": "discard the samples collected so far",
     "/sim_clock/start": "start the clock (with `autostart` false)",
+    "/trajectory_generator/stop": ("stop the experiment now: a `stopped` phase, the setpoints hold; the calibration "
+                                   "ends with a partial result that says where it stopped"),
 }
 
 #: Name prefix of the parameters that are the emulated machine's truth, kept in the *_truth.yaml files.
