@@ -548,6 +548,8 @@ def _numeric_problem(a: argparse.Namespace) -> str | None:
         return f"--lag = {a.lag} s must be >= --step = {a.step} s (the clock must be allowed one step ahead)"
     if not (math.isfinite(a.timeout) and a.timeout > 0):
         return f"--timeout = {a.timeout}: expected a finite number of wall seconds > 0"
+    if not (math.isfinite(a.stall_timeout) and a.stall_timeout > 0):
+        return f"--stall-timeout = {a.stall_timeout}: expected a finite number of wall seconds > 0"
     low, high = DOMAIN_ID_RANGE
     if a.domain_id is not None and not low <= a.domain_id <= high:
         return (f"--domain-id = {a.domain_id}: expected a ROS_DOMAIN_ID in {low}..{high} (0..101 is safe on every "
@@ -587,6 +589,9 @@ def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path,
     parser.add_argument("--output-dir", type=Path, default=Path("flexgantry_output"),
                         help="where result files and logs go (default ./flexgantry_output)")
     parser.add_argument("--timeout", type=float, default=600.0, help="give up after this many wall seconds")
+    parser.add_argument("--stall-timeout", type=float, default=60.0,
+                        help="end the run with an error when no node has made progress for this many wall seconds "
+                             "(a frozen node makes the run wait until then; default 60)")
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID or a random one)")
     parser.add_argument("--no-progress", action="store_true", help="do not show the progress display")
     parser.add_argument("--record", nargs="?", const="", type=str, metavar="BAG",
@@ -631,7 +636,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path,
         record = Path(a.record) if a.record else new_bag_path(
             a.output_dir / "bags", f"{label}_seed{a.seed}_{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}")
     opts = RunOptions(design=design, truth=truth, configuration=label, seed=a.seed, rate=a.rate, step=a.step,
-                      lag=a.lag, output_dir=a.output_dir, timeout=a.timeout, domain_id=a.domain_id,
+                      lag=a.lag, output_dir=a.output_dir, timeout=a.timeout, stall_timeout=a.stall_timeout, domain_id=a.domain_id,
                       progress=not a.no_progress, record=record, record_storage=a.record_storage,
                       machine_files=tuple(a.machine))
     sections = ["5.1", "5.2"] if a.section == "both" else [a.section]

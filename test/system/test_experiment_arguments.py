@@ -25,6 +25,8 @@ INVALID = {
     "lag below step": (["--step", "1.0", "--lag", "0.5"], ["--lag = 0.5 s", ">= --step = 1.0 s"]),
     "zero timeout": (["--timeout", "0"], ["--timeout = 0.0", "> 0"]),
     "nan timeout": (["--timeout", "nan"], ["--timeout = nan"]),
+    "negative stall timeout": (["--stall-timeout", "-5"], ["--stall-timeout = -5.0", "> 0"]),
+    "lag beyond the stamp lead": (["--lag", "12"], ["--lag = 12.0"]),
 }
 
 
