@@ -636,7 +636,8 @@ def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path,
         record = Path(a.record) if a.record else new_bag_path(
             a.output_dir / "bags", f"{label}_seed{a.seed}_{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}")
     opts = RunOptions(design=design, truth=truth, configuration=label, seed=a.seed, rate=a.rate, step=a.step,
-                      lag=a.lag, output_dir=a.output_dir, timeout=a.timeout, stall_timeout=a.stall_timeout, domain_id=a.domain_id,
+                      lag=a.lag, output_dir=a.output_dir, timeout=a.timeout, stall_timeout=a.stall_timeout,
+                      domain_id=a.domain_id,
                       progress=not a.no_progress, record=record, record_storage=a.record_storage,
                       machine_files=tuple(a.machine))
     sections = ["5.1", "5.2"] if a.section == "both" else [a.section]

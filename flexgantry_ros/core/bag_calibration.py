@@ -49,8 +49,8 @@ from flexgantry_ros.core.pivot_calibration import (
 )
 from flexgantry_ros.core.schedule import PhaseEvent
 from flexgantry_ros.core.sweep_calibration import SweepSession, new_session
+from flexgantry_ros.core.timeseries import NS_PER_S, InvalidStamp, stamp_from_parts
 
-NS_PER_S = 1_000_000_000
 #: The calibration node's correction table topic (std_msgs/Float64MultiArray, `CorrectionTable.to_flat` layout).
 CORRECTION_TABLE_TOPIC = "/calibration/correction_table"
 #: Name of the Section 5.2 calibration, and its result documents' ``experiment`` value.
@@ -110,7 +110,7 @@ class BagCalibration(Protocol):
 
 
 def _stamp_ns(stamp: Any) -> int:
-    return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
+    return stamp_from_parts(stamp.sec, stamp.nanosec)
 
 
 class _SelectorFromBag:
@@ -150,17 +150,19 @@ class _SelectorFromBag:
         if topic not in self.inputs:
             self._on_online(topic, msg)
             return
+        # The recorder's receive time is the clock a stamp may not lead by more than MAX_STAMP_LEAD_NS.
+        received = message.t_ns
         try:
             if topic == YAW_TOPIC:
-                self._selector.add_yaw(_stamp_ns(msg.header.stamp), float(msg.vector.z))
+                self._selector.add_yaw(_stamp_ns(msg.header.stamp), float(msg.vector.z), received)
             elif topic in self._axis:
                 self._selector.add_joint_state(self._axis[topic], _stamp_ns(msg.header.stamp), list(msg.name),
-                                               msg.position, msg.velocity, msg.effort)
+                                               msg.position, msg.velocity, msg.effort, received)
             else:
                 for status in msg.status:
                     values = {kv.key: kv.value for kv in status.values}
                     try:
-                        restarted = self._selector.add_phase_fields(values)
+                        restarted = self._selector.add_phase_fields(values, received)
                     except SampleRejected as exc:
                         self._dropped[topic] += 1
                         self._warn_rejected(topic, exc)
@@ -170,7 +172,7 @@ class _SelectorFromBag:
                     event = PhaseEvent.from_fields(values)
                     self._profile = event.profile
                     self._on_event(event, restarted)
-        except SampleRejected as exc:
+        except (SampleRejected, InvalidStamp) as exc:
             self._dropped[topic] += 1
             self._warn_rejected(topic, exc)
         if not self._finished:

@@ -159,7 +159,7 @@ def test_the_command_reports_a_bad_bag_in_one_line_without_a_traceback(
 
 def test_the_command_prints_and_files_the_result(tmp_path: Path, design: Path,
                                                  capsys: pytest.CaptureFixture[str]) -> None:
-    write_bag(tmp_path / "bag", streams())
+    write_bag(tmp_path / "bag", streams(loss=0.0))  # a complete record: exit 0 (3 with lost samples)
     code, out, err = run_command([str(tmp_path / "bag"), "--params", str(design), "--output-dir",
                                   str(tmp_path / "results")], capsys)
     assert code == 0, err
