@@ -7,18 +7,24 @@ the runner's own node and every child process (which inherits the environment) s
 import os
 import shutil
 import tempfile
+from pathlib import Path
+
+from flexgantry_ros.bringup.processes import LOOPBACK_PROFILE, confine_dds
 
 # A domain of this pytest process (1..100): two runs started at the same time on one machine do not talk.
 os.environ.setdefault("ROS_DOMAIN_ID", str(os.getpid() % 100 + 1))
-# Fast DDS multicasts discovery out of the network interface otherwise; here only loopback traffic is allowed.
+# Fast DDS multicasts discovery out of the network interface otherwise; here only loopback traffic is allowed: the
+# suite's loopback profile (of this source tree), as every entry point of the suite applies it.
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+confine_dds(os.environ, Path(__file__).resolve().parents[1] / "config" / LOOPBACK_PROFILE)
 _LOG_DIR = tempfile.mkdtemp(prefix="flexgantry_test_ros_log_")
 os.environ["ROS_LOG_DIR"] = _LOG_DIR
 
 
 def pytest_report_header() -> str:
-    return (f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST "
-            f"ROS_LOG_DIR={_LOG_DIR}")
+    return (f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']} "
+            f"ROS_AUTOMATIC_DISCOVERY_RANGE={os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']} "
+            f"FASTRTPS_DEFAULT_PROFILES_FILE={os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE')} ROS_LOG_DIR={_LOG_DIR}")
 
 
 def pytest_unconfigure() -> None:

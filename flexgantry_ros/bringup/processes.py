@@ -4,36 +4,97 @@
 (``AMENT_PREFIX_PATH``) and executes it. :func:`package_executable` resolves executables the same way, so what
 the suite runs is what a user's ``ros2 run`` would run. In a pip virtual environment nothing sets
 ``AMENT_PREFIX_PATH``; the venv's prefix is then used, since it is an ament prefix itself.
+
+No process outlives the run, whatever ends it: the runner turns SIGTERM and SIGHUP into the same orderly stop as
+SIGINT (:func:`raise_on_stop_signals`), every child stops by itself when the runner dies, even by SIGKILL
+(:class:`ParentWatch`, Linux's parent-death signal), and the Fast DDS shared-memory files that killed
+processes leave in ``/dev/shm`` are removed (:class:`ShmFiles`).
 """
 
 from __future__ import annotations
 
+import atexit
+import ctypes
+import fcntl
 import os
 import random
 import signal
 import subprocess
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, MutableMapping, Sequence
 from pathlib import Path
-from types import TracebackType
+from types import FrameType, TracebackType
 
 PACKAGE = "flexgantry_ros"
+
+#: The Fast DDS profile that keeps every participant on the loopback, in ``share/flexgantry_ros/config``.
+LOOPBACK_PROFILE = "fastdds_loopback.xml"
+
+#: The variable from which Fast DDS 2.x (Jazzy) reads its default XML profiles.
+PROFILES_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
+
+#: Set by :class:`ProcessGroup` for its children: the pid of the process whose end makes them stop.
+PARENT_PID_ENV = "FLEXGANTRY_PARENT_PID"
+
+#: Set by :class:`ProcessGroup` for its children: the parent's own shared-memory lock files (comma-separated), which
+#: the children remove when the parent was killed before it could.
+PARENT_SHM_ENV = "FLEXGANTRY_PARENT_SHM"
+
+#: Where Fast DDS keeps its shared-memory segments and ports on Linux.
+SHM_DIR = Path("/dev/shm")
+
+#: The signals that end a run in order (the runner stops its processes and exits with 128 + the signal number).
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+def _prefix_path(env: Mapping[str, str]) -> str:
+    """``AMENT_PREFIX_PATH`` of ``env`` with this interpreter's prefix added if it is an ament prefix."""
+    prefixes = [p for p in env.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    if sys.prefix not in prefixes and (Path(sys.prefix) / "share" / "ament_index").is_dir():
+        prefixes.append(sys.prefix)
+    return os.pathsep.join(prefixes)
+
+
+def confine_dds(env: MutableMapping[str, str], profile: Path | None) -> None:
+    """Keep DDS on this machine's loopback unless the user chose otherwise (changes ``env`` in place).
+
+    With ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` alone, rmw_fastrtps_cpp still binds sockets to 0.0.0.0 and to
+    the network card's address (it adds an unrestricted UDPv4 transport, even to a profile's own). So when the user
+    has set no profile, no static peers and no range other than LOCALHOST, the loopback ``profile`` is applied with
+    the range SYSTEM_DEFAULT, which leaves the transports and the discovery to the profile. Otherwise (or without a
+    profile) the range defaults to LOCALHOST. Applying it twice changes nothing.
+    """
+    chosen = (PROFILES_ENV in env or "FASTDDS_DEFAULT_PROFILES_FILE" in env or env.get("ROS_STATIC_PEERS")
+              or env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST") not in ("", "LOCALHOST"))
+    if profile is None or chosen:
+        if not env.get("ROS_AUTOMATIC_DISCOVERY_RANGE"):
+            env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        return
+    env[PROFILES_ENV] = str(profile)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"
+
+
+def loopback_profile(env: Mapping[str, str] | None = None) -> Path | None:
+    """The installed loopback profile (``share/flexgantry_ros/config/fastdds_loopback.xml``), if there is one."""
+    try:
+        path = package_share(env) / "config" / LOOPBACK_PROFILE
+    except FileNotFoundError:
+        return None
+    return path if path.is_file() else None
 
 
 def ament_environment(env: Mapping[str, str] | None = None) -> dict[str, str]:
     """A copy of ``env`` (default: this process's) in which this package can be found through the ament index.
 
-    Also keeps DDS on this machine unless the caller chose otherwise, and puts this interpreter's ``bin`` first
-    on ``PATH`` so that executables whose shebang is ``/usr/bin/env python3`` run in the same environment.
-    The whole environment is passed on: the ROS wheels need ``LD_LIBRARY_PATH`` as their start-up hook set it.
+    Also keeps DDS on this machine's loopback unless the caller chose otherwise (:func:`confine_dds`), and puts
+    this interpreter's ``bin`` first on ``PATH`` so that executables whose shebang is ``/usr/bin/env python3`` run
+    in the same environment. The whole environment is passed on: the ROS wheels need ``LD_LIBRARY_PATH`` as their
+    start-up hook set it.
     """
     out = dict(os.environ if env is None else env)
-    prefixes = [p for p in out.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
-    if sys.prefix not in prefixes and (Path(sys.prefix) / "share" / "ament_index").is_dir():
-        prefixes.append(sys.prefix)
-    out["AMENT_PREFIX_PATH"] = os.pathsep.join(prefixes)
-    out.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    out["AMENT_PREFIX_PATH"] = _prefix_path(out)
+    confine_dds(out, loopback_profile(out))
     bindir = str(Path(sys.executable).parent)
     if out.get("PATH", "").split(os.pathsep)[0] != bindir:
         out["PATH"] = bindir + os.pathsep + out.get("PATH", "")
@@ -57,7 +118,7 @@ def package_prefix(env: Mapping[str, str] | None = None) -> Path:
     from ament_index_python.packages import PackageNotFoundError, get_package_prefix
 
     saved = os.environ.get("AMENT_PREFIX_PATH")
-    os.environ["AMENT_PREFIX_PATH"] = ament_environment(env)["AMENT_PREFIX_PATH"]
+    os.environ["AMENT_PREFIX_PATH"] = _prefix_path(os.environ if env is None else env)
     try:
         return Path(get_package_prefix(PACKAGE))
     except PackageNotFoundError:
@@ -83,26 +144,223 @@ def package_share(env: Mapping[str, str] | None = None) -> Path:
     return package_prefix(env) / "share" / PACKAGE
 
 
+# -- signals ------------------------------------------------------------------------------------------------------
+class Interrupted(KeyboardInterrupt):
+    """A stop signal arrived; it unwinds like Ctrl-C, so every ``with ProcessGroup`` block ends its processes."""
+
+    def __init__(self, signum: int) -> None:
+        self.signum = signal.Signals(signum)
+        super().__init__(self.signum.name)
+
+
+def raise_on_stop_signals() -> None:
+    """Make SIGTERM and SIGHUP end this process the way SIGINT does: :class:`Interrupted` raised in the main thread.
+
+    Their default action ends the process at once, and its children would keep running. A signal the process was
+    started with ignored (``nohup``, a background job of a script) stays ignored.
+    """
+
+    def interrupt(signum: int, frame: FrameType | None) -> None:
+        raise Interrupted(signum)
+
+    for sig in STOP_SIGNALS:
+        if signal.getsignal(sig) is not signal.SIG_IGN:
+            signal.signal(sig, interrupt)
+
+
+def interrupted(exc: KeyboardInterrupt) -> int:
+    """Say on stderr which signal ended the run; return the exit code for it (128 + the signal number)."""
+    signum = exc.signum if isinstance(exc, Interrupted) else signal.SIGINT
+    print(f"interrupted by {signum.name}: the run was stopped and its processes ended", file=sys.stderr)
+    return 128 + signum
+
+
+#: prctl(2) option: the signal the kernel sends this process when the thread that started it ends (Linux).
+_PR_SET_PDEATHSIG = 1
+
+
+class ParentWatch:
+    """In a child of a :class:`ProcessGroup`: stop when the parent ends, even by SIGKILL, and tidy up after it.
+
+    Asks the kernel for SIGTERM at the parent's death (Linux ``PR_SET_PDEATHSIG``, set here in the running image, so
+    it holds whatever exec'd before: the shebang's ``env``, the ROS wheels' re-exec); the process's own SIGTERM
+    handler then stops it in order. Calls ``stop`` at once if the parent has already ended. Does nothing in a
+    process that no ProcessGroup started. The variables are taken out of the environment, so that a process this
+    one starts does not take them for its own.
+
+    A killed parent can not remove its shared-memory files, and it never releases the ports of this process that it
+    wrote to, so Fast DDS keeps those when this process closes them: :meth:`tidy` removes both.
+    """
+
+    def __init__(self, stop: Callable[[], None]) -> None:
+        parent = os.environ.pop(PARENT_PID_ENV, "")
+        parent_shm = [name for name in os.environ.pop(PARENT_SHM_ENV, "").split(",") if name]
+        self.parent = int(parent) if parent.isdigit() and sys.platform.startswith("linux") else None
+        self.shm = ShmFiles(dict.fromkeys(parent_shm, self.parent or 0))
+        if self.parent is None:
+            return
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) != 0:
+            print(f"warning: prctl(PR_SET_PDEATHSIG) refused ({os.strerror(ctypes.get_errno())}): this process will "
+                  "not stop by itself if its parent is killed", file=sys.stderr)
+        # The parent may have ended before the request was made; the kernel would never send the signal then.
+        if self.orphaned:
+            stop()
+
+    @property
+    def orphaned(self) -> bool:
+        """True once the parent that started this process has ended."""
+        return self.parent is not None and os.getppid() != self.parent
+
+    def note(self) -> None:
+        """Remember this process's own shared-memory files (call once its DDS participant exists)."""
+        if self.parent is not None:
+            self.shm.note([os.getpid()])
+
+    def tidy(self) -> None:
+        """When this process has closed its participant: if the parent was killed, remove its files and this one's."""
+        if self.orphaned:
+            self.shm.remove_dead()
+
+
+# -- shared memory --------------------------------------------------------------------------------------------------
+def _is_lock_file(name: str) -> bool:
+    return name.startswith(("fastrtps_", "fast_datasharing_")) and name.endswith(("_el", "_sl"))
+
+
+def shm_locks(pids: Iterable[int]) -> dict[str, int]:
+    """The Fast DDS lock files in ``/dev/shm`` that the processes ``pids`` hold locked now, with the holder's pid.
+
+    Read from Linux's ``/proc/locks`` (flock locks by pid and inode); empty where that is not available.
+    """
+    wanted = {str(pid) for pid in pids}
+    try:
+        lines = Path("/proc/locks").read_text().splitlines()
+        shm_dev = SHM_DIR.stat().st_dev
+        entries = list(os.scandir(SHM_DIR))
+    except OSError:
+        return {}
+    holders: dict[int, int] = {}
+    for line in lines:
+        # "1: FLOCK  ADVISORY  WRITE 6339 00:1c:1315 0 EOF"; a request still waiting has "->" after the number.
+        fields = line.split()
+        if len(fields) < 6 or fields[1] != "FLOCK" or fields[4] not in wanted:
+            continue
+        major, minor, inode = fields[5].split(":")
+        if os.makedev(int(major, 16), int(minor, 16)) == shm_dev:
+            holders[int(inode)] = int(fields[4])
+    return {e.name: holders[e.inode()] for e in entries if _is_lock_file(e.name) and e.inode() in holders}
+
+
+def _locked(path: Path) -> bool:
+    """True while a process holds ``path`` locked (the test of ``fastdds shm clean``); False if it does not exist."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except FileNotFoundError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        return True
+    finally:
+        os.close(fd)
+    return False
+
+
+class ShmFiles:
+    """Fast DDS shared-memory files of some processes, noted while they live and removed once they are dead.
+
+    Fast DDS keeps each segment (``fastrtps_<id>``) and port (``fastrtps_port<n>``, with its semaphore
+    ``sem.fastrtps_port<n>_mutex``) in ``/dev/shm`` beside a lock file (``<name>_el``, ``<name>_sl``) that its owner
+    holds locked while it lives and removes with the rest when it closes; a killed process leaves them all behind.
+    Owners are found by pid (:func:`shm_locks`), so only files of the processes noted are removed, and only when no
+    process holds their lock any more: never files of a live process, of this run or another.
+
+    Parameters
+    ----------
+    locks : dict of str to int, optional
+        Lock file names already known, with their owners' pids.
+    """
+
+    def __init__(self, locks: dict[str, int] | None = None) -> None:
+        self.locks = dict(locks or {})
+
+    def note(self, pids: Iterable[int]) -> None:
+        """Remember the lock files that the live processes ``pids`` hold now."""
+        self.locks.update(shm_locks(pids))
+
+    def remove_dead(self, pids: Iterable[int] | None = None) -> list[str]:
+        """Remove the files of the noted locks (of ``pids``, default all) that nobody holds; the names removed.
+
+        The names stay noted: a live process that still writes to a dead one's port makes Fast DDS create it again.
+        """
+        owners = None if pids is None else set(pids)
+        bases = {name[:-3] for name, pid in self.locks.items() if owners is None or pid in owners}
+        removed = []
+        for base in sorted(bases):
+            if any(_locked(SHM_DIR / f"{base}{suffix}") for suffix in ("_el", "_sl")):
+                continue
+            for name in (base, f"sem.{base}_mutex", f"{base}_el", f"{base}_sl"):
+                try:
+                    (SHM_DIR / name).unlink()
+                    removed.append(name)
+                except FileNotFoundError:
+                    pass
+        return removed
+
+
+# -- processes ------------------------------------------------------------------------------------------------------
+#: How often (s) a group notes its children's shared-memory files while it is polled.
+SHM_NOTE_PERIOD_S = 0.5
+
+#: The shared-memory files of this process and of the processes it started, noted while they lived; what is left of
+#: them is removed at exit. A process killed while it wrote to a port of another keeps Fast DDS from removing that
+#: port when its owner closes it, and a process that still writes to a dead one's port creates it again.
+_NOTED_SHM = ShmFiles()
+atexit.register(_NOTED_SHM.remove_dead)
+
+
 class ProcessGroup:
-    """Processes of one run; leaving the ``with`` block ends every one of them (SIGINT, SIGTERM, SIGKILL)."""
+    """Processes of one run; leaving the ``with`` block ends every one of them (SIGINT, SIGTERM, SIGKILL).
+
+    A child stops by itself when this process ends, also by SIGKILL (:class:`ParentWatch`, used by every node), and
+    the shared-memory files of the children that died are removed (:class:`ShmFiles`). Start the processes from the
+    thread that lives as long as the group, the main thread: Linux sends the parent-death signal when the thread
+    that started a child ends.
+    """
 
     def __init__(self, env: Mapping[str, str], log_dir: str | os.PathLike[str]) -> None:
         self.env = dict(env)
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.processes: dict[str, subprocess.Popen[bytes]] = {}
+        self._shm_noted = 0.0
+        self._shm_removed: set[int] = set()
 
     def start(self, label: str, argv: Sequence[str]) -> subprocess.Popen[bytes]:
         """Start ``argv`` with its stdout and stderr in ``<log_dir>/<label>.log``."""
+        own = shm_locks([os.getpid()])
+        _NOTED_SHM.locks.update(own)
+        env = {**self.env, PARENT_PID_ENV: str(os.getpid()), PARENT_SHM_ENV: ",".join(own)}
         with open(self.log_dir / f"{label}.log", "wb") as log:
-            proc = subprocess.Popen(list(argv), env=self.env, stdout=log, stderr=subprocess.STDOUT,
+            proc = subprocess.Popen(list(argv), env=env, stdout=log, stderr=subprocess.STDOUT,
                                     stdin=subprocess.DEVNULL, start_new_session=True)
         self.processes[label] = proc
         return proc
 
     def failed(self) -> dict[str, int]:
-        """Processes that have already exited, with their exit codes."""
-        return {label: p.returncode for label, p in self.processes.items() if p.poll() is not None}
+        """Processes that have already exited, with their exit codes; their shared-memory files are removed."""
+        self._note_shm()
+        ended = {label: p.returncode for label, p in self.processes.items() if p.poll() is not None}
+        if dead := {self.processes[label].pid for label in ended} - self._shm_removed:
+            _NOTED_SHM.remove_dead(dead)
+            self._shm_removed |= dead
+        return ended
+
+    def _note_shm(self, now: bool = False) -> None:
+        if now or time.monotonic() - self._shm_noted >= SHM_NOTE_PERIOD_S:
+            self._shm_noted = time.monotonic()
+            _NOTED_SHM.note(p.pid for p in self.processes.values() if p.poll() is None)
 
     def cpu_seconds(self) -> dict[str, float]:
         """CPU time (user + system, s) each live process has used so far, read from /proc (Linux)."""
@@ -121,7 +379,8 @@ class ProcessGroup:
         return (self.log_dir / f"{label}.log").read_text(errors="replace")
 
     def stop(self, timeout: float = 5.0) -> dict[str, int]:
-        """End every process: SIGINT, then SIGTERM, then SIGKILL; return the exit codes by label."""
+        """End every process (SIGINT, then SIGTERM, then SIGKILL), remove what they left in /dev/shm; exit codes."""
+        self._note_shm(now=True)
         for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
             alive = [p for p in self.processes.values() if p.poll() is None]
             if not alive:
@@ -137,6 +396,7 @@ class ProcessGroup:
                     p.wait(max(deadline - time.monotonic(), 0.01))
                 except subprocess.TimeoutExpired:
                     pass
+        _NOTED_SHM.remove_dead(p.pid for p in self.processes.values())
         return {label: p.returncode for label, p in self.processes.items()}
 
     def __enter__(self) -> ProcessGroup:

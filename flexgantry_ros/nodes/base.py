@@ -36,6 +36,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 
+from flexgantry_ros.bringup.processes import ParentWatch, confine_dds, loopback_profile
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.timeseries import (
     ADDED,
@@ -405,27 +406,31 @@ def set_stamp(stamp: Any, t_ns: int) -> None:
 
 
 def default_ros_environment() -> None:
-    """Keep DDS on this machine unless the user chose otherwise (Fast DDS multicasts out of the NIC by default)."""
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    """Keep DDS on this machine's loopback unless the user chose otherwise (Fast DDS multicasts out of the NIC by
+    default); read when rclpy.init creates the participant (bringup.processes.confine_dds)."""
+    confine_dds(os.environ, loopback_profile(os.environ))
 
 
 def run_node(factory: Callable[..., GantryNode], args: Sequence[str] | None = None) -> int:
     """The Jazzy main(): init, build the node, spin a SingleThreadedExecutor, finish and shut down cleanly.
 
-    SIGINT and SIGTERM only ask the spin loop to stop (within 0.1 s, between callbacks): rclpy's own handlers
+    Started by the runner, the node also stops (SIGTERM) when the runner ends, even by SIGKILL. SIGINT and SIGTERM
+    only ask the spin loop to stop (within 0.1 s, between callbacks): rclpy's own handlers
     would shut the context down at once, and the node could no longer hand over what it has published. With the
     context still up, the node then finishes (:meth:`GantryNode.finish`: its readers acknowledge its last messages, at
     most ``SHUTDOWN_ACK_S``), and is destroyed. Returns the exit code: 0 after a normal stop (a signal, or the
     node shutting its context down itself), 2 when the node refused to start.
     """
     default_ros_environment()
-    rclpy.init(args=list(args) if args is not None else None, signal_handler_options=SignalHandlerOptions.NO)
     stop: list[int] = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, frame: stop.append(signum))
+    parent = ParentWatch(lambda: stop.append(signal.SIGTERM))
+    rclpy.init(args=list(args) if args is not None else None, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
         node = factory()
+        parent.note()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         while not stop and rclpy.ok():
@@ -441,4 +446,5 @@ def run_node(factory: Callable[..., GantryNode], args: Sequence[str] | None = No
                 node.finish()
             node.destroy_node()
         rclpy.try_shutdown()
+        parent.tidy()
     return 0
