@@ -26,7 +26,15 @@ from typing import Any
 
 import yaml
 
-from flexgantry_ros.bringup.processes import ProcessGroup, package_executable, package_share, suite_environment
+from flexgantry_ros.bringup.processes import (
+    PROFILES_ENV,
+    ProcessGroup,
+    interrupted,
+    package_executable,
+    package_share,
+    raise_on_stop_signals,
+    suite_environment,
+)
 from flexgantry_ros.core.bags import new_bag_path
 from flexgantry_ros.core.errors import CalibrationError
 from flexgantry_ros.core.experiment import load_params_files, node_parameters
@@ -176,7 +184,9 @@ class _Watcher:
     def __init__(self, env: dict[str, str]) -> None:
         import os
 
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
+        for key in ("ROS_AUTOMATIC_DISCOVERY_RANGE", PROFILES_ENV):
+            if key in env:
+                os.environ[key] = env[key]
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
@@ -612,6 +622,7 @@ def run_sweep(opts: RunOptions, p1: float, sweep_file: Path) -> tuple[RunResult,
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    raise_on_stop_signals()
     try:
         opts, sections, sweep_file, p1, pivot_result = parse_args(argv)
         if "5.1" in sections:
@@ -639,9 +650,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (RuntimeError, FileNotFoundError, FileExistsError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        return interrupted(exc)
     return 0
 
 
