@@ -213,9 +213,14 @@ class ParentWatch:
         return self.parent is not None and os.getppid() != self.parent
 
     def note(self) -> None:
-        """Remember this process's own shared-memory files (call once its DDS participant exists)."""
+        """Remember this process's shared-memory files and those of others it has open (while its participant is up).
+
+        Called when the process is asked to stop: it knows every process it talks to by then, and the one of a killed
+        parent's children that closes last removes what all of them left.
+        """
         if self.parent is not None:
             self.shm.note([os.getpid()])
+            self.shm.note_mapped(os.getpid())
 
     def tidy(self) -> None:
         """When this process has closed its participant: if the parent was killed, remove its files and this one's."""
@@ -250,6 +255,28 @@ def shm_locks(pids: Iterable[int]) -> dict[str, int]:
         if os.makedev(int(major, 16), int(minor, 16)) == shm_dev:
             holders[int(inode)] = int(fields[4])
     return {e.name: holders[e.inode()] for e in entries if _is_lock_file(e.name) and e.inode() in holders}
+
+
+def shm_mapped(pid: int) -> set[str]:
+    """The Fast DDS segments and ports in ``/dev/shm`` that the process ``pid`` has mapped (Linux /proc/<pid>/maps).
+
+    A process maps its own and, to write to them, the ports and segments of the processes it talks to.
+    """
+    try:
+        lines = Path(f"/proc/{pid}/maps").read_text().splitlines()
+    except OSError:
+        return set()
+    out = set()
+    for line in lines:
+        fields = line.split(maxsplit=5)
+        if len(fields) < 6 or not fields[5].startswith(f"{SHM_DIR}/"):
+            continue
+        name = fields[5][len(f"{SHM_DIR}/"):].removesuffix(" (deleted)")
+        if name.startswith("sem.") and name.endswith("_mutex"):
+            name = name[len("sem."):-len("_mutex")]
+        if name.startswith(("fastrtps_", "fast_datasharing_")):
+            out.add(name)
+    return out
 
 
 def _locked(path: Path) -> bool:
@@ -288,6 +315,11 @@ class ShmFiles:
     def note(self, pids: Iterable[int]) -> None:
         """Remember the lock files that the live processes ``pids`` hold now."""
         self.locks.update(shm_locks(pids))
+
+    def note_mapped(self, pid: int) -> None:
+        """Remember the segments and ports that the live process ``pid`` has mapped, its own and others'."""
+        for base in shm_mapped(pid):
+            self.locks.setdefault(f"{base}_el", pid)
 
     def remove_dead(self, pids: Iterable[int] | None = None) -> list[str]:
         """Remove the files of the noted locks (of ``pids``, default all) that nobody holds; the names removed.

@@ -430,7 +430,6 @@ def run_node(factory: Callable[..., GantryNode], args: Sequence[str] | None = No
     node = None
     try:
         node = factory()
-        parent.note()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         while not stop and rclpy.ok():
@@ -441,6 +440,7 @@ def run_node(factory: Callable[..., GantryNode], args: Sequence[str] | None = No
     except ExternalShutdownException:
         pass
     finally:
+        parent.note()
         if node is not None:
             if rclpy.ok():
                 node.finish()

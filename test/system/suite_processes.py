@@ -88,6 +88,31 @@ def shm_files_of(pids: list[int]) -> set[str]:
     return out
 
 
+def left_unused(names: set[str]) -> list[str]:
+    """The files of ``names`` still in /dev/shm whose segment or port no live process has mapped or locked: garbage.
+
+    A file of a run can outlive it in use: a port of Fast DDS's machine-wide range (7000 + n) is taken over by a
+    process of another run as soon as the run's process that had it is gone (a port's semaphore is not kept open).
+    """
+    in_use = set(shm_locks(_pids()))
+    for pid in _pids():
+        try:
+            maps = Path(f"/proc/{pid}/maps").read_text()
+        except OSError:
+            continue
+        in_use |= {line.rsplit(f"{SHM_DIR}/", 1)[1].removesuffix(" (deleted)") for line in maps.splitlines()
+                   if f" {SHM_DIR}/" in line}
+    in_use_bases = {_base(name) for name in in_use}
+    return sorted(name for name in names if (SHM_DIR / name).exists() and _base(name) not in in_use_bases)
+
+
+def _base(name: str) -> str:
+    """The segment or port a file belongs to: itself, or the one of a lock file or a port's semaphore."""
+    if name.startswith("sem.") and name.endswith("_mutex"):
+        return name[len("sem."):-len("_mutex")]
+    return name[:-3] if name.endswith(("_el", "_sl")) else name
+
+
 def inet_sockets(pid: int) -> list[tuple[str, str, int]]:
     """(table, address, port) of every UDP and TCP socket, IPv4 and IPv6, that the process ``pid`` holds.
 

@@ -13,9 +13,8 @@ import signal
 from pathlib import Path
 
 import pytest
-from suite_processes import Run, alive, marked, shm_files_of, start_mid_run, wait_until_gone
+from suite_processes import Run, alive, left_unused, marked, shm_files_of, start_mid_run, wait_until_gone
 
-from flexgantry_ros.bringup.processes import SHM_DIR
 from flexgantry_ros.nodes.base import SHUTDOWN_ACK_S
 
 #: How long the runner's orderly stop may take: the nodes hand over their last messages (at most SHUTDOWN_ACK_S)
@@ -24,10 +23,6 @@ STOP_BOUND_S = 10.0
 
 #: How long children whose runner was killed may take to stop by themselves: the same orderly stop.
 ORPHAN_BOUND_S = SHUTDOWN_ACK_S + 5.0
-
-
-def _left_in_shm(files: set[str]) -> list[str]:
-    return sorted(f for f in files if (SHM_DIR / f).exists())
 
 
 def _assert_stopped_in_order(run: Run) -> None:
@@ -53,7 +48,7 @@ def test_a_stop_signal_stops_the_run_and_every_node(tmp_path: Path, sig: signal.
         assert [p for p in run.children if alive(p)] == []
         assert marked(run.proc.pid) == []
         _assert_stopped_in_order(run)
-        assert _left_in_shm(shm) == []
+        assert left_unused(shm) == []
     finally:
         run.end()
 
@@ -70,7 +65,7 @@ def test_the_nodes_stop_by_themselves_when_the_main_job_is_killed(tmp_path: Path
         assert marked(run.proc.pid) == []
         _assert_stopped_in_order(run)
         # The runner's own files included: the orphaned nodes remove them.
-        assert _left_in_shm(shm) == []
+        assert left_unused(shm) == []
     finally:
         run.end()
 
@@ -89,6 +84,6 @@ def test_a_killed_node_ends_the_run_with_an_error_and_leaves_nothing_in_shm(tmp_
         assert "Traceback" not in stderr, stderr
         assert [p for p in run.children if alive(p)] == []
         assert marked(run.proc.pid) == []
-        assert _left_in_shm(shm) == []
+        assert left_unused(shm) == []
     finally:
         run.end()
