@@ -9,6 +9,9 @@ No process outlives the run, whatever ends it: the runner turns SIGTERM and SIGH
 SIGINT (:func:`raise_on_stop_signals`), every child stops by itself when the runner dies, even by SIGKILL
 (:class:`ParentWatch`, Linux's parent-death signal), and the Fast DDS shared-memory files that killed
 processes leave in ``/dev/shm`` are removed (:class:`ShmFiles`).
+
+DDS stays on this machine's loopback: every entry point applies the suite's Fast DDS profile
+(``config/fastdds_loopback.xml``) unless the user chose otherwise (:func:`confine_dds`).
 """
 
 from __future__ import annotations
@@ -188,8 +191,8 @@ class ParentWatch:
     process that no ProcessGroup started. The variables are taken out of the environment, so that a process this
     one starts does not take them for its own.
 
-    A killed parent can not remove its shared-memory files, and it never releases the ports of this process that it
-    wrote to, so Fast DDS keeps those when this process closes them: :meth:`tidy` removes both.
+    A killed parent can not remove its shared-memory files, and it never releases the ports of its children that it
+    wrote to, so Fast DDS keeps those when the children close them: :meth:`note` and :meth:`tidy` remove them.
     """
 
     def __init__(self, stop: Callable[[], None]) -> None:
@@ -223,7 +226,8 @@ class ParentWatch:
             self.shm.note_mapped(os.getpid())
 
     def tidy(self) -> None:
-        """When this process has closed its participant: if the parent was killed, remove its files and this one's."""
+        """When this process has closed its participant: if the parent was killed, remove the noted files that no
+        process holds any more (the parent's, this process's and those of the others it talked to)."""
         if self.orphaned:
             self.shm.remove_dead()
 

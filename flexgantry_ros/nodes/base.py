@@ -414,11 +414,11 @@ def default_ros_environment() -> None:
 def run_node(factory: Callable[..., GantryNode], args: Sequence[str] | None = None) -> int:
     """The Jazzy main(): init, build the node, spin a SingleThreadedExecutor, finish and shut down cleanly.
 
-    Started by the runner, the node also stops (SIGTERM) when the runner ends, even by SIGKILL. SIGINT and SIGTERM
-    only ask the spin loop to stop (within 0.1 s, between callbacks): rclpy's own handlers
-    would shut the context down at once, and the node could no longer hand over what it has published. With the
-    context still up, the node then finishes (:meth:`GantryNode.finish`: its readers acknowledge its last messages, at
-    most ``SHUTDOWN_ACK_S``), and is destroyed. Returns the exit code: 0 after a normal stop (a signal, or the
+    SIGINT and SIGTERM only ask the spin loop to stop (within 0.1 s, between callbacks): rclpy's own handlers would
+    shut the context down at once, and the node could no longer hand over what it has published. With the context
+    still up, the node then finishes (:meth:`GantryNode.finish`: its readers acknowledge its last messages, at most
+    ``SHUTDOWN_ACK_S``), and is destroyed. Started by the runner, the node also gets SIGTERM when the runner ends,
+    even by SIGKILL (bringup.processes.ParentWatch). Returns the exit code: 0 after a normal stop (a signal, or the
     node shutting its context down itself), 2 when the node refused to start.
     """
     default_ros_environment()

@@ -13,10 +13,18 @@ import subprocess
 import time
 from pathlib import Path
 
+import pytest
 import rclpy
 from suite_processes import inet_sockets, start_mid_run
 
-from flexgantry_ros.bringup.processes import LOOPBACK_PROFILE, PROFILES_ENV, ament_environment, package_executable
+from flexgantry_ros.bringup.processes import (
+    LOOPBACK_PROFILE,
+    PROFILES_ENV,
+    ament_environment,
+    confine_dds,
+    loopback_profile,
+    package_executable,
+)
 
 LOOPBACK = {"127.0.0.1", "::1"}
 
@@ -75,3 +83,36 @@ def test_in_process_nodes_of_the_tests_use_the_profile_too() -> None:
             node.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
+
+
+def test_the_profile_is_installed_in_share() -> None:
+    profile = loopback_profile()
+    assert profile is not None and profile.read_bytes() == (Path(__file__).resolve().parents[2] / "config" /
+                                                          LOOPBACK_PROFILE).read_bytes()
+
+
+RANGE = "ROS_AUTOMATIC_DISCOVERY_RANGE"
+
+
+@pytest.mark.parametrize("given", [{}, {RANGE: ""}, {RANGE: "LOCALHOST"}], ids=["unset", "empty", "LOCALHOST"])
+def test_the_profile_replaces_localhost_discovery(given: dict[str, str]) -> None:
+    env = dict(given)
+    confine_dds(env, Path("/p.xml"))
+    assert env == {PROFILES_ENV: "/p.xml", RANGE: "SYSTEM_DEFAULT"}
+    confine_dds(env, Path("/p.xml"))
+    assert env == {PROFILES_ENV: "/p.xml", RANGE: "SYSTEM_DEFAULT"}
+
+
+@pytest.mark.parametrize("given", [{PROFILES_ENV: "/mine.xml"}, {RANGE: "SUBNET"}, {RANGE: "OFF"},
+                                   {"ROS_STATIC_PEERS": "192.168.0.7"}],
+                         ids=["own profile", "SUBNET", "OFF", "static peers"])
+def test_a_users_own_choice_is_kept(given: dict[str, str]) -> None:
+    env = dict(given)
+    confine_dds(env, Path("/p.xml"))
+    assert env == {RANGE: "LOCALHOST", **given}
+
+
+def test_without_the_profile_discovery_stays_localhost() -> None:
+    env: dict[str, str] = {}
+    confine_dds(env, None)
+    assert env == {RANGE: "LOCALHOST"}
