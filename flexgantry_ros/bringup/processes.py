@@ -283,6 +283,15 @@ def shm_mapped(pid: int) -> set[str]:
     return out
 
 
+def shm_in_use() -> set[str]:
+    """The Fast DDS segments and ports that some live process has mapped (of the processes this one may read)."""
+    out: set[str] = set()
+    for entry in os.scandir("/proc"):
+        if entry.name.isdigit():
+            out |= shm_mapped(int(entry.name))
+    return out
+
+
 def _locked(path: Path) -> bool:
     """True while a process holds ``path`` locked (the test of ``fastdds shm clean``); False if it does not exist."""
     try:
@@ -304,8 +313,9 @@ class ShmFiles:
     Fast DDS keeps each segment (``fastrtps_<id>``) and port (``fastrtps_port<n>``, with its semaphore
     ``sem.fastrtps_port<n>_mutex``) in ``/dev/shm`` beside a lock file (``<name>_el``, ``<name>_sl``) that its owner
     holds locked while it lives and removes with the rest when it closes; a killed process leaves them all behind.
-    Owners are found by pid (:func:`shm_locks`), so only files of the processes noted are removed, and only when no
-    process holds their lock any more: never files of a live process, of this run or another.
+    Owners are found by pid (:func:`shm_locks`), so only files of the processes noted are removed, and only once no
+    process holds their lock or has them mapped (:func:`shm_in_use`): a live process that wrote to a dead one's
+    port keeps it open, and would go on writing into a removed file that a new owner of the port never reads.
 
     Parameters
     ----------
@@ -332,9 +342,12 @@ class ShmFiles:
         """
         owners = None if pids is None else set(pids)
         bases = {name[:-3] for name, pid in self.locks.items() if owners is None or pid in owners}
+        if not bases:
+            return []
+        in_use = shm_in_use()
         removed = []
         for base in sorted(bases):
-            if any(_locked(SHM_DIR / f"{base}{suffix}") for suffix in ("_el", "_sl")):
+            if base in in_use or any(_locked(SHM_DIR / f"{base}{suffix}") for suffix in ("_el", "_sl")):
                 continue
             for name in (base, f"sem.{base}_mutex", f"{base}_el", f"{base}_sl"):
                 try:
