@@ -17,3 +17,13 @@
       overrun_dwell: 0.5
       x_rel: 0.0
       passes: 2
+
+# The Y drives start at rest where the sweep starts, sweep.start - sweep.overrun with x_rel 0 (the operator brings
+# the machine there before the experiment): a setpoint 0.3 m from where a drive stands would trip its
+# following-error monitoring, as on the real machine.
+/y1/drive_emulator:
+  ros__parameters:
+    initial_position: -0.325
+/y2/drive_emulator:
+  ros__parameters:
+    initial_position: -0.325

@@ -24,7 +24,7 @@ import yaml
 from numpy.typing import ArrayLike
 
 from flexgantry_ros.core.correction import CorrectionTable, build_correction_table
-from flexgantry_ros.core.errors import CalibrationError
+from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
 from flexgantry_ros.core.guideway import TRAVEL_MAX, TRAVEL_MIN
 from flexgantry_ros.core.iso230 import Iso230Result, evaluate_iso230
 from flexgantry_ros.core.pivot_calibration import PivotSampleSelector, mark_status
@@ -248,7 +248,7 @@ class SweepSession:
                 raise CalibrationError("no p1 to convert the yaw into a correction: give the calibration the p1 "
                                        "parameter or a pivot_result_file, or run the Section 5.1 experiment first")
             self.table = correction_table(self._calibration.evaluate(0, _short(selector)), self.p1)
-        except CalibrationError as exc:
+        except (CalibrationError, ConfigurationError) as exc:  # e.g. a pass cut short by a stop: one target
             self.error = str(exc)
         return True
 
@@ -267,7 +267,7 @@ class SweepSession:
         for k in self._calibration.passes:
             try:
                 passes.append(self._calibration.evaluate(k, exclude))
-            except CalibrationError as exc:
+            except (CalibrationError, ConfigurationError) as exc:
                 error = error or f"pass {k}: {exc}"
         self.evaluated = {p.pass_index: p for p in passes}
         document = sweep_document(self.configuration, passes, self.table, self.p1_source, error)

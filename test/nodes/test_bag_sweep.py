@@ -11,7 +11,7 @@ import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from ros_harness import CONFIG, Ros, level_of, overrides, suite_parameters
 from std_msgs.msg import Float64MultiArray
-from test_suite_sweep import GRAPH, P1, PARTICIPANTS, SHORT_SWEEP
+from test_suite_sweep import GRAPH, P1, PARTICIPANTS, SHORT_SWEEP, SWEEP_START
 
 from flexgantry_ros.cli import calibrate_bag as command
 from flexgantry_ros.core.bag_calibration import (
@@ -52,7 +52,8 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
             "/calibration", (design, sweep), sim_time=True, output_dir=str(tmp / "online"), p1=P1)))
         for k, axis in enumerate(("y1", "y2", "x3")):
             ros.add(DriveEmulatorNode(context=c, namespace=axis, parameter_overrides=suite_parameters(
-                f"/{axis}/drive_emulator", (design, sweep, truth), sim_time=True, seed=k + 1)))
+                f"/{axis}/drive_emulator", (design, sweep, truth), sim_time=True, seed=k + 1,
+                **({} if axis == "x3" else {"initial_position": SWEEP_START}))))
         results: list[DiagnosticArray] = []
         tables: list[Float64MultiArray] = []
         ros.probe.create_subscription(DiagnosticArray, RESULT_TOPIC, results.append, qos.LATCHED)

@@ -104,6 +104,10 @@ def test_a_drive_that_trips_stops_the_testbench_and_the_result_is_partial_and_sa
     assert "beyond the joints' limit 0.170 mm" in result["_message"]
     assert int(result["n_dwells"]) == 4  # x_rel 0, 0.05, 0.1, 0.15 mm
     assert int(result["n_samples"]) == 4 * 5
-    trips = {s.hardware_id: {kv.key: kv.value for kv in s.values} for s in statuses if level_of(s) == 2}
-    assert trips["y1"]["tripped"] == "skew" and trips["y2"]["tripped"] == "partner"
-    assert int(trips["y2"]["tripped_at_ns"]) >= int(trips["y1"]["tripped_at_ns"])
+    def trips() -> dict[str, dict[str, str]]:
+        return {s.hardware_id: {kv.key: kv.value for kv in s.values} for s in statuses if level_of(s) == 2}
+
+    # y2 learns of y1's trip from /diagnostics: maybe after the result.
+    ros.spin_until(lambda: {"y1", "y2"} <= set(trips()), what="both Y drives' trips")
+    assert trips()["y1"]["tripped"] == "skew" and trips()["y2"]["tripped"] == "partner"
+    assert int(trips()["y2"]["tripped_at_ns"]) >= int(trips()["y1"]["tripped_at_ns"])

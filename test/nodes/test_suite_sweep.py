@@ -20,6 +20,8 @@ from flexgantry_ros.nodes.trajectory_generator import TrajectoryGeneratorNode
 # A short sweep of config/sweep.yaml: 5 targets 100 mm apart, both directions, two runs, 1 s dwells, two passes.
 SHORT_SWEEP = {"sweep__start": -0.2, "sweep__interval": 0.1, "sweep__count": 5, "repetitions": 2, "dwell": 1.0,
                "max_velocity": 0.05}
+#: Where the short sweep starts (its first target less the overrun): the Y drives stand there at the start.
+SWEEP_START = -0.205
 PARTICIPANTS = ["/trajectory_generator", "/y1/drive_emulator", "/y2/drive_emulator", "/x3/drive_emulator",
                 "/laser_interferometer", "/calibration"]
 GRAPH = {"/setpoint": (1, 3), "/y1/joint_states": (1, 1), "/y2/joint_states": (1, 1), "/y1/ground_truth": (1, 1),
@@ -39,7 +41,8 @@ def test_the_nodes_measure_correct_and_measure_again(ros: Ros, tmp_path: Path) -
         "/calibration", (design, sweep), sim_time=True, output_dir=str(tmp_path), p1=P1)))
     for k, axis in enumerate(("y1", "y2", "x3")):
         ros.add(DriveEmulatorNode(context=c, namespace=axis, parameter_overrides=suite_parameters(
-            f"/{axis}/drive_emulator", (design, sweep, truth), sim_time=True, seed=k + 1)))
+            f"/{axis}/drive_emulator", (design, sweep, truth), sim_time=True, seed=k + 1,
+                **({} if axis == "x3" else {"initial_position": SWEEP_START}))))
     results: list[DiagnosticArray] = []
     tables: list[Float64MultiArray] = []
     ros.probe.create_subscription(DiagnosticArray, "/calibration/result", results.append, qos.LATCHED)

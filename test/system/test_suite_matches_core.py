@@ -44,6 +44,12 @@ SHORT_SWEEP = """/trajectory_generator:
       overrun: 0.005
       overrun_dwell: 0.5
       passes: 2
+/y1/drive_emulator:
+  ros__parameters:
+    initial_position: -0.205
+/y2/drive_emulator:
+  ros__parameters:
+    initial_position: -0.205
 """
 
 
