@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import atexit
 import ctypes
-import fcntl
 import os
 import random
 import signal
@@ -181,6 +180,10 @@ def interrupted(exc: KeyboardInterrupt) -> int:
 #: prctl(2) option: the signal the kernel sends this process when the thread that started it ends (Linux).
 _PR_SET_PDEATHSIG = 1
 
+#: How long (s) a child of a killed parent waits for its siblings to close their participants before it tidies
+#: /dev/shm: their orderly stop (at most 3 s for their readers' acknowledgements, nodes.base.SHUTDOWN_ACK_S).
+ORPHAN_TIDY_WAIT_S = 5.0
+
 
 class ParentWatch:
     """In a child of a :class:`ProcessGroup`: stop when the parent ends, even by SIGKILL, and tidy up after it.
@@ -225,11 +228,33 @@ class ParentWatch:
             self.shm.note([os.getpid()])
             self.shm.note_mapped(os.getpid())
 
-    def tidy(self) -> None:
+    def tidy(self, wait: float = ORPHAN_TIDY_WAIT_S) -> None:
         """When this process has closed its participant: if the parent was killed, remove the noted files that no
-        process holds any more (the parent's, this process's and those of the others it talked to)."""
-        if self.orphaned:
-            self.shm.remove_dead()
+        process holds any more (the parent's, this process's and those of the others it talked to).
+
+        Waits first, up to ``wait`` s, until the parent's other children have closed theirs too (they stop at the same
+        moment): a file is only removed once nobody has it mapped, and each child knows only the files it had open.
+        """
+        if not self.orphaned:
+            return
+        marker = f"{PARENT_PID_ENV}={self.parent}".encode()
+        deadline = time.monotonic() + wait
+        while time.monotonic() < deadline and any(shm_mapped(pid) for pid in _started_by(marker)):
+            time.sleep(0.05)
+        self.shm.remove_dead()
+
+
+def _started_by(marker: bytes) -> list[int]:
+    """The other processes whose environment at start held ``marker`` (``FLEXGANTRY_PARENT_PID=<pid>``)."""
+    out = []
+    for entry in os.scandir("/proc"):
+        if entry.name.isdigit() and int(entry.name) != os.getpid():
+            try:
+                if marker in Path(entry.path, "environ").read_bytes().split(b"\0"):
+                    out.append(int(entry.name))
+            except OSError:
+                continue
+    return out
 
 
 # -- shared memory --------------------------------------------------------------------------------------------------
@@ -242,23 +267,38 @@ def shm_locks(pids: Iterable[int]) -> dict[str, int]:
 
     Read from Linux's ``/proc/locks`` (flock locks by pid and inode); empty where that is not available.
     """
-    wanted = {str(pid) for pid in pids}
+    return _lock_holders({str(pid) for pid in pids}) or {}
+
+
+def _lock_holders(pids: set[str] | None) -> dict[str, int] | None:
+    """Fast DDS lock files held by ``pids`` (None: by anyone), with the holder's pid; None if /proc/locks is unread.
+
+    Read, not tested by taking the lock as ``fastdds shm clean`` does: two processes testing one lock at the same
+    moment would each take the other's test for an owner.
+    """
     try:
         lines = Path("/proc/locks").read_text().splitlines()
         shm_dev = SHM_DIR.stat().st_dev
         entries = list(os.scandir(SHM_DIR))
     except OSError:
-        return {}
+        return None
     holders: dict[int, int] = {}
     for line in lines:
         # "1: FLOCK  ADVISORY  WRITE 6339 00:1c:1315 0 EOF"; a request still waiting has "->" after the number.
         fields = line.split()
-        if len(fields) < 6 or fields[1] != "FLOCK" or fields[4] not in wanted:
+        if len(fields) < 6 or fields[1] != "FLOCK" or (pids is not None and fields[4] not in pids):
             continue
         major, minor, inode = fields[5].split(":")
         if os.makedev(int(major, 16), int(minor, 16)) == shm_dev:
             holders[int(inode)] = int(fields[4])
-    return {e.name: holders[e.inode()] for e in entries if _is_lock_file(e.name) and e.inode() in holders}
+    out = {}
+    for entry in entries:
+        try:
+            if _is_lock_file(entry.name) and entry.inode() in holders:
+                out[entry.name] = holders[entry.inode()]
+        except OSError:
+            continue
+    return out
 
 
 def shm_mapped(pid: int) -> set[str]:
@@ -290,21 +330,6 @@ def shm_in_use() -> set[str]:
         if entry.name.isdigit():
             out |= shm_mapped(int(entry.name))
     return out
-
-
-def _locked(path: Path) -> bool:
-    """True while a process holds ``path`` locked (the test of ``fastdds shm clean``); False if it does not exist."""
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except FileNotFoundError:
-        return False
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        return True
-    finally:
-        os.close(fd)
-    return False
 
 
 class ShmFiles:
@@ -342,12 +367,13 @@ class ShmFiles:
         """
         owners = None if pids is None else set(pids)
         bases = {name[:-3] for name, pid in self.locks.items() if owners is None or pid in owners}
-        if not bases:
+        held = _lock_holders(None)
+        if not bases or held is None:
             return []
         in_use = shm_in_use()
         removed = []
         for base in sorted(bases):
-            if base in in_use or any(_locked(SHM_DIR / f"{base}{suffix}") for suffix in ("_el", "_sl")):
+            if base in in_use or f"{base}_el" in held or f"{base}_sl" in held:
                 continue
             for name in (base, f"sem.{base}_mutex", f"{base}_el", f"{base}_sl"):
                 try:

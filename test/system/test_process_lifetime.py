@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -18,11 +19,21 @@ from suite_processes import Run, alive, left_unused, marked, shm_files_of, start
 from flexgantry_ros.nodes.base import SHUTDOWN_ACK_S
 
 #: How long the runner's orderly stop may take: the nodes hand over their last messages (at most SHUTDOWN_ACK_S)
-#: and exit, well within the group's SIGINT wait of 5 s.
-STOP_BOUND_S = 10.0
+#: and exit within the group's SIGINT wait; the group's stop never takes more than 9 s (SIGINT 5 s, SIGTERM 2 s,
+#: SIGKILL 2 s), and the runner then exits.
+STOP_BOUND_S = 15.0
 
 #: How long children whose runner was killed may take to stop by themselves: the same orderly stop.
 ORPHAN_BOUND_S = SHUTDOWN_ACK_S + 5.0
+
+
+def _stderr_within(run: Run, bound: float) -> str:
+    """What the main job printed on stderr, once it has exited within ``bound`` s (else fail, with the nodes' logs)."""
+    try:
+        return run.proc.communicate(timeout=bound)[1]
+    except subprocess.TimeoutExpired:
+        logs = "".join(f"\n--- {label}:\n{text[-800:]}" for label, text in sorted(run.logs().items()))
+        pytest.fail(f"the main job did not exit within {bound} s{logs}")
 
 
 def _assert_stopped_in_order(run: Run) -> None:
@@ -40,7 +51,7 @@ def test_a_stop_signal_stops_the_run_and_every_node(tmp_path: Path, sig: signal.
         shm = shm_files_of([run.proc.pid, *run.children])
         assert shm, "the run's processes hold no shared-memory file: the test would not see one left"
         run.proc.send_signal(sig)
-        _, stderr = run.proc.communicate(timeout=STOP_BOUND_S)
+        stderr = _stderr_within(run, STOP_BOUND_S)
         assert run.proc.returncode == 128 + sig, stderr
         assert f"interrupted by {sig.name}" in stderr
         assert "Traceback" not in stderr, stderr
@@ -78,7 +89,7 @@ def test_a_killed_node_ends_the_run_with_an_error_and_leaves_nothing_in_shm(tmp_
         assert y1_shm, "the drive holds no shared-memory file: the test would not see one left"
         shm = shm_files_of([run.proc.pid, *run.children])
         os.kill(y1, signal.SIGKILL)
-        _, stderr = run.proc.communicate(timeout=STOP_BOUND_S)
+        stderr = _stderr_within(run, STOP_BOUND_S)
         assert run.proc.returncode == 1, stderr
         assert "error: y1 exited with code -9" in stderr
         assert "Traceback" not in stderr, stderr
