@@ -25,7 +25,7 @@ import yaml
 
 from flexgantry_ros.bringup.benchmark import machine
 from flexgantry_ros.bringup.experiment import RunOptions, RunResult, run
-from flexgantry_ros.bringup.processes import package_share
+from flexgantry_ros.bringup.processes import package_share, raise_on_stop_signals
 from flexgantry_ros.core.bag_calibration import PivotDistanceFromBag, calibrate_bag
 from flexgantry_ros.core.experiment import TRAJECTORY_DEFAULTS, load_params_files, node_parameters
 from flexgantry_ros.core.trajectory import StepProfileParams, plan_step_profile
@@ -71,6 +71,7 @@ def hour_design(design: Path, path: Path) -> tuple[Path, float]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    raise_on_stop_signals()
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", default="1a")
     parser.add_argument("--seed", type=int, default=0)

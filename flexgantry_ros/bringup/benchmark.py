@@ -25,7 +25,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from flexgantry_ros.bringup.experiment import RunOptions, RunResult, run
-from flexgantry_ros.bringup.processes import package_share, suite_environment
+from flexgantry_ros.bringup.processes import package_share, raise_on_stop_signals, suite_environment
 
 #: Messages the bare pair sends: no more than the stream history holds (qos.SENSOR_STREAM), so none can be lost.
 PAIR_MESSAGES = 10000
@@ -114,6 +114,7 @@ def _run(opts: RunOptions) -> tuple[RunResult, int, int]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    raise_on_stop_signals()
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", default="1a")
     parser.add_argument("--seed", type=int, default=0)

@@ -26,6 +26,8 @@ from flexgantry_ros.bringup.processes import (
     package_executable,
 )
 
+pytestmark = pytest.mark.fault("network")
+
 LOOPBACK = {"127.0.0.1", "::1"}
 
 

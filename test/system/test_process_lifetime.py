@@ -18,6 +18,8 @@ from suite_processes import Run, alive, left_unused, marked, shm_files_of, start
 
 from flexgantry_ros.nodes.base import SHUTDOWN_ACK_S
 
+pytestmark = pytest.mark.fault("processes")
+
 #: How long the runner's orderly stop may take: the nodes hand over their last messages (at most SHUTDOWN_ACK_S)
 #: and exit within the group's SIGINT wait; the group's stop never takes more than 9 s (SIGINT 5 s, SIGTERM 2 s,
 #: SIGKILL 2 s), and the runner then exits.
