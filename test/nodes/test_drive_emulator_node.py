@@ -135,3 +135,23 @@ def test_a_following_error_beyond_the_limit_trips_the_drive_which_holds_and_repo
     assert 0 < positions[tripped_at] < 0.19  # stopped on the way, not at the setpoint
     after = [p for t, p in positions.items() if t >= tripped_at + 10 * FRAME_NS]
     assert after and max(abs(p - positions[tripped_at]) for p in after) < 0.5e-3  # holds where it stopped
+
+
+@pytest.mark.fault("results")
+def test_a_setpoint_stamped_far_ahead_is_refused_and_does_not_block_the_stream(ros: Ros) -> None:
+    """One setpoint 1000 s after the clock, as a stray publisher might send: refused, the real ones still move the
+    drive (it used to be the newest stamp, and every later real setpoint was dropped as older)."""
+    drive = ros.add(DriveEmulatorNode(context=ros.context, namespace="y1",
+                                      parameter_overrides=overrides(axis="y1", use_sim_time=True)))
+    setpoints = ros.probe.create_publisher(JointState, "/setpoint", qos.COMMAND_STREAM)
+    states: list[JointState] = []
+    ros.probe.create_subscription(JointState, "/y1/joint_states", states.append, qos.SENSOR_STREAM)
+    ros.wait_for_clock_subscribers(1)
+    ros.spin_until(lambda: setpoints.get_subscription_count() >= 1, what="discovery")
+    setpoints.publish(_setpoint(1000 * 1_000_000_000, ["y1"], [1.0], [0.0]))
+    for k in range(1, 41):
+        setpoints.publish(_setpoint(k * FRAME_NS, ["y1", "y2", "x3"], [TARGET, -TARGET, 0.0], [0.0, 0.0, 0.0]))
+    ros.set_clock(40 * FRAME_NS)
+    ros.spin_until(lambda: bool(states) and stamp_ns(states[-1].header.stamp) >= 40 * FRAME_NS, what="joint_states")
+    assert drive.dropped == {"/setpoint": 1}
+    assert abs(states[-1].position[0] - TARGET) < 6e-6

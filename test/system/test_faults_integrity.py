@@ -15,6 +15,7 @@ import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from sensor_msgs.msg import JointState
 
 from flexgantry_ros.bringup.experiment import RunOptions, RunResult, run
 from flexgantry_ros.core.experiment import simulate_pivot_experiment
@@ -100,11 +101,13 @@ def _wait_for_phase(probe: tuple[Node, SingleThreadedExecutor], index: int, time
 
 
 @pytest.mark.fault("results")
-def test_a_drive_frozen_past_its_lease_makes_the_run_wait_and_changes_nothing(
-        tmp_path: Path, probe: tuple[Node, SingleThreadedExecutor]) -> None:
+@pytest.mark.parametrize("node", [("drive_emulator", "__ns:=/y1"), ("laser_interferometer",)],
+                         ids=["y1", "laser"])
+def test_a_node_frozen_past_its_lease_makes_the_run_wait_and_changes_nothing(
+        tmp_path: Path, probe: tuple[Node, SingleThreadedExecutor], node: tuple[str, ...]) -> None:
     opts = _options(tmp_path / "frozen", timeout=180.0, stall_timeout=120.0)
     background = Background(opts)
-    pid = _pid_of(str(opts.output_dir.resolve()), "drive_emulator", "__ns:=/y1")
+    pid = _pid_of(str(opts.output_dir.resolve()), *node)
     _wait_for_phase(probe, 3)
     _freeze(pid, FREEZE_S)
     background.thread.join(180.0)
@@ -149,3 +152,23 @@ def test_two_runs_started_at_once_on_one_domain_exactly_one_runs(tmp_path: Path)
     assert len(outcomes) == 1 and len(errors) == 1, errors
     assert "in use by another run of the testbench" in str(errors[0])
     assert outcomes[0].result["status"] == "complete"
+
+
+@pytest.mark.fault("foreign")
+def test_a_publisher_outside_the_run_on_its_topics_ends_it_with_an_error_naming_it(
+        tmp_path: Path, probe: tuple[Node, SingleThreadedExecutor]) -> None:
+    """Another node that publishes JointStates on /y1/joint_states mid-run: the run stops and names it."""
+    opts = _options(tmp_path / "foreign", timeout=120.0)
+    background = Background(opts)
+    _wait_for_phase(probe, 3)
+    node, executor = probe
+    intruder = node.create_publisher(JointState, "/y1/joint_states", qos.SENSOR_STREAM)
+    try:
+        deadline = time.monotonic() + 60.0
+        while background.thread.is_alive() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        node.destroy_publisher(intruder)
+    assert background.outcome is None and isinstance(background.error, RuntimeError)
+    assert "a node outside this run publishes on the suite's topics" in str(background.error)
+    assert "/test_probe on /y1/joint_states" in str(background.error)
