@@ -143,6 +143,9 @@ class GantryNode(Node):
         self._jump_handles: list[Any] = []
         self._required: list[Any] = []
         self._readiness_timer: Any = None
+        self.error: str | None = None
+        """Why the node could not do its work, once it knows (a recording that stopped, a bag that broke off):
+        `run_node` then ends it with that one line and exit code 1."""
 
     # -- parameters ---------------------------------------------------------------------------------------
     def refuse(self, message: str) -> NoReturn:
@@ -509,7 +512,8 @@ def run_node(factory: Callable[..., GantryNode], args: Sequence[str] | None = No
     still up, the node then finishes (:meth:`GantryNode.finish`: its readers acknowledge its last messages, at most
     ``SHUTDOWN_ACK_S``), and is destroyed. Started by the runner, the node also gets SIGTERM when the runner ends,
     even by SIGKILL (bringup.processes.ParentWatch). Returns the exit code: 0 after a normal stop (a signal, or the
-    node shutting its context down itself), 2 when the node refused to start.
+    node shutting its context down itself), 1 (with one ``error:`` line) when the node ended with an ``error``
+    (a recording that stopped early, a bag that broke off), 2 when it refused to start or its arguments were bad.
     """
     default_ros_environment()
     argv = list(args) if args is not None else list(sys.argv)
@@ -550,4 +554,7 @@ def run_node(factory: Callable[..., GantryNode], args: Sequence[str] | None = No
             node.destroy_node()
         rclpy.try_shutdown()
         parent.tidy()
+    if node is not None and node.error is not None:
+        print(f"error: {node.error}", file=sys.stderr)
+        return 1
     return 0

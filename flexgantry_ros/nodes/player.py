@@ -26,7 +26,6 @@ opened, a message type that is not installed: one ``error:`` line).
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -132,7 +131,6 @@ class PlayerNode(GantryNode):
         self._next: BagMessage | None = None
         self._start_wall: float | None = None
         self._clock_at = -1
-        self.error: str | None = None
         """Why playback stopped early (a damaged bag), None while it goes well."""
         self.finished = False
         """True once every message is published (and acknowledged, or ``ack_timeout`` passed)."""
@@ -203,14 +201,4 @@ class PlayerNode(GantryNode):
 
 
 def main(args: list[str] | None = None) -> int:
-    nodes: list[PlayerNode] = []
-
-    def build() -> PlayerNode:
-        nodes.append(PlayerNode())
-        return nodes[-1]
-
-    code = run_node(build, args)
-    if code == 0 and nodes and nodes[0].error is not None:
-        print(f"error: {nodes[0].error}", file=sys.stderr)
-        return 1
-    return code
+    return run_node(PlayerNode, args)

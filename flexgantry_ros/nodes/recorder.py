@@ -33,8 +33,6 @@ from __future__ import annotations
 import importlib
 import os
 import re
-import sys
-from collections.abc import Sequence
 from typing import Any, Literal
 
 from rclpy.clock import Clock, ClockType
@@ -184,7 +182,6 @@ class RecorderNode(GantryNode):
         self._writer = self._open_bag(p)
         self._open = True
         self.path = self._writer.path
-        self.error: str | None = None
         """Why the recording stopped early (a write to the bag failed), None while it goes well."""
         self._diagnostics = DiagnosticsReporter(self, "recorder")
         self._recorded: dict[str, Any] = {}
@@ -350,18 +347,5 @@ class RecorderNode(GantryNode):
         super().destroy_node()
 
 
-def main(args: Sequence[str] | None = None) -> int:
-    """The Jazzy main() of every node: SIGINT and SIGTERM end the spin loop between callbacks, the messages already
-    received are written (:meth:`RecorderNode.finish`), and the bag is closed. Exit code 1, with one ``error:``
-    line, when the recording stopped early (module docstring); 2 when the recorder refused to start."""
-    nodes: list[RecorderNode] = []
-
-    def build() -> RecorderNode:
-        nodes.append(RecorderNode())
-        return nodes[-1]
-
-    code = run_node(build, args)
-    if code == 0 and nodes and nodes[0].error is not None:
-        print(f"error: {nodes[0].error}", file=sys.stderr)
-        return 1
-    return code
+def main(args: list[str] | None = None) -> int:
+    return run_node(RecorderNode, args)

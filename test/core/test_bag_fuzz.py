@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from test_bag_calibration import write_bag
-from test_pivot_calibration import S, Streams, schedule
+from test_pivot_calibration import S, Streams, schedule, x_rel_knots
 
 from flexgantry_ros.cli import calibrate_bag as command
 from flexgantry_ros.core import bags
@@ -44,11 +44,7 @@ def small_streams() -> Streams:
     rng = np.random.default_rng(11)
     events = schedule([0.0, 1e-4, 2e-4])
     end = events[-1].start_ns + S // 2
-    knots_t, knots_x = [0], [0.0]
-    for e in events:
-        if e.kind == "dwell":
-            knots_t += [e.start_ns, e.end_ns]
-            knots_x += [e.x_rel_target, e.x_rel_target]
+    knots_t, knots_x = x_rel_knots(events)
     encoders = {}
     for axis, sign in (("y1", 0.5), ("y2", -0.5)):
         t = np.arange(100_000_000, end, 100_000_000)

@@ -3,18 +3,19 @@
 from __future__ import annotations
 
 import dataclasses
-import errno
 import os
 import pickle
 import shutil
 import signal
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from disk_faults import FillingFile, mounted_small_disk
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2.storage_mcap import McapReader
 from ruamel.yaml import YAML
@@ -270,25 +271,6 @@ def test_metadata_says_jazzy_and_an_empty_bag_starts_at_its_recording(tmp_path: 
     assert YAML(typ="safe").load(stored)["ros_distro"] == "jazzy"
 
 
-class _FillingFile:
-    """A file that takes ``room`` more bytes and then fails as a full disk does: a partial write, then ENOSPC."""
-
-    def __init__(self, file: Any, room: int) -> None:
-        self._file, self.room = file, room
-
-    def write(self, data: Any) -> int:
-        data = memoryview(data).cast("B")
-        if len(data) > self.room:
-            self._file.write(data[:self.room])
-            self.room = 0
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        self.room -= len(data)
-        return int(self._file.write(data))
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._file, name)
-
-
 def _fill_until_failure(writer: bags.BagWriter, recording: Recorded) -> int:
     """Write ``recording`` until the disk fails; how many messages went to the writer before that."""
     for topic, msgtype in TOPICS.items():
@@ -325,7 +307,7 @@ def test_a_disk_that_fills_up_leaves_a_complete_bag_of_the_chunks_before(tmp_pat
     writer = bags.BagWriter(tmp_path / "bag", chunk_size=4096)
     with writer:
         storage: Any = writer._writer.storage  # rosbags' MCAP file object: the one place a full disk shows
-        storage.bio = _FillingFile(storage.bio, 40_000)
+        storage.bio = FillingFile(storage.bio, 40_000)
         sent = _fill_until_failure(writer, recording)
         with pytest.raises(bags.BagWriteError, match=r"bag\.mcap: cannot write to the bag \(OSError: \[Errno 28\] "
                                                      r"No space left on device\); it holds the \d+ messages"):
@@ -334,17 +316,10 @@ def test_a_disk_that_fills_up_leaves_a_complete_bag_of_the_chunks_before(tmp_pat
 
 
 @pytest.fixture
-def small_disk(tmp_path: Path) -> Any:
+def small_disk(tmp_path: Path) -> Iterator[Path]:
     """A 600 KiB tmpfs (needs root: skipped elsewhere)."""
-    mount = tmp_path / "disk"
-    mount.mkdir()
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(mount)], capture_output=True)
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()}")
-    try:
-        yield mount
-    finally:
-        subprocess.run(["umount", str(mount)], check=True)
+    with mounted_small_disk(tmp_path / "disk") as disk:
+        yield disk
 
 
 @pytest.mark.fault("files")

@@ -40,6 +40,16 @@ def schedule(levels: list[float]) -> list[PhaseEvent]:
     return events
 
 
+def x_rel_knots(events: list[PhaseEvent]) -> tuple[list[int], list[float]]:
+    """x_rel (m) of the synthetic machine as knots (stamps ns, values): held in dwells, linear in moves."""
+    knots_t, knots_x = [0], [0.0]
+    for e in events:
+        if e.kind == "dwell":
+            knots_t += [e.start_ns, e.end_ns]
+            knots_x += [e.x_rel_target, e.x_rel_target]
+    return knots_t, knots_x
+
+
 @dataclass
 class Streams:
     events: list[PhaseEvent]
@@ -53,11 +63,7 @@ def streams(seed: int = 3, loss: float = 0.12) -> Streams:
     rng = np.random.default_rng(seed)
     events = schedule([0.0, 5e-5, 1e-4, 1.5e-4, 1e-4, 5e-5])
     end = events[-1].start_ns + S // 2
-    knots_t, knots_x = [0], [0.0]  # x_rel (m) of the synthetic machine: held in dwells, linear in moves
-    for e in events:
-        if e.kind == "dwell":
-            knots_t += [e.start_ns, e.end_ns]
-            knots_x += [e.x_rel_target, e.x_rel_target]
+    knots_t, knots_x = x_rel_knots(events)
     encoders = {}
     for axis, sign in (("y1", 0.5), ("y2", -0.5)):
         t = np.arange(50_000_000, end, 50_000_000) + int(rng.integers(0, 3_000_000))

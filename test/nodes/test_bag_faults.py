@@ -3,11 +3,8 @@ as an installed ROS interface; the recorder survives a disk that fills up, with 
 
 from __future__ import annotations
 
-import errno
 import importlib
-import os
 import re
-import subprocess
 import sys
 import time
 from collections.abc import Iterator
@@ -17,6 +14,7 @@ from typing import Any
 import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from disk_faults import FillingFile, mounted_small_disk
 from ros_harness import Ros, overrides
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
@@ -111,32 +109,13 @@ def test_the_player_plays_the_installed_types_and_says_which_topic_it_leaves_out
     _assert_not_imported(marker_module)
 
 
-class _FillingFile:
-    """A file that takes ``room`` more bytes and then fails as a full disk does: a partial write, then ENOSPC."""
-
-    def __init__(self, file: Any, room: int) -> None:
-        self._file, self.room = file, room
-
-    def write(self, data: Any) -> int:
-        data = memoryview(data).cast("B")
-        if len(data) > self.room:
-            self._file.write(data[:self.room])
-            self.room = 0
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        self.room -= len(data)
-        return int(self._file.write(data))
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._file, name)
-
-
 class _FillingBagWriter(bags.BagWriter):
     """A BagWriter whose disk fills up after 30 kB (rosbags' MCAP file object is the one place a full disk shows)."""
 
     def open(self) -> None:
         super().open()
         storage: Any = self._writer.storage
-        storage.bio = _FillingFile(storage.bio, 30_000)
+        storage.bio = FillingFile(storage.bio, 30_000)
 
 
 @pytest.fixture(params=["tmpfs", "simulated"])
@@ -148,13 +127,8 @@ def full_disk(request: pytest.FixtureRequest, tmp_path: Path, monkeypatch: pytes
         monkeypatch.setattr(recorder_module, "BagWriter", _FillingBagWriter)
         yield disk
         return
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(disk)], capture_output=True)
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()}")
-    try:
+    with mounted_small_disk(disk):
         yield disk
-    finally:
-        subprocess.run(["umount", str(disk)], check=True)
 
 
 def test_a_full_disk_stops_the_recording_with_one_error_and_a_closed_bag_not_the_node(

@@ -126,6 +126,15 @@ def _calibration(ros: Ros, output_dir: Path, **extra: object) -> CalibrationNode
         settling_time=SETTLING_NS / S, **extra)))
 
 
+def started(ros: Ros, output_dir: Path, events: list[PhaseEvent]) -> tuple[CalibrationNode, Inputs]:
+    """A calibration node writing to ``output_dir`` and the probe's inputs, matched, with ``events`` published."""
+    calibration = _calibration(ros, output_dir)
+    inputs = Inputs(ros)
+    inputs.wait_for()
+    inputs.publish_events(events)
+    return calibration, inputs
+
+
 def _values(result: DiagnosticArray) -> dict[str, str]:
     return {kv.key: kv.value for kv in result.status[0].values}
 
@@ -133,10 +142,7 @@ def _values(result: DiagnosticArray) -> dict[str, str]:
 def test_publishes_the_core_fit_latched_and_writes_result_files(ros: Ros, tmp_path: Path) -> None:
     events = _schedule([0.0, 5e-5, 1e-4, 1.5e-4, 5e-5])
     out = tmp_path / "results"
-    calibration = _calibration(ros, out)
-    inputs = Inputs(ros)
-    inputs.wait_for()
-    inputs.publish_events(events)
+    calibration, inputs = started(ros, out, events)
     x_rel, phi = inputs.publish_measurements(events)
     ros.spin_until(lambda: bool(inputs.d) and bool(inputs.results), what="the calibration result")
 
@@ -185,10 +191,7 @@ def test_publishes_the_core_fit_latched_and_writes_result_files(ros: Ros, tmp_pa
 @pytest.mark.fault("results")
 def test_one_x_rel_level_gives_an_error_result_and_no_pivot_distance(ros: Ros, tmp_path: Path) -> None:
     events = _schedule([5e-5, 5e-5])
-    _calibration(ros, tmp_path)
-    inputs = Inputs(ros)
-    inputs.wait_for()
-    inputs.publish_events(events)
+    _, inputs = started(ros, tmp_path, events)
     inputs.publish_measurements(events)
     ros.spin_until(lambda: bool(inputs.results), what="the calibration result")
     ros.spin_for(0.3)
@@ -206,10 +209,7 @@ def test_one_x_rel_level_gives_an_error_result_and_no_pivot_distance(ros: Ros, t
 def test_lost_readings_give_a_partial_result_that_says_where_and_no_pivot_distance(ros: Ros, tmp_path: Path) -> None:
     events = _schedule([0.0, 5e-5, 1e-4, 1.5e-4, 5e-5])
     lost = next(e for e in events if e.kind == "dwell" and e.dwell_index == 2)
-    _calibration(ros, tmp_path)
-    inputs = Inputs(ros)
-    inputs.wait_for()
-    inputs.publish_events(events)
+    _, inputs = started(ros, tmp_path, events)
     real_yaw = inputs.yaw
 
     class LossyYaw:
@@ -258,10 +258,7 @@ def test_a_second_publisher_on_an_input_is_named_and_the_result_is_partial(ros: 
 @pytest.mark.fault("results")
 def test_a_reading_stamped_far_ahead_or_invalid_is_refused_and_blocks_nothing(ros: Ros, tmp_path: Path) -> None:
     events = _schedule([0.0, 5e-5, 1e-4, 1.5e-4, 5e-5])
-    calibration = _calibration(ros, tmp_path)
-    inputs = Inputs(ros)
-    inputs.wait_for()
-    inputs.publish_events(events)
+    calibration, inputs = started(ros, tmp_path, events)
     bad = Vector3Stamped()  # the node runs on wall time: 1000 s after its clock
     set_stamp(bad.header.stamp, calibration.now_ns() + 1000 * S)
     bad.vector.z = 1.0

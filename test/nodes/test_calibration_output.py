@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from ros_harness import Ros, level_of, overrides
 from std_srvs.srv import Trigger
-from test_calibration_node import Inputs, _calibration, _schedule, _values
+from test_calibration_node import _schedule, _values, started
 
 from flexgantry_ros.nodes.base import StartupError
 from flexgantry_ros.nodes.calibration import CalibrationNode
@@ -22,10 +22,7 @@ def test_output_dir_that_is_a_file_still_publishes_the_result(ros: Ros, tmp_path
     target = tmp_path / "results"
     target.write_text("a file, not a directory\n")
     events = _schedule([0.0, 5e-5, 1e-4, 1.5e-4])
-    _calibration(ros, target)
-    inputs = Inputs(ros)
-    inputs.wait_for()
-    inputs.publish_events(events)
+    _, inputs = started(ros, target, events)
     inputs.publish_measurements(events)
     ros.spin_until(lambda: bool(inputs.results), what="the calibration result")
 

@@ -27,8 +27,8 @@ def _setpoint(t_ns: int, names: list[str], position: list[float], velocity: list
     return msg
 
 
-@pytest.mark.fault("results")
-def test_bad_setpoints_are_dropped_and_counted(ros: Ros) -> None:
+def _y1_drive(ros: Ros) -> tuple[DriveEmulatorNode, Any, list[JointState]]:
+    """A y1 drive at sim time, the probe's setpoint publisher and the joint_states it receives, all matched."""
     drive = ros.add(DriveEmulatorNode(context=ros.context, namespace="y1",
                                       parameter_overrides=overrides(axis="y1", use_sim_time=True)))
     setpoints = ros.probe.create_publisher(JointState, "/setpoint", qos.COMMAND_STREAM)
@@ -37,6 +37,12 @@ def test_bad_setpoints_are_dropped_and_counted(ros: Ros) -> None:
     ros.wait_for_clock_subscribers(1)
     ros.spin_until(lambda: setpoints.get_subscription_count() >= 1
                    and ros.probe.count_publishers("/y1/joint_states") >= 1, what="discovery")
+    return drive, setpoints, states
+
+
+@pytest.mark.fault("results")
+def test_bad_setpoints_are_dropped_and_counted(ros: Ros) -> None:
+    drive, setpoints, states = _y1_drive(ros)
 
     bad = [
         _setpoint(FRAME_NS, ["y1"], [float("nan")]),
@@ -112,15 +118,10 @@ def test_a_bad_joint_file_stops_the_drive_naming_the_problem(ros: Ros, tmp_path:
 def test_a_following_error_beyond_the_limit_trips_the_drive_which_holds_and_reports_it(ros: Ros) -> None:
     """A 0.2 m setpoint step cannot be followed within a frame (2 m/s velocity limit): the drive trips at the frame
     that exceeds 1 mm, stops where it is, holds that position and says so on /diagnostics."""
-    ros.add(DriveEmulatorNode(context=ros.context, namespace="y1",
-                              parameter_overrides=overrides(axis="y1", use_sim_time=True)))
-    setpoints = ros.probe.create_publisher(JointState, "/setpoint", qos.COMMAND_STREAM)
-    states: list[JointState] = []
     statuses: list[Any] = []
-    ros.probe.create_subscription(JointState, "/y1/joint_states", states.append, qos.SENSOR_STREAM)
     ros.probe.create_subscription(DiagnosticArray, "/diagnostics", lambda m: statuses.extend(m.status), qos.LATCHED)
-    ros.wait_for_clock_subscribers(1)
-    ros.spin_until(lambda: setpoints.get_subscription_count() >= 1 and bool(statuses), what="discovery")
+    _, setpoints, states = _y1_drive(ros)
+    ros.spin_until(lambda: bool(statuses), what="the drive's first status")
     assert level_of(statuses[-1]) == 0 and statuses[-1].hardware_id == "y1"
     for k in range(1, 42):
         setpoints.publish(_setpoint(k * FRAME_NS, ["y1", "y2", "x3"], [0.2, 0.0, 0.0], [0.0] * 3))
@@ -141,13 +142,7 @@ def test_a_following_error_beyond_the_limit_trips_the_drive_which_holds_and_repo
 def test_a_setpoint_stamped_far_ahead_is_refused_and_does_not_block_the_stream(ros: Ros) -> None:
     """One setpoint 1000 s after the clock, as a stray publisher might send: refused, the real ones still move the
     drive (it used to be the newest stamp, and every later real setpoint was dropped as older)."""
-    drive = ros.add(DriveEmulatorNode(context=ros.context, namespace="y1",
-                                      parameter_overrides=overrides(axis="y1", use_sim_time=True)))
-    setpoints = ros.probe.create_publisher(JointState, "/setpoint", qos.COMMAND_STREAM)
-    states: list[JointState] = []
-    ros.probe.create_subscription(JointState, "/y1/joint_states", states.append, qos.SENSOR_STREAM)
-    ros.wait_for_clock_subscribers(1)
-    ros.spin_until(lambda: setpoints.get_subscription_count() >= 1, what="discovery")
+    drive, setpoints, states = _y1_drive(ros)
     setpoints.publish(_setpoint(1000 * 1_000_000_000, ["y1"], [1.0], [0.0]))
     for k in range(1, 41):
         setpoints.publish(_setpoint(k * FRAME_NS, ["y1", "y2", "x3"], [TARGET, -TARGET, 0.0], [0.0, 0.0, 0.0]))

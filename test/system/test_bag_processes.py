@@ -16,6 +16,7 @@ import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from process_helpers import end_process
 from sensor_msgs.msg import JointState
+from suite_processes import short_design
 
 from flexgantry_ros.bringup.experiment import RunOptions, RunResult, run
 from flexgantry_ros.bringup.processes import ProcessGroup, ament_environment, package_executable
@@ -29,18 +30,10 @@ CONFIG = Path(__file__).resolve().parents[2] / "config"
 TOPIC = "/bag_test/joint_states"
 
 
-def _short_design(path: Path) -> Path:
-    """config/1a.yaml with the profile shortened: x_rel_max 0.2 mm, one repetition, 1 s dwells."""
-    document = yaml.safe_load((CONFIG / "1a.yaml").read_text())
-    document["/trajectory_generator"]["ros__parameters"].update(x_rel_max=0.2e-3, repetitions=1, dwell=1.0)
-    path.write_text(yaml.safe_dump(document, sort_keys=False))
-    return path
-
-
 @pytest.fixture(scope="module")
 def recorded_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[RunResult, Path]:
     tmp = tmp_path_factory.mktemp("recorded_run")
-    design = _short_design(tmp / "short.yaml")
+    design = short_design(tmp / "short.yaml")
     outcome = run(RunOptions(design=design, truth=CONFIG / "1a_truth.yaml", configuration="1a", seed=3,
                              output_dir=tmp / "out", timeout=60.0, progress=False, record=tmp / "bag"))
     return outcome, design

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from suite_processes import short_design
 
 from flexgantry_ros.bringup.experiment import NODE_NAMES, RunOptions, RunResult, run
 from flexgantry_ros.core.trajectory import StepProfileParams, plan_step_profile
@@ -17,14 +18,6 @@ N_DWELLS = 9  # x_rel 0, 0.05, ..., 0.2, ..., 0 mm
 SAMPLES_PER_DWELL = 5  # 0.5 s .. 0.9 s into each 1 s dwell, at 0.1 s
 
 
-def _short_design(path: Path) -> Path:
-    """config/1a.yaml with the profile shortened: x_rel_max 0.2 mm, one repetition, 1 s dwells."""
-    document = yaml.safe_load((CONFIG / "1a.yaml").read_text())
-    document["/trajectory_generator"]["ros__parameters"].update(x_rel_max=0.2e-3, repetitions=1, dwell=1.0)
-    path.write_text(yaml.safe_dump(document, sort_keys=False))
-    return path
-
-
 @dataclass
 class Run:
     outcome: RunResult
@@ -33,7 +26,7 @@ class Run:
 
 def _run(tmp: Path, seed: int) -> Run:
     tmp.mkdir(parents=True)
-    opts = RunOptions(design=_short_design(tmp / "short.yaml"), truth=CONFIG / "1a_truth.yaml",
+    opts = RunOptions(design=short_design(tmp / "short.yaml"), truth=CONFIG / "1a_truth.yaml",
                       configuration="short", seed=seed, output_dir=tmp / "out", timeout=30.0, progress=False)
     return Run(run(opts), opts.output_dir)
 
@@ -55,7 +48,7 @@ def test_identifies_d_g_near_the_truth(runs: tuple[Run, Run]) -> None:
     assert 0 < se < 3e-3
     assert abs(d - TRUE_D) < 4 * se
     # The run ends with the plan: the last phase event is the 'done' at the plan's end.
-    design = yaml.safe_load(_short_design(runs[0].output_dir.parent / "check.yaml").read_text())
+    design = yaml.safe_load(short_design(runs[0].output_dir.parent / "check.yaml").read_text())
     plan = plan_step_profile(StepProfileParams(**design["/trajectory_generator"]["ros__parameters"]))
     assert runs[0].outcome.sim_time == pytest.approx(plan.duration)
 

@@ -11,11 +11,11 @@ import time
 from pathlib import Path
 
 import pytest
-import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
+from suite_processes import short_design
 
 from flexgantry_ros.bringup.experiment import RunOptions, RunResult, run
 from flexgantry_ros.core.experiment import simulate_pivot_experiment
@@ -26,17 +26,9 @@ CONFIG = Path(__file__).resolve().parents[2] / "config"
 FREEZE_S = 25.0
 
 
-def _short_design(path: Path) -> Path:
-    """config/1a.yaml with the profile shortened: x_rel_max 0.2 mm, one repetition, 1 s dwells."""
-    document = yaml.safe_load((CONFIG / "1a.yaml").read_text())
-    document["/trajectory_generator"]["ros__parameters"].update(x_rel_max=0.2e-3, repetitions=1, dwell=1.0)
-    path.write_text(yaml.safe_dump(document, sort_keys=False))
-    return path
-
-
 def _options(tmp: Path, **extra: object) -> RunOptions:
     tmp.mkdir(parents=True, exist_ok=True)
-    return RunOptions(design=_short_design(tmp / "short.yaml"), truth=CONFIG / "1a_truth.yaml",
+    return RunOptions(design=short_design(tmp / "short.yaml"), truth=CONFIG / "1a_truth.yaml",
                       configuration="short", seed=5, output_dir=tmp / "out", progress=False, **extra)  # type: ignore[arg-type]
 
 
