@@ -404,6 +404,7 @@ def run(opts: RunOptions) -> RunResult:
             clock_started = time.monotonic()
             suite = [*NODE_NAMES.values(), "/sim_clock", *(["/recorder"] if opts.record else [])]
             watcher.last_progress = time.monotonic()
+            next_graph_check = 0.0
             while watcher.result is None:
                 watcher.spin_once(0.1)
                 failed = {**group.failed(), **recorder.failed()}
@@ -415,10 +416,12 @@ def run(opts: RunOptions) -> RunResult:
                 if time.monotonic() - watcher.last_progress > opts.stall_timeout:
                     raise RuntimeError(f"no node made progress for {opts.stall_timeout} s of wall time (the slowest: "
                                        f"{watcher.slowest()}): a node is stopped or frozen; logs in {log_dir}")
-                foreign = watcher.foreign_publishers(0.0, suite)
-                if foreign:
-                    raise RuntimeError(f"a node outside this run publishes on the suite's topics: "
-                                       f"{_describe(foreign)}; its data would mix with the run's")
+                # The graph once a second: a query per topic at every wake-up took a tenth of the run's CPU.
+                if time.monotonic() >= next_graph_check:
+                    next_graph_check = time.monotonic() + 1.0
+                    if foreign := watcher.foreign_publishers(0.0, suite):
+                        raise RuntimeError(f"a node outside this run publishes on the suite's topics: "
+                                           f"{_describe(foreign)}; its data would mix with the run's")
                 now = time.monotonic()
                 if opts.progress and (tty or now - last_print > 5.0):
                     line = _progress_line(watcher.phase, now - clock_started)
