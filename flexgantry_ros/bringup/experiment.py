@@ -385,60 +385,67 @@ def run(opts: RunOptions) -> RunResult:
         # The recorder's group is left last: it stops after every node it records has stopped, and so takes
         # every message they published.
         with ProcessGroup(env, log_dir) as recorder, ProcessGroup(env, log_dir) as group:
-            for label, argv in lines.items():
-                (recorder if label == "recorder" else group).start(label, argv)
-            started = time.monotonic()
-            # Start the clock only once every endpoint is discovered: a stream published before its reader is
-            # matched would be lost, and the nodes would wait for it.
-            expected = {**(RECORDED_GRAPH if opts.record else EXPECTED_GRAPH),
-                        **({t: (p, s + bool(opts.record)) for t, (p, s) in SWEEP_GRAPH.items()} if opts.sweep_file
-                           else {})}
-            while missing := watcher.graph_missing(expected):
-                watcher.spin_once(0.05)
-                if group.failed() or recorder.failed() or time.monotonic() - started > 60.0:
+            try:
+                for label, argv in lines.items():
+                    (recorder if label == "recorder" else group).start(label, argv)
+                started = time.monotonic()
+                # Start the clock only once every endpoint is discovered: a stream published before its reader is
+                # matched would be lost, and the nodes would wait for it.
+                expected = {**(RECORDED_GRAPH if opts.record else EXPECTED_GRAPH),
+                            **({t: (p, s + bool(opts.record)) for t, (p, s) in SWEEP_GRAPH.items()} if opts.sweep_file
+                               else {})}
+                while missing := watcher.graph_missing(expected):
+                    watcher.spin_once(0.05)
+                    if group.failed() or recorder.failed() or time.monotonic() - started > 60.0:
+                        failed = {**group.failed(), **recorder.failed()}
+                        detail = "".join(f"\n--- {k} exited with {v}:\n{group.log(k)[-2000:]}"
+                                         for k, v in failed.items())
+                        raise RuntimeError(f"the suite did not come up; missing {missing}{detail}")
+                time.sleep(0.5)
+                watcher.start_clock(10.0)
+                clock_started = time.monotonic()
+                suite = [*NODE_NAMES.values(), "/sim_clock", *(["/recorder"] if opts.record else [])]
+                watcher.last_progress = time.monotonic()
+                next_graph_check = 0.0
+                while watcher.result is None:
+                    watcher.spin_once(0.1)
                     failed = {**group.failed(), **recorder.failed()}
-                    detail = "".join(f"\n--- {k} exited with {v}:\n{group.log(k)[-2000:]}" for k, v in failed.items())
-                    raise RuntimeError(f"the suite did not come up; missing {missing}{detail}")
-            time.sleep(0.5)
-            watcher.start_clock(10.0)
-            clock_started = time.monotonic()
-            suite = [*NODE_NAMES.values(), "/sim_clock", *(["/recorder"] if opts.record else [])]
-            watcher.last_progress = time.monotonic()
-            next_graph_check = 0.0
-            while watcher.result is None:
-                watcher.spin_once(0.1)
-                failed = {**group.failed(), **recorder.failed()}
-                if failed:
-                    label, code = next(iter(failed.items()))
-                    raise RuntimeError(f"{label} exited with code {code}:\n{group.log(label)[-3000:]}")
-                if time.monotonic() - started > opts.timeout:
-                    raise RuntimeError(f"no result after {opts.timeout} s of wall time; logs in {log_dir}")
-                if time.monotonic() - watcher.last_progress > opts.stall_timeout:
-                    raise RuntimeError(f"no node made progress for {opts.stall_timeout} s of wall time (the slowest: "
-                                       f"{watcher.slowest()}): a node is stopped or frozen; logs in {log_dir}")
-                # The graph once a second: a query per topic at every wake-up took a tenth of the run's CPU.
-                if time.monotonic() >= next_graph_check:
-                    next_graph_check = time.monotonic() + 1.0
-                    if foreign := watcher.foreign_publishers(0.0, suite):
-                        raise RuntimeError(f"a node outside this run publishes on the suite's topics: "
-                                           f"{_describe(foreign)}; its data would mix with the run's")
-                now = time.monotonic()
-                if opts.progress and (tty or now - last_print > 5.0):
-                    line = _progress_line(watcher.phase, now - clock_started)
-                    print(("\r" + line) if tty else line, end="" if tty else "\n", flush=True)
-                    last_print = now
-            wall_time = time.monotonic() - clock_started
-            # The result can arrive before the last phase events have been taken (another topic, another
-            # writer): the run's machine time is the stamp of the schedule's last event.
-            watcher.wait_for_last_phase(timeout=5.0)
-            sim_time = float(watcher.phase.start_ns) / 1e9 if watcher.phase is not None else 0.0
-            if tty:
-                print()
-            cpu = {**group.cpu_seconds(), **recorder.cpu_seconds()}
-            # The runner's readers go first: the nodes wait at their stop for their readers' acknowledgements.
-            watcher.close()
-            exit_codes = group.stop()
-            exit_codes.update(recorder.stop(timeout=30.0))
+                    if failed:
+                        label, code = next(iter(failed.items()))
+                        raise RuntimeError(f"{label} exited with code {code}:\n{group.log(label)[-3000:]}")
+                    if time.monotonic() - started > opts.timeout:
+                        raise RuntimeError(f"no result after {opts.timeout} s of wall time; logs in {log_dir}")
+                    if time.monotonic() - watcher.last_progress > opts.stall_timeout:
+                        raise RuntimeError(f"no node made progress for {opts.stall_timeout} s of wall time (the "
+                                           f"slowest: {watcher.slowest()}): a node is stopped or frozen; logs in "
+                                           f"{log_dir}")
+                    # The graph once a second: a query per topic at every wake-up took a tenth of the run's CPU.
+                    if time.monotonic() >= next_graph_check:
+                        next_graph_check = time.monotonic() + 1.0
+                        if foreign := watcher.foreign_publishers(0.0, suite):
+                            raise RuntimeError(f"a node outside this run publishes on the suite's topics: "
+                                               f"{_describe(foreign)}; its data would mix with the run's")
+                    now = time.monotonic()
+                    if opts.progress and (tty or now - last_print > 5.0):
+                        line = _progress_line(watcher.phase, now - clock_started)
+                        print(("\r" + line) if tty else line, end="" if tty else "\n", flush=True)
+                        last_print = now
+                wall_time = time.monotonic() - clock_started
+                # The result can arrive before the last phase events have been taken (another topic, another
+                # writer): the run's machine time is the stamp of the schedule's last event.
+                watcher.wait_for_last_phase(timeout=5.0)
+                sim_time = float(watcher.phase.start_ns) / 1e9 if watcher.phase is not None else 0.0
+                if tty:
+                    print()
+                cpu = {**group.cpu_seconds(), **recorder.cpu_seconds()}
+                # The runner's readers go first: the nodes wait at their stop for their readers' acknowledgements.
+                watcher.close()
+                exit_codes = group.stop()
+                exit_codes.update(recorder.stop(timeout=30.0))
+            finally:
+                # Before the groups stop their processes, also when the run failed: the runner's participant
+                # maps every node's shared memory, and a file still mapped is not removed (a killed node's).
+                watcher.close()
     finally:
         watcher.close()
         lock.close()

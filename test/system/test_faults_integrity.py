@@ -17,7 +17,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from suite_processes import short_design
 
-from flexgantry_ros.bringup.experiment import RunOptions, RunResult, run
+from flexgantry_ros.bringup.experiment import PartialResultError, RunOptions, RunResult, run
 from flexgantry_ros.core.experiment import simulate_pivot_experiment
 from flexgantry_ros.nodes import qos
 
@@ -149,7 +149,8 @@ def test_two_runs_started_at_once_on_one_domain_exactly_one_runs(tmp_path: Path)
 @pytest.mark.fault("foreign")
 def test_a_publisher_outside_the_run_on_its_topics_ends_it_with_an_error_naming_it(
         tmp_path: Path, probe: tuple[Node, SingleThreadedExecutor]) -> None:
-    """Another node that publishes JointStates on /y1/joint_states mid-run: the run stops and names it."""
+    """Another node that publishes JointStates on /y1/joint_states mid-run: the run stops and names it (the runner
+    looks at the graph once a second), or, when the short run ends first, its result is partial and names it."""
     opts = _options(tmp_path / "foreign", timeout=120.0)
     background = Background(opts)
     _wait_for_phase(probe, 3)
@@ -162,5 +163,7 @@ def test_a_publisher_outside_the_run_on_its_topics_ends_it_with_an_error_naming_
     finally:
         node.destroy_publisher(intruder)
     assert background.outcome is None and isinstance(background.error, RuntimeError)
-    assert "a node outside this run publishes on the suite's topics" in str(background.error)
-    assert "/test_probe on /y1/joint_states" in str(background.error)
+    message = str(background.error)
+    assert ("a node outside this run publishes on the suite's topics: /test_probe on /y1/joint_states" in message
+            or (isinstance(background.error, PartialResultError)
+                and "2 nodes published on /y1/joint_states (/test_probe, /y1/drive_emulator)" in message)), message
