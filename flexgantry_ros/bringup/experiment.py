@@ -43,6 +43,7 @@ from flexgantry_ros.core.iso230 import Iso230Result
 from flexgantry_ros.core.paper import CONFIGURATIONS, TABLE2
 from flexgantry_ros.core.seeds import source_seeds
 from flexgantry_ros.core.sweep_calibration import read_p1
+from flexgantry_ros.core.timeseries import InvalidStamp, stamp_from_parts
 from flexgantry_ros.core.validation import params_file_problem, pivot_distance_warning
 
 #: Publishers and subscribers each topic has once the whole suite is up (the runner's own subscription included).
@@ -80,7 +81,8 @@ EXIT_PARTIAL = 3
 
 
 class PartialResultError(RuntimeError):
-    """The calibration gave a result from data with something missing; ``result`` holds it, ``args[0]`` says what."""
+    """The calibration gave a result from data with something missing (or the recording stopped early); ``outcome``
+    holds the run, ``args[0]`` says what is missing."""
 
     def __init__(self, message: str, outcome: RunResult) -> None:
         super().__init__(message)
@@ -247,7 +249,10 @@ class _Watcher:
                 if any(n not in allowed for n in names)}
 
     def _on_progress(self, msg: Any) -> None:
-        stamp = int(msg.stamp.sec) * 1_000_000_000 + int(msg.stamp.nanosec)
+        try:
+            stamp = stamp_from_parts(msg.stamp.sec, msg.stamp.nanosec)
+        except InvalidStamp:
+            return
         if stamp > self.progress.get(msg.frame_id, -1):
             self.progress[msg.frame_id] = stamp
             self.last_progress = time.monotonic()
@@ -373,15 +378,16 @@ def _describe(publishers: dict[str, list[str]]) -> str:
 
 def run(opts: RunOptions) -> RunResult:
     """Run the experiment once and return the calibration's result (raises RuntimeError on failure)."""
+    if opts.record is not None and opts.record.exists():
+        raise FileExistsError(f"{opts.record} exists already; a recording never overwrites one")
     opts.output_dir.mkdir(parents=True, exist_ok=True)
     log_dir = Path(tempfile.mkdtemp(prefix="run_", dir=opts.output_dir))
     env, watcher, lock = _claim_domain(opts.domain_id, log_dir / "ros")
-    lines = command_lines(opts, env, opts.output_dir / "results")
     tty = opts.progress and sys.stdout.isatty()
     last_print = 0.0
-    if opts.record is not None and opts.record.exists():
-        raise FileExistsError(f"{opts.record} exists already; a recording never overwrites one")
     try:
+        # Inside: whatever fails from here on (an executable not installed), the watcher and the lock are let go.
+        lines = command_lines(opts, env, opts.output_dir / "results")
         # The recorder's group is left last: it stops after every node it records has stopped, and so takes
         # every message they published.
         with ProcessGroup(env, log_dir) as recorder, ProcessGroup(env, log_dir) as group:

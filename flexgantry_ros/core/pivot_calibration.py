@@ -358,9 +358,9 @@ class PivotSampleSelector:
         self._check_lead("phase", event.start_ns, received_ns)
         if self._phases:
             last = self._phases[-1]
-            kept = self._phases_by_index().get(event.index)
+            kept = self._phase_with_index(event.index) if event.index <= last.index else None
             # Compared as fields: NaN positions are equal there, not in the dataclass.
-            if event.index <= last.index and kept is not None and kept.to_fields() == event.to_fields():
+            if kept is not None and kept.to_fields() == event.to_fields():
                 self.duplicates["phase"] += 1
                 return False
             restarted = event.kind == "hold" and event.index == 0
@@ -394,8 +394,10 @@ class PivotSampleSelector:
         self._phases.append(event)
         self._starts.append(event.start_ns)
 
-    def _phases_by_index(self) -> dict[int, PhaseEvent]:
-        return {e.index: e for e in self._phases}
+    def _phase_with_index(self, index: int) -> PhaseEvent | None:
+        # The phases are kept in index order (a stop cuts the end off).
+        i = bisect.bisect_left(self._phases, index, key=lambda e: e.index)
+        return self._phases[i] if i < len(self._phases) and self._phases[i].index == index else None
 
     def add_yaw(self, stamp_ns: int, yaw: float, received_ns: int | None = None) -> None:
         """Add a laser reading: yaw (rad) at ``stamp_ns`` (ns), received when the receiver's clock read

@@ -372,8 +372,6 @@ class JointStateInput:
         self.node = node
         self.topic = topic
         self.series = {j: StampedSeries(3) for j in joints}
-        self.conflicts = 0
-        """Samples refused because a sample of the same stamp with other values was kept."""
         self.subscription = node.subscribe(JointState, topic, self._callback, qos.SENSOR_STREAM, on_sample)
 
     def covers(self, stamp_ns: int) -> bool:
@@ -430,7 +428,6 @@ class JointStateInput:
             if outcome == ADDED or outcome == DUPLICATE:
                 # A duplicate: a writer handing its history again to a reader it matched anew. Nothing changes.
                 continue
-            self.conflicts += outcome == CONFLICT
             self.node.drop(self.topic, f"stamp {stamp} ns of joint {name} " + (
                 "was received before with other values: two sources disagree" if outcome == CONFLICT
                 else f"is older than the newest ({series.horizon_ns} ns)"))

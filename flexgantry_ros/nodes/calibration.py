@@ -228,7 +228,8 @@ class CalibrationNode(GantryNode):
         self.get_logger().info(f"correction table of {table.count} positions from p1 = {table.p1:.6g} rad/m "
                                f"({session.p1_source}): {written}")
 
-    def _publish_result(self, document: dict[str, Any], error: str | None) -> str:
+    def _publish_result(self, document: dict[str, Any], error: str | None) -> tuple[str, bool]:
+        """File and publish a result; its message, and whether it is complete (filed, and from whole data)."""
         sweep = self._sweep is not None
         kind = "angular_correction" if sweep else "pivot_distance"
         # The file first: whoever reacts to the published result (and stops the suite) finds it complete.
@@ -237,21 +238,24 @@ class CalibrationNode(GantryNode):
             document = {**document, "result_file": str(path)}
         except ResultFileError as exc:
             # The result is still published, as an error that says where it could not be written.
-            path, document = "no file", {**document, "result_file": "", "result_file_error": str(exc)}
+            # Its status is error, so that the level, ~/fit, the d_G topic and the main job's exit code agree.
+            path = "no file"
+            document = {**document, "status": "error", "result_file": "", "result_file_error": str(exc)}
             error = f"{error}; result file not written: {exc}" if error else f"result file not written: {exc}"
         if sweep:
-            return self._publish_status(document, error, "angular correction evaluated", path)
+            return (self._publish_status(document, error, "angular correction evaluated", path),
+                    document["status"] == "complete")
         # Only a complete result goes on the topic a controller may take d_G from; a partial one is on ~/result.
         if document["status"] == "complete":
             self._d_pub.publish(Float64(data=float(document["pivot_distance_m"])))
             self.count_published(self._d_pub.topic_name)
         message = self._publish_status(document, error, "pivot distance identified", path)
         if error:
-            return message
+            return message, False
         d = document["pivot_distance_m"]
         self.get_logger().info(f"identified d_G = {d * 1e3:.3f} mm from {document['n_samples']} samples "
                                f"(written to {path})")
-        return f"d_G = {d!r} m; {message}"
+        return f"d_G = {d!r} m; {message}", document["status"] == "complete"
 
     def _publish_status(self, document: dict[str, Any], error: str | None, success: str, path: Any) -> str:
         """Publish the result on ~/result (level OK complete, WARN partial, ERROR error); return its message."""
@@ -280,8 +284,7 @@ class CalibrationNode(GantryNode):
 
     def _on_fit(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         document, error = self._fit()
-        response.message = self._publish_result(document, error)
-        response.success = document["status"] == "complete"
+        response.message, response.success = self._publish_result(document, error)
         return response
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:

@@ -170,8 +170,10 @@ class DriveEmulatorNode(GantryNode):
 
     def _skew_limit(self, p: dict[str, Any]) -> float:
         """The skew limit the parameters give (m), 0 when not monitored (see the ``skew_limit`` parameter)."""
-        if self._axis == "x3" or p["skew_limit"] > 0.0:
-            return 0.0 if self._axis == "x3" else float(p["skew_limit"])
+        if self._axis == "x3":
+            return 0.0
+        if p["skew_limit"] > 0.0:
+            return float(p["skew_limit"])
         if not (p["configuration"] or p["joints.file"]):
             return 0.0
         try:
@@ -239,14 +241,15 @@ class DriveEmulatorNode(GantryNode):
                 if x3 != self._x3:
                     self._x3 = x3
                     self._model.set_mass(self._mass(x3))
+            # The other Y drive's setpoint at the ticks: the joints' anchor and the skew check's reference.
+            other = self._setpoint.series[self._other_y] if self._other_y is not None else None
+            other_sp = other.hermite(ticks)[0] if other is not None and len(other) else None
             anchor = None
             if self._anchor_axis is not None:
-                other = self._setpoint.series[self._anchor_axis]
                 # No setpoint for the other drive yet: the bridge is taken as unyawed.
-                anchor = other.hermite(ticks)[0] if len(other) else self._p["initial_position"]
+                anchor = other_sp if other_sp is not None else self._p["initial_position"]
             state = self._model.step(sp_pos, sp_vel, anchor=anchor)
-            other = self._setpoint.series[self._other_y] if self._other_y is not None else None
-            other_end = float(other.hermite(ticks[-1:])[0][0]) if other is not None and len(other) else None
+            other_end = float(other_sp[-1]) if other_sp is not None else None
             self._tripped(self._protection.check(int(end), float(sp_pos[-1]), state.measured_position, other_end),
                           state.measured_position)
             if self._partner_trip is not None:

@@ -184,22 +184,22 @@ class TrajectoryGeneratorNode(GantryNode):
             self._waiting_logged = False
             self.get_logger().info(f"correction table of {table.count} positions received: pass {applied} uses it")
 
-    def _stop(self, at_ns: int, reason: str) -> str:
-        """Stop the experiment at ``at_ns`` (`SetpointGenerator.stop`); what happened, for a person."""
+    def _stop(self, at_ns: int, reason: str) -> tuple[bool, str]:
+        """Stop the experiment at ``at_ns`` (`SetpointGenerator.stop`); whether it stopped now, and what happened."""
         event = self._generator.stop(at_ns, self._next_event, reason)
         if event is None:
-            return "the experiment had already ended or stopped"
+            return False, "the experiment had already ended or stopped"
         self.get_logger().error(f"experiment stopped at {at_ns / 1e9:.3f} s: {reason}")
         if event.start_ns <= self._last_ns:
             # At once: it may lie before setpoints already published (a trip is reported after the fact).
             self._announce(event)
             self._next_event += 1
         self._catch_up()
-        return f"stopped at {at_ns / 1e9:.3f} s: {reason}"
+        return True, f"stopped at {at_ns / 1e9:.3f} s: {reason}"
 
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        response.message = self._stop(max(self._last_ns, self._generator.t0_ns), "stop requested (~/stop)")
-        response.success = response.message.startswith("stopped")
+        response.success, response.message = self._stop(max(self._last_ns, self._generator.t0_ns),
+                                                        "stop requested (~/stop)")
         return response
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:

@@ -31,17 +31,18 @@ def test_output_dir_that_is_a_file_still_publishes_the_result(ros: Ros, tmp_path
     assert status.message == f"result file not written: cannot write {target}: exists and is not a directory"
     values = _values(inputs.results[0])
     assert float(values["pivot_distance_m"]) == pytest.approx(0.7158, rel=2e-3)  # the fit is in the result
-    assert values["result_file"] == ""
+    assert values["result_file"] == "" and values["status"] == "error"
+    assert inputs.d == []  # not on the topic a controller takes d_G from: the run did not end complete
     assert values["result_file_error"] == f"cannot write {target}: exists and is not a directory"
     assert os.listdir(tmp_path) == ["results"] and target.read_text() == "a file, not a directory\n"
 
-    # ~/fit still answers (it never did before), with the same reason (success says whether the fit succeeded).
+    # ~/fit still answers (it never did before), with the same reason, and no success: nothing was filed.
     client = ros.probe.create_client(Trigger, "/calibration/fit")
     assert client.wait_for_service(timeout_sec=5.0)
     future = client.call_async(Trigger.Request())
     ros.spin_until(future.done, what="the ~/fit answer")
     response = future.result()
-    assert response is not None
+    assert response is not None and not response.success
     assert f"result file not written: cannot write {target}: exists and is not a directory" in response.message
 
 
