@@ -4,9 +4,10 @@ Starts sim_clock, trajectory_generator, three drive_emulator (y1, y2, x3), laser
 the way ``ros2 run`` starts them, over DDS on this machine only, and shows the progress. Section 5.1: the step
 profile; prints the identified parameters beside the paper's Table 2. Section 5.2 (with the p1 just identified,
 or ``--p1``/``--pivot-result``): the Y sweep measured, the correction table computed and applied, the sweep
-measured again (``config/sweep.yaml``); prints the ISO 230-2 statistics before and after and writes a figure in
-the manner of the paper's Fig. 9 beside the result file (``results/angular_correction_<configuration>_<UTC
-time>.png``). With ``--record`` a recorder node
+measured again (``config/sweep.yaml``), once with the paper's bidirectional table and once with a table per
+approach direction (``--correction``: beyond the paper); prints the ISO 230-2 statistics before and after and writes
+a figure in the manner of the paper's Fig. 9, the corrections side by side, beside the last result file
+(``results/angular_correction_<configuration>_<UTC time>.png``). With ``--record`` a recorder node
 writes every topic of each run to a new bag. Run ``flexgantry-experiment --help`` (or ``python -m
 flexgantry_ros.bringup.experiment --help``).
 """
@@ -20,7 +21,7 @@ import os
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -97,6 +98,9 @@ class RunOptions:
     """The Section 5.2 sweep's params file: set, the run is the sweep instead of the step profile."""
     p1: float = 0.0
     """Section 5.2: the slope the calibration converts the yaw with, rad/m."""
+    correction_mode: str = "bidirectional"
+    """Section 5.2: the calibration's correction_mode (bidirectional: the paper's table; directional: one per
+    approach direction)."""
     machine_files: tuple[Path, ...] = ()
     """Further params files of the emulated machine, given to the drives and the laser after the truth file."""
 
@@ -147,6 +151,7 @@ def ros_arguments(node: SuiteNode) -> list[str]:
 def suite_of(opts: RunOptions) -> Testbench:
     """The testbench of a run (`flexgantry_ros.core.testbench`): the runner starts the clock itself (``~/start``)."""
     return testbench(opts.design, opts.truth, opts.configuration, opts.seed, sweep_file=opts.sweep_file, p1=opts.p1,
+                     correction_mode=opts.correction_mode,
                      machine_files=opts.machine_files, output_dir=opts.output_dir,
                      clock=ClockOptions(opts.rate, opts.clock_step, opts.lag, autostart=False),
                      record=None if opts.record is None else Recording(opts.record, opts.record_storage))
@@ -485,7 +490,8 @@ SWEEP_ROWS = (
 def sweep_table(configuration: str, document: dict[str, Any]) -> str:
     """The Section 5.2 result: the ISO 230-2 statistics of the yaw before and after the correction."""
     before, after = document.get("pass_0", {}), document.get("pass_1", {})
-    out = [f"Configuration {configuration}: yaw over the Y travel (ISO 230-2), before and after the correction",
+    mode = document.get("table_direction_mode", "bidirectional")
+    out = [f"Configuration {configuration}: yaw over the Y travel (ISO 230-2), before and after the {mode} correction",
            f"{'quantity (1e-6 rad)':30s}{'before':>10s}{'after':>10s}{'after/before':>14s}"]
     for label, key in SWEEP_ROWS:
         b, a = before.get(key), after.get(key)
@@ -564,8 +570,15 @@ def _truth_warning(design: Path, emulated: Sequence[Path]) -> str | None:
     return pivot_distance_warning(float(truth), float(design_d))
 
 
-def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path, float | None, Path | None]:
-    """The run's options, the sections to run, the sweep file, and p1 or a result file to take it from."""
+#: ``--correction``: the Section 5.2 runs, by the calibration's correction_mode, in order.
+CORRECTIONS = {"bidirectional": ("bidirectional",), "directional": ("directional",),
+               "both": ("bidirectional", "directional")}
+
+
+def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path, float | None, Path | None,
+                                                     tuple[str, ...]]:
+    """The run's options, the sections to run, the sweep file, p1 or a result file to take it from, and the
+    Section 5.2 runs' correction modes."""
     parser = argparse.ArgumentParser(prog="flexgantry-experiment", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", default="1a", choices=CONFIGURATIONS,
@@ -600,6 +613,10 @@ def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path,
                              "5.1 run, --p1 or --pivot-result), or 5.1 then 5.2 with its p1 (default)")
     parser.add_argument("--sweep", type=Path, help="Section 5.2: your own sweep params file (default the installed "
                                                    "config/sweep.yaml)")
+    parser.add_argument("--correction", choices=tuple(CORRECTIONS), default="both",
+                        help="Section 5.2: correct with the paper's bidirectional table, with a table per approach "
+                             "direction (beyond the paper), or both, one run after the other, drawn side by side "
+                             "(default)")
     p1 = parser.add_mutually_exclusive_group()
     p1.add_argument("--p1", type=float, help="Section 5.2 alone: the identified slope dphi/dx_rel, rad/m")
     p1.add_argument("--pivot-result", type=Path, help="Section 5.2 alone: a Section 5.1 result file to take p1 from")
@@ -639,7 +656,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path,
                       machine_files=tuple(a.machine))
     sections = ["5.1", "5.2"] if a.section == "both" else [a.section]
     sweep_file = a.sweep or config_dir / SWEEP_FILE
-    return opts, sections, sweep_file, a.p1, a.pivot_result
+    return opts, sections, sweep_file, a.p1, a.pivot_result, CORRECTIONS[a.correction]
 
 
 def _p1_of(path: Path) -> float:
@@ -658,28 +675,44 @@ def _report_run(outcome: RunResult, opts: RunOptions) -> None:
         print(f"recorded to {outcome.bag}")
 
 
-def run_sweep(opts: RunOptions, p1: float, sweep_file: Path) -> tuple[RunResult, dict[str, Any], Path]:
-    """Run Section 5.2 with ``p1``; the run, the result document (read from its file) and the figure written."""
+def run_sweep(opts: RunOptions, p1: float, sweep_file: Path, correction_mode: str) -> tuple[RunResult, dict[str, Any]]:
+    """Run Section 5.2 with ``p1`` and the calibration's ``correction_mode``; the run and the result document (read
+    from its file)."""
+    suffix = "_sweep" + ("_directional" if correction_mode == "directional" else "")
+    record = None if opts.record is None else opts.record.with_name(opts.record.name + suffix)
+    sweep_opts = dataclasses.replace(opts, sweep_file=sweep_file, p1=p1, record=record,
+                                     correction_mode=correction_mode)
+    outcome = run(sweep_opts)
+    return outcome, yaml.safe_load(Path(outcome.result["result_file"]).read_text(encoding="utf-8"))
+
+
+#: Panel titles of the figure, by correction mode.
+CORRECTION_LABELS = {"bidirectional": "after the bidirectional table (paper)",
+                     "directional": "after the direction-dependent tables"}
+
+
+def sweep_figure(opts: RunOptions, runs: Mapping[str, tuple[RunResult, dict[str, Any]]]) -> Path:
+    """The Fig. 9-like figure of the Section 5.2 runs (by correction mode, in order): the first run's uncorrected
+    pass, then each run's corrected pass; beside the last run's result file, named like it (a figure of an earlier
+    run is never replaced)."""
     # matplotlib only when a figure is drawn: the benchmarks and tests that import the runner do not need it.
     from flexgantry_ros.cli.figure import plot_correction
 
-    record = None if opts.record is None else opts.record.with_name(opts.record.name + "_sweep")
-    sweep_opts = dataclasses.replace(opts, sweep_file=sweep_file, p1=p1, record=record)
-    outcome = run(sweep_opts)
-    document = yaml.safe_load(Path(outcome.result["result_file"]).read_text(encoding="utf-8"))
-    # Beside the result file and named like it: a figure of an earlier run is never replaced.
-    figure = Path(outcome.result["result_file"]).with_suffix(".png")
-    panels = [(label, Iso230Result.from_dict(document[key])) for label, key in
-              (("before correction", "pass_0"), ("after correction", "pass_1")) if key in document]
+    documents = [document for _, document in runs.values()]
+    panels = [("before correction", Iso230Result.from_dict(documents[0]["pass_0"]))] if "pass_0" in documents[0] else []
+    panels += [(CORRECTION_LABELS[mode], Iso230Result.from_dict(document["pass_1"]))
+               for mode, (_, document) in runs.items() if "pass_1" in document]
+    last, _ = list(runs.values())[-1]
+    figure = Path(last.result["result_file"]).with_suffix(".png")
     plot_correction(figure, f"Configuration {opts.configuration}: yaw of the X slide over the Y travel "
                             f"(emulated, seed {opts.seed})", panels)
-    return outcome, document, figure
+    return figure
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     raise_on_stop_signals()
     try:
-        opts, sections, sweep_file, p1, pivot_result = parse_args(argv)
+        opts, sections, sweep_file, p1, pivot_result, corrections = parse_args(argv)
         if "5.1" in sections:
             print(f"Section 5.1 experiment, configuration {opts.configuration}, seed {opts.seed}: "
                   f"{opts.design}" + (f" + {opts.truth}" if opts.truth else ""))
@@ -691,12 +724,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             if p1 is None:
                 assert pivot_result is not None  # parse_args requires one of them
                 p1 = _p1_of(pivot_result)
-            print(f"\nSection 5.2 experiment, configuration {opts.configuration}, seed {opts.seed}, "
-                  f"p1 = {p1:.6g} rad/m: {sweep_file}")
-            outcome, document, figure = run_sweep(opts, p1, sweep_file)
-            print(sweep_table(opts.configuration, document))
-            _report_run(outcome, opts)
-            print(f"figure {figure}; correction table beside it")
+            runs: dict[str, tuple[RunResult, dict[str, Any]]] = {}
+            for mode in corrections:
+                print(f"\nSection 5.2 experiment, configuration {opts.configuration}, seed {opts.seed}, "
+                      f"p1 = {p1:.6g} rad/m, {mode} correction: {sweep_file}")
+                runs[mode] = outcome, document = run_sweep(opts, p1, sweep_file, mode)
+                print(sweep_table(opts.configuration, document))
+                _report_run(outcome, opts)
+            print(f"figure {sweep_figure(opts, runs)}; the correction tables in the same folder")
     except PartialResultError as exc:
         if "pivot_distance_m" in exc.outcome.result:
             print(comparison_table(opts.configuration, exc.outcome.result, truth_pivot_distance(opts.truth)))

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from flexgantry_ros.bringup.processes import package_share
+from flexgantry_ros.core.calibration.params import CORRECTION_MODES
 from flexgantry_ros.core.clock import SimClockParams
 from flexgantry_ros.core.paper import CONFIGURATIONS, TABLE2
 from flexgantry_ros.core.parameters import from_values
@@ -48,6 +49,8 @@ ARGUMENTS = (
                    "result as flexgantry-experiment --seed"),
     LaunchArgument("p1", "", "sweep: the slope dphi/dx_rel (rad/m) the calibration converts the yaw with (default "
                    "the paper's Table 2 value of the configuration)"),
+    LaunchArgument("correction_mode", "bidirectional", "sweep: bidirectional, the paper's one table for both "
+                   "directions; directional, a table per approach direction (beyond the paper)", CORRECTION_MODES),
     LaunchArgument("machine", "", "further params files of the emulated machine, comma-separated, read by the drives "
                    "and the laser after the truth file; a bare name is one of the installed config/ (monolithic.yaml)"),
     LaunchArgument("output_dir", str(DEFAULT_OUTPUT_DIR), "the calibration writes its results into "
@@ -109,5 +112,6 @@ def launch_testbench(values: Mapping[str, str], config_dir: Path | None = None) 
     machine = tuple(_machine_file(text.strip(), config_dir) for text in values["machine"].split(",") if text.strip())
     return testbench(design, truth, configuration, _seed(values["seed"]),
                      sweep_file=config_dir / SWEEP_FILE if sweep else None, p1=p1 if sweep else 0.0,
+                     correction_mode=values["correction_mode"],
                      machine_files=machine, output_dir=Path(values["output_dir"]),
                      clock=ClockOptions(clock.rate, clock.clock_step, clock.lag, autostart=True))

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from flexgantry_ros.core.calibration.correction import DirectionalCorrection
 from flexgantry_ros.core.paper import CONFIGURATIONS
 from flexgantry_ros.core.simulation.pivot_experiment import simulate_pivot_experiment
 from flexgantry_ros.core.simulation.sweep_experiment import SweepSimulationResult, simulate_sweep_experiment
@@ -58,7 +59,8 @@ def directional_table(results: dict[str, tuple[SweepSimulationResult, SweepSimul
         both = directional.passes[1].statistics
         cells = [" / ".join(f"{getattr(s, key) * URAD:.2f}" for s in (before, after, both))
                  for key in ("range_mean", "axis_reversal", "accuracy", "axis_repeatability")]
-        step = directional.directional.reversal_step()[0] if directional.directional is not None else float("nan")
+        correction = directional.table
+        step = correction.reversal_step()[0] if isinstance(correction, DirectionalCorrection) else float("nan")
         lines.append(f"| {name} | {bidirectional.p1:.5f} | " + " | ".join(cells) + f" | {step * 1e6:.2f} |")
     lines.append("")
     lines.append("Each cell: before correction / after the bidirectional table (the paper's) / after the "

@@ -200,7 +200,7 @@ def _calibrate(args: argparse.Namespace) -> int:
             path = write_new_yaml(args.output_dir, result.stem, result.document)
             print(f"result written to {path}")
             if result.table is not None:
-                stem = correction_table_stem(str(result.document["configuration"]))
+                stem = correction_table_stem(str(result.document["configuration"]), result.table)
                 csv_path, yaml_path = write_correction_files(args.output_dir, stem, result.table)
                 print(f"correction table written to {csv_path} and {yaml_path}")
     return exit_code(report)

@@ -1,6 +1,7 @@
 """A correction table for a motion controller: ``python -m flexgantry_ros.cli.export_table TABLE --format FMT``.
 
-Reads a table file the calibration wrote (``.csv`` or ``.yaml``, paper Section 5.2) and writes it, as new files
+Reads a table file the calibration wrote (``.csv`` or ``.yaml``, paper Section 5.2; a direction-dependent correction's
+file gives each direction's tables, marked with their direction) and writes it, as new files
 next to earlier ones (never over them), in one of the controllers' formats
 (`flexgantry_ros.core.calibration.exports`: what each format is, which documentation it was checked against, and
 what is assumed): ``twincat-nc`` (Tc2_MC2 ``MC_TableBasedPositionCompensation`` PLC declaration), ``twincat-nc-csv``,
@@ -24,9 +25,9 @@ from flexgantry_ros.core.calibration.exports import (
     DEFAULT_RESOLUTION,
     FORMATS,
     UNIT_SCALE,
-    DirectedTable,
     ExportOptions,
     Provenance,
+    directed_tables,
     export_table,
 )
 from flexgantry_ros.core.errors import ConfigurationError
@@ -34,8 +35,9 @@ from flexgantry_ros.core.io.results import ResultFileError
 
 
 def _configuration(path: Path) -> str:
-    """The configuration in a calibration's table file name ``correction_table_<configuration>_<UTC time>``."""
-    match = re.fullmatch(r"correction_table_(.+?)_\d{8}T\d{6}Z(?:_\d+)?", path.stem)
+    """The configuration in a calibration's table file name ``correction_table_<configuration>[_directional]_<UTC
+    time>``."""
+    match = re.fullmatch(r"correction_table_(.+?)(?:_directional)?_\d{8}T\d{6}Z(?:_\d+)?", path.stem)
     return match.group(1) if match else ""
 
 
@@ -69,7 +71,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                 logical_axes=(a.y1_logical_axis, a.y2_logical_axis))
         configuration = _configuration(a.table) if a.configuration is None else a.configuration
         report = export_table(a.out if a.out is not None else a.table.parent, a.table.stem, a.format,
-                              [DirectedTable(table)], options, Provenance(configuration, str(a.table)))
+                              directed_tables(table), options, Provenance(configuration, str(a.table)))
     except (ConfigurationError, ResultFileError, OSError) as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2

@@ -220,7 +220,8 @@ def configuration_files(config_dir: str | os.PathLike[str], configuration: str) 
 
 
 def testbench(design: Path, truth: Path | None, configuration: str, seed: int = 0, *,
-              sweep_file: Path | None = None, p1: float = 0.0, machine_files: Sequence[Path] = (),
+              sweep_file: Path | None = None, p1: float = 0.0, correction_mode: str = "bidirectional",
+              machine_files: Sequence[Path] = (),
               output_dir: Path = DEFAULT_OUTPUT_DIR, clock: ClockOptions | None = None,
               record: Recording | None = None) -> Testbench:
     """The suite of one run of an experiment.
@@ -238,6 +239,9 @@ def testbench(design: Path, truth: Path | None, configuration: str, seed: int = 
         Section 5.2: the sweep's params file, read after the design file by every node; the run is the sweep.
     p1 : float
         Section 5.2: the slope dphi/dx_rel (rad/m) the calibration converts the yaw with.
+    correction_mode : str
+        Section 5.2: the calibration's ``correction_mode``, ``bidirectional`` (the paper's table) or
+        ``directional`` (a table per approach direction).
     machine_files : sequence of Path
         Further params files of the emulated machine (``config/monolithic.yaml``), read by the drives and the
         laser after the truth file.
@@ -254,7 +258,7 @@ def testbench(design: Path, truth: Path | None, configuration: str, seed: int = 
     seeds = source_seeds(seed)
     own: dict[str, dict[str, Any]] = {
         "calibration": {"output_dir": str(output_dir / "results"), "configuration": configuration,
-                        **({"p1": p1} if sweep_file else {})},
+                        **({"p1": p1, "correction_mode": correction_mode} if sweep_file else {})},
     }
     if record is not None:
         own["recorder"] = {"output_dir": str(record.path.parent), "name": record.path.name,

@@ -13,7 +13,10 @@ are grouped by target, direction and run. Once the first pass is decided, the me
 removed), converted with p1 (the ``p1`` parameter, else the Section 5.1 result in ``pivot_result_file``, else
 this node's own last Section 5.1 fit), gives the correction table: written as CSV and YAML to ``output_dir`` and
 published on ``~/correction_table`` (std_msgs/Float64MultiArray, rows position, y1 and y2 correction in m,
-transient local), where the trajectory generator takes it for the second pass. At the end the ISO 230-2
+transient local), where the trajectory generator takes it for the second pass. With ``correction_mode:
+directional`` (beyond the paper) the correction has a table per approach direction from the mean unidirectional
+yaw: one message with the columns position, y1_positive, y2_positive, y1_negative, y2_negative, one CSV and one YAML
+file with both, and the exports with each table's direction. At the end the ISO 230-2
 statistics of every pass go to ``~/result`` and a YAML file.
 
 All of this is decided by `flexgantry_ros.core.calibration.run.CalibrationRun`, the object the bag calibration and

@@ -10,12 +10,14 @@ and run) when it begins, with its planned end, stamped with its start, on a tran
 or a bag reader, can tell every dwell window.
 
 Correction (`flexgantry_ros.core.protocols.generator`): a table from ``correction_file`` (CSV or YAML as the calibration
-writes them) corrects the Y setpoints from the start. With ``sweep.passes`` = 2 the sweep runs twice: after the
-first pass the generator waits for the table the calibration publishes on ``/calibration/correction_table``
-(std_msgs/Float64MultiArray) and runs the second pass with it. A malformed table (unsorted or non-finite
-positions, another layout, positions beyond the travel, a file that is not a table) is refused with the reason: a
-file's, and the generator runs uncorrected; a published one, and the generator keeps waiting for a valid table, the
-drives at rest. So is a table whose relative correction ``|y1 - y2|`` exceeds the joints' skew limit
+writes them) corrects the Y setpoints from the start. With ``sweep.passes`` = 2 the sweep runs twice: after the first
+pass the generator waits for the table the calibration publishes on ``/calibration/correction_table``
+(std_msgs/Float64MultiArray) and runs the second pass with it. A direction-dependent correction (a file or a message
+with the columns position, y1_positive, y2_positive, y1_negative, y2_negative) applies the table of the current
+direction of motion and changes tables at rest in the overrun of each reversal. A malformed table (unsorted or
+non-finite positions, another layout, positions beyond the travel, a file that is not a table) is refused with the
+reason: a file's, and the generator runs uncorrected; a published one, and the generator keeps waiting for a valid
+table, the drives at rest. So is a table whose relative correction ``|y1 - y2|`` exceeds the joints' skew limit
 (`flexgantry_ros.core.machine.joints.max_x_rel` of ``configuration`` with ``joints.allowable_stress``; for a
 configuration outside Table 1 the fallback bound of
 `flexgantry_ros.core.calibration.correction.check_correction_bound`). A profile whose x_rel exceeds that skew limit is
@@ -36,7 +38,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from flexgantry_ros.core.calibration.correction import CorrectionTable
+from flexgantry_ros.core.calibration.correction import DirectionalCorrection, correction_from_flat
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.interfaces import CORRECTION_TABLE_TOPIC, DIAGNOSTICS_TOPIC, GANTRY_JOINTS, SETPOINT_TOPIC
 from flexgantry_ros.core.parameters import specs
@@ -80,7 +82,7 @@ class TrajectoryGeneratorNode(GantryNode):
     def _on_table(self, msg: Float64MultiArray) -> None:
         self.count_received(CORRECTION_TABLE_TOPIC)
         try:
-            table = CorrectionTable.from_flat(list(msg.data), list(msg.layout.dim), data_offset=msg.layout.data_offset)
+            table = correction_from_flat(list(msg.data), list(msg.layout.dim), data_offset=msg.layout.data_offset)
             applied = self._generator.accept_table(table)
         except ConfigurationError as exc:
             self.drop(CORRECTION_TABLE_TOPIC, f"correction table refused: {exc}")
@@ -88,7 +90,9 @@ class TrajectoryGeneratorNode(GantryNode):
         if applied is None:
             self.get_logger().info("a correction table arrived before a pass that can take it: not used")
         else:
-            self.get_logger().info(f"correction table of {table.count} positions received: pass {applied} uses it")
+            kind = ("direction-dependent correction" if isinstance(table, DirectionalCorrection)
+                    else "correction table")
+            self.get_logger().info(f"{kind} of {table.count} positions received: pass {applied} uses it")
 
     def _stop(self, at_ns: int | None, reason: str) -> tuple[bool, str]:
         """Stop the experiment (`TrajectoryGenerator.stop`); whether it stopped now, and what happened."""

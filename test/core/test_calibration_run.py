@@ -10,11 +10,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from numpy.testing import assert_array_equal
 from test_bag_sweep_calibration import P1, sweep_streams
 from test_pivot_calibration import PARAMS, S, Streams, messages, streams
 from test_pivot_calibration import feed as feed_one
 
-from flexgantry_ros.core.calibration.correction import read_correction_csv, read_correction_yaml
+from flexgantry_ros.core.calibration.correction import (
+    CorrectionTable,
+    DirectionalCorrection,
+    build_directional_correction,
+    read_correction_csv,
+    read_correction_yaml,
+)
 from flexgantry_ros.core.calibration.params import CalibrationParams
 from flexgantry_ros.core.calibration.pivot import SampleRejected, fit_samples
 from flexgantry_ros.core.calibration.run import (
@@ -232,6 +239,39 @@ def test_with_files_the_result_and_the_table_are_written_before_they_are_handed_
     assert result.document["result_file"] == str(result.path)
     written: Mapping[str, object] = yaml.safe_load(result.path.read_text())
     assert written == {k: v for k, v in result.document.items() if k != "result_file"}
+
+
+def test_the_directional_mode_builds_writes_and_exports_a_table_per_direction(tmp_path: Path) -> None:
+    """correction_mode directional: the run hands out a DirectionalCorrection built from the first pass's mean
+    unidirectional deviations, writes it as one CSV and one YAML file with both tables, and exports each with its
+    direction; the bidirectional table of the same data is the mean of the two."""
+    params = dataclasses.replace(PARAMS, p1=P1, output_dir=str(tmp_path), correction_mode="directional",
+                                 export_formats=("sinumerik-cec",))
+    progress = feed(CalibrationRun(params, write_files=True), sweep_streams())
+    (decision,) = [p.table for p in progress if p.table is not None]
+    (result,) = results(progress)
+    correction = decision.table
+    assert isinstance(correction, DirectionalCorrection) and result.table is correction
+    assert decision.message.startswith("direction-dependent correction (a table per approach direction) of ")
+    first = result.passes[0].statistics
+    expected = build_directional_correction(first.positions, first.mean_up, first.mean_down, P1)
+    assert_array_equal(correction.positive.y1, expected.positive.y1)
+    assert_array_equal(correction.negative.y2, expected.negative.y2)
+    bidirectional = results(feed(CalibrationRun(dataclasses.replace(PARAMS, p1=P1)), sweep_streams()))[0].table
+    assert isinstance(bidirectional, CorrectionTable)
+    np.testing.assert_allclose(0.5 * (correction.positive.y1 + correction.negative.y1), bidirectional.y1,
+                               rtol=0, atol=1e-18)
+    csv_file, yaml_file, cec = decision.files
+    for read, path in ((read_correction_csv, csv_file), (read_correction_yaml, yaml_file)):
+        assert path.name.startswith("correction_table_synthetic_directional_")
+        back = read(path)
+        assert isinstance(back, DirectionalCorrection)
+        assert back.positive.y1.tolist() == correction.positive.y1.tolist()
+        assert back.negative.y1.tolist() == correction.negative.y1.tolist()
+    text = cec.read_text()
+    # y1 and y2 of the positive direction, then of the negative one.
+    assert [f"$AN_CEC_DIRECTION[{t}]={d}" in text.splitlines() for t, d in enumerate((1, 1, -1, -1))] == [True] * 4
+    assert result.document["table_direction_mode"] == "directional"
 
 
 @pytest.mark.fault("results")

@@ -9,11 +9,13 @@ from numpy.testing import assert_allclose, assert_array_equal
 
 from flexgantry_ros.core.calibration.correction import (
     COLUMN_LABEL,
+    DIRECTIONAL_COLUMN_LABEL,
     FALLBACK_MAX_X_REL,
     MAX_COMMON_CORRECTION,
     MAX_ROWS,
     ROW_LABEL,
     CorrectionTable,
+    DirectionalCorrection,
     FlatDimension,
     apply_correction,
     apply_correction_rate,
@@ -21,6 +23,7 @@ from flexgantry_ros.core.calibration.correction import (
     check_correction_bound,
     correction_csv_text,
     correction_document,
+    correction_from_flat,
     read_correction_csv,
     read_correction_yaml,
     write_correction_csv,
@@ -137,6 +140,62 @@ def test_flat_layout_round_trip_and_checks() -> None:
         CorrectionTable.from_flat(flat.data, flat.dims[:1], P1)
 
 
+def directional() -> DirectionalCorrection:
+    return DirectionalCorrection(small_table(), small_table(y1=[2e-6, -1e-6, 0.0], y2=[-2e-6, 1e-6, 0.0]))
+
+
+def test_a_direction_dependent_correction_travels_in_one_message_with_five_columns() -> None:
+    correction = directional()
+    flat = correction.to_flat()
+    assert flat.dims == (FlatDimension(ROW_LABEL, 3, 15), FlatDimension(DIRECTIONAL_COLUMN_LABEL, 5, 5))
+    assert DIRECTIONAL_COLUMN_LABEL == "position,y1_positive,y2_positive,y1_negative,y2_negative"
+    assert flat.data[:5] == (-0.1, 1e-6, -1e-6, 2e-6, -2e-6)
+    back = correction_from_flat(flat.data, flat.dims, P1)
+    assert isinstance(back, DirectionalCorrection)
+    for name in ("positions", "y1", "y2"):
+        assert_array_equal(getattr(back.positive, name), getattr(correction.positive, name))
+        assert_array_equal(getattr(back.negative, name), getattr(correction.negative, name))
+    one = correction_from_flat(small_table().to_flat().data, small_table().to_flat().dims, P1)
+    assert isinstance(one, CorrectionTable)
+    with pytest.raises(ConfigurationError, match="data length"):
+        correction_from_flat(flat.data[:-1], flat.dims, P1)
+    with pytest.raises(ConfigurationError, match="layout dimension"):  # a five-column row under another label
+        correction_from_flat(flat.data, (flat.dims[0], FlatDimension("columns", 5, 5)), P1)
+
+
+def test_a_direction_dependent_correction_is_one_file_with_both_tables(tmp_path: os.PathLike[str]) -> None:
+    correction = directional()
+    for write, read in ((write_correction_yaml, read_correction_yaml), (write_correction_csv, read_correction_csv)):
+        back = read(write(tmp_path, "t", correction))
+        assert isinstance(back, DirectionalCorrection) and back.p1 == P1
+        assert_array_equal(back.positive.y1, correction.positive.y1)
+        assert_array_equal(back.negative.y2, correction.negative.y2)
+    text = correction_csv_text(correction)
+    assert "# direction_mode: directional\n" in text
+    assert "\nposition,y1_positive,y2_positive,y1_negative,y2_negative\n" in text
+    document = correction_document(correction)["correction_table"]
+    assert document["direction_mode"] == "directional" and "y1_correction_m" not in document
+    assert document["y2_negative_correction_m"] == [-2e-6, 1e-6, 0.0]
+
+
+@pytest.mark.fault("files")
+@pytest.mark.parametrize(
+    ("edit", "match"),
+    [
+        (lambda text: text.replace("direction_mode: directional", "direction_mode: bidirectional"),
+         "direction_mode = 'bidirectional' is invalid: expected 'directional' for the columns"),
+        (lambda text: text.replace(",0,0\n", ",0\n"), "must hold 5 numbers"),
+    ],
+)
+def test_a_directional_file_whose_header_or_rows_do_not_fit_is_refused(tmp_path: os.PathLike[str], edit,  # type: ignore[no-untyped-def]
+                                                                       match: str) -> None:
+    path = os.path.join(tmp_path, "table.csv")
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(edit(correction_csv_text(directional())))
+    with pytest.raises(ConfigurationError, match=match):
+        read_correction_csv(path)
+
+
 @pytest.mark.parametrize(
     "positions", [TARGETS, TARGETS + np.r_[0.0, np.linspace(1e-3, -1e-3, 31), 0.0]], ids=["uniform", "irregular"]
 )
@@ -180,7 +239,7 @@ def test_writers_never_overwrite(tmp_path: os.PathLike[str]) -> None:
         (lambda text: text.replace("# count: 3", "# count: 4"), "count = '4' does not match"),
         (lambda text: text.replace("# units: m\n", ""), "lacks \\['units'\\]"),
         (lambda text: text.replace("position,y1_correction", "y,y1_correction"), "column row"),
-        (lambda text: text.replace("0.20000000000000001,", "0.2,x,"), "three numbers"),
+        (lambda text: text.replace("0.20000000000000001,", "0.2,x,"), "must hold 3 numbers"),
         (lambda text: text.replace("0.20000000000000001,", "0.5,"), "within the travel"),
     ],
 )

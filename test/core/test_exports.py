@@ -20,6 +20,7 @@ from test_pivot_calibration import PARAMS
 from flexgantry_ros.cli.export_table import main as export_main
 from flexgantry_ros.core.calibration.correction import (
     CorrectionTable,
+    DirectionalCorrection,
     build_correction_table,
     read_correction_csv,
     write_correction_csv,
@@ -276,6 +277,21 @@ def test_the_command_exports_a_calibration_table_and_refuses_bad_input_with_exit
     (st,) = (tmp_path / "yaml").iterdir()
     np.testing.assert_allclose(read_twincat_st(st.read_text())["Y2_Both"]["values"], table.y2 * 1e3,  # type: ignore[arg-type]
                                atol=RES * 1e3 / 2 + 1e-12)
+
+
+def test_the_command_exports_a_direction_dependent_correction_with_each_direction(tmp_path: Path) -> None:
+    """A calibration's directional file: the ISG list's pos and neg columns are the positive and the negative table
+    (bidirectional files give the same values in both), and the configuration comes from the file name."""
+    correction = DirectionalCorrection(table_on(TARGETS), build_correction_table(TARGETS, -yaw_curve(TARGETS), P1))
+    source = write_correction_yaml(tmp_path, "correction_table_1b_directional", correction)
+    out = tmp_path / "out"
+    assert export_main([str(source), "--format", "isg", "--out", str(out)]) == 0
+    y1_list = next(p for p in out.iterdir() if "_isg_Y1_" in p.name)
+    text = y1_list.read_text()
+    assert "# configuration: 1b" in text
+    entries = read_isg(text)
+    for key, table in (("pos", correction.positive), ("neg", correction.negative)):
+        np.testing.assert_allclose(isg_curve(entries, key)[1], table.y1, rtol=0, atol=RES / 2 + 1e-12)
 
 
 def test_the_calibration_writes_the_asked_exports_beside_its_table(tmp_path: Path) -> None:

@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from flexgantry_ros.core.calibration.correction import DirectionalCorrection
 from flexgantry_ros.core.paper import CONFIGURATIONS
 from flexgantry_ros.core.simulation.pivot_experiment import simulate_pivot_experiment
 from flexgantry_ros.core.simulation.sweep_experiment import SweepSimulationResult, simulate_sweep_experiment
@@ -82,8 +83,8 @@ def test_direction_dependent_tables_remove_the_reversal_the_bidirectional_table_
     first, after = (p.statistics for p in run(configuration, directional=True).passes)
     # The first pass is the same run: the same statistics, and the mean of both tables is the bidirectional one.
     assert repr(first) == repr(before)
-    correction = run(configuration, directional=True).directional
-    assert correction is not None
+    correction = run(configuration, directional=True).table
+    assert isinstance(correction, DirectionalCorrection)
     np.testing.assert_allclose(0.5 * (correction.positive.y1 + correction.negative.y1), run(configuration).table.y1,
                                rtol=0, atol=1e-18)
     assert after.axis_reversal <= before.axis_reversal / 3.0

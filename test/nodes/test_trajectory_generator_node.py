@@ -12,13 +12,18 @@ from typing import Any
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from numpy.testing import assert_allclose
+from numpy.testing import assert_allclose, assert_array_equal
 from ros_harness import Ros, overrides
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from flexgantry_ros.bringup.processes import ament_environment, package_executable
-from flexgantry_ros.core.calibration.correction import CorrectionTable, correction_csv_text
+from flexgantry_ros.core.calibration.correction import (
+    CorrectionTable,
+    DirectionalCorrection,
+    correction_csv_text,
+    correction_from_flat,
+)
 from flexgantry_ros.core.machine.joints import max_x_rel
 from flexgantry_ros.core.parameters import from_values
 from flexgantry_ros.core.protocols.generator import TrajectoryGenerator, TrajectoryGeneratorParams
@@ -152,6 +157,31 @@ def test_a_malformed_table_is_refused_and_the_second_pass_waits_for_a_valid_one(
     # the centre, each column gives 1e-6 m * 0.105 / 0.2, so y1 - y2 = 1.05e-6 m.
     assert not np.any(_x_rel([m for m in setpoints if stamp_to_ns(m.header.stamp) <= boundary]))
     assert_allclose(np.abs(_x_rel(setpoints, boundary)).max(), 1.05e-6, rtol=1e-6)
+
+
+def test_a_direction_dependent_correction_on_the_topic_runs_the_second_pass_as_the_core_generator(ros: Ros) -> None:
+    """The calibration's five-column message (correction_mode directional): the second pass applies the positive
+    table moving up and the negative one moving down, setpoint for setpoint as the core's generator does."""
+    generator, tables, setpoints, boundary = _first_pass(ros)
+    up = CorrectionTable(np.array([-0.2, 0.0, 0.2]), np.array([1e-6, 0.0, 1e-6]), np.array([-1e-6, 0.0, -1e-6]))
+    down = CorrectionTable(up.positions, -up.y1, -up.y2)
+    flat = DirectionalCorrection(up, down).to_flat()
+    msg = Float64MultiArray(data=list(flat.data))
+    msg.layout.dim = [MultiArrayDimension(label=d.label, size=d.size, stride=d.stride) for d in flat.dims]
+    tables.publish(msg)
+    end = boundary + 5 * 10**9
+    ros.spin_until(lambda: stamp_to_ns(setpoints[-1].header.stamp) == end, what="the second pass")
+    core = TrajectoryGenerator(from_values(TrajectoryGeneratorParams, SWEEP), 0)
+    core.catch_up(end)
+    assert core.last_ns == boundary and core.catch_up(end).waiting_for_table
+    assert core.accept_table(correction_from_flat(flat.data, flat.dims)) == 1
+    batch = core.catch_up(end)
+    second = [m for m in setpoints if stamp_to_ns(m.header.stamp) > boundary]
+    assert [stamp_to_ns(m.header.stamp) for m in second] == batch.stamps_ns.tolist()
+    assert_array_equal(np.array([m.position for m in second]).T, batch.positions)
+    x_rel = _x_rel(second)
+    assert x_rel.max() > 1e-7 and x_rel.min() < -1e-7  # both tables were applied
+    assert generator.dropped == {}
 
 
 @pytest.mark.fault("files")

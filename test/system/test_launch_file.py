@@ -163,17 +163,21 @@ CASES = {
         ["--config", "2a", "--section", "5.1", "--seed", "7", "--machine", "{config}/monolithic.yaml", "--rate", "2",
          "--clock-step", "0.1", "--lag", "0.5", "--output-dir", "elsewhere"]),
     "2b Section 5.2": ({"configuration": "2b", "experiment": "sweep", "p1": "1.807"},
-                       ["--config", "2b", "--section", "5.2", "--p1", "1.807"]),
+                       ["--config", "2b", "--section", "5.2", "--p1", "1.807", "--correction", "bidirectional"]),
+    "1a Section 5.2, a table per direction": (
+        {"experiment": "sweep", "p1": "1.397", "correction_mode": "directional"},
+        ["--section", "5.2", "--p1", "1.397", "--correction", "directional"]),
 }
 
 
 @pytest.mark.parametrize("case", CASES)
 def test_the_launch_file_starts_the_nodes_the_runner_starts(launch_file: types.ModuleType, case: str) -> None:
     arguments, runner_argv = CASES[case]
-    opts, sections, sweep_file, p1, _ = parse_args([a.format(config=package_share() / "config")
-                                                    for a in runner_argv])
+    opts, sections, sweep_file, p1, _, corrections = parse_args([a.format(config=package_share() / "config")
+                                                                 for a in runner_argv])
     if sections == ["5.2"]:  # as main() runs the sweep
-        opts = dataclasses.replace(opts, sweep_file=sweep_file, p1=p1)
+        (mode,) = corrections
+        opts = dataclasses.replace(opts, sweep_file=sweep_file, p1=p1, correction_mode=mode)
     runner = {label: _from_runner(argv) for label, argv in command_lines(suite_of(opts), suite_environment(7)).items()}
     nodes = [_from_launch(n) for n in launched(launch_file, **arguments)]
     assert [(n["executable"], n["namespace"]) for n in nodes] == [(r["executable"], r["namespace"])

@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from flexgantry_ros.bringup.experiment import RunOptions, run
-from flexgantry_ros.core.calibration.correction import read_correction_csv
+from flexgantry_ros.core.calibration.correction import DirectionalCorrection, read_correction_csv
 from flexgantry_ros.core.simulation.pivot_experiment import simulate_pivot_experiment
 from flexgantry_ros.core.simulation.sweep_experiment import simulate_sweep_experiment
 
@@ -56,18 +56,30 @@ SHORT_SWEEP = """/trajectory_generator:
 
 
 @pytest.mark.timeout(180)  # the run's own timeout is 120 s
-def test_the_sweep_as_processes_equals_the_core_simulation(tmp_path: Path) -> None:
-    """Section 5.2 (measure, table, re-measure with the table) is as deterministic as Section 5.1."""
+@pytest.mark.parametrize("mode", ["bidirectional", "directional"])
+def test_the_sweep_as_processes_equals_the_core_simulation(tmp_path: Path, mode: str) -> None:
+    """Section 5.2 (measure, correct, re-measure, as separate nodes) is as deterministic as Section 5.1, with the
+    paper's table and with a table per approach direction (the calibration's correction_mode)."""
     design, truth = CONFIG / "2b.yaml", CONFIG / "2b_truth.yaml"
     sweep = tmp_path / "sweep.yaml"
     sweep.write_text(SHORT_SWEEP)
     p1 = 1.807
     outcome = run(RunOptions(design=design, truth=truth, configuration="2b", seed=3, output_dir=tmp_path,
-                             timeout=120.0, progress=False, sweep_file=sweep, p1=p1))
-    core = simulate_sweep_experiment(design, sweep, truth, p1, seed=3)
+                             timeout=120.0, progress=False, sweep_file=sweep, p1=p1, correction_mode=mode))
+    core = simulate_sweep_experiment(design, sweep, truth, p1, seed=3, directional=mode == "directional")
     document = yaml.safe_load(Path(outcome.result["result_file"]).read_text())
     for k, result in enumerate(core.passes):
         assert document[f"pass_{k}"] == {"n_samples": result.n_samples, **result.statistics.to_dict()}
-    table = read_correction_csv(next((tmp_path / "results").glob("correction_table_2b_*.csv")))
-    assert table.y1.tolist() == core.table.y1.tolist() and table.positions.tolist() == core.table.positions.tolist()
-    assert document["pass_1"]["range_M_rad"] <= document["pass_0"]["range_M_rad"] / 5.0
+    assert document["table_direction_mode"] == mode
+    suffix = "_directional" if mode == "directional" else ""
+    (csv_file,) = (tmp_path / "results").glob(f"correction_table_2b{suffix}_2*.csv")
+    table = read_correction_csv(csv_file)
+    assert type(table) is type(core.table)
+    tables = zip(table.tables(), core.table.tables()) if isinstance(table, DirectionalCorrection) else [
+        (table, core.table)]
+    for read, computed in tables:
+        assert read.y1.tolist() == computed.y1.tolist() and read.positions.tolist() == computed.positions.tolist()
+    before, after = document["pass_0"], document["pass_1"]
+    assert after["range_M_rad"] <= before["range_M_rad"] / 5.0
+    if mode == "directional":  # the reversal too: what the paper's table leaves (issue 12)
+        assert after["axis_reversal_B_rad"] <= before["axis_reversal_B_rad"] / 3.0

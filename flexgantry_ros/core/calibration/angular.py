@@ -11,7 +11,8 @@ Per pass: `evaluate_iso230` of the samples (raw laser samples, averaged per dwel
 computed from the first pass: the mean bidirectional yaw with the curve's mean removed, converted with the
 identified p1 into x_rel and split half and half with opposite signs for y1 and y2
 (`flexgantry_ros.core.calibration.correction.build_correction_table`). Beyond the paper, `directional_correction`
-builds a table per approach direction from the same pass's mean unidirectional deviations.
+builds a table per approach direction from the same pass's mean unidirectional deviations; a `SweepSession` with
+``directional=True`` (the calibration's ``correction_mode: directional``) builds that one instead.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import yaml
 from numpy.typing import ArrayLike
 
 from flexgantry_ros.core.calibration.correction import (
+    Correction,
     CorrectionTable,
     DirectionalCorrection,
     build_correction_table,
@@ -157,7 +159,7 @@ def p1_from_result(document: Mapping[str, object], source: str) -> float:
     return float(value)
 
 
-def sweep_document(configuration: str, passes: list[SweepPass], table: CorrectionTable | None, p1_source: str,
+def sweep_document(configuration: str, passes: list[SweepPass], table: Correction | None, p1_source: str,
                    error: str | None = None) -> dict[str, object]:
     """The Section 5.2 result file's content: the ISO 230-2 statistics of every pass and the table's summary.
 
@@ -166,8 +168,8 @@ def sweep_document(configuration: str, passes: list[SweepPass], table: Correctio
     configuration : str
     passes : list of SweepPass
         The passes evaluated so far (the first uncorrected, a second with the table).
-    table : CorrectionTable or None
-        The table computed from the first pass.
+    table : CorrectionTable or DirectionalCorrection or None
+        The correction computed from the first pass.
     p1_source : str
         Where p1 came from (a parameter, a result file, this node's own Section 5.1 fit).
     error : str, optional
@@ -176,11 +178,13 @@ def sweep_document(configuration: str, passes: list[SweepPass], table: Correctio
     document: dict[str, object] = {"configuration": configuration, "experiment": "angular_correction",
                                    "p1_source": p1_source}
     if table is not None:
+        tables = table.tables() if isinstance(table, DirectionalCorrection) else (table,)
         document["p1_rad_per_m"] = float(table.p1)
+        document["table_direction_mode"] = table.header()["direction_mode"]
         document["table_count"] = table.count
-        document["table_start_m"] = table.start
-        document["table_step_m"] = table.uniform_spacing
-        document["table_max_correction_m"] = float(max(abs(table.y1).max(), abs(table.y2).max()))
+        document["table_start_m"] = tables[0].start
+        document["table_step_m"] = tables[0].uniform_spacing
+        document["table_max_correction_m"] = max(float(max(abs(t.y1).max(), abs(t.y2).max())) for t in tables)
     for result in passes:
         stats = result.statistics
         document[f"pass_{result.pass_index}"] = {"n_samples": result.n_samples, **stats.to_dict()}
@@ -213,17 +217,21 @@ class SweepSession:
         Configuration label, for the result.
     min_runs : int
         Fewest runs per target and direction.
+    directional : bool
+        Build a table per approach direction (`directional_correction`) instead of the paper's one.
     """
 
-    def __init__(self, p1: float | None, p1_source: str, configuration: str = "", min_runs: int = 2) -> None:
+    def __init__(self, p1: float | None, p1_source: str, configuration: str = "", min_runs: int = 2,
+                 directional: bool = False) -> None:
         self.p1 = p1
+        self.directional = directional
         self.p1_source = p1_source
         self.configuration = configuration
         self._calibration = SweepCalibration(min_runs)
         self._second_pass_ns: int | None = None
         self._taken = 0
-        self.table: CorrectionTable | None = None
-        """The correction table once the first pass is evaluated (None before, or when it failed)."""
+        self.table: Correction | None = None
+        """The correction once the first pass is evaluated (None before, or when it failed)."""
         self.error: str | None = None
         """Why the table could not be built, once that is known."""
         self.evaluated: dict[int, SweepPass] = {}
@@ -262,7 +270,9 @@ class SweepSession:
             if self.p1 is None:
                 raise CalibrationError("no p1 to convert the yaw into a correction: give the calibration the p1 "
                                        "parameter or a pivot_result_file, or run the Section 5.1 experiment first")
-            self.table = correction_table(self._calibration.evaluate(0, _short(selector)), self.p1)
+            first = self._calibration.evaluate(0, _short(selector))
+            build = directional_correction if self.directional else correction_table
+            self.table = build(first, self.p1)
         except (CalibrationError, ConfigurationError) as exc:  # e.g. a pass cut short by a stop: one target
             self.error = str(exc)
         return True

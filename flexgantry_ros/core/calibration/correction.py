@@ -18,11 +18,13 @@ mean of the bidirectional curve removed from both, so that their mean is the pap
 cancels the reversal ``B_i``. The trajectory generator applies the table of the current direction of motion
 (`flexgantry_ros.core.protocols.generator`).
 
-Layouts. `CorrectionTable.to_flat` / `CorrectionTable.from_flat` give the data, dimensions and offset of a
-``std_msgs/Float64MultiArray`` (without importing ROS): rows are the table positions, columns ``position``,
-``y1_correction``, ``y2_correction`` in m, row-major. `write_correction_yaml` and `write_correction_csv` write new
-files next to earlier ones, never over them; `read_correction_yaml` and `read_correction_csv` read them back and
-validate them.
+Layouts. `CorrectionTable.to_flat` (`DirectionalCorrection.to_flat`) / `correction_from_flat` give the data, dimensions
+and offset of a ``std_msgs/Float64MultiArray`` (without importing ROS): rows are the table positions, columns
+``position``, ``y1_correction``, ``y2_correction`` in m, row-major; a direction-dependent correction has the columns
+``position``, ``y1_positive``, ``y2_positive``, ``y1_negative``, ``y2_negative`` (`DIRECTIONAL_COLUMNS`) in one message.
+`write_correction_yaml` and `write_correction_csv` write new files next to earlier ones, never over them, one file per
+correction (``direction_mode`` bidirectional or directional in its header); `read_correction_yaml` and
+`read_correction_csv` read either back and validate it.
 """
 
 from __future__ import annotations
@@ -61,6 +63,16 @@ REFERENCE_AXIS = "x_lin"
 
 DIRECTION_MODE = "bidirectional"
 """One correction for both directions of motion (the only mode the paper's procedure gives)."""
+
+DIRECTIONAL_MODE = "directional"
+"""A correction per direction of motion (`DirectionalCorrection`, beyond the paper)."""
+
+DIRECTIONAL_COLUMNS: tuple[str, str, str, str, str] = (
+    "position", "y1_positive", "y2_positive", "y1_negative", "y2_negative")
+"""Column names of a direction-dependent correction's layouts, all in m."""
+
+DIRECTIONAL_COLUMN_LABEL = ",".join(DIRECTIONAL_COLUMNS)
+"""Label of a direction-dependent correction's flat layout's second dimension."""
 
 UNITS = "m"
 """Unit of positions and corrections in every layout."""
@@ -104,11 +116,12 @@ class FlatTable:
     Attributes
     ----------
     data : tuple of float
-        Row-major values, m: ``data[data_offset + 3 * row + column]``.
+        Row-major values, m: ``data[data_offset + k * row + column]`` with ``k`` columns.
     dims : tuple of FlatDimension
-        ``(ROW_LABEL, n, 3 n)`` and ``(COLUMN_LABEL, 3, 3)``.
+        ``(ROW_LABEL, n, k n)`` and ``(COLUMN_LABEL, 3, 3)`` for a `CorrectionTable`, ``(DIRECTIONAL_COLUMN_LABEL,
+        5, 5)`` for a `DirectionalCorrection`.
     data_offset : int
-        ``layout.data_offset``; 0 when written by `CorrectionTable.to_flat`.
+        ``layout.data_offset``; 0 when written by ``to_flat``.
     """
 
     data: tuple[float, ...]
@@ -131,6 +144,29 @@ def _column(value: ArrayLike, name: str) -> FloatArray:
         )
     array.setflags(write=False)
     return array
+
+
+def _to_flat(columns: Sequence[str], rows: FloatArray) -> FlatTable:
+    """A ``Float64MultiArray`` layout of ``rows`` (shape (n, k), m) with the column names ``columns``."""
+    n, k = rows.shape
+    return FlatTable(data=tuple(float(v) for v in rows.ravel()),
+                     dims=(FlatDimension(ROW_LABEL, n, k * n), FlatDimension(",".join(columns), k, k)))
+
+
+def _from_flat(data: Sequence[float], dims: Sequence[Any], columns: Sequence[str], data_offset: int) -> FloatArray:
+    """The rows (shape (n, k), m) of a ``Float64MultiArray`` layout, checked against `_to_flat`'s for ``columns``."""
+    label, k = ",".join(columns), len(columns)
+    if len(dims) != 2:
+        raise _problem("layout", [d.label for d in dims], f"2 dimensions ({ROW_LABEL!r}, {label!r})")
+    n = int(dims[0].size)
+    expected = ((ROW_LABEL, n, k * n), (label, k, k))
+    for dim, (name, size, stride) in zip(dims, expected, strict=True):
+        if (dim.label, int(dim.size), int(dim.stride)) != (name, size, stride):
+            raise _problem("layout dimension", (dim.label, dim.size, dim.stride),
+                           f"(label, size, stride) = {(name, size, stride)!r}")
+    if data_offset < 0 or len(data) < data_offset + k * n:
+        raise _problem("data length", len(data), f"at least data_offset + {k} * {n} = {data_offset + k * n} values")
+    return np.asarray(data[data_offset : data_offset + k * n], dtype=float).reshape(n, k)
 
 
 @dataclass(frozen=True, eq=False)
@@ -233,11 +269,7 @@ class CorrectionTable:
 
     def to_flat(self) -> FlatTable:
         """The table in ``std_msgs/Float64MultiArray`` layout (see `FlatTable`)."""
-        rows = np.column_stack([self.positions, self.y1, self.y2])
-        return FlatTable(
-            data=tuple(float(v) for v in rows.ravel()),
-            dims=(FlatDimension(ROW_LABEL, self.count, 3 * self.count), FlatDimension(COLUMN_LABEL, 3, 3)),
-        )
+        return _to_flat(COLUMNS, np.column_stack([self.positions, self.y1, self.y2]))
 
     @classmethod
     def from_flat(
@@ -269,21 +301,7 @@ class CorrectionTable:
         ConfigurationError
             Naming what does not match: labels, sizes, strides, data length, or the table's own checks.
         """
-        if len(dims) != 2:
-            raise _problem("layout", [d.label for d in dims], f"2 dimensions ({ROW_LABEL!r}, {COLUMN_LABEL!r})")
-        rows, columns = dims
-        n = int(rows.size)
-        expected = ((ROW_LABEL, n, 3 * n), (COLUMN_LABEL, 3, 3))
-        for dim, (label, size, stride) in zip(dims, expected, strict=True):
-            if (dim.label, int(dim.size), int(dim.stride)) != (label, size, stride):
-                raise _problem(
-                    "layout dimension",
-                    (dim.label, dim.size, dim.stride),
-                    f"(label, size, stride) = {(label, size, stride)!r}",
-                )
-        if data_offset < 0 or len(data) < data_offset + 3 * n:
-            raise _problem("data length", len(data), f"at least data_offset + 3 * {n} = {data_offset + 3 * n} values")
-        values = np.asarray(data[data_offset : data_offset + 3 * n], dtype=float).reshape(n, 3)
+        values = _from_flat(data, dims, COLUMNS, data_offset)
         return cls(values[:, 0], values[:, 1], values[:, 2], p1, travel_min, travel_max)
 
     def header(self) -> dict[str, Any]:
@@ -366,6 +384,35 @@ class DirectionalCorrection:
         """``(positive, negative)``."""
         return self.positive, self.negative
 
+    @property
+    def count(self) -> int:
+        """Number of table positions."""
+        return self.positive.count
+
+    @property
+    def p1(self) -> float:
+        """Slope the tables were computed with, rad/m (NaN when unknown)."""
+        return self.positive.p1
+
+    def header(self) -> dict[str, Any]:
+        """What every file layout states: the positive table's header (`CorrectionTable.header`: positions, p1 and
+        travel are the same for both) with ``direction_mode`` `DIRECTIONAL_MODE`."""
+        return {**self.positive.header(), "direction_mode": DIRECTIONAL_MODE}
+
+    def to_flat(self) -> FlatTable:
+        """Both tables in one ``std_msgs/Float64MultiArray`` layout, columns `DIRECTIONAL_COLUMNS`."""
+        a, b = self.positive, self.negative
+        return _to_flat(DIRECTIONAL_COLUMNS, np.column_stack([a.positions, a.y1, a.y2, b.y1, b.y2]))
+
+    @classmethod
+    def from_flat(cls, data: Sequence[float], dims: Sequence[FlatDimension], p1: float = math.nan,
+                  data_offset: int = 0, travel_min: float = TRAVEL_MIN,
+                  travel_max: float = TRAVEL_MAX) -> DirectionalCorrection:
+        """Both tables from a ``Float64MultiArray`` layout written by `to_flat` (as `CorrectionTable.from_flat`)."""
+        v = _from_flat(data, dims, DIRECTIONAL_COLUMNS, data_offset)
+        return cls(CorrectionTable(v[:, 0], v[:, 1], v[:, 2], p1, travel_min, travel_max),
+                   CorrectionTable(v[:, 0], v[:, 3], v[:, 4], p1, travel_min, travel_max))
+
     def reversal_step(self) -> tuple[float, float]:
         """Largest change of the y1 and of the y2 correction between the two tables over the table, m.
 
@@ -420,6 +467,15 @@ def build_directional_correction(
 
 Correction = CorrectionTable | DirectionalCorrection
 """What the trajectory generator applies: one table for both directions, or one per direction."""
+
+
+def correction_from_flat(data: Sequence[float], dims: Sequence[Any], p1: float = math.nan, data_offset: int = 0,
+                         travel_min: float = TRAVEL_MIN, travel_max: float = TRAVEL_MAX) -> Correction:
+    """A correction from a ``Float64MultiArray`` layout: a `DirectionalCorrection` when the column label is
+    `DIRECTIONAL_COLUMN_LABEL`, else a `CorrectionTable` (whose checks then name what does not match)."""
+    if len(dims) == 2 and dims[1].label == DIRECTIONAL_COLUMN_LABEL:
+        return DirectionalCorrection.from_flat(data, dims, p1, data_offset, travel_min, travel_max)
+    return CorrectionTable.from_flat(data, dims, p1, data_offset, travel_min, travel_max)
 
 
 def check_correction_bound(table: Correction, max_x_rel: float | None = None) -> None:
@@ -511,47 +567,71 @@ def apply_correction_rate(
 
 
 # -- files ----------------------------------------------------------------------------------------------------------
-def correction_document(table: CorrectionTable) -> dict[str, Any]:
-    """The YAML document of a table: the header's keys and the three columns, under ``correction_table``."""
-    return {
-        "correction_table": {
-            **table.header(),
-            "positions_m": [float(v) for v in table.positions],
-            "y1_correction_m": [float(v) for v in table.y1],
-            "y2_correction_m": [float(v) for v in table.y2],
-        }
-    }
+@dataclass(frozen=True)
+class _Layout:
+    """How the files lay out one kind of correction: its ``direction_mode``, CSV columns and YAML lists."""
+
+    mode: str
+    columns: tuple[str, ...]
+    yaml_keys: tuple[str, ...]
 
 
-def write_correction_yaml(directory: PathLike, stem: str, table: CorrectionTable) -> Path:
-    """Write the table to a new ``<stem>_<UTC time>[_<n>].yaml`` (`flexgantry_ros.core.io.results.write_new_yaml`)."""
+_LAYOUTS = (
+    _Layout(DIRECTION_MODE, COLUMNS, ("positions_m", "y1_correction_m", "y2_correction_m")),
+    _Layout(DIRECTIONAL_MODE, DIRECTIONAL_COLUMNS, ("positions_m", "y1_positive_correction_m",
+                                                    "y2_positive_correction_m", "y1_negative_correction_m",
+                                                    "y2_negative_correction_m")),
+)
+
+
+def _layout_of(correction: Correction) -> tuple[_Layout, FloatArray]:
+    """The file layout of a correction and its columns as rows (shape (n, k), m)."""
+    if isinstance(correction, DirectionalCorrection):
+        a, b = correction.positive, correction.negative
+        return _LAYOUTS[1], np.column_stack([a.positions, a.y1, a.y2, b.y1, b.y2])
+    return _LAYOUTS[0], np.column_stack([correction.positions, correction.y1, correction.y2])
+
+
+def correction_document(table: Correction) -> dict[str, Any]:
+    """The YAML document of a correction: the header's keys and the columns, under ``correction_table``
+    (``positions_m``, ``y1_correction_m``, ``y2_correction_m``; a direction-dependent correction has
+    ``y1_positive_correction_m``, ``y2_positive_correction_m``, ``y1_negative_correction_m`` and
+    ``y2_negative_correction_m`` instead of the two columns)."""
+    layout, rows = _layout_of(table)
+    columns = {key: [float(v) for v in rows[:, i]] for i, key in enumerate(layout.yaml_keys)}
+    return {"correction_table": {**table.header(), **columns}}
+
+
+def write_correction_yaml(directory: PathLike, stem: str, table: Correction) -> Path:
+    """Write the correction to a new ``<stem>_<UTC time>[_<n>].yaml``
+    (`flexgantry_ros.core.io.results.write_new_yaml`)."""
     return write_new_yaml(directory, stem, correction_document(table))
 
 
-def correction_csv_text(table: CorrectionTable) -> str:
+def correction_csv_text(table: Correction) -> str:
     """The CSV layout: ``# key: value`` header lines (`CorrectionTable.header`; an empty value for irregular
-    spacing), a
-    column row, one row per position.
+    spacing), a column row (`COLUMNS`, or `DIRECTIONAL_COLUMNS`), one row per position.
 
     Values are written with 17 significant digits (the header's with Python's shortest repr), so reading gives back
     the same floats.
     """
+    layout, rows = _layout_of(table)
     lines = [f"# {key}: {'' if value is None else value}" for key, value in table.header().items()]
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(COLUMNS)
-    for row in zip(table.positions, table.y1, table.y2, strict=True):
+    writer.writerow(layout.columns)
+    for row in rows:
         writer.writerow([f"{float(v):.17g}" for v in row])
     return "\n".join(lines) + "\n" + buffer.getvalue()
 
 
-def write_correction_csv(directory: PathLike, stem: str, table: CorrectionTable) -> Path:
-    """Write the table to a new ``<stem>_<UTC time>[_<n>].csv``, never over an existing file."""
+def write_correction_csv(directory: PathLike, stem: str, table: Correction) -> Path:
+    """Write the correction to a new ``<stem>_<UTC time>[_<n>].csv``, never over an existing file."""
     return write_new_text(directory, stem, correction_csv_text(table), ".csv")
 
 
-def write_correction_files(directory: PathLike, stem: str, table: CorrectionTable) -> tuple[Path, Path]:
-    """Write the table as a new CSV and a new YAML file (`write_correction_csv`, `write_correction_yaml`).
+def write_correction_files(directory: PathLike, stem: str, table: Correction) -> tuple[Path, Path]:
+    """Write the correction as a new CSV and a new YAML file (`write_correction_csv`, `write_correction_yaml`).
 
     Raises
     ------
@@ -592,10 +672,9 @@ def _read_text(path: PathLike) -> str:
         raise ConfigurationError(f"{path}: not a UTF-8 text file ({err.reason} at byte {err.start})") from None
 
 
-def _table_from_header(
-    header: Mapping[str, Any], positions: ArrayLike, y1: ArrayLike, y2: ArrayLike, source: str
-) -> CorrectionTable:
-    """Check a file's header against its columns and build the table."""
+def _table_from_header(header: Mapping[str, Any], layout: _Layout, columns: Sequence[ArrayLike],
+                       source: str) -> Correction:
+    """Check a file's header against its layout and columns and build the correction."""
     required = (
         "reference_axis",
         "direction_mode",
@@ -612,18 +691,21 @@ def _table_from_header(
     missing = [key for key in required if key not in header]
     if missing:
         raise ConfigurationError(f"{source}: header lacks {missing}; expected all of {list(required)}")
-    for key, expected in (("reference_axis", REFERENCE_AXIS), ("direction_mode", DIRECTION_MODE), ("units", UNITS)):
+    for key, expected in (("reference_axis", REFERENCE_AXIS), ("direction_mode", layout.mode), ("units", UNITS)):
         if header[key] != expected:
-            raise ConfigurationError(f"{source}: {key} = {header[key]!r} is invalid: expected {expected!r}")
+            raise ConfigurationError(f"{source}: {key} = {header[key]!r} is invalid: expected {expected!r}"
+                                     + (f" for the columns {','.join(layout.columns)}"
+                                        if key == "direction_mode" else ""))
     try:
         p1, low, high = (float(header[key]) for key in ("p1_rad_per_m", "travel_min_m", "travel_max_m"))
     except (TypeError, ValueError) as err:
         raise ConfigurationError(
             f"{source}: p1_rad_per_m, travel_min_m and travel_max_m must be numbers: {err}"
         ) from None
-    table = CorrectionTable(
-        _numbers(positions, "positions", source), _numbers(y1, "y1", source), _numbers(y2, "y2", source), p1, low, high
-    )
+    names = ("positions", *layout.columns[1:])
+    values = [_numbers(column, name, source) for column, name in zip(columns, names, strict=True)]
+    tables = [CorrectionTable(values[0], values[i], values[i + 1], p1, low, high) for i in range(1, len(values), 2)]
+    table: Correction = tables[0] if len(tables) == 1 else DirectionalCorrection(*tables)
     written = table.header()
     for key in ("count", "start_m", "step_m"):
         stated, actual = header[key], written[key]
@@ -641,8 +723,8 @@ def _table_from_header(
     return table
 
 
-def read_correction_yaml(path: PathLike) -> CorrectionTable:
-    """Read and validate a table written by `write_correction_yaml`.
+def read_correction_yaml(path: PathLike) -> Correction:
+    """Read and validate a correction written by `write_correction_yaml` (either layout).
 
     Raises
     ------
@@ -660,21 +742,21 @@ def read_correction_yaml(path: PathLike) -> CorrectionTable:
     if not isinstance(document, dict) or not isinstance(document.get("correction_table"), dict):
         raise ConfigurationError(f"{path}: expected a mapping with a 'correction_table' mapping")
     body = document["correction_table"]
-    columns = [f"{name}_m" for name in ("positions", "y1_correction", "y2_correction")]
-    missing = [key for key in columns if not isinstance(body.get(key), list)]
+    layout = _LAYOUTS[1] if body.get("direction_mode") == DIRECTIONAL_MODE else _LAYOUTS[0]
+    missing = [key for key in layout.yaml_keys if not isinstance(body.get(key), list)]
     if missing:
         raise ConfigurationError(f"{path}: correction_table lacks the list(s) {missing}")
-    return _table_from_header(body, body[columns[0]], body[columns[1]], body[columns[2]], str(path))
+    return _table_from_header(body, layout, [body[key] for key in layout.yaml_keys], str(path))
 
 
-def read_correction_csv(path: PathLike) -> CorrectionTable:
-    """Read and validate a table written by `write_correction_csv`.
+def read_correction_csv(path: PathLike) -> Correction:
+    """Read and validate a correction written by `write_correction_csv` (either layout).
 
     Raises
     ------
     ConfigurationError
         As `read_correction_yaml`, and for a column row other than ``position,y1_correction,y2_correction``
-        or a row that is not three numbers.
+        (or `DIRECTIONAL_COLUMNS`) or a row that does not hold one number per column.
     """
     header: dict[str, Any] = {}
     body: list[str] = []
@@ -687,15 +769,18 @@ def read_correction_csv(path: PathLike) -> CorrectionTable:
         elif line.strip():
             body.append(line)
     rows = list(csv.reader(body))
-    if not rows or tuple(rows[0]) != COLUMNS:
+    layout = next((one for one in _LAYOUTS if rows and tuple(rows[0]) == one.columns), None)
+    if layout is None:
         raise ConfigurationError(
-            f"{path}: expected the column row {','.join(COLUMNS)}, got {','.join(rows[0]) if rows else 'no rows'}"
+            f"{path}: expected the column row {','.join(COLUMNS)} (or {DIRECTIONAL_COLUMN_LABEL}), got "
+            f"{','.join(rows[0]) if rows else 'no rows'}"
         )
-    short = next((i for i, row in enumerate(rows[1:], start=1) if len(row) != len(COLUMNS)), None)
+    k = len(layout.columns)
+    short = next((i for i, row in enumerate(rows[1:], start=1) if len(row) != k), None)
     if short is not None:
-        raise ConfigurationError(f"{path}: every row must hold three numbers (m): row {short} is {rows[short]!r}")
+        raise ConfigurationError(f"{path}: every row must hold {k} numbers (m): row {short} is {rows[short]!r}")
     try:
-        values = np.array([[float(v) for v in row] for row in rows[1:]], dtype=float).reshape(-1, 3)
+        values = np.array([[float(v) for v in row] for row in rows[1:]], dtype=float).reshape(-1, k)
     except ValueError as err:
-        raise ConfigurationError(f"{path}: every row must hold three numbers (m): {err}") from None
-    return _table_from_header(header, values[:, 0], values[:, 1], values[:, 2], str(path))
+        raise ConfigurationError(f"{path}: every row must hold {k} numbers (m): {err}") from None
+    return _table_from_header(header, layout, list(values.T), str(path))

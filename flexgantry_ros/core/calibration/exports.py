@@ -58,7 +58,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from flexgantry_ros.core.calibration.correction import CorrectionTable, PathLike
+from flexgantry_ros.core.calibration.correction import Correction, CorrectionTable, DirectionalCorrection, PathLike
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.io.results import write_new_text
 
@@ -106,6 +106,14 @@ class DirectedTable:
 
     table: CorrectionTable
     direction: Direction = Direction.BOTH
+
+
+def directed_tables(correction: Correction) -> list[DirectedTable]:
+    """The tables of a correction with their directions: one for both, or the positive and the negative one."""
+    if isinstance(correction, DirectionalCorrection):
+        return [DirectedTable(correction.positive, Direction.POSITIVE),
+                DirectedTable(correction.negative, Direction.NEGATIVE)]
+    return [DirectedTable(correction)]
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,9 @@ from flexgantry_ros.core.calibration.pivot_fit import (
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.parameters import param
 
+#: The Section 5.2 corrections the calibration can build (`CalibrationParams.correction_mode`).
+CORRECTION_MODES = ("bidirectional", "directional")
+
 #: Fully qualified name of the calibration node, whose params-file section the calibration reads.
 CALIBRATION_NODE = "/calibration"
 
@@ -55,6 +58,10 @@ class CalibrationParams:
         Section 5.2: a Section 5.1 result file of the calibration to take p1 from ("" for none).
     min_runs : int
         Section 5.2: fewest runs per target and direction (ISO 230-2 asks for 5).
+    correction_mode : str
+        Section 5.2: ``bidirectional``, the paper's one table for both directions of motion; ``directional``, a
+        table per approach direction (`flexgantry_ros.core.calibration.correction.DirectionalCorrection`, beyond
+        the paper), published and written as one correction with both.
     export_formats : tuple of str
         Section 5.2: controller formats (`flexgantry_ros.core.calibration.exports.FORMATS`) the correction table is
         also written in, beside its CSV and YAML files, with the formats' default options; ``("",)`` (ROS cannot
@@ -84,6 +91,9 @@ class CalibrationParams:
                       "it from pivot_result_file or this node's own Section 5.1 fit", "rad/m", 0.0, 100.0)
     pivot_result_file: str = param("", "sweep: a Section 5.1 result file of this node to take p1 from")
     min_runs: int = param(2, "sweep: fewest runs per target and direction (ISO 230-2 asks for 5)", "", 2, 1000)
+    correction_mode: str = param("bidirectional", "sweep: bidirectional (the paper's one table for both directions) "
+                                 "or directional (a table per approach direction, beyond the paper)",
+                                 choices=CORRECTION_MODES)
     export_formats: tuple[str, ...] = param(("",), "sweep: controller formats the correction table is also written "
                                             f"in ({', '.join(FORMATS)}); [''] (ROS cannot type an empty list): none")
 

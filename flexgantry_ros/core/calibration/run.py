@@ -36,8 +36,8 @@ from pathlib import Path
 from typing import Any
 
 from flexgantry_ros.core.calibration.angular import SweepPass, SweepSession, read_p1
-from flexgantry_ros.core.calibration.correction import CorrectionTable, write_correction_files
-from flexgantry_ros.core.calibration.exports import DirectedTable, Provenance, export_table
+from flexgantry_ros.core.calibration.correction import Correction, DirectionalCorrection, write_correction_files
+from flexgantry_ros.core.calibration.exports import Provenance, directed_tables, export_table
 from flexgantry_ros.core.calibration.params import CalibrationParams
 from flexgantry_ros.core.calibration.pivot import (
     Completeness,
@@ -64,9 +64,11 @@ def result_stem(experiment: str, configuration: str) -> str:
     return f"{experiment}_{configuration or 'run'}"
 
 
-def correction_table_stem(configuration: str) -> str:
-    """Stem of the correction table's file names: ``correction_table_<configuration or 'run'>``."""
-    return f"correction_table_{configuration or 'run'}"
+def correction_table_stem(configuration: str, table: Correction | None = None) -> str:
+    """Stem of the correction table's file names: ``correction_table_<configuration or 'run'>``, with
+    ``_directional`` after it for a direction-dependent correction."""
+    suffix = "_directional" if isinstance(table, DirectionalCorrection) else ""
+    return f"correction_table_{configuration or 'run'}{suffix}"
 
 
 @dataclass(frozen=True)
@@ -87,8 +89,9 @@ class CalibrationResult:
         The Section 5.1 fit.
     passes : tuple of SweepPass
         The Section 5.2 passes evaluated, by pass index.
-    table : CorrectionTable or None
-        The Section 5.2 correction table (positions and corrections in m).
+    table : CorrectionTable or DirectionalCorrection or None
+        The Section 5.2 correction (positions and corrections in m; one table per direction with
+        ``correction_mode: directional``).
     path : Path or None
         The result file, once written.
     """
@@ -98,7 +101,7 @@ class CalibrationResult:
     error: str | None
     fit: PivotFit | None = None
     passes: tuple[SweepPass, ...] = ()
-    table: CorrectionTable | None = None
+    table: Correction | None = None
     path: Path | None = None
 
     @property
@@ -162,8 +165,8 @@ class TableDecision:
 
     Attributes
     ----------
-    table : CorrectionTable or None
-        The table; None when it could not be built (`error` says why).
+    table : CorrectionTable or DirectionalCorrection or None
+        The correction (``correction_mode``); None when it could not be built (`error` says why).
     error : str or None
     p1_source : str
         Where the p1 the table was computed with came from.
@@ -174,7 +177,7 @@ class TableDecision:
         Why the files could not be written.
     """
 
-    table: CorrectionTable | None
+    table: Correction | None
     error: str | None
     p1_source: str
     files: tuple[Path, ...] = ()
@@ -187,7 +190,9 @@ class TableDecision:
             return f"no correction table: {self.error}"
         written = (f"files not written: {self.files_error}" if self.files_error is not None
                    else ", ".join(str(p) for p in self.files) or "no files written")
-        return (f"correction table of {self.table.count} positions from p1 = {self.table.p1:.6g} rad/m "
+        kind = ("direction-dependent correction (a table per approach direction)"
+                if isinstance(self.table, DirectionalCorrection) else "correction table")
+        return (f"{kind} of {self.table.count} positions from p1 = {self.table.p1:.6g} rad/m "
                 f"({self.p1_source}): {written}")
 
 
@@ -437,13 +442,13 @@ class CalibrationRun:
             p1, source = self._own_p1, "this node's Section 5.1 fit"
         else:
             p1, source = None, "none"
-        return SweepSession(p1, source, p.configuration, p.min_runs), problem
+        return SweepSession(p1, source, p.configuration, p.min_runs, p.correction_mode == "directional"), problem
 
     def _table_decision(self, session: SweepSession) -> TableDecision:
         decision = TableDecision(session.table, session.error, session.p1_source)
         if session.table is None or not self._write_files:
             return decision
-        stem = correction_table_stem(self.params.configuration)
+        stem = correction_table_stem(self.params.configuration, session.table)
         try:
             files: tuple[Path, ...] = write_correction_files(self.params.output_dir, stem, session.table)
         except ResultFileError as exc:
@@ -452,7 +457,7 @@ class CalibrationRun:
         provenance = Provenance(self.params.configuration, str(files[0]))
         try:
             for fmt in self.params.exports:
-                files += export_table(self.params.output_dir, stem, fmt, [DirectedTable(session.table)],
+                files += export_table(self.params.output_dir, stem, fmt, directed_tables(session.table),
                                       provenance=provenance).paths
         except (ConfigurationError, ResultFileError) as exc:
             # The CSV and YAML files stand; an export the controller would not take is said, not half written.

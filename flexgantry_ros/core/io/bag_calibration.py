@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
-from flexgantry_ros.core.calibration.correction import CorrectionTable
+from flexgantry_ros.core.calibration.correction import Correction, correction_from_flat
 from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CalibrationParams
 from flexgantry_ros.core.calibration.pivot import SampleRejected
 from flexgantry_ros.core.calibration.run import (
@@ -71,9 +71,9 @@ class BagResult:
         What the user should know about the data (a damaged bag, an experiment cut short).
     online : dict of str to str, or None
         The result the online calibration published during the recording, when the bag holds it.
-    table : CorrectionTable or None
+    table : CorrectionTable or DirectionalCorrection or None
         The Section 5.2 correction table (positions and corrections in m), when the calibration built one.
-    online_table : CorrectionTable or None
+    online_table : CorrectionTable or DirectionalCorrection or None
         The table the online calibration published during the recording (p1 unknown: NaN), when the bag holds it.
     """
 
@@ -83,8 +83,8 @@ class BagResult:
     error: str | None
     warnings: list[str] = field(default_factory=list)
     online: dict[str, str] | None = None
-    table: CorrectionTable | None = None
-    online_table: CorrectionTable | None = None
+    table: Correction | None = None
+    online_table: Correction | None = None
 
 
 class BagCalibration(Protocol):
@@ -274,14 +274,14 @@ class AngularCorrectionFromBag(_RunFromBag):
 
     def __init__(self, params: CalibrationParams) -> None:
         super().__init__(params)
-        self._online: list[tuple[dict[str, str], CorrectionTable | None]] = []
-        self._online_table: CorrectionTable | None = None
+        self._online: list[tuple[dict[str, str], Correction | None]] = []
+        self._online_table: Correction | None = None
 
     def _on_online(self, topic: str, msg: Any) -> None:
         if topic == CORRECTION_TABLE_TOPIC:
             try:
-                self._online_table = CorrectionTable.from_flat(list(msg.data), msg.layout.dim,
-                                                               data_offset=int(msg.layout.data_offset))
+                self._online_table = correction_from_flat(list(msg.data), msg.layout.dim,
+                                                          data_offset=int(msg.layout.data_offset))
             except ConfigurationError as exc:
                 self._warnings.append(f"the online table on {topic} cannot be read: {exc}")
                 self._online_table = None

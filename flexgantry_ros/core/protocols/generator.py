@@ -51,7 +51,6 @@ from numpy.typing import NDArray
 from flexgantry_ros.core.calibration.correction import (
     FALLBACK_MAX_X_REL,
     Correction,
-    CorrectionTable,
     DirectionalCorrection,
     apply_correction,
     apply_correction_rate,
@@ -347,8 +346,8 @@ class TrajectoryGeneratorParams:
                                name="sweep.x_rel")
     sweep_passes: int = param(1, "sweep: 2 re-measures with the correction table the calibration publishes after "
                               "the first pass", "", 1, 2, name="sweep.passes")
-    correction_file: str = param("", "a correction table (CSV or YAML, as the calibration writes it) applied from "
-                                 "the start; empty: none")
+    correction_file: str = param("", "a correction (CSV or YAML, as the calibration writes it: one table, or a "
+                                 "table per direction) applied from the start; empty: none")
     configuration: str = param("", "machine configuration (1a, 1b, 2a, 2b) whose joints' skew limit bounds a "
                                "correction table's |y1 - y2|; other values: a 1 mm bound")
     allowable_stress: float = param(SPRING_STEEL_ALLOWABLE_STRESS, "allowable stress of the joints' spring-steel "
@@ -383,8 +382,9 @@ class TrajectoryGeneratorParams:
         return self.x_rel_max if self.profile == "step" else abs(self.sweep_x_rel)
 
 
-def read_correction_file(path: str | Path) -> CorrectionTable:
-    """A correction table from a ``.csv`` or ``.yaml``/``.yml`` file; ConfigurationError or OSError says why not."""
+def read_correction_file(path: str | Path) -> Correction:
+    """A correction (one table, or a direction-dependent one) from a ``.csv`` or ``.yaml``/``.yml`` file as the
+    calibration writes them; ConfigurationError or OSError says why not."""
     suffix = Path(path).suffix.lower()
     if suffix == ".csv":
         return read_correction_csv(path)

@@ -14,9 +14,9 @@
   parameter): after the first pass the table from its statistics and the identified p1, at the end the statistics
   of both.
 
-With ``directional=True`` (beyond the paper) the second pass runs with the direction-dependent correction of the
-first pass instead (`flexgantry_ros.core.calibration.angular.directional_correction`, from the same samples the
-calibration evaluated); the first pass and its bidirectional table are the same as without.
+With ``directional=True`` (beyond the paper) the calibration runs with ``correction_mode: directional``: it builds the
+direction-dependent correction of the first pass (`flexgantry_ros.core.calibration.angular.directional_correction`)
+and the second pass runs with it; the first pass is the same as without.
 """
 
 from __future__ import annotations
@@ -30,8 +30,8 @@ from types import MappingProxyType
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from flexgantry_ros.core.calibration.angular import SweepCalibration, SweepPass, directional_correction
-from flexgantry_ros.core.calibration.correction import CorrectionTable, DirectionalCorrection
+from flexgantry_ros.core.calibration.angular import SweepCalibration, SweepPass
+from flexgantry_ros.core.calibration.correction import Correction
 from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CalibrationParams
 from flexgantry_ros.core.calibration.pivot import PivotSampleSelector
 from flexgantry_ros.core.calibration.run import Progress
@@ -63,8 +63,9 @@ class SweepSimulationResult:
     ----------
     passes : tuple of SweepPass
         The calibration's evaluation of each pass (the first uncorrected, the second with the table).
-    table : CorrectionTable
-        The correction table computed from the first pass.
+    table : CorrectionTable or DirectionalCorrection
+        The correction the calibration computed from the first pass (one per direction with ``directional=True``),
+        that the second pass ran with.
     true_curve : ndarray, shape (count,)
         The emulated machine's mean bidirectional yaw at the targets in the first pass without the laser's noise
         and jitter (dwell means of the noise-free yaw over the calibration's samples), rad: what a perfect
@@ -73,8 +74,6 @@ class SweepSimulationResult:
         The same for the second pass (nan without one), rad.
     p1 : float
         The slope the table was computed with, rad/m.
-    directional : DirectionalCorrection or None
-        The direction-dependent correction the second pass ran with (``directional=True``), else None.
     configuration : str
     seed : int
     drives : mapping of str to DriveRecord
@@ -84,7 +83,7 @@ class SweepSimulationResult:
     """
 
     passes: tuple[SweepPass, ...]
-    table: CorrectionTable
+    table: Correction
     true_curve: NDArray[np.float64]
     true_corrected: NDArray[np.float64]
     p1: float
@@ -92,7 +91,6 @@ class SweepSimulationResult:
     seed: int
     drives: Mapping[str, DriveRecord] = field(repr=False)
     wall_time: float = 0.0
-    directional: DirectionalCorrection | None = None
 
 
 def simulate_sweep_experiment(
@@ -146,7 +144,8 @@ def simulate_sweep_experiment(
     quiet_p = replace(laser_p, noise_std=0.0, yaw_jitter_std=0.0, resolution=1e-15)
     # The calibration as the suite starts it for Section 5.2: with the identified p1 as its parameter.
     params = dataclasses.replace(
-        from_values(CalibrationParams, node_parameters(design, CALIBRATION_NODE), CALIBRATION_NODE), p1=p1)
+        from_values(CalibrationParams, node_parameters(design, CALIBRATION_NODE), CALIBRATION_NODE), p1=p1,
+        correction_mode="directional" if directional else "bidirectional")
     margin_ns = setpoint_margin_ns(drives)
     published: list[SetpointBatch] = []
 
@@ -190,11 +189,8 @@ def simulate_sweep_experiment(
     table = progress.table.table
     true_curve = true_means(selector, clean, 0)
     true_corrected = np.full(len(true_curve), np.nan)
-    # As the calibration evaluates the first pass for its table: without the dwells cut short.
-    short = set(selector.completeness().short_dwells)
-    both = directional_correction(evaluate(selector, selector.samples.phi, 0, short), p1) if directional else None
     if passes > 1:
-        generator.accept_table(table if both is None else both)
+        generator.accept_table(table)
         records, progress, selector, clean = run(generator.end_ns, generator.end_ns + margin_ns)
         true_corrected = true_means(selector, clean, passes - 1)
     result = progress.result
@@ -210,5 +206,4 @@ def simulate_sweep_experiment(
         seed=seed,
         drives=MappingProxyType(records),
         wall_time=time.perf_counter() - started,
-        directional=both,
     )
