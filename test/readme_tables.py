@@ -169,7 +169,10 @@ TOPIC_FIELDS: dict[str, str] = {
     "/calibration/correction_table": ("Section 5.2: `layout.dim`: (`position`, n, 3n), "
                                       "(`position,y1_correction,y2_correction`, 3, 3)<br>`data`: row-major, per "
                                       "row the position x_lin and the corrections added to the y1 and y2 "
-                                      "setpoints, m<br>sent once the first pass of a sweep is evaluated"),
+                                      "setpoints, m<br>with `correction_mode: directional`: (`position`, n, 5n), "
+                                      "(`position,y1_positive,y2_positive,y1_negative,y2_negative`, 5, 5), the "
+                                      "tables of each approach direction<br>sent once the first pass of a sweep is "
+                                      "evaluated"),
 }
 for _axis in GANTRY_JOINTS:
     TOPIC_FIELDS[f"/{_axis}/joint_states"] = _JOINT_FIELDS.format(

@@ -85,7 +85,7 @@ def test_the_command_calibrates_the_sweep_bag_and_finds_it_equal(recorded: dict[
     assert "pivot_distance: no result" in out
     assert "equal to the online result recorded in the bag" in out
     assert "correction table equal to the online one recorded in the bag" in out and "DIFFERENT" not in out
-    assert "before and after the correction" in out
+    assert "before and after the bidirectional correction" in out
     (offline_file,) = tmp_path.glob("angular_correction_1a_*.yaml")
     (online_file,) = recorded["online_dir"].glob("angular_correction_1a_*.yaml")
     assert offline_file.read_text() == online_file.read_text()

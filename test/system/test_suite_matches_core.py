@@ -75,7 +75,7 @@ def test_the_sweep_as_processes_equals_the_core_simulation(tmp_path: Path, mode:
     (csv_file,) = (tmp_path / "results").glob(f"correction_table_2b{suffix}_2*.csv")
     table = read_correction_csv(csv_file)
     assert type(table) is type(core.table)
-    tables = zip(table.tables(), core.table.tables()) if isinstance(table, DirectionalCorrection) else [
+    tables = zip(table.tables(), core.table.tables(), strict=True) if isinstance(table, DirectionalCorrection) else [
         (table, core.table)]
     for read, computed in tables:
         assert read.y1.tolist() == computed.y1.tolist() and read.positions.tolist() == computed.positions.tolist()
