@@ -3,8 +3,8 @@
 Usage::
 
     python -m flexgantry_ros.cli.calibrate_bag BAG [--config 1a | --params design.yaml] [--configuration LABEL]
-        [--p1 P1 | --pivot-result FILE] [--calibration pivot_distance] [--calibration angular_correction]
-        [--output-dir DIR] [--no-files]
+        [--p1 P1 | --pivot-result FILE] [--correction-mode bidirectional|directional]
+        [--calibration pivot_distance] [--calibration angular_correction] [--output-dir DIR] [--no-files]
 
 Reads the bag (the recorder's, the main job's ``--record``, or one recorded with ``ros2 bag record`` on the real
 machine with the same topics) and runs the calibrations of `flexgantry_ros.core.io.bag_calibration.CALIBRATIONS`
@@ -18,7 +18,9 @@ result (``/calibration/result``), the command compares the two. Each result goes
 table of the first pass, written as CSV and YAML beside the result and compared with the table the node published
 (``/calibration/correction_table``). The table needs p1: ``--p1`` or ``--pivot-result`` (the node's ``p1`` and
 ``pivot_result_file`` parameters), else the params file's, else the bag's own Section 5.1 experiment before the
-sweep. A bag holding experiments of one kind gives the other calibration no result.
+sweep. ``--correction-mode directional`` (the node's ``correction_mode``) builds a table per approach direction, as
+an online calibration with that mode did. A bag holding experiments of one kind gives the other calibration no
+result.
 
 A bag that cannot be read gives one line on stderr, ``error: <file>: <what is wrong>``, never a traceback; where
 part of a damaged MCAP bag can be recovered (a recorder killed, a file cut short) the command calibrates what can be
@@ -45,8 +47,8 @@ from pathlib import Path
 
 import yaml
 
-from flexgantry_ros.core.calibration.correction import write_correction_files
-from flexgantry_ros.core.calibration.params import CALIBRATION_NODE
+from flexgantry_ros.core.calibration.correction import Correction, DirectionalCorrection, write_correction_files
+from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CORRECTION_MODES
 from flexgantry_ros.core.calibration.run import ANGULAR_EXPERIMENT, PIVOT_EXPERIMENT, correction_table_stem
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.io.bag_calibration import CALIBRATIONS, BagReport, BagResult, calibrate_bag
@@ -73,22 +75,30 @@ def compare_with_online(result: BagResult) -> str:
     return "DIFFERENT from the online result recorded in the bag:\n  " + "\n  ".join(differ)
 
 
+def _kind(table: Correction) -> str:
+    return ("a direction-dependent correction" if isinstance(table, DirectionalCorrection) else "a table") + \
+        f" of {table.count} positions"
+
+
 def compare_table_with_online(result: BagResult) -> str:
-    """Whether the offline correction table equals the one published online, value by value (bit for bit)."""
+    """Whether the offline correction equals the one published online, value by value (bit for bit), in the
+    message's layout (a table, or a table per direction)."""
     if result.online_table is None:
         return "the bag holds no online correction table of this sweep to compare with"
     if result.table is None:
-        return f"no offline correction table to compare with the online one of {result.online_table.count} positions"
-    offline, online = result.table, result.online_table
-    if offline.count != online.count:
-        return (f"correction table DIFFERENT from the online one: {offline.count} positions offline, "
-                f"{online.count} online")
-    differ = [f"row {i} {name}: online {b!r} m, offline {a!r} m"
-              for name in ("positions", "y1", "y2")
-              for i, (a, b) in enumerate(zip(getattr(offline, name).tolist(), getattr(online, name).tolist(),
-                                             strict=True)) if a != b]
+        return f"no offline correction table to compare with the online one, {_kind(result.online_table)}"
+    offline, online = result.table.to_flat(), result.online_table.to_flat()
+    if offline.dims != online.dims:
+        hint = ("; the online calibration ran with a table per direction: --correction-mode directional"
+                if isinstance(result.online_table, DirectionalCorrection)
+                and not isinstance(result.table, DirectionalCorrection) else "")
+        return (f"correction table DIFFERENT from the online one: {_kind(result.table)} offline, "
+                f"{_kind(result.online_table)} online{hint}")
+    columns = offline.dims[1].label.split(",")
+    differ = [f"row {i // len(columns)} {columns[i % len(columns)]}: online {b!r} m, offline {a!r} m"
+              for i, (a, b) in enumerate(zip(offline.data, online.data, strict=True)) if a != b]
     if not differ:
-        return (f"correction table equal to the online one recorded in the bag: all {3 * offline.count} values "
+        return (f"correction table equal to the online one recorded in the bag: all {len(offline.data)} values "
                 "identical")
     return "correction table DIFFERENT from the online one recorded in the bag:\n  " + "\n  ".join(differ)
 
@@ -131,6 +141,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                     "yaw into the correction, rad/m (the node's p1 parameter)")
     p1.add_argument("--pivot-result", type=Path, metavar="FILE", help="angular_correction: a Section 5.1 result "
                     "file to take p1 from (the node's pivot_result_file parameter)")
+    parser.add_argument("--correction-mode", choices=CORRECTION_MODES,
+                        help="angular_correction: bidirectional (the paper's table) or directional (a table per "
+                             "approach direction); default: the params file's (the node's correction_mode)")
     parser.add_argument("--calibration", action="append", choices=sorted(CALIBRATIONS),
                         help="calibration to run (repeatable; default: all)")
     parser.add_argument("--output-dir", type=Path, default=Path("flexgantry_output") / "results",
@@ -180,6 +193,8 @@ def _calibrate(args: argparse.Namespace) -> int:
             # The node takes a p1 > 0 before the file: the file given here replaces the params file's p1.
             sections[CALIBRATION_NODE] = {**sections.get(CALIBRATION_NODE, {}), "p1": 0.0,
                                           "pivot_result_file": str(args.pivot_result)}
+        if args.correction_mode is not None:
+            sections[CALIBRATION_NODE] = {**sections.get(CALIBRATION_NODE, {}), "correction_mode": args.correction_mode}
         # In the registry's order, the pivot distance first: a bag without the inputs gets its error, as ever.
         names = args.calibration or list(CALIBRATIONS)
         makers = [lambda name=name: CALIBRATIONS[name](sections) for name in names]

@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
@@ -14,7 +15,12 @@ from std_msgs.msg import Float64MultiArray
 from test_suite_sweep import EXTRA, P1, sweep_testbench
 
 from flexgantry_ros.cli import calibrate_bag as command
-from flexgantry_ros.core.calibration.correction import CorrectionTable, read_correction_csv, read_correction_yaml
+from flexgantry_ros.core.calibration.correction import (
+    CorrectionTable,
+    DirectionalCorrection,
+    read_correction_csv,
+    read_correction_yaml,
+)
 from flexgantry_ros.core.interfaces import CORRECTION_TABLE_TOPIC, ENCODER_TOPICS, PHASE_TOPIC, RESULT_TOPIC, YAW_TOPIC
 from flexgantry_ros.core.io.bag_calibration import AngularCorrectionFromBag, PivotDistanceFromBag, calibrate_bag
 from flexgantry_ros.core.io.params_files import load_params_files
@@ -93,3 +99,23 @@ def test_the_command_calibrates_the_sweep_bag_and_finds_it_equal(recorded: dict[
         (offline_table,) = tmp_path.glob(f"correction_table_1a_*.{suffix}")
         (online_table,) = recorded["online_dir"].glob(f"correction_table_1a_*.{suffix}")
         assert offline_table.read_text() == online_table.read_text()
+
+
+def test_the_command_builds_a_table_per_direction_on_request_and_says_the_online_one_was_not(
+        recorded: dict[str, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--correction-mode directional (the node's correction_mode) on a bag whose online calibration built the
+    paper's table: the direction-dependent correction is written, and the comparison names both kinds."""
+    code = command.main([str(recorded["bag"]), "--params", str(CONFIG / "1a.yaml"), "--p1", str(P1),
+                         "--output-dir", str(tmp_path), "--correction-mode", "directional"])
+    out, err = capsys.readouterr()
+    assert code == 0, out + err
+    n = len(recorded["table"].data) // 3
+    assert (f"correction table DIFFERENT from the online one: a direction-dependent correction of {n} positions "
+            f"offline, a table of {n} positions online") in out
+    assert "before and after the directional correction" in out
+    (written,) = tmp_path.glob("correction_table_1a_directional_*.csv")
+    correction = read_correction_csv(written)
+    assert isinstance(correction, DirectionalCorrection)
+    published = CorrectionTable.from_flat(list(recorded["table"].data), list(recorded["table"].layout.dim))
+    np.testing.assert_allclose(0.5 * (correction.positive.y1 + correction.negative.y1), published.y1, rtol=0,
+                               atol=1e-18)
