@@ -21,7 +21,7 @@ import os
 import sys
 import tempfile
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -352,8 +352,13 @@ def _describe(publishers: dict[str, list[str]]) -> str:
     return "; ".join(f"{', '.join(nodes)} on {topic}" for topic, nodes in sorted(publishers.items())[:6])
 
 
-def run(opts: RunOptions) -> RunResult:
-    """Run the experiment once and return the calibration's result (raises RuntimeError on failure)."""
+def run(opts: RunOptions, monitor: Callable[[float], None] | None = None) -> RunResult:
+    """Run the experiment once and return the calibration's result (raises RuntimeError on failure).
+
+    ``monitor``, if given, is called at every look of the runner (about ten times a second) with the machine time
+    the experiment has reached (s, the start of its latest phase; 0 before the first), e.g. to sample the nodes'
+    memory (`flexgantry_ros.bringup.soak`).
+    """
     if opts.record is not None and opts.record.exists():
         raise FileExistsError(f"{opts.record} exists already; a recording never overwrites one")
     opts.output_dir.mkdir(parents=True, exist_ok=True)
@@ -389,6 +394,8 @@ def run(opts: RunOptions) -> RunResult:
                 next_graph_check = 0.0
                 while watcher.result is None:
                     watcher.spin_once(0.1)
+                    if monitor is not None:
+                        monitor(watcher.phase.start_ns / 1e9 if watcher.phase is not None else 0.0)
                     failed = {**group.failed(), **recorder.failed()}
                     if failed:
                         label, code = next(iter(failed.items()))
