@@ -36,8 +36,11 @@ setup(
     extras_require={
         # ROS 2 Jazzy from PyPI for machines without a ROS install; a Jazzy machine has these already.
         "ros": ["ros-jazzy-rclpy[fastrtps]==7.1.6", "ros-jazzy-common-interfaces==5.3.6"],
+        # The twincat_bridge node's ADS client (its wheel ships Beckhoff's ADS library and an ADS test server).
+        "twincat": ["pyads>=3.6,<3.7"],
         "test": ["pytest>=8,<10", "pytest-timeout>=2.4,<2.5", "colcon-core>=0.18,<0.22", "colcon-ros>=0.5,<0.6",
-                 "ruff>=0.17,<0.18", "mypy>=1.20,<1.21", "mcap>=1.6,<1.7", "mcap-ros2-support>=0.6,<0.7"],
+                 "ruff>=0.17,<0.18", "mypy>=1.20,<1.21", "mcap>=1.6,<1.7", "mcap-ros2-support>=0.6,<0.7",
+                 "pyads>=3.6,<3.7"],
     },
     zip_safe=True,
     maintainer="flexgantry_ros developers",

@@ -87,6 +87,8 @@ UNIT_SCALE: dict[str, float] = {"m": 1.0, "mm": 1e3, "um": 1e6}
 
 _TWINCAT_DIRECTION = {Direction.BOTH: "WorkDirectionBoth", Direction.POSITIVE: "WorkDirectionPositive",
                       Direction.NEGATIVE: "WorkDirectionNegative"}
+TWINCAT_WORK_DIRECTION: dict[Direction, int] = {Direction.BOTH: 1, Direction.POSITIVE: 2, Direction.NEGATIVE: 3}
+"""Tc2_MC2 ``E_WorkDirection`` values of the directions (module docstring), as a PLC holds them."""
 _CEC_DIRECTION = {Direction.BOTH: 0, Direction.POSITIVE: 1, Direction.NEGATIVE: -1}
 _DRIVES = ("y1", "y2")
 # Axis names each controller accepts: IEC 61131-3 identifiers (used in the PLC variable names), SINUMERIK machine
@@ -182,6 +184,25 @@ class ExportReport:
     start: float
     step: float
     max_difference: float
+
+
+@dataclass(frozen=True)
+class ControllerTable:
+    """One drive's table as a controller gets it: on the export's equidistant grid, rounded to its resolution.
+
+    Attributes
+    ----------
+    drive : str
+        ``y1`` or ``y2``.
+    direction : Direction
+    positions, corrections : ndarray, shape (n,)
+        Equidistant increasing positions and the corrections added to the drive there, m.
+    """
+
+    drive: str
+    direction: Direction
+    positions: FloatArray
+    corrections: FloatArray
 
 
 @dataclass(frozen=True)
@@ -413,6 +434,12 @@ def render_export(fmt: str, tables: Sequence[DirectedTable], options: ExportOpti
         axis name. (NaN cannot be in a `CorrectionTable`: its constructor refuses it.)
     """
     options = options or ExportOptions()
+    grid = _checked_grid(fmt, tables, options)
+    documents = _RENDER[fmt](fmt, tables, grid, options, provenance or Provenance())
+    return documents, _report(grid)
+
+
+def _checked_grid(fmt: str, tables: Sequence[DirectedTable], options: ExportOptions) -> _Grid:
     if fmt not in _RENDER:
         raise ConfigurationError(f"export format {fmt!r} is unknown: expected one of {', '.join(FORMATS)}")
     _check_tables(fmt, tables)
@@ -422,11 +449,31 @@ def render_export(fmt: str, tables: Sequence[DirectedTable], options: ExportOpti
     if len(options.axes) != 2 or options.axes[0] == options.axes[1]:
         raise _refuse(fmt, f"axes {options.axes!r} are invalid: expected two different names, of the y1 and the y2 "
                            "drive")
-    grid = _grid(fmt, tables, options, limit)
-    documents = _RENDER[fmt](fmt, tables, grid, options, provenance or Provenance())
-    report = ExportReport((), grid.count, grid.start * grid.resolution, grid.step * grid.resolution,
-                          grid.max_difference)
-    return documents, report
+    return _grid(fmt, tables, options, limit)
+
+
+def _report(grid: _Grid) -> ExportReport:
+    return ExportReport((), grid.count, grid.start * grid.resolution, grid.step * grid.resolution,
+                        grid.max_difference)
+
+
+def controller_tables(fmt: str, tables: Sequence[DirectedTable], options: ExportOptions | None = None
+                      ) -> tuple[list[ControllerTable], ExportReport]:
+    """The tables an export of ``fmt`` holds, as numbers in m (what a writer into a live controller sends).
+
+    The same grid, rounding and checks as `render_export` (the file of that format holds these values in its
+    unit), one `ControllerTable` per direction and drive, y1 first.
+
+    Raises
+    ------
+    ConfigurationError
+        As `render_export`.
+    """
+    options = options or ExportOptions()
+    grid = _checked_grid(fmt, tables, options)
+    out = [ControllerTable(drive, t.direction, grid.positions, grid.values[(t.direction, drive)])
+           for t in tables for drive in _DRIVES]
+    return out, _report(grid)
 
 
 def export_table(directory: PathLike, stem: str, fmt: str, tables: Sequence[DirectedTable],

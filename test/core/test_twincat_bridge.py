@@ -1,0 +1,262 @@
+"""The TwinCAT bridge's core over real ADS: pyads' client against pyads' ADS test server on 127.0.0.1 (test/ads_plc.py).
+
+One sum read per cycle gives one sample of every axis at one PLC stamp; a read without a new PLC timestamp gives
+none; the table written reads back equal in the PLC's unit; a write while an axis moves is refused; a server that
+stops and starts again is reconnected, with the gap reported and no stamp published twice; unknown symbols, wrong
+types and an unreachable PLC each give one clear error.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+from ads_plc import GVL, EmulatedPlc, free_port, running_plc
+
+from flexgantry_ros.core.calibration.correction import CorrectionTable
+from flexgantry_ros.core.calibration.exports import DirectedTable, ExportOptions, controller_tables
+from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.io.ads_bridge import (
+    EPOCH_NS,
+    AdsBridge,
+    PollResult,
+    TwinCatBridgeParams,
+    WriteRefused,
+)
+from flexgantry_ros.core.io.pyads_client import PyadsClient
+from flexgantry_ros.core.parameters import from_values
+
+
+def _bridge(plc_ip: str, **values: object) -> AdsBridge:
+    p = from_values(TwinCatBridgeParams, {"ip": plc_ip, "timeout": 0.2, "retry.initial": 0.05, "retry.max": 0.2,
+                                          **values})
+    return AdsBridge(p, PyadsClient(p.ams_net_id, p.ip, p.port, p.timeout))
+
+
+def _poll(bridge: AdsBridge) -> PollResult:
+    return bridge.poll(time.monotonic(), time.time_ns())
+
+
+def _poll_until(bridge: AdsBridge, condition: object, timeout: float = 5.0) -> list[PollResult]:
+    results: list[PollResult] = []
+    deadline = time.monotonic() + timeout
+    while True:
+        results.append(_poll(bridge))
+        if callable(condition) and condition(results[-1]):
+            return results
+        if time.monotonic() > deadline:
+            pytest.fail(f"condition not met within {timeout} s: {results[-3:]}")
+        time.sleep(0.01)
+
+
+@pytest.fixture
+def plc() -> Iterator[EmulatedPlc]:
+    with running_plc() as plc:
+        yield plc
+
+
+def _drive(plc: EmulatedPlc, ticks: int, y1_mm: float, y2_mm: float, x3_mm: float) -> None:
+    plc.handler.set({f"{GVL}.nTimestamp": ticks, f"{GVL}.fY1Position": y1_mm, f"{GVL}.fY2Position": y2_mm,
+                     f"{GVL}.fX3Position": x3_mm, f"{GVL}.fY1Velocity": 2.0, f"{GVL}.fY1Force": 3.5})
+
+
+def test_one_sum_read_gives_every_axis_at_one_plc_stamp_and_a_repeated_stamp_gives_nothing(plc: EmulatedPlc) -> None:
+    bridge = _bridge(plc.ip)
+    _drive(plc, 123_456_789, 12.5, -7.25, 100.0)
+    first = _poll(bridge)
+    assert first.sample is not None, first
+    assert first.sample.stamp_ns == EPOCH_NS["dc"] + 123_456_789
+    assert first.sample.position == {"y1": 0.0125, "y2": -0.00725, "x3": 0.1}
+    assert first.sample.velocity["y1"] == 0.002 and first.sample.effort["y1"] == 3.5
+    assert _poll(bridge).sample is None and bridge.stale_reads == 1  # the PLC ran no cycle since
+    _drive(plc, 123_456_790, 12.6, -7.25, 100.0)
+    second = _poll(bridge)
+    assert second.sample is not None and second.sample.stamp_ns == first.sample.stamp_ns + 1
+    # One request per cycle: the test server saw one sum read (ADSIGRP_SUMUP_READ) per poll after the symbol look-ups.
+    sum_reads = [r for r in plc.server.request_history if r.ams_header.data[:4] == (0xF080).to_bytes(4, "little")]
+    assert len(sum_reads) == 3
+
+
+@pytest.mark.parametrize(("unit", "epoch", "ticks", "expected_ns"), [
+    ("100ns", "filetime", 133_000_000_000_000_000, 133_000_000_000_000_000 * 100 + EPOCH_NS["filetime"]),
+    ("us", "unix", 1_700_000_000_000_000, 1_700_000_000_000_000_000),
+    ("ms", "dc", 5, EPOCH_NS["dc"] + 5_000_000),
+])
+def test_the_plc_clock_maps_to_ros_time_by_unit_epoch_and_offset(plc: EmulatedPlc, unit: str, epoch: str,
+                                                                   ticks: int, expected_ns: int) -> None:
+    bridge = _bridge(plc.ip, **{"timestamp.unit": unit, "timestamp.epoch": epoch, "timestamp.offset": 0.25})
+    _drive(plc, ticks, 0.0, 0.0, 0.0)
+    sample = _poll(bridge).sample
+    assert sample is not None and sample.stamp_ns == expected_ns + 250_000_000
+
+
+def test_first_sample_epoch_stamps_the_first_sample_with_the_node_clock(plc: EmulatedPlc) -> None:
+    bridge = _bridge(plc.ip, **{"timestamp.epoch": "first_sample", "timestamp.unit": "us"})
+    _drive(plc, 1_000, 0.0, 0.0, 0.0)
+    first = bridge.poll(time.monotonic(), 50_000_000_000).sample
+    _drive(plc, 3_500, 0.0, 0.0, 0.0)
+    second = bridge.poll(time.monotonic(), 99_000_000_000).sample
+    assert first is not None and second is not None
+    assert (first.stamp_ns, second.stamp_ns) == (50_000_000_000, 50_002_500_000)
+
+
+def _table(irregular: bool) -> CorrectionTable:
+    positions = np.array([-0.32, -0.3, -0.27, -0.1, 0.0, 0.13, 0.3]) if irregular else np.linspace(-0.3, 0.3, 7)
+    y1 = 1e-6 * np.sin(positions * 20.0)
+    return CorrectionTable(positions, y1, -y1, 1.4, -0.4, 0.4)
+
+
+@pytest.mark.parametrize("irregular", [False, True])
+def test_the_table_written_reads_back_equal_in_the_plc_unit_for_y1_and_y2(plc: EmulatedPlc, irregular: bool) -> None:
+    bridge = _bridge(plc.ip)
+    _drive(plc, 1, 0.0, 0.0, 0.0)
+    assert _poll(bridge).sample is not None
+    table = _table(irregular)
+    report = bridge.write_correction(table)
+    drives, export = controller_tables("twincat-nc", [DirectedTable(table)], ExportOptions(unit="mm"))
+    assert report.count == export.count and report.unit == "mm"
+    for drive in drives:
+        axis = drive.drive.upper()
+        stored = plc.handler.get(f"{GVL}.a{axis}Compensation")  # what the PLC holds, LREALs, mm
+        n = len(drive.positions)
+        assert stored[: 2 * n : 2] == (drive.positions * 1e3).tolist()
+        assert stored[1 : 2 * n : 2] == (drive.corrections * 1e3).tolist()
+        assert set(stored[2 * n:]) <= {0.0}
+        parameter = f"{GVL}.st{axis}CompensationParameter"
+        assert plc.handler.get(f"{parameter}.NoOfTableElements") == n
+        assert plc.handler.get(f"{parameter}.MinPosition") == stored[0]
+        assert plc.handler.get(f"{parameter}.MaxPosition") == stored[2 * n - 2]
+        assert plc.handler.get(f"{parameter}.Direction") == 1  # WorkDirectionBoth
+        assert plc.handler.get(f"{parameter}.Modulo") is False
+    positions = np.array(plc.handler.get(f"{GVL}.aY1Compensation")[: 2 * report.count : 2])
+    assert np.allclose(np.diff(positions), report.step)  # equidistant, as the function block needs
+    if irregular:
+        assert 0.0 < report.max_difference < 1e-6
+    else:
+        assert report.max_difference <= 0.5e-7 + 1e-15  # the rounding to 0.1 um only
+
+
+@pytest.mark.parametrize("flag", ["bY1Moving", "bY2Moving", "bY1CompensationOn", "bY2CompensationOn"])
+def test_a_write_while_an_axis_moves_or_its_compensation_is_on_is_refused_and_writes_nothing(
+        plc: EmulatedPlc, flag: str) -> None:
+    bridge = _bridge(plc.ip)
+    _drive(plc, 1, 0.0, 0.0, 0.0)
+    _poll(bridge)
+    plc.handler.set({f"{GVL}.{flag}": True})
+    with pytest.raises(WriteRefused, match=f"{GVL}.{flag} = TRUE"):
+        bridge.write_correction(_table(False))
+    assert set(plc.handler.get(f"{GVL}.aY1Compensation")) == {0.0}
+    assert set(plc.handler.get(f"{GVL}.aY2Compensation")) == {0.0}
+
+
+def test_a_table_larger_than_the_plc_array_is_refused() -> None:
+    with running_plc(capacity=4) as plc:
+        bridge = _bridge(plc.ip)
+        _poll(bridge)
+        with pytest.raises(ConfigurationError, match="holds? 4"):
+            bridge.write_correction(_table(False))
+        assert set(plc.handler.get(f"{GVL}.aY1Compensation")) == {0.0}
+
+
+@pytest.mark.fault("results")
+def test_the_server_stopped_and_restarted_is_reconnected_with_the_gap_reported_and_no_stamp_twice(
+        plc: EmulatedPlc) -> None:
+    bridge = _bridge(plc.ip)
+    stamps: list[int] = []
+    ticks = 0
+
+    def cycle(n: int) -> list[PollResult]:
+        nonlocal ticks
+        out = []
+        for _ in range(n):
+            ticks += 1_000_000  # a 1 ms PLC cycle between two reads
+            _drive(plc, ticks, ticks * 1e-6, 0.0, 0.0)
+            out.append(_poll(bridge))
+        stamps.extend(r.sample.stamp_ns for r in out if r.sample is not None)
+        return out
+
+    assert all(r.sample is not None for r in cycle(5))
+    plc.stop()
+    lost = cycle(3)
+    assert not bridge.connected and any("lost the PLC" in e.message for r in lost for e in r.events)
+    assert bridge.status()[0] == "error"
+    before = bridge.last_stamp_ns
+    plc.start()
+    results = _poll_until(bridge, lambda r: r.sample is not None)
+    stamps.append(results[-1].sample.stamp_ns)  # type: ignore[union-attr]
+    gap = results[-1].gap
+    assert gap is not None and gap.reason == "link lost" and gap.start_ns == before
+    assert gap.end_ns == results[-1].sample.stamp_ns  # type: ignore[union-attr]
+    assert bridge.connections == 2 and bridge.status()[2]["last_gap_reason"] == "link lost"
+    # The PLC's values did not change after the last sample read: no sample, not a stale one published as new.
+    assert _poll(bridge).sample is None
+    cycle(3)
+    assert len(stamps) == len(set(stamps)) and stamps == sorted(stamps)
+
+
+@pytest.mark.fault("arguments")
+@pytest.mark.parametrize(("values", "message"), [
+    ({"y2.position": "GVL_Flexgantry.fY2Pos"}, "parameter 'y2.position'.*'GVL_Flexgantry.fY2Pos'.*symbol not found"),
+    ({"timestamp.symbol": "MAIN.nNoSuchClock"}, "parameter 'timestamp.symbol'.*symbol not found"),
+])
+def test_an_unknown_symbol_is_one_configuration_error_naming_the_parameter(
+        plc: EmulatedPlc, values: dict[str, str], message: str) -> None:
+    bridge = _bridge(plc.ip, **values)
+    events = [e for _ in range(5) for e in _poll(bridge).events]
+    assert len(events) == 1 and events[0].level == "error", events
+    assert bridge.failed is not None
+    assert re.search(message, str(bridge.failed)), bridge.failed
+    assert bridge.status()[0] == "error" and not bridge.connected
+
+
+@pytest.mark.fault("arguments")
+@pytest.mark.parametrize(("symbol", "plc_type", "parameter", "expected"), [
+    (f"{GVL}.fX3Position", "INT", "x3.position", "LREAL or REAL"),
+    (f"{GVL}.nTimestamp", "UDINT", "timestamp.symbol", "ULINT or LINT"),
+])
+def test_a_symbol_of_the_wrong_type_is_one_configuration_error(symbol: str, plc_type: str, parameter: str,
+                                                                expected: str) -> None:
+    with running_plc() as plc:
+        var = plc.handler.get_variable_by_name(symbol)
+        del plc.handler._data[(var.index_group, var.index_offset)]
+        plc.handler.declare(symbol, plc_type)
+        bridge = _bridge(plc.ip)
+        events = [e for _ in range(3) for e in _poll(bridge).events]
+        assert len(events) == 1 and events[0].level == "error", events
+        assert f"parameter '{parameter}'" in str(bridge.failed) and f"type {plc_type}" in str(bridge.failed)
+        assert f"expected {expected}" in str(bridge.failed)
+
+
+@pytest.mark.fault("network")
+def test_an_unreachable_plc_is_one_error_then_retried_with_back_off() -> None:
+    bridge = _bridge(f"127.0.0.1:{free_port()}")  # nothing listens there
+    results = _poll_until(bridge, lambda r: bridge.retry_in_s >= 0.2, timeout=10.0)
+    events = [e for r in results for e in r.events]
+    errors = [e for e in events if e.level == "error"]
+    assert len(errors) == 1 and "cannot reach the PLC" in errors[0].message and "retrying in" in errors[0].message
+    assert len(events) >= 3 and bridge.failed is None and not bridge.connected  # retried, not given up
+    assert bridge.status()[0] == "error" and "no link" in bridge.status()[1]
+
+
+def test_invalid_parameters_are_refused_before_any_connection() -> None:
+    with pytest.raises(ConfigurationError, match="'y1.position' is empty"):
+        from_values(TwinCatBridgeParams, {"y1.position": ""})
+    with pytest.raises(ConfigurationError, match="'retry.max'"):
+        from_values(TwinCatBridgeParams, {"retry.initial": 5.0, "retry.max": 1.0})
+    with pytest.raises(ConfigurationError, match="'timestamp.epoch'"):
+        from_values(TwinCatBridgeParams, {"timestamp.epoch": "gps"})
+
+
+def test_the_core_imports_without_pyads_and_says_how_to_get_it() -> None:
+    code = ("import sys\nsys.modules['pyads'] = None\n"
+            "from flexgantry_ros.core.io.pyads_client import PyadsClient\n"
+            "from flexgantry_ros.core.io.ads_bridge import PlcConfigurationError\n"
+            "try:\n    PyadsClient('1.2.3.4.1.1', '127.0.0.1', 851, 0.1).open()\n"
+            "except PlcConfigurationError as exc:\n    print(exc)\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and "pip install 'flexgantry_ros[twincat]'" in done.stdout, done.stderr
