@@ -18,6 +18,7 @@ sending them over TCP, and it keeps every request in ``request_history``.
 
 from __future__ import annotations
 
+import math
 import socket
 import struct
 import threading
@@ -176,3 +177,36 @@ def running_plc(capacity: int = 50) -> Iterator[EmulatedPlc]:
         yield plc
     finally:
         plc.stop()
+
+
+def gantry_positions_mm(ticks: int) -> tuple[float, float, float]:
+    """The test PLC's axis positions at PLC time ``ticks`` (ns), mm: slow sines, y1 and y2 a little apart."""
+    t = ticks * 1e-9
+    return (100.0 * math.sin(0.5 * t), 100.0 * math.sin(0.5 * t) - 0.01, 50.0 * math.cos(0.3 * t))
+
+
+class PlcTask(threading.Thread):
+    """The PLC's task: every ``period`` s its distributed-clock time (ns since 2000-01-01, from this host's clock)
+    and the axes' positions (`gantry_positions_mm`), velocities and forces, set in one cycle."""
+
+    def __init__(self, handler: PlcHandler, period: float = 0.002) -> None:
+        super().__init__(daemon=True)
+        self.handler, self.period = handler, period
+        self._stop_event = threading.Event()
+
+    def run(self) -> None:
+        while not self._stop_event.wait(self.period):
+            ticks = time.time_ns() - DC_EPOCH_NS
+            y1, y2, x3 = gantry_positions_mm(ticks)
+            self.handler.set({f"{GVL}.nTimestamp": ticks, f"{GVL}.fY1Position": y1, f"{GVL}.fY2Position": y2,
+                              f"{GVL}.fX3Position": x3, f"{GVL}.fY1Velocity": 1.0, f"{GVL}.fY2Velocity": 2.0,
+                              f"{GVL}.fX3Velocity": 3.0, f"{GVL}.fY1Force": 10.0, f"{GVL}.fY2Force": 20.0,
+                              f"{GVL}.fX3Force": 30.0})
+
+    def stop(self) -> None:
+        self._stop_event.set()
+        self.join(timeout=5.0)
+
+
+#: The distributed clocks' zero, 2000-01-01 UTC, in Unix ns.
+DC_EPOCH_NS = 946_684_800 * 10**9

@@ -438,14 +438,14 @@ class AdsBridge:
                 result.events.append(Event("warning", f"the PLC timestamp {p.timestamp_symbol} has not advanced for "
                                            f"{since:.1f} s (PLC stopped, or its clock went back): no samples"))
             return
-        scale = 1.0 / UNIT_SCALE[p.position_unit]
+        scale = UNIT_SCALE[p.position_unit]
         position: dict[str, float] = {}
         velocity: dict[str, float | None] = {}
         effort: dict[str, float | None] = {}
         for axis in GANTRY_JOINTS:
             names = p.symbols(axis)
-            position[axis] = _number(names["position"], values[names["position"]]) * scale
-            velocity[axis] = (_number(names["velocity"], values[names["velocity"]]) * scale
+            position[axis] = _number(names["position"], values[names["position"]]) / scale
+            velocity[axis] = (_number(names["velocity"], values[names["velocity"]]) / scale
                               if "velocity" in names else None)
             effort[axis] = (_number(names["effort"], values[names["effort"]]) * p.effort_scale
                             if "effort" in names else None)
