@@ -111,6 +111,13 @@ TOOL_INSTANCES: dict[str, tuple[Instance, ...]] = {
 }
 
 
+#: Nodes of the real testbench, not of the emulated suite (`flexgantry_ros.core.testbench`): shown with their topics,
+#: on wall time. The bridge reaches for its PLC only once it is spun, so building it here connects to nothing.
+REAL_MACHINE_INSTANCES: dict[str, tuple[Instance, ...]] = {
+    "twincat_bridge": (Instance(sim_time=False),),
+}
+
+
 def shown_testbench(root: Path = ROOT) -> Testbench:
     """The testbench whose nodes the tables show (`CONFIGURATION`, Section 5.1, the runner's defaults)."""
     return testbench(*configuration_files(root / "config", CONFIGURATION), CONFIGURATION)
@@ -124,7 +131,7 @@ def instances(root: Path = ROOT) -> dict[str, tuple[Instance, ...]]:
         values = {**node_parameters(load_params_files(node.params_files), node.fqn), **node.overrides}
         sim_time = bool(values.pop("use_sim_time", False))
         out.setdefault(node.executable, []).append(Instance(node.namespace, values, sim_time))
-    return {**{name: tuple(found) for name, found in out.items()}, **TOOL_INSTANCES}
+    return {**{name: tuple(found) for name, found in out.items()}, **TOOL_INSTANCES, **REAL_MACHINE_INSTANCES}
 
 
 #: The bag tools: documented with their parameters, not in the topic tables (their topics are the recording's).
@@ -161,11 +168,14 @@ TOPIC_FIELDS: dict[str, str] = {
                             "ERROR, `message`<br>`status.values` (strings): the keys of the result file (see Files, "
                             "`status` among them) and `result_file`, the path written"),
     "/diagnostics": ("one `status` per node, on change and every second: `hardware_id` the axis (`y1`, `y2`, `x3`), "
-                     "`laser` or `recorder`; `level` OK, WARN (the laser's beam interrupted) or ERROR (a drive "
-                     "tripped, a recording stopped); `message` for a person<br>`status.values` (strings): a drive's "
+                     "`laser`, `recorder` or `twincat`; `level` OK, WARN (the laser's beam interrupted, the PLC's "
+                     "timestamp not advancing) or ERROR (a drive tripped, a recording stopped, no link to the PLC); "
+                     "`message` for a person<br>`status.values` (strings): a drive's "
                      "limits (`following_error_limit_m`, `skew_limit_m`) and, once tripped, `tripped` (the kind: "
                      "`following_error`, `skew`, `partner`), `tripped_at_ns`, `tripped_axis`, `trip_reason`, "
-                     "`trip_value_m`; the laser's `interrupted_readings`; the recorder's `bag`, `messages_in_bag`"),
+                     "`trip_value_m`; the laser's `interrupted_readings`; the recorder's `bag`, `messages_in_bag`; "
+                     "the bridge's `connected`, `connections`, `samples`, `stale_reads`, `gaps` and the last gap's "
+                     "`last_gap_start_ns`, `last_gap_end_ns`, `last_gap_s`, `last_gap_reason`, `last_error`"),
     "/calibration/correction_table": ("Section 5.2: `layout.dim`: (`position`, n, 3n), "
                                       "(`position,y1_correction,y2_correction`, 3, 3)<br>`data`: row-major, per "
                                       "row the position x_lin and the corrections added to the y1 and y2 "
@@ -184,6 +194,10 @@ SERVICE_EFFECTS: dict[str, str] = {
                          "or why the fit failed; `success` only for a complete result)"),
     "/calibration/reset": "discard the samples collected so far",
     "/sim_clock/start": "start the clock (with `autostart` false)",
+    "/twincat_bridge/write_correction": ("write the correction table (the last on `/calibration/correction_table`, "
+                                         "or `table_file`) for y1 and y2 into the PLC and read it back; refused "
+                                         "while an axis moves or its compensation is enabled (response: why, or the "
+                                         "grid written)"),
     "/trajectory_generator/stop": ("stop the experiment now: a `stopped` phase, the setpoints hold; the calibration "
                                    "ends with a partial result that says where it stopped"),
 }
@@ -279,7 +293,8 @@ def node_plan(root: Path = ROOT) -> list[tuple[ModuleType, Instance]]:
     unknown = [module_name(m) for m in node_modules() if module_name(m) not in found]
     if unknown:
         raise ReferenceDocsError(f"node modules {unknown} are neither nodes of the testbench (flexgantry_ros.core."
-                                 f"testbench) nor bag tools ({TOOLS})")
+                                 f"testbench) nor bag tools ({TOOLS}) nor of the real machine "
+                                 f"({tuple(REAL_MACHINE_INSTANCES)})")
     return [(m, inst) for m in node_modules() for inst in found[module_name(m)]]
 
 
@@ -552,7 +567,9 @@ def _nodes_section(suite: Suite, root: Path) -> list[str]:
              ("Each is started with `ros2 run flexgantry_ros <executable>`. Node names are those of the suite's "
              "run (`flexgantry-experiment`): the drive emulator runs once per axis, in the axis's namespace, with "
              "`axis` set. The bag tools " + ", ".join(f"`{t}`" for t in TOOLS) + " record and replay whatever "
-             "topics there are (README \"Bags\"), so the topic tables below leave them out."), ""]
+             "topics there are (README \"Bags\"), so the topic tables below leave them out. "
+             + ", ".join(f"`{t}`" for t in REAL_MACHINE_INSTANCES) + " runs on the real testbench in place of the "
+             "drive emulators (README \"On the real testbench\"), never in the emulated suite."), ""]
     rows = [(f"`{n.name}`", _names(n.fqns), n.purpose) for n in suite.nodes]
     return lines + _table(("Executable", "Node", "Purpose"), rows)
 
@@ -581,9 +598,10 @@ def _topics_section(suite: Suite) -> list[str]:
         rows.append((f"`{topic}`", f"`{types[0]}`", qos_text, _names(sorted({e.node for e in pubs})),
                      _names(sorted({e.node for e in subs})), TOPIC_FIELDS[topic].format(**fill)))
     lines = ["### Topics", "",
-             ("Every node except `sim_clock` runs on sim time (`use_sim_time:=true`) and then subscribes to `/clock` "
-             "through rclpy's time source and reports its progress on `/sim_progress`. Stamps are sim time. QoS "
-             "profiles are those of `flexgantry_ros/nodes/qos.py` (next table)."), ""]
+             ("Every node except `sim_clock` and " + ", ".join(f"`{t}`" for t in REAL_MACHINE_INSTANCES) + " runs on "
+             "sim time (`use_sim_time:=true`) and then subscribes to `/clock` through rclpy's time source and reports "
+             "its progress on `/sim_progress`. Stamps are sim time (the bridge's: the PLC's clock). QoS profiles are "
+             "those of `flexgantry_ros/nodes/qos.py` (next table)."), ""]
     return lines + _table(("Topic", "Type", "QoS", "Published by", "Subscribed by", "Fields and units"), rows)
 
 
