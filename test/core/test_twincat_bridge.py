@@ -260,3 +260,29 @@ def test_the_core_imports_without_pyads_and_says_how_to_get_it() -> None:
             "except PlcConfigurationError as exc:\n    print(exc)\n")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0 and "pip install 'flexgantry_ros[twincat]'" in done.stdout, done.stderr
+
+
+def test_a_plc_whose_clock_stops_gives_no_samples_and_a_warning_after_stale_warning(plc: EmulatedPlc) -> None:
+    bridge = _bridge(plc.ip, stale_warning=0.2)
+    _drive(plc, 1, 0.0, 0.0, 0.0)
+    assert _poll(bridge).sample is not None
+    results = _poll_until(bridge, lambda r: bool(r.events), timeout=5.0)
+    assert all(r.sample is None for r in results)
+    assert [e.level for e in results[-1].events] == ["warning"] and "has not advanced" in results[-1].events[0].message
+    assert bridge.status()[0] == "warn" and bridge.connected
+    _drive(plc, 2, 0.0, 0.0, 0.0)
+    assert _poll(bridge).sample is not None and bridge.status()[0] == "ok"
+
+
+@pytest.mark.fault("network")
+def test_a_plc_not_in_run_is_not_connected_and_is_retried(plc: EmulatedPlc) -> None:
+    from pyads import constants
+
+    plc.handler.state = constants.ADSSTATE_STOP
+    bridge = _bridge(plc.ip)
+    first = _poll(bridge)
+    assert not bridge.connected and bridge.failed is None
+    assert "not in RUN (ADS state 6)" in first.events[0].message
+    plc.handler.state = constants.ADSSTATE_RUN
+    _drive(plc, 1, 0.0, 0.0, 0.0)
+    assert _poll_until(bridge, lambda r: r.sample is not None)[-1].sample is not None

@@ -9,6 +9,7 @@ symbol stops the node with one error; sim time is refused.
 from __future__ import annotations
 
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -20,7 +21,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
 
-from flexgantry_ros.core.calibration.correction import CorrectionTable
+from flexgantry_ros.core.calibration.correction import CorrectionTable, write_correction_csv
 from flexgantry_ros.core.calibration.exports import DirectedTable, ExportOptions, controller_tables
 from flexgantry_ros.core.interfaces import CORRECTION_TABLE_TOPIC, GANTRY_JOINTS, JOINT_STATE_TOPICS
 from flexgantry_ros.core.timeseries import stamp_to_ns
@@ -160,3 +161,22 @@ def test_an_unknown_symbol_stops_the_node_with_one_error_naming_it(ros: Ros, plc
 def test_sim_time_is_refused(ros: Ros) -> None:
     with pytest.raises(StartupError, match="use_sim_time must be false"):
         TwinCatBridgeNode(context=ros.context, parameter_overrides=overrides(use_sim_time=True))
+
+
+def test_write_correction_takes_table_file_and_a_bad_one_is_one_clear_refusal(ros: Ros, plc: EmulatedPlc,
+                                                                                tmp_path: Path) -> None:
+    positions = np.linspace(-0.3, 0.3, 13)
+    y1 = 1e-6 * np.sin(positions * 7.0)
+    path = write_correction_csv(tmp_path, "table", CorrectionTable(positions, y1, -y1, 1.4, -0.4, 0.4))
+    listener = Listener(ros)
+    node = _bridge(ros, plc, table_file=str(path))
+    ros.spin_until(lambda: bool(listener.states["y1"]), what="a first sample")
+    response = _call(ros, node)
+    assert response.success and str(path) in response.message and "13 points" in response.message, response.message
+    assert plc.handler.get(f"{GVL}.stY2CompensationParameter.NoOfTableElements") == 13
+    ros.remove(node)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("position,y1_correction,y2_correction\n0.0,nan,0.0\n")
+    node = _bridge(ros, plc, table_file=str(bad))
+    refused = _call(ros, node)
+    assert not refused.success and refused.message.startswith("table_file:") and "\n" not in refused.message

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from ads_plc import free_port
 from process_helpers import end_process
 from suite_processes import short_design
 
@@ -30,9 +31,6 @@ SEED = 5
 
 @pytest.mark.timeout(240)
 def test_the_calibration_on_the_bridge_finds_the_direct_runs_pivot_distance(tmp_path: Path) -> None:
-    sys.path.insert(0, str(HERE.parent))
-    from ads_plc import free_port
-
     env = ament_environment()
     design = short_design(tmp_path / "short.yaml")
     truth = package_share(env) / "config" / "1a_truth.yaml"

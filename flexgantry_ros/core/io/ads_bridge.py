@@ -419,7 +419,14 @@ class AdsBridge:
             # A symbol that vanishes while connected is a PLC program being replaced: reconnect, check again.
             self._lose(now_s, exc, result)
             return result
-        self._sample(values, now_s, ros_now_ns, result)
+        try:
+            self._sample(values, now_s, ros_now_ns, result)
+        except PlcConfigurationError as exc:
+            self.client.close()
+            self.connected = False
+            self.failed = exc
+            self.last_error = str(exc)
+            result.events.append(Event("error", f"PLC {self.where}: {exc}"))
         return result
 
     def _sample(self, values: Mapping[str, object], now_s: float, ros_now_ns: int, result: PollResult) -> None:
