@@ -1,6 +1,6 @@
 """A test process: the emulated machine of one Section 5.1 run with its Y drives behind a TwinCAT PLC.
 
-    python test/system/machine_behind_plc.py DESIGN TRUTH SEED ADS_PORT RESULT_JSON
+    python test/system/machine_behind_plc.py DESIGN TRUTH SEED ADS_PORT RESULT_JSON [FIRST_LOST_FRAME:COUNT]
 
 Runs the ROS-free simulation of the run (`simulate_pivot_experiment`, whose calibration is the "direct" result,
 written to RESULT_JSON), then serves what the Y drives output, frame by frame, as the PLC symbols of the bridge's
@@ -18,6 +18,8 @@ import json
 import signal
 import struct
 import sys
+import threading
+import time
 from pathlib import Path
 
 import rclpy
@@ -50,27 +52,49 @@ from flexgantry_ros.nodes import qos  # noqa: E402
 
 
 class LockstepHandler(PlcHandler):
-    """Each sum read of the cycle's symbols is answered with the next frame (module docstring)."""
+    """Each sum read of the cycle's symbols is answered with the next frame (module docstring); with an
+    ``outage`` (first frame, count), the server goes away after serving the frame before it and comes back
+    ``OUTAGE_S`` later with ``count`` frames gone by: a PLC that kept running while the link was down."""
 
-    def __init__(self, frames: list[dict[str, float | int]]) -> None:
+    def __init__(self, frames: list[dict[str, float | int]], plc: EmulatedPlc, outage: tuple[int, int] | None) -> None:
         super().__init__()
         self.frames, self.next, self.done = frames, 0, False
+        self.plc, self.outage, self.down = plc, outage, False
 
     def handle_request(self, request: AmsPacket) -> AmsResponseData:
         command = struct.unpack("<H", request.ams_header.command_id)[0]
         group = struct.unpack("<I", request.ams_header.data[:4])[0] if len(request.ams_header.data) >= 4 else None
         with self.lock:
-            if command == constants.ADSCOMMAND_READWRITE and group == constants.ADSIGRP_SUMUP_READ:
+            if command == constants.ADSCOMMAND_READWRITE and group == constants.ADSIGRP_SUMUP_READ and not self.down:
                 self.set(self.frames[self.next])
                 if self.next == len(self.frames) - 1 and not self.done:
                     self.done = True
                     print(f"all {len(self.frames)} frames served", flush=True)
                 self.next = min(self.next + 1, len(self.frames) - 1)
+                if self.outage is not None and self.next == self.outage[0]:
+                    self.down = True
+                    threading.Thread(target=self._outage, daemon=True).start()
             return super().handle_request(request)
+
+    def _outage(self) -> None:
+        assert self.outage is not None
+        self.plc.stop()
+        print(f"ADS server stopped before frame {self.next}", flush=True)
+        time.sleep(OUTAGE_S)
+        with self.lock:
+            self.next += self.outage[1]
+            self.down = False
+        self.plc.start()
+        print(f"ADS server started again at frame {self.next}", flush=True)
+
+
+#: How long the ADS server of an outage is away, s (wall time).
+OUTAGE_S = 1.0
 
 
 def main(argv: list[str]) -> int:
     design, truth, seed, port, result_json = Path(argv[1]), Path(argv[2]), int(argv[3]), int(argv[4]), Path(argv[5])
+    outage = tuple(int(v) for v in argv[6].split(":")) if len(argv) > 6 else None
     direct = simulate_pivot_experiment(design, truth, seed)
     seeds = source_seeds(seed)
     emulated = load_params_files([design, truth])
@@ -89,11 +113,11 @@ def main(argv: list[str]) -> int:
                            strict=True)]
     result_json.write_text(json.dumps({
         "pivot_distance_m": direct.fit.pivot_distance, "pivot_distance_stderr_m": direct.fit.pivot_distance_stderr,
-        "frames": len(frames), "first_ns": frames[0][f"{GVL}.nTimestamp"],
+        "frames": len(frames), "laser_ns": readings.kept_ns.tolist(), "first_ns": frames[0][f"{GVL}.nTimestamp"],
         "last_ns": frames[-1][f"{GVL}.nTimestamp"]}))
 
     plc = EmulatedPlc(port)
-    plc.handler = LockstepHandler(frames)
+    plc.handler = LockstepHandler(frames, plc, (outage[0], outage[1]) if outage else None)
     declare_gantry(plc.handler)
     plc.start()
 

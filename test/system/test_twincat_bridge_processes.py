@@ -6,7 +6,9 @@ and the laser's yaw and the phases over DDS); ``twincat_bridge`` and ``calibrati
 them, the bridge on wall time, the calibration on a sim clock (the run's machine time, which the PLC clock
 counts). The d_G the calibration identifies from the bridge's streams lies within one standard error of
 the same run calibrated directly (the ROS-free simulation's own calibration): the bridge delivers every frame once,
-at its PLC stamp, converted from mm back to m.
+at its PLC stamp, converted from mm back to m. With the ADS server away for a second mid-run while the PLC goes
+on (10 frames lost), the bridge reconnects, reports the gap, publishes every other frame once, and the calibration
+sees the gap: the laser samples in it have no encoder data, their dwells are left out, the result is partial.
 """
 
 from __future__ import annotations
@@ -29,20 +31,28 @@ HERE = Path(__file__).resolve().parent
 SEED = 5
 
 
+#: Frames lost while the ADS server is away in the outage case (first lost frame, count): 1 s of a dwell.
+OUTAGE = (50, 10)
+
+
 @pytest.mark.timeout(240)
-def test_the_calibration_on_the_bridge_finds_the_direct_runs_pivot_distance(tmp_path: Path) -> None:
+@pytest.mark.parametrize("outage", [None, pytest.param(OUTAGE, marks=pytest.mark.fault("results"))],
+                         ids=["steady", "outage"])
+def test_the_calibration_on_the_bridge_finds_the_direct_runs_pivot_distance(
+        tmp_path: Path, outage: tuple[int, int] | None) -> None:
     env = ament_environment()
     design = short_design(tmp_path / "short.yaml")
     truth = package_share(env) / "config" / "1a_truth.yaml"
     direct_json, results = tmp_path / "direct.json", tmp_path / "results"
     port = free_port()
-    logs = {name: open(tmp_path / f"{name}.log", "wb") for name in ("machine", "bridge", "calibration",
-                                                                                 "sim_clock")}  # noqa: SIM115
+    names = ("machine", "bridge", "calibration", "sim_clock")
+    logs = {name: open(tmp_path / f"{name}.log", "wb") for name in names}  # noqa: SIM115
     procs: list[subprocess.Popen[bytes]] = []
     try:
         procs.append(subprocess.Popen(
             [sys.executable, str(HERE / "machine_behind_plc.py"), str(design), str(truth), str(SEED), str(port),
-             str(direct_json)], env=env, stdout=logs["machine"], stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
+             str(direct_json), *([f"{outage[0]}:{outage[1]}"] if outage else [])],
+            env=env, stdout=logs["machine"], stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
         deadline = time.monotonic() + 120.0
         while "serving" not in (tmp_path / "machine.log").read_text(errors="replace"):
             assert procs[0].poll() is None, (tmp_path / "machine.log").read_text(errors="replace")
@@ -69,7 +79,7 @@ def test_the_calibration_on_the_bridge_finds_the_direct_runs_pivot_distance(tmp_
             env=env, stdout=logs["sim_clock"], stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
         deadline = time.monotonic() + 150.0
         while not list(results.glob("pivot_distance_*.yaml")):
-            for proc, name in zip(procs, ("machine", "bridge", "calibration", "sim_clock"), strict=True):
+            for proc, name in zip(procs, names, strict=True):
                 assert proc.poll() is None, f"{name} ended: " + (tmp_path / f"{name}.log").read_text(errors="replace")
             assert time.monotonic() < deadline, "no result: " + (tmp_path / "calibration.log").read_text(
                 errors="replace")[-3000:]
@@ -82,11 +92,25 @@ def test_the_calibration_on_the_bridge_finds_the_direct_runs_pivot_distance(tmp_
     (result_file,) = results.glob("pivot_distance_*.yaml")
     result = yaml.safe_load(result_file.read_text())
     direct = json.loads(direct_json.read_text())
-    assert result["status"] == "complete", result
     difference = abs(result["pivot_distance_m"] - direct["pivot_distance_m"])
-    print(f"d_G over ADS {result['pivot_distance_m']!r} m, direct {direct['pivot_distance_m']!r} m, difference "
-          f"{difference:.3g} m, standard error {direct['pivot_distance_stderr_m']:.3g} m")
-    assert difference <= direct["pivot_distance_stderr_m"]
+    print(f"d_G over ADS {result['pivot_distance_m']!r} m ({result['status']}), direct "
+          f"{direct['pivot_distance_m']!r} m, "
+          f"difference {difference:.3g} m, standard error {direct['pivot_distance_stderr_m']:.3g} m")
+    if outage is None:
+        assert difference <= direct["pivot_distance_stderr_m"]
+    else:
+        # Fewer dwells: the fit on a subset of the samples differs from the full one with a standard deviation of
+        # sqrt(se_subset^2 - se_full^2); the run is deterministic (the frames lost are fixed, not timed).
+        spread = (result["pivot_distance_stderr_m"] ** 2 - direct["pivot_distance_stderr_m"] ** 2) ** 0.5
+        assert difference <= 2.0 * spread
     assert f"all {direct['frames']} frames served" in (tmp_path / "machine.log").read_text(errors="replace")
     bridge_log = (tmp_path / "bridge.log").read_text(errors="replace")
-    assert f"published {{'/y1/joint_states': {direct['frames']}," in bridge_log, bridge_log  # each frame once
+    lost = outage[1] if outage else 0
+    assert f"published {{'/y1/joint_states': {direct['frames'] - lost}," in bridge_log, bridge_log  # each frame once
+    if outage is None:
+        assert result["status"] == "complete" and difference == 0.0, result
+        return
+    # The outage: reconnected, the gap reported, and the calibration sees it as laser samples without encoder data.
+    assert "lost the PLC" in bridge_log and "gap in the samples (link lost)" in bridge_log, bridge_log
+    assert result["samples_without_encoder_data"] > 0 and result["status"] == "partial", result
+    assert result["dwells_excluded"] and result["samples_used"] < result["samples_expected"], result
