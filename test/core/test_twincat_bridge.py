@@ -286,3 +286,19 @@ def test_a_plc_not_in_run_is_not_connected_and_is_retried(plc: EmulatedPlc) -> N
     plc.handler.state = constants.ADSSTATE_RUN
     _drive(plc, 1, 0.0, 0.0, 0.0)
     assert _poll_until(bridge, lambda r: r.sample is not None)[-1].sample is not None
+
+
+@pytest.mark.fault("arguments")
+def test_a_symbol_removed_while_connected_is_a_lost_link_then_one_configuration_error(plc: EmulatedPlc) -> None:
+    """A new PLC program without the symbol (an online change): the read fails, the reconnection finds it gone."""
+    bridge = _bridge(plc.ip)
+    _drive(plc, 1, 0.0, 0.0, 0.0)
+    assert _poll(bridge).sample is not None
+    var = plc.handler.get_variable_by_name(f"{GVL}.fY2Position")
+    with plc.handler.lock:
+        del plc.handler._data[(var.index_group, var.index_offset)]
+    lost = _poll(bridge)
+    assert not bridge.connected and "symbol not found" in lost.events[0].message
+    results = _poll_until(bridge, lambda r: bridge.failed is not None)
+    assert "parameter 'y2.position'" in str(bridge.failed) and "symbol not found" in str(bridge.failed)
+    assert [e.level for r in results for e in r.events] == ["error"]
