@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from ads_plc import DC_EPOCH_NS, GVL, EmulatedPlc, PlcTask, gantry_positions_mm, running_plc
+from ads_plc import DC_EPOCH_NS, GVL, EmulatedPlc, PlcTask, free_port, gantry_positions_mm, running_plc
 from diagnostic_msgs.msg import DiagnosticArray
 from ros_harness import Ros, overrides
 from sensor_msgs.msg import JointState
@@ -180,3 +180,17 @@ def test_write_correction_takes_table_file_and_a_bad_one_is_one_clear_refusal(ro
     node = _bridge(ros, plc, table_file=str(bad))
     refused = _call(ros, node)
     assert not refused.success and refused.message.startswith("table_file:") and "\n" not in refused.message
+
+
+@pytest.mark.fault("network")
+def test_an_unreachable_plc_is_an_error_on_diagnostics_and_the_node_keeps_trying(ros: Ros) -> None:
+    listener = Listener(ros)
+    node = ros.add(TwinCatBridgeNode(context=ros.context, parameter_overrides=overrides(
+        ip=f"127.0.0.1:{free_port()}", timeout=0.2, retry__initial=0.05, retry__max=0.1)))
+    ros.spin_until(lambda: listener.diagnostics and "no link" in listener.diagnostics[-1].message,
+                   what="the missing link on /diagnostics")
+    ros.spin_for(0.5)  # several attempts
+    status = listener.diagnostics[-1]
+    assert level_of(status) == ERROR and status_values(status)["connected"] == "false"
+    assert "cannot reach" not in status.message and "Target port not found" in status_values(status)["last_error"]
+    assert node.error is None and ros.context.ok()

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from ads_plc import free_port
+from ads_plc import free_port, running_plc
 from process_helpers import end_process
 from suite_processes import short_design
 
@@ -114,3 +114,15 @@ def test_the_calibration_on_the_bridge_finds_the_direct_runs_pivot_distance(
     assert "lost the PLC" in bridge_log and "gap in the samples (link lost)" in bridge_log, bridge_log
     assert result["samples_without_encoder_data"] > 0 and result["status"] == "partial", result
     assert result["dwells_excluded"] and result["samples_used"] < result["samples_expected"], result
+
+
+@pytest.mark.fault("arguments")
+def test_the_executable_with_an_unknown_symbol_exits_1_with_one_error_line(tmp_path: Path) -> None:
+    env = ament_environment()
+    with running_plc() as plc:
+        done = subprocess.run([str(package_executable("twincat_bridge", env)), "--ros-args", "-p", f"ip:={plc.ip}",
+                               "-p", "y1.position:=GVL_Flexgantry.fY1Pos"], env=env, capture_output=True, text=True,
+                              timeout=60)
+    errors = [line for line in done.stderr.splitlines() if line.startswith("error:")]
+    assert done.returncode == 1, done.stderr
+    assert len(errors) == 1 and "parameter 'y1.position'" in errors[0] and "symbol not found" in errors[0], done.stderr
