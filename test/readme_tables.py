@@ -174,7 +174,8 @@ TOPIC_FIELDS: dict[str, str] = {
                      "limits (`following_error_limit_m`, `skew_limit_m`) and, once tripped, `tripped` (the kind: "
                      "`following_error`, `skew`, `partner`), `tripped_at_ns`, `tripped_axis`, `trip_reason`, "
                      "`trip_value_m`; the laser's `interrupted_readings`; the recorder's `bag`, `messages_in_bag`; "
-                     "the bridge's `connected`, `connections`, `samples`, `stale_reads`, `gaps` and the last gap's "
+                     "the bridge's `ams_net_id`, `port`, `ip`, `connected`, `connections`, `samples`, `stale_reads`, "
+                     "`nonfinite_reads`, `gaps`, `last_stamp_ns` and the last gap's "
                      "`last_gap_start_ns`, `last_gap_end_ns`, `last_gap_s`, `last_gap_reason`, `last_error`"),
     "/calibration/correction_table": ("Section 5.2: `layout.dim`: (`position`, n, 3n), "
                                       "(`position,y1_correction,y2_correction`, 3, 3)<br>`data`: row-major, per "

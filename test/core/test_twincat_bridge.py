@@ -302,3 +302,14 @@ def test_a_symbol_removed_while_connected_is_a_lost_link_then_one_configuration_
     results = _poll_until(bridge, lambda r: bridge.failed is not None)
     assert "parameter 'y2.position'" in str(bridge.failed) and "symbol not found" in str(bridge.failed)
     assert [e.level for r in results for e in r.events] == ["error"]
+
+
+@pytest.mark.fault("results")
+def test_a_value_that_is_not_finite_gives_no_sample_and_is_counted(plc: EmulatedPlc) -> None:
+    bridge = _bridge(plc.ip)
+    _drive(plc, 1, float("nan"), 0.0, 0.0)
+    assert _poll(bridge).sample is None and bridge.nonfinite_reads == 1
+    assert bridge.status()[2]["nonfinite_reads"] == "1"
+    _drive(plc, 2, 1.0, 0.0, 0.0)
+    sample = _poll(bridge).sample
+    assert sample is not None and sample.position["y1"] == 0.001
