@@ -50,6 +50,9 @@ PARAMETERS = specs(TwinCatBridgeParams)
 
 _LEVELS = {"ok": OK, "warn": WARN, "error": ERROR}
 
+#: Interval of the status updates on /diagnostics while nothing happens (wall time, s).
+REPORT_PERIOD_S = 1.0
+
 
 class TwinCatBridgeNode(GantryNode):
     """The PLC's drive states on the suite's topics, the table into the PLC (see module docstring)."""
@@ -69,16 +72,19 @@ class TwinCatBridgeNode(GantryNode):
         self.subscribe(Float64MultiArray, CORRECTION_TABLE_TOPIC, self._on_table, qos.LATCHED, required=False)
         self.create_service(Trigger, "~/write_correction", self._on_write_correction)
         self.create_timer(p.cycle_time, self._cycle, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._reported_s = 0.0
         self._report()
 
     def _report(self) -> None:
         level, message, values = self._bridge.status()
         self._diagnostics.report(_LEVELS[level], message, values)
+        self._reported_s = time.monotonic()
 
     def _cycle(self) -> None:
         if self.error is not None:
             return
-        result = self._bridge.poll(time.monotonic(), self.now_ns())
+        now_s = time.monotonic()
+        result = self._bridge.poll(now_s, self.now_ns())
         log = self.get_logger()
         for event in result.events:
             # One call site per severity: rclpy refuses a call site whose severity changes.
@@ -90,7 +96,9 @@ class TwinCatBridgeNode(GantryNode):
                 log.info(event.message)
         if result.sample is not None:
             self._publish(result.sample)
-        self._report()
+        # At once when something happened; else the counts once a second (they change every cycle).
+        if result.events or now_s - self._reported_s >= REPORT_PERIOD_S:
+            self._report()
         if self._bridge.failed is not None:
             self.error = f"PLC {self._bridge.where}: {self._bridge.failed}"
             self.context.try_shutdown()

@@ -82,6 +82,7 @@ def test_the_three_joint_states_carry_one_plc_instant_and_its_values(ros: Ros, p
     assert [first[a].effort[0] for a in GANTRY_JOINTS] == [10.0, 20.0, 30.0]
     ros.spin_until(lambda: listener.diagnostics and level_of(listener.diagnostics[-1]) == OK, what="an OK status")
     assert status_values(listener.diagnostics[-1])["connected"] == "true"
+    assert len(listener.diagnostics) <= 5  # on change and once a second, not every cycle
 
 
 def _table_msg(table: CorrectionTable) -> Float64MultiArray:
