@@ -32,10 +32,23 @@ from flexgantry_ros.core.io.pyads_client import PyadsClient
 from flexgantry_ros.core.parameters import from_values
 
 
+_OPEN: list[AdsBridge] = []
+
+
+@pytest.fixture(autouse=True)
+def _close_bridges() -> Iterator[None]:
+    """Every bridge's link closed after its test: the ADS library holds one route per AMS Net ID in the process."""
+    yield
+    while _OPEN:
+        _OPEN.pop().client.close()
+
+
 def _bridge(plc_ip: str, **values: object) -> AdsBridge:
     p = from_values(TwinCatBridgeParams, {"ip": plc_ip, "timeout": 0.2, "retry.initial": 0.05, "retry.max": 0.2,
                                           **values})
-    return AdsBridge(p, PyadsClient(p.ams_net_id, p.ip, p.port, p.timeout))
+    bridge = AdsBridge(p, PyadsClient(p.ams_net_id, p.ip, p.port, p.timeout))
+    _OPEN.append(bridge)
+    return bridge
 
 
 def _poll(bridge: AdsBridge) -> PollResult:

@@ -7,7 +7,10 @@ two kinds: the PLC says a symbol does not exist or a size is wrong (`PlcConfigur
 retries. Measured with pyads 3.6.0 on Linux: a PLC address whose port is closed fails ``open()`` at once with ADS
 error 6 (the library also prints "connect failed" on stderr); after the server goes away the next request times out
 (1861) and later ones fail at once (-1, broken pipe); the same ``Connection`` never recovers, so `close` drops it
-and `open` builds a new one (pyads' ``close`` also removes the route, ``open`` adds it again).
+and `open` builds a new one (pyads' ``close`` also removes the route, ``open`` adds it again). The library holds
+one route per AMS Net ID in a process: a second open connection to the same Net ID at another address fails with
+1286 (port already in use), so a process talks to one PLC per Net ID. Symbol information is read as pyads'
+``AdsSymbol`` reads it (``adsGetSymbolInfo`` with the connection's port and address), for the size it gives.
 """
 
 from __future__ import annotations
