@@ -31,7 +31,6 @@ from flexgantry_ros.core.io.ads_bridge import (
 from flexgantry_ros.core.io.pyads_client import PyadsClient
 from flexgantry_ros.core.parameters import from_values
 
-
 _OPEN: list[AdsBridge] = []
 
 
