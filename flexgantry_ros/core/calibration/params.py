@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from flexgantry_ros.core.calibration.dwell_detection import DWELL_SOURCES
 from flexgantry_ros.core.calibration.exports import FORMATS
 from flexgantry_ros.core.calibration.pivot_fit import (
     DEFAULT_CONFIDENCE,
@@ -16,6 +17,7 @@ from flexgantry_ros.core.calibration.pivot_fit import (
 )
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.parameters import param
+from flexgantry_ros.core.protocols.schedule import PROFILES
 
 #: Fully qualified name of the calibration node, whose params-file section the calibration reads.
 CALIBRATION_NODE = "/calibration"
@@ -59,6 +61,21 @@ class CalibrationParams:
         Section 5.2: controller formats (`flexgantry_ros.core.calibration.exports.FORMATS`) the correction table is
         also written in, beside its CSV and YAML files, with the formats' default options; ``("",)`` (ROS cannot
         type an empty list): none.
+    dwell_source : str
+        One of `DWELL_SOURCES`: the dwells from the trajectory generator's phase events, or detected in the Y
+        drives' encoder positions (`flexgantry_ros.core.calibration.dwell_detection`, for data of another
+        controller); the ``dwell_*`` parameters below apply to ``positions`` only.
+    dwell_profile : str
+        The experiment the positions show: the Section 5.1 step profile or the Section 5.2 sweep.
+    dwell_min_time : float
+        Shortest standstill of both Y drives that is a dwell, s; more than `settling_time`.
+    dwell_position_tolerance : float
+        Largest spread (max − min) of one drive's positions during a standstill, m.
+    dwell_level_tolerance : float
+        Dwells whose x_rel (step) or x_lin (sweep) lie closer than this are one level or target, m; a sweep
+        dwell's approach and departure are motions beyond it.
+    dwell_sweep_runs : int
+        Runs per pass of a sweep (0: the data hold one pass).
     """
 
     configuration: str = param("", "label of the machine configuration (e.g. 1a), used in the result")
@@ -87,7 +104,33 @@ class CalibrationParams:
     export_formats: tuple[str, ...] = param(("",), "sweep: controller formats the correction table is also written "
                                             f"in ({', '.join(FORMATS)}); [''] (ROS cannot type an empty list): none")
 
+    dwell_source: str = param("phases", "where the dwells come from: the trajectory generator's phase events, or "
+                              "detected in the Y drives' encoder positions (data without phase events)",
+                              choices=DWELL_SOURCES, name="dwells.source")
+    dwell_profile: str = param("step", "dwells.source positions: the experiment the positions show (step: Section "
+                               "5.1, sweep: Section 5.2)", choices=PROFILES, name="dwells.profile")
+    dwell_min_time: float = param(1.0, "dwells.source positions: shortest standstill of both Y drives that is a "
+                                  "dwell; more than settling_time", "s", 0.01, 1000.0, name="dwells.min_time")
+    dwell_position_tolerance: float = param(1.0e-6, "dwells.source positions: largest spread (max - min) of one "
+                                            "drive's encoder positions during a standstill", "m", 1.0e-10, 1.0e-3,
+                                            name="dwells.position_tolerance")
+    dwell_level_tolerance: float = param(1.0e-5, "dwells.source positions: dwells closer than this in x_rel (step) "
+                                         "or x_lin (sweep) are one level or target; a sweep dwell's approach and "
+                                         "departure are motions beyond it", "m", 1.0e-9, 0.1,
+                                         name="dwells.level_tolerance")
+    dwell_sweep_runs: int = param(0, "dwells.source positions, sweep: runs per pass (the next run begins the next "
+                                  "pass); 0: one pass", "", 0, 1000, name="dwells.sweep_runs")
+
     def __post_init__(self) -> None:
+        if self.dwell_source == "positions" and self.dwell_min_time <= self.settling_time:
+            raise ConfigurationError(f"parameter 'dwells.min_time' = {self.dwell_min_time!r} s is invalid: expected "
+                                     f"more than settling_time = {self.settling_time!r} s, else a dwell that short "
+                                     "gives no sample")
+        if self.dwell_source == "positions" and self.dwell_level_tolerance <= self.dwell_position_tolerance:
+            raise ConfigurationError(f"parameter 'dwells.level_tolerance' = {self.dwell_level_tolerance!r} m is "
+                                     "invalid: expected more than dwells.position_tolerance = "
+                                     f"{self.dwell_position_tolerance!r} m, else an overshoot within a standstill "
+                                     "could turn a sweep dwell's approach")
         if not self.output_dir.strip():
             raise ConfigurationError("parameter 'output_dir' is empty: expected the directory of the result files")
         unknown = [name for name in self.export_formats if name and name not in FORMATS]

@@ -16,6 +16,11 @@ and, optionally, the receiver's clock when it arrived. It feeds the sample selec
 - `fit`: the result now, from the samples so far (the node's ``~/fit``); `reset`: forget the experiment;
 - `end_of_input`: decide what is left once no stream can deliver any more (the end of a bag or of a simulation).
 
+With ``dwells.source: positions`` the phase events are not read: a
+`~flexgantry_ros.core.calibration.dwell_detection.DwellDetector` makes them from the Y encoder positions the run
+receives, and they take the same path (their decisions come later: a dwell once its end is seen; the experiment's
+``done`` at `end_of_input`, before it `fit` gives the result of the dwells decided so far).
+
 p1 for the table is chosen when a sweep starts: the ``p1`` parameter when > 0, else the Section 5.1 result file
 ``pivot_result_file``, else the run's own last Section 5.1 fit. With ``write_files``, results and tables are
 written to ``output_dir`` (new files, never over old ones) before they are handed out, so whoever reacts to a
@@ -37,6 +42,7 @@ from typing import Any
 
 from flexgantry_ros.core.calibration.angular import SweepPass, SweepSession, read_p1
 from flexgantry_ros.core.calibration.correction import CorrectionTable, write_correction_files
+from flexgantry_ros.core.calibration.dwell_detection import DwellDetector
 from flexgantry_ros.core.calibration.exports import DirectedTable, Provenance, export_table
 from flexgantry_ros.core.calibration.params import CalibrationParams
 from flexgantry_ros.core.calibration.pivot import (
@@ -50,6 +56,7 @@ from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
 from flexgantry_ros.core.interfaces import ENCODER_TOPICS, GANTRY_JOINTS
 from flexgantry_ros.core.io.results import ResultFileError, write_new_yaml
 from flexgantry_ros.core.protocols.schedule import PhaseEvent
+from flexgantry_ros.core.timeseries import seconds_to_ns
 
 #: The two calibrations, and their results' ``experiment``: the Section 5.1 pivot distance of a step experiment,
 #: the Section 5.2 angular correction of a Y sweep.
@@ -265,12 +272,18 @@ class CalibrationRun:
         self._own_p1: float | None = None
         self._delivered: set[str] = set()
         self._sources: dict[str, set[str]] = {}
+        self._detector = (None if params.dwell_source != "positions" else DwellDetector(
+            params.dwell_profile, params.dwell_min_time, params.dwell_position_tolerance,
+            params.dwell_level_tolerance, seconds_to_ns(params.max_encoder_gap), params.dwell_sweep_runs))
         self.reset()
 
     def reset(self) -> None:
         """Forget the experiment (phases, kept samples, counts); measurements not yet decided and the own Section
-        5.1 fit (a later sweep's p1) are kept."""
+        5.1 fit (a later sweep's p1) are kept; with dwells from positions, the next detected event opens a new
+        experiment."""
         self._selector.reset()
+        if self._detector is not None:
+            self._detector.restart()
         self._forget()
 
     def _forget(self) -> None:
@@ -312,11 +325,18 @@ class CalibrationRun:
     def add_phase_fields(self, fields: Mapping[str, str], received_ns: int | None = None) -> PhaseNews:
         """Take one phase event given as its key/value strings (`PhaseEvent.to_fields`).
 
+        With dwells from positions (``dwells.source``) phase events are not used: ignored.
+
         Raises
         ------
         SampleRejected
             As `PivotSampleSelector.add_phase_fields`.
         """
+        if self._detector is not None:
+            return PhaseNews(False)
+        return self._add_event(fields, received_ns)
+
+    def _add_event(self, fields: Mapping[str, str], received_ns: int | None) -> PhaseNews:
         self._delivered.add("phase")
         restarted = self._selector.add_phase_fields(fields, received_ns)
         if restarted:
@@ -340,12 +360,16 @@ class CalibrationRun:
         `PivotSampleSelector.add_joint_state`."""
         self._delivered.add(axis)
         self._selector.add_joint_state(axis, stamp_ns, names, position, velocity, effort, received_ns)
+        if self._detector is not None and axis in names:
+            self._detector.add(axis, stamp_ns, position[list(names).index(axis)])
 
     def add_encoder(self, axis: str, stamp_ns: int, position: float, received_ns: int | None = None) -> None:
         """Take an encoder position (m) of Y drive ``axis``; raises `SampleRejected` as
         `PivotSampleSelector.add_encoder`."""
         self._delivered.add(axis)
         self._selector.add_encoder(axis, stamp_ns, position, received_ns)
+        if self._detector is not None:
+            self._detector.add(axis, stamp_ns, position)
 
     def note_publishers(self) -> None:
         """Remember the nodes publishing on the input topics now (the ``publishers`` callable); the sources are
@@ -372,7 +396,9 @@ class CalibrationRun:
         """
         if self._finished:
             return Progress()
-        live_phases = phases or ("phase" in self._delivered and self._selector.done is None)
+        # Detected phases are decided from the encoder data: they can come until the end of the input.
+        live_phases = (phases or ("phase" in self._delivered and self._selector.done is None)
+                       or self._detector is not None)
         live_encoders = encoders or not self._delivered.isdisjoint(ENCODER_TOPICS)
         return self._decide(live_phases, live_encoders, yaw or "yaw" in self._delivered)
 
@@ -381,9 +407,14 @@ class CalibrationRun:
         simulation); the result comes when the experiment's ``done`` event is in (else `finish` gives it)."""
         if self._finished:
             return Progress()
+        if self._detector is not None:
+            self._detector.flush()
         return self._decide(False, False, False)
 
     def _decide(self, phases_live: bool, encoders_live: bool, yaw_live: bool) -> Progress:
+        if self._detector is not None:
+            for event in self._detector.events():
+                self._add_event(event.to_fields(), None)
         blocked = self._selector.process(phases_live=phases_live, encoders_live=encoders_live)
         warning = None
         missing = self._selector.samples_without_encoder_data
@@ -405,7 +436,7 @@ class CalibrationRun:
     def fit(self) -> CalibrationResult:
         """The result from the samples so far (filed with ``write_files``); the experiment goes on."""
         self.note_publishers()
-        problems = self.source_problems()
+        problems = self.source_problems() + self._detection_problems()
         dropped = dict(self._dropped())
         if self._session is not None:
             document, error = self._session.finish(self._selector, problems)
@@ -416,7 +447,34 @@ class CalibrationRun:
             if pivot.fit is not None:
                 self._own_p1 = pivot.fit.p1
             result = CalibrationResult(PIVOT_EXPERIMENT, pivot.document, pivot.error, fit=pivot.fit)
+        result = self._with_detection(result)
         return self._filed(result) if self._write_files else result
+
+    # -- dwells from positions -----------------------------------------------------------------------------------
+    def _detection_problems(self) -> list[str]:
+        """Why dwells detected from positions are not whole: standstills at a gap not used (none from phases)."""
+        if self._detector is None or not self._detector.excluded:
+            return []
+        excluded = self._detector.excluded
+        where = ", ".join(f"{e.start_ns / 1e9:.3f} to {e.end_ns / 1e9:.3f} s" for e in excluded[:6])
+        return [f"{len(excluded)} standstills of the Y drives bordered on a gap in the encoder data (more than "
+                f"max_encoder_gap = {self.params.max_encoder_gap} s between samples) and were not used as dwells "
+                f"({where}{', …' if len(excluded) > 6 else ''})"]
+
+    def _with_detection(self, result: CalibrationResult) -> CalibrationResult:
+        """A result from detected dwells says so; without any dwell it is an error that says what was looked for."""
+        detector = self._detector
+        if detector is None:
+            return result
+        p = self.params
+        document = {**result.document, "dwell_source": p.dwell_source, "dwells_detected": detector.dwells}
+        if detector.dwells:
+            return dataclasses.replace(result, document=document)
+        error = (f"no dwell found in the Y drives' encoder positions: no standstill of both drives within "
+                 f"dwells.position_tolerance = {p.dwell_position_tolerance} m for at least dwells.min_time = "
+                 f"{p.dwell_min_time} s" + (f" ({len(detector.excluded)} more bordered on a gap in the encoder data)"
+                                            if detector.excluded else ""))
+        return dataclasses.replace(result, document={**document, "error": error, "status": "error"}, error=error)
 
     # -- p1, files ---------------------------------------------------------------------------------------------
     def _new_session(self) -> tuple[SweepSession, str | None]:

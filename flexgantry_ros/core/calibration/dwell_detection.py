@@ -1,0 +1,337 @@
+"""Dwells found in the measured Y positions, for data recorded without the trajectory generator's phase events.
+
+Data of another controller (a bag of the real machine, the TwinCAT bridge) has no ``/trajectory_generator/phase``.
+`DwellDetector` turns the Y drives' encoder positions (y1, y2; integer-ns stamps, m) into the `PhaseEvent` s the
+generator would have announced, so everything downstream (the sample selection of
+`~flexgantry_ros.core.calibration.pivot.PivotSampleSelector`, the Section 5.1 fit, the Section 5.2 grouping by
+target, direction and run, ISO 230-2, the correction table) is the one implementation fed with phase events. The
+calibration run (`flexgantry_ros.core.calibration.run.CalibrationRun`) drives it when ``dwells.source`` is
+``positions``; the node and the bag calibration get it through the run.
+
+Standstill. Per drive, a *still run* is a maximal run of consecutive encoder samples whose positions all lie within
+``dwells.position_tolerance`` of each other (max − min; the spread bounds a slow creep too, which a velocity
+threshold between neighbouring samples would not), built greedily in stamp order: a sample that would widen the
+spread beyond the tolerance starts the next run. A *dwell* is the overlap of a still run of y1 and one of y2 that
+lasts at least ``dwells.min_time`` (from the first to the last still sample of both). Its event covers
+``[first still sample, last still sample)``: the first sample is the first one seen at rest, and the last one may
+already be the instant the next move begins (on the generator's grid it is), so, as the generator's planned end, it
+belongs to the move. The calibration window is then ``[start + settling_time, end)`` as for any dwell
+(`PhaseEvent.admits`). Everything between two dwells (motion, standstills shorter than ``min_time``, standstills
+spoilt by a gap) is one ``move`` event; before the first dwell an opening ``hold``; at the end of the data ``done``.
+
+Gaps. Consecutive samples of one drive more than ``max_encoder_gap`` apart end its still run and start the next; a
+still run that ends at a gap or begins after one has an unknown end or start (the machine may have moved in the
+gap), so a dwell bounded by such a run's gap side is not used and is counted in `excluded` (the result is then
+partial). A standstill that begins with the data (the machine stood before the recording) or lasts to their end is
+a dwell: at rest from its first sample, the settling time is counted from there.
+
+Step profile (``dwells.profile: step``, Section 5.1): every dwell is numbered (``dwell_index``); its ``x_rel_target``
+is the x_rel = x1 − x2 level it belongs to, dwells within ``dwells.level_tolerance`` of a level's first dwell being
+one level (a label: the fit uses the measured x_rel of every sample).
+
+Sweep (``dwells.profile: sweep``, Section 5.2): a dwell whose approach and departure have the same direction in
+x_lin = (x1 + x2)/2 is a target dwell, direction = that of the approach; one where the motion reverses is an
+overrun (as the generator's, ``target_index`` −1), as is one without an approach (the data begin with it) or a
+departure (they end with it). The approach (departure) is the sign of the difference to the nearest earlier (later)
+still run (a single sample while moving) of the drive whose first sample lies farther than ``level_tolerance``
+from the first sample of the dwell's, so an overshoot smaller than that does not turn it. Targets are the x_lin of target dwells within ``level_tolerance`` of each other, numbered in the order
+first reached (ascending for ISO 230-2's linear cycle, which starts at the lowest target going up, as the
+generator's). The run of a dwell counts the earlier dwells at its target and direction; with ``dwells.sweep_runs``
+> 0, a pass has that many runs and the next run begins the next pass (its opening event is a ``hold`` with the
+pass index, as the generator's), else every run is in pass 0.
+
+Events are decided with a delay: a dwell once its end is seen (and, in a sweep, its departure), the move before it
+with it; `flush` decides the rest at the end of the data. Stamps of the two drives need not coincide.
+"""
+
+from __future__ import annotations
+
+import collections
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+from flexgantry_ros.core.interfaces import ENCODER_TOPICS
+from flexgantry_ros.core.protocols.schedule import PROFILES, PhaseEvent
+
+#: Where the calibration takes its dwells from: the trajectory generator's phase events, or the measured positions.
+DWELL_SOURCES = ("phases", "positions")
+
+#: Still runs of a drive kept to look back for the approach of a new one (a move longer than this many samples of
+#: a fast encoder within ``level_tolerance`` of its start has no approach: its dwell is taken for an overrun).
+_HISTORY = 4096
+
+
+@dataclass
+class _Run:
+    """A still run of one drive: samples within the tolerance of each other (positions m, stamps ns)."""
+
+    start_ns: int
+    last_ns: int
+    low: float
+    high: float
+    first: float
+    total: float
+    count: int
+    after_gap: bool
+    approach: int = 0
+    """Sign of the motion into the run: against the nearest earlier run farther than the reach (0: none)."""
+    closed: bool = False
+    before_gap: bool = False
+    departure: int | None = None
+    """Sign of the motion out of it: towards the nearest later run farther than the reach (None: none yet)."""
+
+    @property
+    def mean(self) -> float:
+        return self.total / self.count
+
+
+@dataclass(frozen=True)
+class ExcludedStandstill:
+    """A standstill of both drives long enough for a dwell but not used: it begins after or ends at a gap.
+
+    Attributes
+    ----------
+    start_ns, end_ns : int
+        First and last still sample, ns.
+    reason : str
+    """
+
+    start_ns: int
+    end_ns: int
+    reason: str
+
+
+@dataclass
+class _Axis:
+    """The still runs of one drive; ``reach``: the least excursion that is an approach or a departure, m."""
+
+    tolerance: float
+    reach: float
+    max_gap_ns: int
+    runs: collections.deque[_Run] = field(default_factory=collections.deque)
+    """Runs not paired with the other drive's yet (the last one may be open)."""
+    history: collections.deque[_Run] = field(default_factory=lambda: collections.deque(maxlen=_HISTORY))
+    """The last `_HISTORY` runs, to look back for the approach of a new one."""
+    leaving: list[_Run] = field(default_factory=list)
+    """Runs whose departure is not seen yet."""
+    first_ns: int | None = None
+    last_ns: int | None = None
+
+    def add(self, stamp_ns: int, position: float) -> None:
+        if self.last_ns is not None and stamp_ns <= self.last_ns:
+            return  # a sample received again (the selector counts duplicates)
+        gap = self.last_ns is not None and stamp_ns - self.last_ns > self.max_gap_ns
+        if self.first_ns is None:
+            self.first_ns = stamp_ns
+        self.last_ns = stamp_ns
+        run = self.runs[-1] if self.runs and not self.runs[-1].closed else None
+        if run is not None and not gap and max(run.high, position) - min(run.low, position) <= self.tolerance:
+            run.last_ns, run.count, run.total = stamp_ns, run.count + 1, run.total + position
+            run.low, run.high = min(run.low, position), max(run.high, position)
+            return
+        if run is not None:
+            run.closed, run.before_gap = True, gap
+        far = next((r.first for r in reversed(self.history) if abs(r.first - position) > self.reach), position)
+        new = _Run(stamp_ns, stamp_ns, position, position, position, position, 1, after_gap=gap,
+                   approach=(position > far) - (position < far))
+        still = []
+        for earlier in self.leaving:
+            if abs(position - earlier.first) > self.reach:
+                earlier.departure = 1 if position > earlier.first else -1
+            else:
+                still.append(earlier)
+        self.leaving = [*still, new]
+        self.runs.append(new)
+        self.history.append(new)
+
+    def close(self) -> None:
+        """The data end: the open run is closed (it lasted to the end)."""
+        if self.runs and not self.runs[-1].closed:
+            self.runs[-1].closed = True
+
+@dataclass
+class _Dwell:
+    start_ns: int
+    end_ns: int
+    runs: tuple[_Run, _Run]
+
+
+class DwellDetector:
+    """Phase events from the Y drives' encoder positions (see module docstring).
+
+    Parameters
+    ----------
+    profile : str
+        One of `PROFILES`: the Section 5.1 step profile or the Section 5.2 sweep.
+    min_time : float
+        Shortest standstill that is a dwell, s (> 0).
+    position_tolerance : float
+        Largest spread of one drive's positions in a standstill, m (> 0).
+    level_tolerance : float
+        x_rel levels (step) or x_lin targets (sweep) closer than this are one, m (> 0); also the least excursion
+        that gives a sweep dwell its approach and departure.
+    max_gap_ns : int
+        Consecutive samples of a drive farther apart than this are a gap in the encoder data, ns (> 0).
+    sweep_runs : int
+        Runs per pass of a sweep (0: a single pass).
+
+    Feed each drive's samples in stamp order with `add` (either drive first), take the decided events with
+    `events` (as they are decided), and at the end of the data `flush`. `excluded` lists the standstills not used.
+    """
+
+    def __init__(self, profile: str, min_time: float, position_tolerance: float, level_tolerance: float,
+                 max_gap_ns: int, sweep_runs: int = 0) -> None:
+        if profile not in PROFILES:
+            raise ValueError(f"profile {profile!r} is not one of {PROFILES}")
+        for name, value in (("min_time", min_time), ("position_tolerance", position_tolerance),
+                            ("level_tolerance", level_tolerance), ("max_gap_ns", max_gap_ns)):
+            if not value > 0:
+                raise ValueError(f"{name} = {value!r} must be > 0")
+        if sweep_runs < 0:
+            raise ValueError(f"sweep_runs = {sweep_runs} must be >= 0")
+        self.profile = profile
+        self.min_time_ns = round(min_time * 1e9)
+        self.level_tolerance = level_tolerance
+        self.sweep_runs = sweep_runs
+        self._axes = {axis: _Axis(position_tolerance, level_tolerance, max_gap_ns) for axis in ENCODER_TOPICS}
+        self.excluded: list[ExcludedStandstill] = []
+        """Standstills long enough for a dwell that bordered on a gap in the encoder data, not used."""
+        self._pending: list[_Dwell] = []
+        self._decided: collections.deque[PhaseEvent] = collections.deque()
+        self._flushed = False
+        self.restart()
+
+    def restart(self) -> None:
+        """Number anew from the next event (a new experiment: an opening hold, dwells, levels and targets from 0);
+        the still runs seen so far are kept."""
+        self._index = 0
+        self._dwells = 0
+        self._end_ns: int | None = None
+        self._pass = 0
+        self._clusters: list[float] = []
+        """The step profile's x_rel levels or the sweep's targets (x_lin), m, in the order first reached."""
+        self._runs_at: collections.Counter[tuple[int, int]] = collections.Counter()
+        self._decided.clear()
+
+    @property
+    def dwells(self) -> int:
+        """Dwells announced (with a ``dwell_index``) since the start or the last `restart`."""
+        return self._dwells
+
+    # -- input -------------------------------------------------------------------------------------------------
+    def add(self, axis: str, stamp_ns: int, position: float) -> None:
+        """Take an encoder position (m) of Y drive ``axis`` at ``stamp_ns`` (ns); older stamps are ignored."""
+        if self._flushed:
+            return
+        self._axes[axis].add(stamp_ns, float(position))
+        self._pair()
+
+    def flush(self) -> None:
+        """The data end: decide every standstill, the last move and ``done`` (at the last sample)."""
+        if self._flushed:
+            return
+        for axis in self._axes.values():
+            axis.close()
+        self._pair()
+        self._announce(final=True)
+        last = [a.last_ns for a in self._axes.values() if a.last_ns is not None]
+        end = max(last) if last else 0
+        start = self._end_ns if self._end_ns is not None else min((a.first_ns or end for a in self._axes.values()),
+                                                                  default=end)
+        if self._index == 0:
+            self._emit("hold", start, max(start, end))
+        elif end > start:
+            self._emit("move", start, end)
+        self._emit("done", max(start, end), max(start, end))
+        self._flushed = True
+
+    def events(self) -> Iterator[PhaseEvent]:
+        """The events decided since the last call, in sequence."""
+        while self._decided:
+            yield self._decided.popleft()
+
+    # -- deciding ----------------------------------------------------------------------------------------------
+    def _pair(self) -> None:
+        """Overlap the closed still runs of both drives, in stamp order, into dwells."""
+        a, b = (self._axes[axis].runs for axis in ENCODER_TOPICS)
+        while a and b and a[0].closed and b[0].closed:
+            ra, rb = a[0], b[0]
+            start, end = max(ra.start_ns, rb.start_ns), min(ra.last_ns, rb.last_ns)
+            if end - start >= self.min_time_ns:
+                spoilt = any((r.after_gap and r.start_ns == start) or (r.before_gap and r.last_ns == end)
+                             for r in (ra, rb))
+                if spoilt:
+                    self.excluded.append(ExcludedStandstill(start, end, "a gap in the encoder data borders it: the "
+                                                            "machine may have moved in the gap"))
+                else:
+                    self._pending.append(_Dwell(start, end, (ra, rb)))
+            (a if ra.last_ns <= rb.last_ns else b).popleft()
+        self._announce(final=False)
+
+    def _announce(self, final: bool) -> None:
+        while self._pending:
+            dwell = self._pending[0]
+            keys = self._classify(dwell, final)
+            if keys is None:
+                return  # the departure is not seen yet
+            self._pending.pop(0)
+            target, direction, x_lin = keys
+            start = self._end_ns
+            if target >= 0:
+                run = self._runs_at[(target, direction)]
+                self._runs_at[(target, direction)] += 1
+                pass_index, repetition = (divmod(run, self.sweep_runs) if self.sweep_runs else (0, run))
+            else:
+                pass_index, repetition = self._pass, -1
+            if start is None:
+                first = [a.first_ns for a in self._axes.values() if a.first_ns is not None]
+                self._emit("hold", min(min(first), dwell.start_ns), dwell.start_ns, pass_index=pass_index)
+            elif pass_index > self._pass:
+                self._emit("hold", start, dwell.start_ns, pass_index=pass_index)
+            else:
+                self._emit("move", start, dwell.start_ns)
+            self._pass = pass_index
+            numbered = self.profile == "step" or target >= 0
+            self._emit("dwell", dwell.start_ns, dwell.end_ns, dwell_index=self._dwells if numbered else -1,
+                       repetition=repetition, x_rel=self._level(dwell) if self.profile == "step" else float("nan"),
+                       target=target, direction=direction, x_lin=x_lin)
+            if numbered:
+                self._dwells += 1
+
+    def _level(self, dwell: _Dwell) -> float:
+        x_rel = dwell.runs[0].mean - dwell.runs[1].mean
+        for level in self._clusters:
+            if abs(x_rel - level) <= self.level_tolerance:
+                return level
+        self._clusters.append(x_rel)
+        return x_rel
+
+    def _classify(self, dwell: _Dwell, final: bool) -> tuple[int, int, float] | None:
+        """(target index, direction, x_lin target) of a dwell ((-1, 0, nan) for the step profile; target -1 for an
+        overrun); None while its departure is not seen yet."""
+        if self.profile == "step":
+            return -1, 0, float("nan")
+        x_lin = (dwell.runs[0].mean + dwell.runs[1].mean) / 2.0
+        into = [run.approach for run in dwell.runs]
+        out = [run.departure for run in dwell.runs]
+        if None in out and not final:
+            return None
+        approach = into[0]
+        if approach == 0 or into[1] != approach or any((d or 0) != approach for d in out):
+            return -1, approach or 0, float("nan")
+        for index, target in enumerate(self._clusters):
+            if abs(x_lin - target) <= self.level_tolerance:
+                return index, approach, target
+        self._clusters.append(x_lin)
+        return len(self._clusters) - 1, approach, x_lin
+
+    def _emit(self, kind: str, start_ns: int, end_ns: int, *, dwell_index: int = -1, repetition: int = -1,
+              x_rel: float = float("nan"), target: int = -1, direction: int = 0, x_lin: float = float("nan"),
+              pass_index: int | None = None) -> None:
+        event = PhaseEvent(kind, start_ns, end_ns, self._index, dwell_index=dwell_index, repetition=repetition,
+                           x_rel_target=x_rel, profile=self.profile,
+                           pass_index=self._pass if pass_index is None else pass_index, target_index=target,
+                           direction=direction, x_lin_target=x_lin)
+        self._index += 1
+        self._end_ns = end_ns
+        self._decided.append(event)
