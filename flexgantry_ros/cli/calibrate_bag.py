@@ -4,7 +4,7 @@ Usage::
 
     python -m flexgantry_ros.cli.calibrate_bag BAG [--config 1a | --params design.yaml] [--configuration LABEL]
         [--p1 P1 | --pivot-result FILE] [--calibration pivot_distance] [--calibration angular_correction]
-        [--output-dir DIR] [--no-files]
+        [--dwells phases|positions] [--dwell-profile step|sweep] [--output-dir DIR] [--no-files]
 
 Reads the bag (the recorder's, the main job's ``--record``, or one recorded with ``ros2 bag record`` on the real
 machine with the same topics) and runs the calibrations of `flexgantry_ros.core.io.bag_calibration.CALIBRATIONS`
@@ -19,6 +19,13 @@ table of the first pass, written as CSV and YAML beside the result and compared 
 (``/calibration/correction_table``). The table needs p1: ``--p1`` or ``--pivot-result`` (the node's ``p1`` and
 ``pivot_result_file`` parameters), else the params file's, else the bag's own Section 5.1 experiment before the
 sweep. A bag holding experiments of one kind gives the other calibration no result.
+
+Dwells: from the trajectory generator's phase events (``/trajectory_generator/phase``), or, for a bag without
+them (recorded from another controller), detected in the Y encoder positions (the node's ``dwells.*`` parameters,
+`flexgantry_ros.core.calibration.dwell_detection`). A bag without phase events is calibrated from the positions
+automatically, and the output says so; ``--dwells`` chooses (``positions`` ignores the phase events a bag holds),
+``--dwell-profile`` says which experiment the positions show (``step``, Section 5.1, or ``sweep``, 5.2; default:
+the params file's ``dwells.profile``).
 
 A bag that cannot be read gives one line on stderr, ``error: <file>: <what is wrong>``, never a traceback; where
 part of a damaged MCAP bag can be recovered (a recorder killed, a file cut short) the command calibrates what can be
@@ -46,14 +53,23 @@ from pathlib import Path
 import yaml
 
 from flexgantry_ros.core.calibration.correction import write_correction_files
+from flexgantry_ros.core.calibration.dwell_detection import DWELL_SOURCES
 from flexgantry_ros.core.calibration.params import CALIBRATION_NODE
 from flexgantry_ros.core.calibration.run import ANGULAR_EXPERIMENT, PIVOT_EXPERIMENT, correction_table_stem
 from flexgantry_ros.core.errors import ConfigurationError
-from flexgantry_ros.core.io.bag_calibration import CALIBRATIONS, BagReport, BagResult, calibrate_bag
+from flexgantry_ros.core.interfaces import PHASE_TOPIC
+from flexgantry_ros.core.io.bag_calibration import (
+    CALIBRATIONS,
+    BagReport,
+    BagResult,
+    calibrate_bag,
+    has_phase_events,
+)
 from flexgantry_ros.core.io.bags import BagError
-from flexgantry_ros.core.io.params_files import load_params_files
+from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
 from flexgantry_ros.core.io.results import write_new_yaml
 from flexgantry_ros.core.paper import CONFIGURATIONS
+from flexgantry_ros.core.protocols.schedule import PROFILES
 
 
 def _default_config_dir() -> Path:
@@ -133,6 +149,11 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                     "file to take p1 from (the node's pivot_result_file parameter)")
     parser.add_argument("--calibration", action="append", choices=sorted(CALIBRATIONS),
                         help="calibration to run (repeatable; default: all)")
+    parser.add_argument("--dwells", choices=DWELL_SOURCES, help="where the dwells come from: the phase events, or "
+                        "detected in the encoder positions (default: the params file's dwells.source, positions for "
+                        "a bag without phase events)")
+    parser.add_argument("--dwell-profile", choices=PROFILES, help="--dwells positions: the experiment the positions "
+                        "show (default: the params file's dwells.profile)")
     parser.add_argument("--output-dir", type=Path, default=Path("flexgantry_output") / "results",
                         help="where the result files go (default ./flexgantry_output/results)")
     parser.add_argument("--no-files", action="store_true", help="print the results only")
@@ -170,6 +191,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _calibrate(args: argparse.Namespace) -> int:
     design = args.params if args.params is not None else _default_config_dir() / f"{args.config}.yaml"
+    notes: list[str] = []
     try:
         sections = load_params_files([design])
         if args.configuration is not None:
@@ -180,6 +202,17 @@ def _calibrate(args: argparse.Namespace) -> int:
             # The node takes a p1 > 0 before the file: the file given here replaces the params file's p1.
             sections[CALIBRATION_NODE] = {**sections.get(CALIBRATION_NODE, {}), "p1": 0.0,
                                           "pivot_result_file": str(args.pivot_result)}
+        calibration = sections.setdefault(CALIBRATION_NODE, {})
+        given = node_parameters(sections, CALIBRATION_NODE)
+        if args.dwells is not None:
+            calibration["dwells.source"] = args.dwells
+        elif has_phase_events(args.bag) is False and given.get("dwells.source", "phases") == "phases":
+            calibration["dwells.source"] = "positions"
+            notes.append(f"the bag has no phase events ({PHASE_TOPIC}): the dwells are detected in the encoder "
+                         "positions (dwells.source positions, profile "
+                         f"{args.dwell_profile or given.get('dwells.profile', 'step')})")
+        if args.dwell_profile is not None:
+            calibration["dwells.profile"] = args.dwell_profile
         # In the registry's order, the pivot distance first: a bag without the inputs gets its error, as ever.
         names = args.calibration or list(CALIBRATIONS)
         makers = [lambda name=name: CALIBRATIONS[name](sections) for name in names]
@@ -191,6 +224,8 @@ def _calibrate(args: argparse.Namespace) -> int:
         raise ConfigurationError(f"cannot use the params file {design}: {exc}") from exc
     report = calibrate_bag(args.bag, makers)
     print(f"{args.bag}: {report.messages} messages read, parameters from {design}")
+    for note in notes:
+        print(f"note: {note}")
     for name in names:
         if not any(r.calibration == name for r in report.results):
             print(f"{name}: no result, the bag holds no experiment this calibration evaluates")

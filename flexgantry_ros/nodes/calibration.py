@@ -16,6 +16,10 @@ published on ``~/correction_table`` (std_msgs/Float64MultiArray, rows position, 
 transient local), where the trajectory generator takes it for the second pass. At the end the ISO 230-2
 statistics of every pass go to ``~/result`` and a YAML file.
 
+With ``dwells.source: positions`` (data of another controller, no trajectory generator) the node does not subscribe
+to the phase events: the run detects the dwells in the encoder positions, a dwell once its end is seen; the
+experiment has no end the node could see, so its result comes from ``~/fit``.
+
 All of this is decided by `flexgantry_ros.core.calibration.run.CalibrationRun`, the object the bag calibration and
 the ROS-free simulations feed too; the node converts the messages, tells the run which inputs have a publisher,
 and publishes what it decides. Its parameters are `flexgantry_ros.core.calibration.params.CalibrationParams`.
@@ -52,14 +56,16 @@ class CalibrationNode(GantryNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("calibration", **kwargs)
-        self._run = CalibrationRun(self.declare_params(CalibrationParams), write_files=True,
-                                   dropped=lambda: self.dropped, publishers=self._input_publishers)
+        params = self.declare_params(CalibrationParams)
+        self._run = CalibrationRun(params, write_files=True, dropped=lambda: self.dropped,
+                                   publishers=self._input_publishers)
         self._encoder_subs = [
             self.subscribe(JointState, topic, lambda msg, axis=axis, topic=topic: self._on_encoder(axis, topic, msg),
                            qos.SENSOR_STREAM, self._process)
             for axis, topic in ENCODER_TOPICS.items()]
         self._yaw_sub = self.subscribe(Vector3Stamped, YAW_TOPIC, self._on_yaw, qos.SENSOR_STREAM, self._process)
-        self._phase_sub = self.subscribe(DiagnosticArray, PHASE_TOPIC, self._on_phase, qos.EVENTS, self._process)
+        self._phase_sub = (None if params.dwell_source == "positions" else
+                           self.subscribe(DiagnosticArray, PHASE_TOPIC, self._on_phase, qos.EVENTS, self._process))
         self._d_pub = self.create_publisher(Float64, "~/pivot_distance", qos.LATCHED)
         self._result_pub = self.create_publisher(DiagnosticArray, "~/result", qos.LATCHED)
         self._table_pub = self.create_publisher(Float64MultiArray, "~/correction_table", qos.LATCHED)
@@ -104,12 +110,12 @@ class CalibrationNode(GantryNode):
         return {sub.topic_name: [f"{info.node_namespace.rstrip('/')}/{info.node_name}"
                                  for info in self.get_publishers_info_by_topic(sub.topic_name)
                                  if info.node_name != UNKNOWN_NODE_NAME]
-                for sub in (*self._encoder_subs, self._yaw_sub, self._phase_sub)}
+                for sub in (*self._encoder_subs, self._yaw_sub, self._phase_sub) if sub is not None}
 
     # -- outputs ----------------------------------------------------------------------------------------------
     def _process(self) -> None:
         progress: Progress = self._run.process(
-            phases=self._phase_sub.get_publisher_count() > 0,
+            phases=self._phase_sub is not None and self._phase_sub.get_publisher_count() > 0,
             encoders=any(sub.get_publisher_count() > 0 for sub in self._encoder_subs),
             yaw=self._yaw_sub.get_publisher_count() > 0)
         if progress.encoder_gap_warning is not None:

@@ -30,15 +30,15 @@ is the x_rel = x1 − x2 level it belongs to, dwells within ``dwells.level_toler
 one level (a label: the fit uses the measured x_rel of every sample).
 
 Sweep (``dwells.profile: sweep``, Section 5.2): a dwell whose approach and departure have the same direction in
-x_lin = (x1 + x2)/2 is a target dwell, direction = that of the approach; one where the motion reverses is an
-overrun (as the generator's, ``target_index`` −1), as is one without an approach (the data begin with it) or a
-departure (they end with it). The approach (departure) is the sign of the difference to the nearest earlier (later)
-still run (a single sample while moving) of the drive whose first sample lies farther than ``level_tolerance``
-from the first sample of the dwell's, so an overshoot smaller than that does not turn it. Targets are the x_lin of target dwells within ``level_tolerance`` of each other, numbered in the order
-first reached (ascending for ISO 230-2's linear cycle, which starts at the lowest target going up, as the
-generator's). The run of a dwell counts the earlier dwells at its target and direction; with ``dwells.sweep_runs``
-> 0, a pass has that many runs and the next run begins the next pass (its opening event is a ``hold`` with the
-pass index, as the generator's), else every run is in pass 0.
+x_lin = (x1 + x2)/2 is a target dwell, direction = that of the approach; one where the motion reverses is an overrun
+(as the generator's, ``target_index`` −1), as is one without an approach (the data begin with it) or a departure
+(they end with it). The approach (departure) is the sign of the difference to the nearest earlier (later) still run
+(a single sample while moving) of the drive whose first sample lies farther than ``level_tolerance`` from the first
+sample of the dwell's, so an overshoot smaller than that does not turn it. Targets are the x_lin of target dwells
+within ``level_tolerance`` of each other, numbered in the order first reached (ascending for ISO 230-2's linear
+cycle, which starts at the lowest target going up, as the generator's). The run of a dwell counts the earlier dwells
+at its target and direction; with ``dwells.sweep_runs`` > 0, a pass has that many runs and the next run begins the
+next pass (its opening event is a ``hold`` with the pass index, as the generator's), else every run is in pass 0.
 
 Events are decided with a delay: a dwell once its end is seen (and, in a sweep, its departure), the move before it
 with it; `flush` decides the rest at the end of the data. Stamps of the two drives need not coincide.

@@ -47,7 +47,7 @@ from flexgantry_ros.core.interfaces import (
     RESULT_TOPIC,
     YAW_TOPIC,
 )
-from flexgantry_ros.core.io.bags import BagError, BagMessage, read_messages, write_failure
+from flexgantry_ros.core.io.bags import BagError, BagMessage, bag_topics, read_messages, write_failure
 from flexgantry_ros.core.io.params_files import node_parameters
 from flexgantry_ros.core.parameters import from_values
 from flexgantry_ros.core.timeseries import NS_PER_S, InvalidStamp, stamp_to_ns
@@ -111,10 +111,11 @@ class _RunFromBag:
     params : CalibrationParams
         The calibration node's parameters (from the design params file).
 
-    The node's callbacks, one message at a time: a sample that cannot be used is dropped and counted by topic
-    (over the whole bag, as the node counts over its life), and after every message the run decides what it can,
-    every stream counting as live; at the end of the bag none is. Subclasses say which of the run's results
-    (`experiment`) they give and read the online results they compare with (`_on_online`).
+    The node's callbacks, one message at a time: a sample that cannot be used is dropped and counted by topic (over
+    the whole bag, as the node counts over its life), and after every message the run decides what it can, every
+    stream counting as live; at the end of the bag none is. With ``dwells.source: positions`` the phase events are
+    not read (nor needed): the run detects the dwells in the encoder positions. Subclasses say which of the run's
+    results (`experiment`) they give and read the online results they compare with (`_on_online`).
     """
 
     name: str
@@ -128,6 +129,9 @@ class _RunFromBag:
         self.params = params
         self._dropped: collections.Counter[str] = collections.Counter()
         self._run = CalibrationRun(params, dropped=lambda: self._dropped)
+        self._positions = params.dwell_source == "positions"
+        if self._positions:
+            self.inputs = _RunFromBag.inputs - {PHASE_TOPIC}
         self._axis = {topic: axis for axis, topic in ENCODER_TOPICS.items()}
         self._seen: set[str] = set()
         self._results: list[BagResult] = []
@@ -140,6 +144,8 @@ class _RunFromBag:
 
     def feed(self, message: BagMessage) -> None:
         topic, msg = message.topic, message.message
+        if self._positions and topic == PHASE_TOPIC:
+            return
         self._seen.add(topic)
         if topic not in self.inputs:
             self._on_online(topic, msg)
@@ -339,6 +345,15 @@ class BagReport:
     def partial(self) -> bool:
         """The results come from part of the recording only (salvaged, or a recording that stopped early)."""
         return self.salvaged or self.write_failure is not None
+
+
+def has_phase_events(path: str | Path) -> bool | None:
+    """Whether a closed bag holds messages on the trajectory generator's phase topic (None: its index cannot tell,
+    e.g. a bag the recorder did not close)."""
+    try:
+        return any(t.topic == PHASE_TOPIC and t.message_count > 0 for t in bag_topics(path))
+    except BagError:
+        return None
 
 
 def calibrate_bag(path: str | Path, factories: Iterable[Callable[[], BagCalibration]]) -> BagReport:

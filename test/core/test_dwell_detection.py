@@ -1,0 +1,232 @@
+"""Dwells detected in the Y encoder positions (``dwells.source: positions``): on the emulator's data the samples
+and results of the phase events, or a difference explained sample by sample; gaps exclude dwells; no standstill
+is a clear error; bad thresholds are refused."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_bag_calibration import run_command, write_bag
+from test_pivot_calibration import PARAMS, S, Streams, streams
+
+from flexgantry_ros.core.calibration.dwell_detection import DwellDetector
+from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CalibrationParams
+from flexgantry_ros.core.calibration.pivot import fit_samples
+from flexgantry_ros.core.calibration.run import CalibrationResult, CalibrationRun
+from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.io.bag_calibration import PivotDistanceFromBag, calibrate_bag
+from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
+from flexgantry_ros.core.machine.laser import LaserEmulator
+from flexgantry_ros.core.parameters import from_values
+from flexgantry_ros.core.protocols.generator import TrajectoryGenerator, TrajectoryGeneratorParams
+from flexgantry_ros.core.protocols.schedule import PhaseEvent
+from flexgantry_ros.core.seeds import source_seeds
+from flexgantry_ros.core.simulation import pivot_experiment as sim
+from flexgantry_ros.core.simulation.sweep_experiment import simulate_sweep_experiment
+
+CONFIG = Path(__file__).resolve().parents[2] / "config"
+POSITIONS = dataclasses.replace(PARAMS, dwell_source="positions")
+
+
+@dataclass(frozen=True)
+class Recording:
+    """What the emulated suite published in a Section 5.1 run (as `simulate_pivot_experiment` computes it)."""
+
+    params: CalibrationParams
+    start_delay_ns: int
+    data: Streams
+
+
+@pytest.fixture(scope="module")
+def step_run() -> Recording:
+    """Configuration 1a, seed 0: the phase events, both Y encoders and the laser readings."""
+    design = load_params_files([CONFIG / "1a.yaml"])
+    emulated = load_params_files([CONFIG / "1a.yaml", CONFIG / "1a_truth.yaml"])
+    seeds = source_seeds(0)
+    trajectory = from_values(TrajectoryGeneratorParams, node_parameters(design, sim.TRAJECTORY_NODE))
+    generator = TrajectoryGenerator(trajectory, 0)
+    drives = sim.y_drive_parameters(emulated, seeds)
+    published = generator.catch_up(generator.end_ns + sim.setpoint_margin_ns(drives) + generator.grid_ns)
+    efforts = np.zeros(len(published.stamps_ns))
+    setpoints = {axis: sim._series(published.stamps_ns, published.positions[i], published.velocities[i], efforts)
+                 for i, axis in enumerate(("y1", "y2", "x3"))}
+    records = {axis: sim.simulate_y_drive(drives[axis], setpoints, generator.end_ns) for axis in drives}
+    readings = LaserEmulator(sim.laser_parameters(emulated, seeds["laser"]), 0,
+                             sim.ground_truth(records)).catch_up(generator.end_ns)
+    params = from_values(CalibrationParams, node_parameters(design, CALIBRATION_NODE))
+    encoders = {axis: (r.frame_ends_ns, r.measured_position) for axis, r in records.items()}
+    return Recording(params, round(trajectory.start_delay * S),
+                     Streams(list(published.events), encoders, (readings.kept_ns, readings.yaw)))
+
+
+def calibrated(params: CalibrationParams, data: Streams) -> tuple[CalibrationRun, CalibrationResult]:
+    """The calibration node's run fed with everything (as the simulations feed it) and its result."""
+    run, progress = sim.calibrate(params, data.events, {axis: _Record(*data.encoders[axis])  # type: ignore[misc]
+                                                        for axis in data.encoders}, *data.yaw)
+    assert progress.result is not None
+    return run, progress.result
+
+
+@dataclass(frozen=True)
+class _Record:
+    """The part of `DriveRecord` that `calibrate` reads."""
+
+    frame_ends_ns: np.ndarray
+    measured_position: np.ndarray
+
+
+def test_the_step_profile_from_positions_selects_the_phase_samples_and_the_opening_hold(step_run: Recording) -> None:
+    phases_run, by_phases = calibrated(step_run.params, step_run.data)
+    positions = dataclasses.replace(step_run.params, dwell_source="positions")
+    positions_run, by_positions = calibrated(positions, step_run.data)
+    assert by_phases.status == by_positions.status == "complete", by_positions.document["missing"]
+    assert by_positions.document["dwells_detected"] == 97 == by_phases.document["dwells_expected"]
+    a, b = phases_run.samples, positions_run.samples
+    # The one difference: the generator's opening hold (start_delay at the first level) is a standstill like the
+    # first dwell, and the positions cannot tell them apart; that dwell's window starts settling_time after the
+    # first encoder sample instead of after the hold.
+    settling = round(step_run.params.settling_time * S)
+    first = int(min(t[0] for t, _ in step_run.data.encoders.values()))
+    extra = (b.stamps_ns >= first + settling) & (b.stamps_ns < step_run.start_delay_ns + settling)
+    assert np.count_nonzero(extra) == 9 and set(b.dwell_index[extra].tolist()) == {0}
+    assert np.array_equal(b.stamps_ns[~extra], a.stamps_ns)
+    assert np.array_equal(b.x_rel[~extra], a.x_rel) and np.array_equal(b.phi[~extra], a.phi)
+    assert np.array_equal(b.dwell_index[~extra], a.dwell_index)
+    assert by_phases.fit is not None and by_positions.fit is not None
+    # Without those samples, the same d_G to the last digit; with them, within a fraction of its uncertainty.
+    without = dataclasses.replace(b, stamps_ns=b.stamps_ns[~extra], x_rel=b.x_rel[~extra], phi=b.phi[~extra],
+                                  dwell_index=b.dwell_index[~extra])
+    assert fit_samples(positions, without).pivot_distance == by_phases.fit.pivot_distance
+    assert by_positions.fit.pivot_distance != by_phases.fit.pivot_distance
+    difference = abs(by_positions.fit.pivot_distance - by_phases.fit.pivot_distance)
+    assert difference < 0.25 * by_phases.fit.pivot_distance_stderr  # 3.6 µm, 0.16 standard errors
+    # The levels found are the profile's: 17 distinct x_rel, each within the level tolerance of its design value.
+    events = [e for e in phases_run.selector._phases if e.kind == "dwell"]  # noqa: SLF001
+    found = [e for e in positions_run.selector._phases if e.kind == "dwell"]  # noqa: SLF001
+    assert len({e.x_rel_target for e in found}) == 17
+    assert max(abs(f.x_rel_target - e.x_rel_target) for e, f in zip(events, found, strict=True)) < 1e-6
+
+
+def test_a_sweep_from_positions_gives_the_phase_statistics_and_table(tmp_path: Path) -> None:
+    sweep = tmp_path / "sweep.yaml"
+    short = ("    sweep:\n      start: -0.32\n      interval: 0.02\n      count: 5\n      overrun: 0.005\n"
+             "      overrun_dwell: 0.5\n      x_rel: 0.0\n      passes: 2\n    repetitions: 2\n")
+    text = (CONFIG / "sweep.yaml").read_text()
+    body = text[text.index("/trajectory_generator:"):text.index("# The Y drives start")]
+    head = body[:body.index("    sweep:")].replace("    repetitions: 3\n", "")
+    sweep.write_text(head + short + text[text.index("# The Y drives start"):])
+    detected = tmp_path / "positions.yaml"
+    detected.write_text(sweep.read_text() + '/calibration:\n  ros__parameters:\n    dwells:\n      source: "positions"'
+                        '\n      profile: "sweep"\n      sweep_runs: 2\n')
+    args = (CONFIG / "1a.yaml", CONFIG / "1a_truth.yaml")
+    a = simulate_sweep_experiment(args[0], sweep, args[1], 1.4, 0)
+    b = simulate_sweep_experiment(args[0], detected, args[1], 1.4, 0)
+    # The same samples and yaw statistics; the table's corrections bit for bit. The positions differ: a detected
+    # target is the measured x_lin of its first dwell, within the position tolerance of the planned one.
+    assert b.table.y1.tolist() == a.table.y1.tolist() and b.table.y2.tolist() == a.table.y2.tolist()
+    assert np.max(np.abs(b.table.positions - a.table.positions)) < 1e-7
+    for pa, pb in zip(a.passes, b.passes, strict=True):
+        assert pa.n_samples == pb.n_samples == 5 * 2 * 2 * 35
+        sa, sb = pa.statistics, pb.statistics
+        for name in ("mean", "mean_up", "mean_down", "range_mean"):
+            assert np.array_equal(getattr(sa, name), getattr(sb, name)), name
+    assert len(a.passes) == len(b.passes) == 2
+
+
+def gap(data: Streams, axis: str, start_ns: int, end_ns: int) -> Streams:
+    """The streams without ``axis``'s encoder samples in ``[start_ns, end_ns)``."""
+    t, x = data.encoders[axis]
+    keep = (t < start_ns) | (t >= end_ns)
+    return Streams(data.events, {**data.encoders, axis: (t[keep], x[keep])}, data.yaw)
+
+
+def feed_all(params: CalibrationParams, data: Streams) -> tuple[CalibrationRun, CalibrationResult]:
+    run = CalibrationRun(params)
+    for axis, (t, x) in data.encoders.items():
+        for stamp, position in zip(t.tolist(), x.tolist(), strict=True):
+            run.add_encoder(axis, stamp, position)
+    for stamp, yaw in zip(*data.yaw, strict=True):
+        run.add_yaw(int(stamp), float(yaw))
+    result = run.end_of_input().result
+    assert result is not None
+    return run, result
+
+
+def test_a_gap_in_the_encoder_data_excludes_its_dwell() -> None:
+    data = streams(loss=0.0)
+    dwell = next(e for e in data.events if e.kind == "dwell" and e.dwell_index == 3)
+    _, whole = feed_all(POSITIONS, data)
+    assert whole.status == "complete" and whole.document["dwells_detected"] == 6
+    # 0.2 s of y1 missing near the end of dwell 3: the standstill before the gap (1.15 s) is not used.
+    run, result = feed_all(POSITIONS, gap(data, "y1", dwell.end_ns - 300_000_000, dwell.end_ns - 100_000_000))
+    assert result.status == "partial" and result.document["dwells_detected"] == 5
+    (problem,) = [m for m in result.document["missing"] if "gap" in m]
+    assert problem.startswith("1 standstills of the Y drives bordered on a gap in the encoder data")
+    kept = set(run.samples.stamps_ns.tolist())
+    assert not any(dwell.start_ns <= t < dwell.end_ns for t in kept)
+    assert len(kept) < whole.document["n_samples"]
+
+
+def test_data_without_a_standstill_give_an_error_that_says_what_was_looked_for() -> None:
+    t = np.arange(50_000_000, 10 * S, 50_000_000)
+    moving = Streams([], {"y1": (t, 1e-4 * t / S), "y2": (t, -1e-4 * t / S)}, (t[::2], np.zeros(len(t[::2]))))
+    _, result = feed_all(POSITIONS, moving)
+    assert result.status == "error" and result.document["dwells_detected"] == 0
+    assert result.error is not None and result.error.startswith("no dwell found in the Y drives' encoder positions")
+    assert "dwells.min_time = 1.0 s" in result.error
+
+
+@pytest.mark.parametrize(("values", "expected"), [
+    ({"dwells.source": "guess"}, "expected one of phases, positions"),
+    ({"dwells.min_time": -1.0}, "outside its allowed range"),
+    ({"dwells.position_tolerance": 0.0}, "outside its allowed range"),
+    ({"dwells.source": "positions", "dwells.min_time": 0.5, "settling_time": 0.5}, "more than settling_time"),
+    ({"dwells.source": "positions", "dwells.level_tolerance": 1e-6, "dwells.position_tolerance": 2e-6},
+     "more than dwells.position_tolerance"),
+])
+def test_bad_thresholds_are_refused(values: dict[str, object], expected: str) -> None:
+    with pytest.raises(ConfigurationError, match=expected):
+        from_values(CalibrationParams, values, CALIBRATION_NODE)
+
+
+def test_phase_events_are_not_used_with_positions_and_events_come_in_sequence() -> None:
+    data = streams(loss=0.0)
+    run = CalibrationRun(POSITIONS)
+    for event in data.events:
+        assert not run.add_phase_fields(event.to_fields()).restarted
+    assert run.selector.completeness().dwells_expected == 0  # ignored
+    detector = DwellDetector("step", 1.0, 1e-6, 1e-5, 100_000_000)
+    for axis, (t, x) in data.encoders.items():
+        for stamp, position in zip(t.tolist(), x.tolist(), strict=True):
+            detector.add(axis, stamp, position)
+    decided = list(detector.events())
+    detector.flush()
+    events: list[PhaseEvent] = decided + list(detector.events())
+    assert [e.index for e in events] == list(range(len(events)))
+    # The last dwell lasts to the end of the data: it ends with the earlier drive's last sample, and a move to
+    # the other's last sample comes before done.
+    assert [e.kind for e in events] == ["hold", "dwell", *["move", "dwell"] * 5, "move", "done"]
+    assert all(a.end_ns == b.start_ns for a, b in zip(events, events[1:], strict=False))
+    assert decided and decided[-1].kind == "dwell"  # all but the last dwell are decided before the end
+
+
+def test_calibrate_bag_detects_the_dwells_of_a_bag_without_phase_events(
+        tmp_path: Path, step_run: Recording, capsys: pytest.CaptureFixture[str]) -> None:
+    data = step_run.data
+    write_bag(tmp_path / "bag", Streams([], data.encoders, data.yaw))
+    design = tmp_path / "design.yaml"
+    design.write_text((CONFIG / "1a.yaml").read_text())
+    code, out, err = run_command([str(tmp_path / "bag"), "--params", str(design), "--no-files",
+                                  "--calibration", "pivot_distance"], capsys)
+    assert code == 0, err
+    assert "the bag has no phase events (/trajectory_generator/phase): the dwells are detected" in out
+    (result,) = calibrate_bag(tmp_path / "bag", [
+        lambda: PivotDistanceFromBag(dataclasses.replace(step_run.params, dwell_source="positions"))]).results
+    _, online = calibrated(dataclasses.replace(step_run.params, dwell_source="positions"),
+                           Streams([], data.encoders, data.yaw))
+    assert result.document["pivot_distance_m"] == online.document["pivot_distance_m"]  # to the last digit
+    assert result.document["dwells_detected"] == 97 and result.document["status"] == "complete"
