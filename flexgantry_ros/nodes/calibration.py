@@ -18,7 +18,8 @@ statistics of every pass go to ``~/result`` and a YAML file.
 
 With ``dwells.source: positions`` (data of another controller, no trajectory generator) the node does not subscribe
 to the phase events: the run detects the dwells in the encoder positions, a dwell once its end is seen; the
-experiment has no end the node could see, so its result comes from ``~/fit``.
+experiment has no end the node could see, so ``~/fit`` ends it: the standstill going on is its last dwell, the
+result is final (d̄_G published when complete), and the next samples wait for ``~/reset``.
 
 All of this is decided by `flexgantry_ros.core.calibration.run.CalibrationRun`, the object the bag calibration and
 the ROS-free simulations feed too; the node converts the messages, tells the run which inputs have a publisher,
@@ -164,7 +165,8 @@ class CalibrationNode(GantryNode):
                 logger.info(line)
 
     def _on_fit(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        result = self._run.fit()
+        # Detected dwells: the data cannot show the experiment's end, so a request for the result ends it.
+        result = self._run.fit() if self._phase_sub is not None else self._run.conclude()
         self._publish_result(result)
         response.message, response.success = result.reply, result.status == "complete"
         return response

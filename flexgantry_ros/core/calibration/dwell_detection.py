@@ -203,7 +203,13 @@ class DwellDetector:
 
     def restart(self) -> None:
         """Number anew from the next event (a new experiment: an opening hold, dwells, levels and targets from 0);
-        the still runs seen so far are kept."""
+        the still runs seen so far are kept, unless the detector was flushed: then it starts afresh on the next
+        sample."""
+        if self._flushed:
+            self._axes = {axis: _Axis(a.tolerance, a.reach, a.max_gap_ns) for axis, a in self._axes.items()}
+            self._pending.clear()
+            self.excluded.clear()
+            self._flushed = False
         self._index = 0
         self._dwells = 0
         self._end_ns: int | None = None

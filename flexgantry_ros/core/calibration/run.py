@@ -411,6 +411,15 @@ class CalibrationRun:
             self._detector.flush()
         return self._decide(False, False, False)
 
+    def conclude(self) -> CalibrationResult:
+        """End the experiment now and give its result: with dwells from positions the data cannot show the end, so
+        whoever runs the experiment says it is over (the node's ``~/fit``). Everything received is decided as by
+        `end_of_input` (the standstill going on is the last dwell); later samples wait for `reset`."""
+        if self._finished:
+            return self.fit()
+        progress = self.end_of_input()
+        return progress.result if progress.result is not None else self.finish()
+
     def _decide(self, phases_live: bool, encoders_live: bool, yaw_live: bool) -> Progress:
         if self._detector is not None:
             for event in self._detector.events():

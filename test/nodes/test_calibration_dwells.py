@@ -1,0 +1,76 @@
+"""calibration with ``dwells.source: positions``: no phase topic, dwells from the encoder positions, ``~/fit`` ends
+the experiment with the core's result."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from geometry_msgs.msg import Vector3Stamped
+from ros_harness import Ros, level_of
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+from test_calibration_node import (
+    DESIGN_D,
+    ENCODER_PERIOD_NS,
+    SETTLING_NS,
+    TRUE_D,
+    X_LIN,
+    YAW_PERIOD_NS,
+    Inputs,
+    S,
+    _calibration,
+    _schedule,
+    _values,
+    _x_rel,
+)
+
+from flexgantry_ros.core.calibration.params import CalibrationParams
+from flexgantry_ros.core.calibration.run import CalibrationRun
+from flexgantry_ros.core.interfaces import PHASE_TOPIC
+from flexgantry_ros.core.timeseries import set_stamp
+
+
+def test_dwells_from_positions_need_no_phase_topic_and_fit_ends_the_experiment(ros: Ros, tmp_path: Path) -> None:
+    events = _schedule([0.0, 5e-5, 1e-4, 1.5e-4, 5e-5])  # they only shape the data: none is published
+    calibration = _calibration(ros, tmp_path, dwells__source="positions")
+    assert not calibration.get_subscriptions_info_by_topic(PHASE_TOPIC)
+    inputs = Inputs(ros)
+    ros.spin_until(lambda: all(p.get_subscription_count() == 1 for p in (inputs.yaw, *inputs.encoders.values())),
+                   what="discovery of the calibration's inputs")
+    assert inputs.phase.get_subscription_count() == 0
+    # The core run the node drives, fed with the same data.
+    core = CalibrationRun(CalibrationParams(configuration="synthetic", design_pivot_distance=DESIGN_D,
+                                            settling_time=SETTLING_NS / S, dwell_source="positions"))
+    enc_t = np.arange(ENCODER_PERIOD_NS, events[-1].start_ns + 1, ENCODER_PERIOD_NS)
+    x_rel = _x_rel(events, enc_t)
+    for t, x1, x2 in zip(enc_t.tolist(), (X_LIN + x_rel / 2).tolist(), (X_LIN - x_rel / 2).tolist(), strict=True):
+        for axis, position in (("y1", x1), ("y2", x2)):
+            msg = JointState(name=[axis], position=[position], velocity=[0.0], effort=[0.0])
+            set_stamp(msg.header.stamp, t)
+            inputs.encoders[axis].publish(msg)
+            core.add_encoder(axis, t, position)
+    rng = np.random.default_rng(5)
+    for t in range(YAW_PERIOD_NS, events[-1].start_ns + 1, YAW_PERIOD_NS):
+        msg = Vector3Stamped()
+        set_stamp(msg.header.stamp, t)
+        msg.vector.x = msg.vector.y = float("nan")
+        msg.vector.z = float(_x_rel(events, np.array([t]))[0] / TRUE_D + rng.normal(0.0, 0.3e-6))
+        inputs.yaw.publish(msg)
+        core.add_yaw(t, msg.vector.z)
+    ros.spin_for(0.5)
+    assert inputs.results == []  # the data cannot show the end: no result before ~/fit
+
+    client = ros.probe.create_client(Trigger, "/calibration/fit")
+    assert client.wait_for_service(timeout_sec=5.0)
+    future = client.call_async(Trigger.Request())
+    ros.spin_until(future.done, what="the ~/fit answer")
+    response = future.result()
+    assert response is not None and response.success, response.message
+    ros.spin_until(lambda: bool(inputs.d) and bool(inputs.results), what="the calibration result")
+    expected = core.conclude()
+    values = _values(inputs.results[-1])
+    assert level_of(inputs.results[-1].status[0]) == 0 and values["status"] == "complete"
+    assert values["dwell_source"] == "positions" and int(values["dwells_detected"]) == 5
+    assert int(values["n_samples"]) == expected.document["n_samples"] == 5 * 10 + 4  # the hold: 0.55 s .. 0.95 s
+    assert inputs.d == [expected.document["pivot_distance_m"]]  # to the last digit
