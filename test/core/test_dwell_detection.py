@@ -156,6 +156,7 @@ def feed_all(params: CalibrationParams, data: Streams) -> tuple[CalibrationRun, 
     return run, result
 
 
+@pytest.mark.fault("results")
 def test_a_gap_in_the_encoder_data_excludes_its_dwell() -> None:
     data = streams(loss=0.0)
     dwell = next(e for e in data.events if e.kind == "dwell" and e.dwell_index == 3)
@@ -171,6 +172,7 @@ def test_a_gap_in_the_encoder_data_excludes_its_dwell() -> None:
     assert len(kept) < whole.document["n_samples"]
 
 
+@pytest.mark.fault("results")
 def test_data_without_a_standstill_give_an_error_that_says_what_was_looked_for() -> None:
     t = np.arange(50_000_000, 10 * S, 50_000_000)
     moving = Streams([], {"y1": (t, 1e-4 * t / S), "y2": (t, -1e-4 * t / S)}, (t[::2], np.zeros(len(t[::2]))))
@@ -180,6 +182,7 @@ def test_data_without_a_standstill_give_an_error_that_says_what_was_looked_for()
     assert "dwells.min_time = 1.0 s" in result.error
 
 
+@pytest.mark.fault("arguments")
 @pytest.mark.parametrize(("values", "expected"), [
     ({"dwells.source": "guess"}, "expected one of phases, positions"),
     ({"dwells.min_time": -1.0}, "outside its allowed range"),
