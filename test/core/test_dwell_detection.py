@@ -233,3 +233,28 @@ def test_calibrate_bag_detects_the_dwells_of_a_bag_without_phase_events(
                            Streams([], data.encoders, data.yaw))
     assert result.document["pivot_distance_m"] == online.document["pivot_distance_m"]  # to the last digit
     assert result.document["dwells_detected"] == 97 and result.document["status"] == "complete"
+
+
+def test_sweep_dwells_are_targets_when_passed_through_and_overruns_where_the_motion_reverses() -> None:
+    # x_lin (m) held 2 s at each point, 0.5 s linear moves between; encoders every 50 ms; after each arrival one
+    # sample overshoots by 5 µm (beyond the position tolerance, within the level tolerance).
+    points = [-0.01, 0.0, 0.01, 0.015, 0.01, 0.0, -0.01]
+    knots_t, knots_x = [0], [points[0]]
+    for point in points[1:]:
+        knots_t += [knots_t[-1] + 2 * S, knots_t[-1] + 5 * S // 2]
+        knots_x += [knots_x[-1], point]
+    knots_t.append(knots_t[-1] + 2 * S)
+    knots_x.append(points[-1])
+    t = np.arange(0, knots_t[-1] + 1, 50_000_000)
+    x = np.interp(t, knots_t, knots_x)
+    arrivals = np.searchsorted(t, knots_t[2::2])
+    x[arrivals + 1] += 5e-6 * np.sign(np.diff(points))
+    detector = DwellDetector("sweep", 1.0, 1e-6, 1e-5, 100_000_000)
+    for stamp, position in zip(t.tolist(), x.tolist(), strict=True):
+        detector.add("y1", stamp, position)
+        detector.add("y2", stamp, position)
+    detector.flush()
+    dwells = [(e.target_index, e.direction, e.dwell_index) for e in detector.events() if e.kind == "dwell"]
+    # The opening standstill has no approach, the one at 15 mm reverses, the last is never left: overruns.
+    assert dwells == [(-1, 0, -1), (0, 1, 0), (1, 1, 1), (-1, 1, -1), (1, -1, 2), (0, -1, 3), (-1, -1, -1)]
+    assert detector.dwells == 4

@@ -38,7 +38,8 @@ sample of the dwell's, so an overshoot smaller than that does not turn it. Targe
 within ``level_tolerance`` of each other, numbered in the order first reached (ascending for ISO 230-2's linear
 cycle, which starts at the lowest target going up, as the generator's). The run of a dwell counts the earlier dwells
 at its target and direction; with ``dwells.sweep_runs`` > 0, a pass has that many runs and the next run begins the
-next pass (its opening event is a ``hold`` with the pass index, as the generator's), else every run is in pass 0.
+next pass (the first dwell whose target and direction has that many runs already; the runs count anew from there;
+its opening event is a ``hold`` with the pass index, as the generator's), else every run is in pass 0.
 
 Events are decided with a delay: a dwell once its end is seen (and, in a sweep, its departure), the move before it
 with it; `flush` decides the rest at the end of the data. Stamps of the two drives need not coincide.
@@ -56,8 +57,8 @@ from flexgantry_ros.core.protocols.schedule import PROFILES, PhaseEvent
 #: Where the calibration takes its dwells from: the trajectory generator's phase events, or the measured positions.
 DWELL_SOURCES = ("phases", "positions")
 
-#: Still runs of a drive kept to look back for the approach of a new one (a move longer than this many samples of
-#: a fast encoder within ``level_tolerance`` of its start has no approach: its dwell is taken for an overrun).
+#: Still runs of a drive kept to look back for the approach of a new one, and waiting for their departure (runs
+#: beyond this many, all within ``level_tolerance``, have none: a dwell among them is taken for an overrun).
 _HISTORY = 4096
 
 
@@ -140,7 +141,9 @@ class _Axis:
                 earlier.departure = 1 if position > earlier.first else -1
             else:
                 still.append(earlier)
-        self.leaving = [*still, new]
+        for forgotten in still[:-_HISTORY]:
+            forgotten.departure = 0  # bounded memory: more than _HISTORY runs within reach, taken as not left
+        self.leaving = [*still[-_HISTORY:], new]
         self.runs.append(new)
         self.history.append(new)
 
@@ -242,8 +245,8 @@ class DwellDetector:
         self._announce(final=True)
         last = [a.last_ns for a in self._axes.values() if a.last_ns is not None]
         end = max(last) if last else 0
-        start = self._end_ns if self._end_ns is not None else min((a.first_ns or end for a in self._axes.values()),
-                                                                  default=end)
+        first = [a.first_ns for a in self._axes.values() if a.first_ns is not None]
+        start = self._end_ns if self._end_ns is not None else min(first, default=end)
         if self._index == 0:
             self._emit("hold", start, max(start, end))
         elif end > start:
@@ -282,21 +285,21 @@ class DwellDetector:
                 return  # the departure is not seen yet
             self._pending.pop(0)
             target, direction, x_lin = keys
-            start = self._end_ns
+            new_pass = False
+            repetition = -1
             if target >= 0:
-                run = self._runs_at[(target, direction)]
+                # A pass ends when a target and direction has its runs: counting anew from there, a dwell lost in
+                # one pass (a gap) does not shift the next pass's runs.
+                if self.sweep_runs and self._runs_at[(target, direction)] >= self.sweep_runs:
+                    self._pass, new_pass = self._pass + 1, True
+                    self._runs_at.clear()
+                repetition = self._runs_at[(target, direction)]
                 self._runs_at[(target, direction)] += 1
-                pass_index, repetition = (divmod(run, self.sweep_runs) if self.sweep_runs else (0, run))
-            else:
-                pass_index, repetition = self._pass, -1
-            if start is None:
+            if self._end_ns is None:
                 first = [a.first_ns for a in self._axes.values() if a.first_ns is not None]
-                self._emit("hold", min(min(first), dwell.start_ns), dwell.start_ns, pass_index=pass_index)
-            elif pass_index > self._pass:
-                self._emit("hold", start, dwell.start_ns, pass_index=pass_index)
+                self._emit("hold", min(*first, dwell.start_ns), dwell.start_ns)
             else:
-                self._emit("move", start, dwell.start_ns)
-            self._pass = pass_index
+                self._emit("hold" if new_pass else "move", self._end_ns, dwell.start_ns)
             numbered = self.profile == "step" or target >= 0
             self._emit("dwell", dwell.start_ns, dwell.end_ns, dwell_index=self._dwells if numbered else -1,
                        repetition=repetition, x_rel=self._level(dwell) if self.profile == "step" else float("nan"),
@@ -332,11 +335,10 @@ class DwellDetector:
         return len(self._clusters) - 1, approach, x_lin
 
     def _emit(self, kind: str, start_ns: int, end_ns: int, *, dwell_index: int = -1, repetition: int = -1,
-              x_rel: float = float("nan"), target: int = -1, direction: int = 0, x_lin: float = float("nan"),
-              pass_index: int | None = None) -> None:
+              x_rel: float = float("nan"), target: int = -1, direction: int = 0, x_lin: float = float("nan")
+              ) -> None:
         event = PhaseEvent(kind, start_ns, end_ns, self._index, dwell_index=dwell_index, repetition=repetition,
-                           x_rel_target=x_rel, profile=self.profile,
-                           pass_index=self._pass if pass_index is None else pass_index, target_index=target,
+                           x_rel_target=x_rel, profile=self.profile, pass_index=self._pass, target_index=target,
                            direction=direction, x_lin_target=x_lin)
         self._index += 1
         self._end_ns = end_ns
