@@ -181,7 +181,8 @@ for _axis in GANTRY_JOINTS:
 #: What each of the suite's own services does (all std_srvs/Trigger: the response says what happened).
 SERVICE_EFFECTS: dict[str, str] = {
     "/calibration/fit": ("fit now with the samples collected so far; publish and write the result (response: d_G "
-                         "or why the fit failed; `success` only for a complete result)"),
+                         "or why the fit failed; `success` only for a complete result); with `dwells.source` "
+                         "positions it ends the experiment (the standstill going on is its last dwell)"),
     "/calibration/reset": "discard the samples collected so far",
     "/sim_clock/start": "start the clock (with `autostart` false)",
     "/trajectory_generator/stop": ("stop the experiment now: a `stopped` phase, the setpoints hold; the calibration "

@@ -222,7 +222,8 @@ class Progress:
     ----------
     blocked_ns : int or None
         Stamp of the first yaw sample that waits for data (ns), None when every sample received is decided: the
-        calibration's outputs are complete up to just before it.
+        calibration's outputs are complete up to just before it. Always None with dwells from positions (samples
+        wait for the drives to move on, which only later data show).
     encoder_gap_warning : str or None
         Set when more laser samples than before had no encoder samples around them.
     table : TableDecision or None
@@ -425,6 +426,10 @@ class CalibrationRun:
             for event in self._detector.events():
                 self._add_event(event.to_fields(), None)
         blocked = self._selector.process(phases_live=phases_live, encoders_live=encoders_live)
+        if self._detector is not None:
+            # Detected dwells wait for the machine to move on, not for data in flight: a sim clock held back for
+            # them would never bring the data that decide them.
+            blocked = None
         warning = None
         missing = self._selector.samples_without_encoder_data
         if missing > self._missing_warned:
