@@ -126,6 +126,9 @@ def summary(result: BagResult) -> str:
     elif result.error is None:
         lines += [f"{k}: {v}" for k, v in result.document.items()]
     lines.append(compare_with_online(result))
+    if result.online is not None and result.document.get("dwell_source") == "positions":
+        lines.append("(the online result used the phase events; dwells detected from the positions leave out the "
+                     "standstills the data begin with and end in: README \"On the real machine\")")
     if result.calibration == ANGULAR_EXPERIMENT:
         lines.append(compare_table_with_online(result))
     return "\n".join(lines)

@@ -79,33 +79,29 @@ class _Record:
     measured_position: np.ndarray
 
 
-def test_the_step_profile_from_positions_selects_the_phase_samples_and_the_opening_hold(step_run: Recording) -> None:
+def test_the_step_profile_from_positions_selects_the_phase_samples_but_the_first_and_last_dwell(
+        step_run: Recording) -> None:
     phases_run, by_phases = calibrated(step_run.params, step_run.data)
     positions = dataclasses.replace(step_run.params, dwell_source="positions")
     positions_run, by_positions = calibrated(positions, step_run.data)
     assert by_phases.status == by_positions.status == "complete", by_positions.document["missing"]
-    assert by_positions.document["dwells_detected"] == 97 == by_phases.document["dwells_expected"]
+    assert by_phases.document["dwells_expected"] == 97 and by_positions.document["dwells_detected"] == 95
     a, b = phases_run.samples, positions_run.samples
-    # The one difference: the generator's opening hold (start_delay at the first level) is a standstill like the
-    # first dwell, and the positions cannot tell them apart; that dwell's window starts settling_time after the
-    # first encoder sample instead of after the hold.
-    settling = round(step_run.params.settling_time * S)
-    first = int(min(t[0] for t, _ in step_run.data.encoders.values()))
-    extra = (b.stamps_ns >= first + settling) & (b.stamps_ns < step_run.start_delay_ns + settling)
-    assert np.count_nonzero(extra) == 9 and set(b.dwell_index[extra].tolist()) == {0}
-    assert np.array_equal(b.stamps_ns[~extra], a.stamps_ns)
-    assert np.array_equal(b.x_rel[~extra], a.x_rel) and np.array_equal(b.phi[~extra], a.phi)
-    assert np.array_equal(b.dwell_index[~extra], a.dwell_index)
+    # The one difference: the data begin with a standstill (the generator's opening hold and the first dwell, at the
+    # first level) and end in one (the last dwell, and the rest after the experiment for as long as the recording
+    # lasts), and those are no dwells. Every other dwell is the generator's, sample for sample.
+    inner = (a.dwell_index > 0) & (a.dwell_index < 96)
+    assert np.array_equal(b.stamps_ns, a.stamps_ns[inner])
+    assert np.array_equal(b.x_rel, a.x_rel[inner]) and np.array_equal(b.phi, a.phi[inner])
+    assert np.array_equal(b.dwell_index, a.dwell_index[inner] - 1)
     assert by_phases.fit is not None and by_positions.fit is not None
-    # Without those samples, the same d_G to the last digit; with them, within a fraction of its uncertainty.
-    without = dataclasses.replace(b, stamps_ns=b.stamps_ns[~extra], x_rel=b.x_rel[~extra], phi=b.phi[~extra],
-                                  dwell_index=b.dwell_index[~extra])
-    assert fit_samples(positions, without).pivot_distance == by_phases.fit.pivot_distance
-    assert by_positions.fit.pivot_distance != by_phases.fit.pivot_distance
+    # The fit of the phase events' samples of those dwells is the same to the last digit; with the two dwells at
+    # x_rel = 0 more, d_G differs by a fraction of its uncertainty.
+    assert fit_samples(positions, a.without_dwells([0, 96])).pivot_distance == by_positions.fit.pivot_distance
     difference = abs(by_positions.fit.pivot_distance - by_phases.fit.pivot_distance)
-    assert difference < 0.25 * by_phases.fit.pivot_distance_stderr  # 3.6 µm, 0.16 standard errors
-    # The levels found are the profile's: 17 distinct x_rel, each within the level tolerance of its design value.
-    events = [e for e in phases_run.selector._phases if e.kind == "dwell"]  # noqa: SLF001
+    assert 0.0 < difference < 0.5 * by_phases.fit.pivot_distance_stderr
+    # The levels found are the profile's: 17 distinct x_rel, each within a micrometre of its design value.
+    events = [e for e in phases_run.selector._phases if e.kind == "dwell"][1:-1]  # noqa: SLF001
     found = [e for e in positions_run.selector._phases if e.kind == "dwell"]  # noqa: SLF001
     assert len({e.x_rel_target for e in found}) == 17
     assert max(abs(f.x_rel_target - e.x_rel_target) for e, f in zip(events, found, strict=True)) < 1e-6
@@ -159,12 +155,12 @@ def feed_all(params: CalibrationParams, data: Streams) -> tuple[CalibrationRun, 
 @pytest.mark.fault("results")
 def test_a_gap_in_the_encoder_data_excludes_its_dwell() -> None:
     data = streams(loss=0.0)
-    dwell = next(e for e in data.events if e.kind == "dwell" and e.dwell_index == 3)
+    dwell = next(e for e in data.events if e.kind == "dwell" and e.dwell_index == 2)
     _, whole = feed_all(POSITIONS, data)
-    assert whole.status == "complete" and whole.document["dwells_detected"] == 6
-    # 0.2 s of y1 missing near the end of dwell 3: the standstill before the gap (1.15 s) is not used.
+    assert whole.status == "complete" and whole.document["dwells_detected"] == 4  # not the first and the last
+    # 0.2 s of y1 missing near the end of dwell 2: the standstill before the gap (1.15 s) is not used.
     run, result = feed_all(POSITIONS, gap(data, "y1", dwell.end_ns - 300_000_000, dwell.end_ns - 100_000_000))
-    assert result.status == "partial" and result.document["dwells_detected"] == 5
+    assert result.status == "partial" and result.document["dwells_detected"] == 3
     (problem,) = [m for m in result.document["missing"] if "gap" in m]
     assert problem.startswith("1 standstills of the Y drives bordered on a gap in the encoder data")
     kept = set(run.samples.stamps_ns.tolist())
@@ -210,9 +206,10 @@ def test_phase_events_are_not_used_with_positions_and_events_come_in_sequence() 
     detector.flush()
     events: list[PhaseEvent] = decided + list(detector.events())
     assert [e.index for e in events] == list(range(len(events)))
-    # The last dwell lasts to the end of the data: it ends with the earlier drive's last sample, and a move to
-    # the other's last sample comes before done.
-    assert [e.kind for e in events] == ["hold", "dwell", *["move", "dwell"] * 5, "move", "done"]
+    # The first and the last dwell are standstills the data begin with and end in: the opening hold and the last
+    # move cover them.
+    assert [e.kind for e in events] == ["hold", "dwell", *["move", "dwell"] * 3, "move", "done"]
+    assert events[0].start_ns == min(int(t[0]) for t, _ in data.encoders.values())
     assert all(a.end_ns == b.start_ns for a, b in zip(events, events[1:], strict=False))
     assert decided and decided[-1].kind == "dwell"  # all but the last dwell are decided before the end
 
@@ -232,7 +229,7 @@ def test_calibrate_bag_detects_the_dwells_of_a_bag_without_phase_events(
     _, online = calibrated(dataclasses.replace(step_run.params, dwell_source="positions"),
                            Streams([], data.encoders, data.yaw))
     assert result.document["pivot_distance_m"] == online.document["pivot_distance_m"]  # to the last digit
-    assert result.document["dwells_detected"] == 97 and result.document["status"] == "complete"
+    assert result.document["dwells_detected"] == 95 and result.document["status"] == "complete"
 
 
 def test_sweep_dwells_are_targets_when_passed_through_and_overruns_where_the_motion_reverses() -> None:
@@ -255,6 +252,6 @@ def test_sweep_dwells_are_targets_when_passed_through_and_overruns_where_the_mot
         detector.add("y2", stamp, position)
     detector.flush()
     dwells = [(e.target_index, e.direction, e.dwell_index) for e in detector.events() if e.kind == "dwell"]
-    # The opening standstill has no approach, the one at 15 mm reverses, the last is never left: overruns.
-    assert dwells == [(-1, 0, -1), (0, 1, 0), (1, 1, 1), (-1, 1, -1), (1, -1, 2), (0, -1, 3), (-1, -1, -1)]
+    # The standstills the data begin with and end in are no dwells; the one at 15 mm reverses: an overrun.
+    assert dwells == [(0, 1, 0), (1, 1, 1), (-1, 1, -1), (1, -1, 2), (0, -1, 3)]
     assert detector.dwells == 4

@@ -71,6 +71,7 @@ def test_dwells_from_positions_need_no_phase_topic_and_fit_ends_the_experiment(r
     expected = core.conclude()
     values = _values(inputs.results[-1])
     assert level_of(inputs.results[-1].status[0]) == 0 and values["status"] == "complete"
-    assert values["dwell_source"] == "positions" and int(values["dwells_detected"]) == 5
-    assert int(values["n_samples"]) == expected.document["n_samples"] == 5 * 10 + 4  # the hold: 0.55 s .. 0.95 s
+    # The data begin with a standstill (the hold and the first dwell) and end in one (the last): no dwells.
+    assert values["dwell_source"] == "positions" and int(values["dwells_detected"]) == 3
+    assert int(values["n_samples"]) == expected.document["n_samples"] == 3 * 10
     assert inputs.d == [expected.document["pivot_distance_m"]]  # to the last digit

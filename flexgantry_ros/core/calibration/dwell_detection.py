@@ -22,8 +22,10 @@ spoilt by a gap) is one ``move`` event; before the first dwell an opening ``hold
 Gaps. Consecutive samples of one drive more than ``max_encoder_gap`` apart end its still run and start the next; a
 still run that ends at a gap or begins after one has an unknown end or start (the machine may have moved in the
 gap), so a dwell bounded by such a run's gap side is not used and is counted in `excluded` (the result is then
-partial). A standstill that begins with the data (the machine stood before the recording) or lasts to their end is
-a dwell: at rest from its first sample, the settling time is counted from there.
+partial). The standstill the data begin with (the machine stood before the recording, e.g. the generator's opening hold
+with the first dwell) and the one they end in (the machine at rest after the experiment, for as long as the
+recording went on) are not dwells: their length, and so their weight in the fit, would be the recording's, not
+the experiment's.
 
 Step profile (``dwells.profile: step``, Section 5.1): every dwell is numbered (``dwell_index``); its ``x_rel_target``
 is the x_rel = x1 − x2 level it belongs to, dwells within ``dwells.level_tolerance`` of a level's first dwell being
@@ -31,15 +33,15 @@ one level (a label: the fit uses the measured x_rel of every sample).
 
 Sweep (``dwells.profile: sweep``, Section 5.2): a dwell whose approach and departure have the same direction in
 x_lin = (x1 + x2)/2 is a target dwell, direction = that of the approach; one where the motion reverses is an overrun
-(as the generator's, ``target_index`` −1), as is one without an approach (the data begin with it) or a departure
-(they end with it). The approach (departure) is the sign of the difference to the nearest earlier (later) still run
-(a single sample while moving) of the drive whose first sample lies farther than ``level_tolerance`` from the first
-sample of the dwell's, so an overshoot smaller than that does not turn it. Targets are the x_lin of target dwells
-within ``level_tolerance`` of each other, numbered in the order first reached (ascending for ISO 230-2's linear
-cycle, which starts at the lowest target going up, as the generator's). The run of a dwell counts the earlier dwells
-at its target and direction; with ``dwells.sweep_runs`` > 0, a pass has that many runs and the next run begins the
-next pass (the first dwell whose target and direction has that many runs already; the runs count anew from there;
-its opening event is a ``hold`` with the pass index, as the generator's), else every run is in pass 0.
+(as the generator's, ``target_index`` −1), as is one without an approach or a departure (none seen). The approach
+(departure) is the sign of the difference to the nearest earlier (later) still run (a single sample while moving) of
+the drive whose first sample lies farther than ``level_tolerance`` from the first sample of the dwell's, so an
+overshoot smaller than that does not turn it. Targets are the x_lin of target dwells within ``level_tolerance`` of
+each other, numbered in the order first reached (ascending for ISO 230-2's linear cycle, which starts at the lowest
+target going up, as the generator's). The run of a dwell counts the earlier dwells at its target and direction; with
+``dwells.sweep_runs`` > 0, a pass has that many runs and the next run begins the next pass (the first dwell whose
+target and direction has that many runs already; the runs count anew from there; its opening event is a ``hold``
+with the pass index, as the generator's), else every run is in pass 0.
 
 Events are decided with a delay: a dwell once its end is seen (and, in a sweep, its departure), the move before it
 with it; `flush` decides the rest at the end of the data. Stamps of the two drives need not coincide.
@@ -78,6 +80,8 @@ class _Run:
     """Sign of the motion into the run: against the nearest earlier run farther than the reach (0: none)."""
     closed: bool = False
     before_gap: bool = False
+    at_end: bool = False
+    """The run lasted to the end of the data."""
     departure: int | None = None
     """Sign of the motion out of it: towards the nearest later run farther than the reach (None: none yet)."""
 
@@ -150,7 +154,7 @@ class _Axis:
     def close(self) -> None:
         """The data end: the open run is closed (it lasted to the end)."""
         if self.runs and not self.runs[-1].closed:
-            self.runs[-1].closed = True
+            self.runs[-1].closed = self.runs[-1].at_end = True
 
 @dataclass
 class _Dwell:
@@ -266,7 +270,11 @@ class DwellDetector:
         while a and b and a[0].closed and b[0].closed:
             ra, rb = a[0], b[0]
             start, end = max(ra.start_ns, rb.start_ns), min(ra.last_ns, rb.last_ns)
-            if end - start >= self.min_time_ns:
+            # The standstill the data begin with or end in is no dwell: its length, and so its weight in the fit,
+            # would be the recording's, not the experiment's.
+            unbounded = any(r.start_ns == self._axes[axis].first_ns == start or (r.at_end and r.last_ns == end)
+                            for axis, r in zip(ENCODER_TOPICS, (ra, rb), strict=True))
+            if end - start >= self.min_time_ns and not unbounded:
                 spoilt = any((r.after_gap and r.start_ns == start) or (r.before_gap and r.last_ns == end)
                              for r in (ra, rb))
                 if spoilt:
