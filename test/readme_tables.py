@@ -182,7 +182,7 @@ for _axis in GANTRY_JOINTS:
 SERVICE_EFFECTS: dict[str, str] = {
     "/calibration/fit": ("fit now with the samples collected so far; publish and write the result (response: d_G "
                          "or why the fit failed; `success` only for a complete result); with `dwells.source` "
-                         "positions it ends the experiment (the standstill going on is its last dwell)"),
+                         "positions it ends the experiment (later samples wait for `/calibration/reset`)"),
     "/calibration/reset": "discard the samples collected so far",
     "/sim_clock/start": "start the clock (with `autostart` false)",
     "/trajectory_generator/stop": ("stop the experiment now: a `stopped` phase, the setpoints hold; the calibration "

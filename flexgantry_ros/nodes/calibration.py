@@ -18,8 +18,8 @@ statistics of every pass go to ``~/result`` and a YAML file.
 
 With ``dwells.source: positions`` (data of another controller, no trajectory generator) the node does not subscribe
 to the phase events: the run detects the dwells in the encoder positions, a dwell once its end is seen; the
-experiment has no end the node could see, so ``~/fit`` ends it: the standstill going on is its last dwell, the
-result is final (d̄_G published when complete), and the next samples wait for ``~/reset``.
+experiment has no end the node could see, so ``~/fit`` ends it: the result is final (d̄_G published when
+complete; the standstill going on, which the data end in, is no dwell), and the next samples wait for ``~/reset``.
 
 All of this is decided by `flexgantry_ros.core.calibration.run.CalibrationRun`, the object the bag calibration and
 the ROS-free simulations feed too; the node converts the messages, tells the run which inputs have a publisher,

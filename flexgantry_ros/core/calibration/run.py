@@ -19,7 +19,7 @@ and, optionally, the receiver's clock when it arrived. It feeds the sample selec
 With ``dwells.source: positions`` the phase events are not read: a
 `~flexgantry_ros.core.calibration.dwell_detection.DwellDetector` makes them from the Y encoder positions the run
 receives, and they take the same path (their decisions come later: a dwell once its end is seen; the experiment's
-``done`` at `end_of_input`, before it `fit` gives the result of the dwells decided so far).
+``done`` at `end_of_input` or `conclude`, before which `fit` gives the result of the dwells decided so far).
 
 p1 for the table is chosen when a sweep starts: the ``p1`` parameter when > 0, else the Section 5.1 result file
 ``pivot_result_file``, else the run's own last Section 5.1 fit. With ``write_files``, results and tables are
@@ -415,7 +415,8 @@ class CalibrationRun:
     def conclude(self) -> CalibrationResult:
         """End the experiment now and give its result: with dwells from positions the data cannot show the end, so
         whoever runs the experiment says it is over (the node's ``~/fit``). Everything received is decided as by
-        `end_of_input` (the standstill going on is the last dwell); later samples wait for `reset`."""
+        `end_of_input` (the standstill going on, which the data end in, is no dwell); later samples wait for
+        `reset`."""
         if self._finished:
             return self.fit()
         progress = self.end_of_input()
@@ -486,8 +487,9 @@ class CalibrationRun:
             return dataclasses.replace(result, document=document)
         error = (f"no dwell found in the Y drives' encoder positions: no standstill of both drives within "
                  f"dwells.position_tolerance = {p.dwell_position_tolerance} m for at least dwells.min_time = "
-                 f"{p.dwell_min_time} s" + (f" ({len(detector.excluded)} more bordered on a gap in the encoder data)"
-                                            if detector.excluded else ""))
+                 f"{p.dwell_min_time} s between two motions (the standstills the data begin with and end in are "
+                 "none)" + (f"; {len(detector.excluded)} more bordered on a gap in the encoder data"
+                            if detector.excluded else ""))
         return dataclasses.replace(result, document={**document, "error": error, "status": "error"}, error=error)
 
     # -- p1, files ---------------------------------------------------------------------------------------------
