@@ -69,6 +69,29 @@ def test_offline_calibration_of_the_recorded_run_equals_the_online_one(recorded_
             in done.stdout)
 
 
+def test_the_recorded_run_without_its_phase_events_is_calibrated_from_the_positions(
+        recorded_run: tuple[RunResult, Path], tmp_path: Path) -> None:
+    outcome, design = recorded_run
+    detecting = tmp_path / "detecting.yaml"  # the short profile's dwells last 1 s: detected from 0.8 s on
+    document = yaml.safe_load(design.read_text())
+    document["/calibration"]["ros__parameters"]["dwells"] = {"min_time": 0.8}
+    detecting.write_text(yaml.safe_dump(document, sort_keys=False))
+    done = subprocess.run([str(package_executable("calibrate_bag")), str(outcome.bag), "--params", str(detecting),
+                           "--configuration", "1a", "--output-dir", str(tmp_path), "--dwells", "positions",
+                           "--calibration", "pivot_distance"],
+                          env=ament_environment(), capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    (file,) = tmp_path.glob("pivot_distance_1a_*.yaml")
+    offline, online = yaml.safe_load(file.read_text()), _online(outcome)
+    # The dwells the generator announced but the first and the last (README "On the real machine").
+    assert offline["status"] == "complete" and offline["dwell_source"] == "positions"
+    assert offline["dwells_detected"] == offline["n_dwells"] == int(online["n_dwells"]) - 2
+    assert int(online["n_samples"]) - offline["n_samples"] == 2 * 5  # two dwells of 0.5 s windows
+    difference = abs(offline["pivot_distance_m"] - float(online["pivot_distance_m"]))
+    assert difference < float(online["pivot_distance_stderr_m"])
+    assert "the online result used the phase events" in done.stdout
+
+
 def test_the_player_drives_the_calibration_executable_to_the_online_result(
         recorded_run: tuple[RunResult, Path], probe: Any, tmp_path: Path) -> None:
     outcome, design = recorded_run
