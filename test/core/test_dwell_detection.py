@@ -127,9 +127,9 @@ def test_a_sweep_from_positions_gives_the_phase_statistics_and_table(tmp_path: P
     assert np.max(np.abs(b.table.positions - a.table.positions)) < 1e-7
     for pa, pb in zip(a.passes, b.passes, strict=True):
         assert pa.n_samples == pb.n_samples == 5 * 2 * 2 * 35
-        sa, sb = pa.statistics, pb.statistics
-        for name in ("mean", "mean_up", "mean_down", "range_mean"):
-            assert np.array_equal(getattr(sa, name), getattr(sb, name)), name
+        da, db = pa.statistics.to_dict(), pb.statistics.to_dict()
+        assert da.pop("positions_m") != db.pop("positions_m")
+        assert db == da  # every ISO 230-2 figure, per target and of the axis, bit for bit
     assert len(a.passes) == len(b.passes) == 2
 
 
