@@ -104,6 +104,8 @@ class StampedSeries:
         self.width = width
         self._stamps: list[int] = []
         self._values: list[Sequence[float]] = []
+        # The samples as arrays, built when first read after a change (the interpolations read them in blocks).
+        self._cache: tuple[np.ndarray, np.ndarray] | None = None
 
     def __len__(self) -> int:
         return len(self._stamps)
@@ -139,6 +141,7 @@ class StampedSeries:
             return LATE
         self._stamps.append(int(stamp_ns))
         self._values.append(sample)
+        self._cache = None
         return ADDED
 
     def latest(self) -> tuple[int, np.ndarray] | None:
@@ -160,13 +163,19 @@ class StampedSeries:
         if keep_from:
             del self._stamps[:keep_from]
             del self._values[:keep_from]
+            self._cache = None
 
     def covers(self, stamp_ns: int) -> bool:
         """True when a sample at or after ``stamp_ns`` has arrived, so interpolation at it is possible."""
         return bool(self._stamps) and self._stamps[-1] >= stamp_ns
 
     def _arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        return np.asarray(self._stamps, dtype=np.int64), np.asarray(self._values, dtype=float)
+        """Stamps (n,) and values (n, width), read-only."""
+        if self._cache is None:
+            stamps, values = np.asarray(self._stamps, dtype=np.int64), np.asarray(self._values, dtype=float)
+            stamps.flags.writeable = values.flags.writeable = False
+            self._cache = stamps, values
+        return self._cache
 
     def interpolate(self, stamps_ns: np.ndarray, max_gap_ns: int | None = None) -> np.ndarray:
         """Linear interpolation of all channels at ``stamps_ns``.
@@ -221,27 +230,150 @@ class StampedSeries:
         (numpy.ndarray, numpy.ndarray), each shape (n,)
             Position (m) and velocity (m/s) at the stamps.
         """
+        return self._hermite(stamps_ns, position, velocity, True)
+
+    def hermite_position(self, stamps_ns: np.ndarray, position: int = 0, velocity: int = 1) -> np.ndarray:
+        """The position of `hermite` alone, shape (n,), m (the same numbers, without computing the velocity)."""
+        return self._hermite(stamps_ns, position, velocity, False)[0]
+
+    def _hermite(self, stamps_ns: np.ndarray, position: int, velocity: int, with_velocity: bool
+                 ) -> tuple[np.ndarray, np.ndarray]:
         if not self._stamps:
             raise ValueError("cannot interpolate an empty series")
         t, v = self._arrays()
         q = np.asarray(stamps_ns, dtype=np.int64)
         p_out = np.empty(len(q))
         v_out = np.zeros(len(q))
+        if not len(q):
+            return p_out, v_out
+        channels = np.ascontiguousarray(v[:, position]), np.ascontiguousarray(v[:, velocity])
+        if len(q) == 1 or bool(np.all(q[1:] >= q[:-1])):
+            # Increasing stamps (a drive's ticks): held before the first sample and after the last, the cubic
+            # between.
+            low = int(np.searchsorted(q, t[0], side="right"))
+            high = int(np.searchsorted(q, t[-1], side="left"))
+            p_out[:low] = v[0, position]
+            p_out[high:] = v[-1, position]
+            if high > low:
+                _hermite_between(t, *channels, q[low:high], p_out[low:high],
+                                 v_out[low:high] if with_velocity else None)
+            return p_out, v_out
         before = q <= t[0]
         after = q >= t[-1]
         p_out[before] = v[0, position]
         p_out[after] = v[-1, position]
         inside = ~(before | after)
         if np.any(inside):
-            qi = q[inside]
-            i = np.searchsorted(t, qi, side="right") - 1
-            h = (t[i + 1] - t[i]).astype(float) / NS_PER_S
-            s = (qi - t[i]).astype(float) / NS_PER_S / h
-            p0, p1 = v[i, position], v[i + 1, position]
-            m0, m1 = v[i, velocity] * h, v[i + 1, velocity] * h
-            s2, s3 = s * s, s * s * s
-            p_out[inside] = ((2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1
-                             + (s3 - s2) * m1)
-            dp = (6 * s2 - 6 * s) * p0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * p1 + (3 * s2 - 2 * s) * m1
-            v_out[inside] = dp / h
+            p_inside, v_inside = np.empty(int(inside.sum())), np.empty(int(inside.sum()))
+            _hermite_between(t, *channels, q[inside], p_inside, v_inside if with_velocity else None)
+            p_out[inside] = p_inside
+            v_out[inside] = v_inside if with_velocity else 0.0
         return p_out, v_out
+
+
+# Stamps evaluated at once by `_hermite_between`: its scratch arrays stay in the processor's cache.
+_HERMITE_CHUNK = 16384
+
+
+def _following_sample(t: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """``numpy.searchsorted(t, q, side="right")``: for each stamp of ``q`` the index of the first sample after it.
+
+    For increasing stamps (a drive's ticks) counted from the few samples they span: the binary search of every
+    stamp costs more than the interpolation.
+    """
+    if len(q) < 2 or not bool(np.all(q[1:] >= q[:-1])):
+        return np.searchsorted(t, q, side="right")
+    low, high = np.searchsorted(t, q[[0, -1]], side="right").tolist()
+    # Samples k < low lie at or before every stamp, samples k >= high after every one; sample k in between lies at
+    # or before the stamps from searchsorted(q, t[k]) on.
+    counts = np.bincount(np.searchsorted(q, t[low:high], side="left"), minlength=len(q))
+    following: np.ndarray = np.cumsum(counts)
+    following += low
+    return following
+
+
+def _hermite_between(t: np.ndarray, p: np.ndarray, m: np.ndarray, q: np.ndarray, p_out: np.ndarray,
+                     v_out: np.ndarray | None) -> None:
+    """Cubic Hermite interpolation at stamps ``q`` that lie strictly between the first and the last sample.
+
+    The cubic of `StampedSeries.hermite` between the bracketing samples ``i``, ``i + 1`` (stamps ``t`` ns,
+    positions ``p`` m, velocities ``m`` m/s, each shape (n,)), with ``h`` the interval in s and ``s`` the
+    normalised time::
+
+        x = (2 s³ - 3 s² + 1) p_i + (s³ - 2 s² + s) h m_i + (-2 s³ + 3 s²) p_{i+1} + (s³ - s²) h m_{i+1}
+        v = ((6 s² - 6 s) p_i + (3 s² - 4 s + 1) h m_i + (-6 s² + 6 s) p_{i+1} + (3 s² - 2 s) h m_{i+1}) / h
+
+    written to ``p_out`` and ``v_out`` (shape of ``q``; the velocity only with ``v_out``). Every number is
+    computed by the same operations in the same order as these expressions, in chunks of `_HERMITE_CHUNK` stamps
+    into scratch arrays: large temporaries cost more to allocate than the arithmetic.
+    """
+    size = min(len(q), _HERMITE_CHUNK)
+    ticks, delta = np.empty(size, dtype=np.int64), np.empty(size, dtype=np.int64)
+    h, s, s2, s3, p0, p1, m0, m1, a, b = np.empty((10, size))
+    for first in range(0, len(q), size):
+        qc = q[first: first + size]
+        n = len(qc)
+        if n < size:
+            ticks, delta = ticks[:n], delta[:n]
+            h, s, s2, s3, p0, p1, m0, m1, a, b = (x[:n] for x in (h, s, s2, s3, p0, p1, m0, m1, a, b))
+        i = _following_sample(t, qc)
+        np.take(t, i, out=ticks, mode="clip")
+        np.take(p, i, out=p1, mode="clip")
+        np.take(m, i, out=m1, mode="clip")
+        i -= 1
+        np.take(t, i, out=delta, mode="clip")
+        np.take(p, i, out=p0, mode="clip")
+        np.take(m, i, out=m0, mode="clip")
+        np.subtract(ticks, delta, out=ticks)
+        np.subtract(qc, delta, out=delta)
+        # h = (t[i + 1] - t[i]) / 1e9, s = (q - t[i]) / 1e9 / h; m0, m1 = m[i] h, m[i + 1] h.
+        h[...] = ticks
+        h /= NS_PER_S
+        s[...] = delta
+        s /= NS_PER_S
+        s /= h
+        m0 *= h
+        m1 *= h
+        np.multiply(s, s, out=s2)
+        np.multiply(s2, s, out=s3)
+        x = p_out[first: first + n]
+        # x = (2 s³ - 3 s² + 1) p0 + (s³ - 2 s² + s) m0 + (-2 s³ + 3 s²) p1 + (s³ - s²) m1
+        np.multiply(s3, 2, out=x)
+        np.multiply(s2, 3, out=a)
+        x -= a
+        x += 1
+        x *= p0
+        np.multiply(s2, 2, out=b)
+        np.subtract(s3, b, out=b)
+        b += s
+        b *= m0
+        x += b
+        np.multiply(s3, -2, out=b)
+        b += a
+        b *= p1
+        x += b
+        np.subtract(s3, s2, out=b)
+        b *= m1
+        x += b
+        if v_out is None:
+            continue
+        v = v_out[first: first + n]
+        # v = ((6 s² - 6 s) p0 + (3 s² - 4 s + 1) m0 + (-6 s² + 6 s) p1 + (3 s² - 2 s) m1) / h; a holds 3 s².
+        np.multiply(s2, 6, out=v)
+        np.multiply(s, 6, out=s3)
+        v -= s3
+        v *= p0
+        np.multiply(s, 4, out=b)
+        np.subtract(a, b, out=b)
+        b += 1
+        b *= m0
+        v += b
+        np.multiply(s2, -6, out=b)
+        b += s3
+        b *= p1
+        v += b
+        np.multiply(s, 2, out=b)
+        np.subtract(a, b, out=b)
+        b *= m1
+        v += b
+        v /= h

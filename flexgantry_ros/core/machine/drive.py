@@ -64,6 +64,9 @@ _RATIO_TOLERANCE = 1e-9
 # Predicted commands within this relative distance of a limit take the exact tick-by-tick path: the prediction
 # carries rounding errors of order 1e-12 relative, so the lifted result is used only where it is certainly exact.
 _LIMIT_MARGIN = 1e-9
+# The cheap bound of `_FrameMaps.within_limits` must stay this far below 1 (scaled commands) to decide a frame
+# without the convolutions: far above the convolutions' rounding errors (about 1e-12), so both decide alike.
+_BOUND_MARGIN = 1e-6
 # Frame maps are kept for this many distinct masses (least recently used are dropped).
 _MASS_CACHE_SIZE = 64
 # The state vector: x, v, i, velocity integral, current integral, position at the last velocity tick, velocity
@@ -421,6 +424,13 @@ class _FrameMaps:
     input_spectra : ndarray, shape (2, C, N + 1), complex
         Real FFT (length ``2 N``, enough for a linear convolution) of the impulse responses from the two input
         sequences to the scaled commands, per m/s and per N.
+    free_gains : ndarray, shape (8,)
+        The largest magnitude of each column of ``free_commands``: the free response of every command stays within
+        ``free_gains @ |start|``.
+    input_gains : ndarray, shape (2,)
+        The largest sum of magnitudes (l1 norm) of those impulse responses, over the commands, per input: with the
+        inputs within ``±u`` (2,) the forced response of every command stays within ``input_gains @ u`` (Young's
+        inequality).
     """
 
     cascade: _Cascade
@@ -428,6 +438,8 @@ class _FrameMaps:
     input_map: NDArray[np.float64]
     free_commands: NDArray[np.float64]
     input_spectra: NDArray[np.complex128]
+    free_gains: NDArray[np.float64]
+    input_gains: NDArray[np.float64]
 
     @classmethod
     def build(cls, cascade: _Cascade, ticks: int, params: DriveParams, mass: float) -> _FrameMaps:
@@ -472,24 +484,37 @@ class _FrameMaps:
         limits = np.array([params.velocity_limit] + [params.force_limit] * cascade.velocity_ticks)
         headroom = limits * (1.0 - _LIMIT_MARGIN)
         free = np.transpose(c_ext @ powers[:ticks], (1, 0, 2)) / headroom[:, None, None]
-        spectra = np.fft.rfft(np.transpose(impulse, (2, 1, 0)) / headroom[:, None], n=2 * ticks, axis=-1)
+        scaled_impulse = np.transpose(impulse, (2, 1, 0)) / headroom[:, None]
+        spectra = np.fft.rfft(scaled_impulse, n=2 * ticks, axis=-1)
+        free_commands = np.ascontiguousarray(free.reshape(-1, _EXTENDED))
         return cls(
             cascade=cascade,
             transition=np.ascontiguousarray(powers[ticks, :_STATES]),
             input_map=np.ascontiguousarray(input_map),
-            free_commands=np.ascontiguousarray(free.reshape(-1, _EXTENDED)),
+            free_commands=free_commands,
             input_spectra=spectra,
+            free_gains=np.abs(free_commands).max(axis=0),
+            input_gains=np.abs(scaled_impulse).sum(axis=-1).max(axis=1),
         )
 
     def within_limits(self, start: NDArray[np.float64], inputs: NDArray[np.float64]) -> bool:
-        """Whether no limit can become active in the frame from ``start`` (8,) with the inputs (2, N)."""
+        """Whether no limit can become active in the frame from ``start`` (8,) with the inputs (2, N).
+
+        Decided by the predicted commands (free response plus the convolutions), unless a bound of them,
+        ``free_gains @ |start| + input_gains @ max|inputs|``, is below 1 by `_BOUND_MARGIN` already: then the
+        predicted commands are below 1 too, and the prediction, most of a frame's cost, is not needed.
+        """
+        bound = self.free_gains @ np.abs(start) + self.input_gains @ np.abs(inputs).max(axis=1)
+        if bound < 1.0 - _BOUND_MARGIN:
+            return True
+        free = self.free_commands @ start
         ticks = inputs.shape[1]
         forced_spectrum = self.input_spectra[0] * np.fft.rfft(inputs[0], n=2 * ticks)
         # No force input in the frame (at rest, without joints): its convolution is zero.
         if inputs[1].any():
             forced_spectrum += self.input_spectra[1] * np.fft.rfft(inputs[1], n=2 * ticks)
         forced = np.fft.irfft(forced_spectrum, n=2 * ticks)
-        commands = (self.free_commands @ start).reshape(forced.shape[0], ticks) + forced[:, :ticks]
+        commands = free.reshape(forced.shape[0], ticks) + forced[:, :ticks]
         return float(np.max(np.abs(commands))) < 1.0
 
 
@@ -669,18 +694,27 @@ class DriveModel:
             )
         params = self._params
         origin = float(self._extended[_POSITION])
-        inputs = np.empty((2, self._ticks))
-        np.multiply(position - origin, params.position_gain, out=inputs[0])
-        inputs[0] += velocity
-        np.tanh(velocity / params.coulomb_smoothing_velocity, out=inputs[1])
-        inputs[1] *= -params.coulomb_friction
-        inputs[1] += self._per_tick("external_force", external_force)
+        inputs = np.empty((3, self._ticks))
+        setpoint, force, spring = inputs
+        # K_p (x_set - origin) + v_set and -F_c tanh(v_set / v_s) + F_ext + k_j (x_anchor - origin), in place.
+        np.subtract(position, origin, out=setpoint)
+        setpoint *= params.position_gain
+        setpoint += velocity
+        np.tanh(velocity / params.coulomb_smoothing_velocity, out=force)
+        force *= -params.coulomb_friction
+        if np.ndim(external_force) == 0:
+            force += float(external_force)
+        else:
+            force += self._per_tick("external_force", external_force)
         if params.coupling_stiffness > 0.0:
             if anchor is None:
                 raise ValueError(
                     f"an anchor position is required: coupling_stiffness = {params.coupling_stiffness!r} N/m"
                 )
-            inputs[1] += params.coupling_stiffness * (self._per_tick("anchor", anchor) - origin)
+            np.subtract(self._per_tick("anchor", anchor), origin, out=spring)
+            spring *= params.coupling_stiffness
+            force += spring
+        inputs = inputs[:2]
         # A non-finite input makes the sum non-finite: one reduction checks all sequences.
         if not math.isfinite(float(inputs.sum())):
             raise ValueError("setpoints, external_force and anchor must be finite")

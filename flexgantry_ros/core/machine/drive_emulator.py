@@ -406,7 +406,7 @@ class DriveEmulator:
                 sp_velocity = np.zeros(shape)
             partner = None
             if self._partner is not None and len(self._partner):
-                partner = self._partner.hermite(ticks)[0].reshape(shape)
+                partner = self._partner.hermite_position(ticks).reshape(shape)
             x3_at_start = (self._x3.interpolate(starts)[:, 0].tolist() if self._x3 is not None and len(self._x3)
                            else None)
             for j, end in enumerate(block.tolist()):

@@ -147,7 +147,7 @@ def simulate_y_drive(params: DriveEmulatorParams, setpoints: Mapping[str, Stampe
     frames = emulator.advance(-(-until_ns // truth_ns) * truth_ns)
     joint_force = np.zeros(len(frames.stamps_ns))
     if emulator.coupling_stiffness > 0.0 and params.partner_axis is not None:
-        anchor = setpoints[params.partner_axis].hermite(frames.stamps_ns)[0]
+        anchor = setpoints[params.partner_axis].hermite_position(frames.stamps_ns)
         joint_force = -emulator.coupling_stiffness * (frames.position - anchor)
     truth = frames.ground_truth
     return DriveRecord(frames.stamps_ns, frames.measured_position, frames.stamps_ns[truth], frames.position[truth],
