@@ -107,6 +107,27 @@ class StampedSeries:
         # The samples as arrays, built when first read after a change (the interpolations read them in blocks).
         self._cache: tuple[np.ndarray, np.ndarray] | None = None
 
+    @classmethod
+    def from_arrays(cls, stamps_ns: np.ndarray, values: np.ndarray) -> StampedSeries:
+        """The series of the samples ``values`` (n, width) at ``stamps_ns`` (n,, ns): what appending them one by one
+        gives, built at once.
+
+        Raises
+        ------
+        ValueError
+            The shapes do not match, or the stamps do not increase strictly.
+        """
+        stamps = np.asarray(stamps_ns, dtype=np.int64)
+        samples = np.asarray(values, dtype=float)
+        if samples.ndim != 2 or stamps.shape != samples.shape[:1]:
+            raise ValueError(f"samples of shape {samples.shape} do not fit stamps of shape {stamps.shape}")
+        if np.any(stamps[1:] <= stamps[:-1]):
+            raise ValueError("stamps must increase strictly")
+        series = cls(samples.shape[1])
+        series._stamps = stamps.tolist()
+        series._values = [tuple(sample) for sample in samples.tolist()]
+        return series
+
     def __len__(self) -> int:
         return len(self._stamps)
 
@@ -133,7 +154,7 @@ class StampedSeries:
         """
         if len(values) != self.width:
             raise ValueError(f"sample has {len(values)} channels, this series has {self.width}")
-        sample = tuple(float(v) for v in values)
+        sample = tuple(map(float, values))
         if self._stamps and stamp_ns <= self._stamps[-1]:
             i = bisect.bisect_left(self._stamps, stamp_ns)
             if i < len(self._stamps) and self._stamps[i] == stamp_ns:

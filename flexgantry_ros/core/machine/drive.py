@@ -755,16 +755,17 @@ class DriveModel:
 
     def _publish(self, states: NDArray[np.float64], saturated: bool) -> DriveState:
         """Store the absolute state (7,) and the encoder error at its position; return the published state."""
-        position = float(states[_POSITION])
+        values = states.tolist()
+        position = values[_POSITION]
         error = float(self._encoder.error(position))
         self._extended[:_STATES] = states
         self._extended[_STATES] = error
         self._state = DriveState(
             position=position,
-            velocity=float(states[_VELOCITY]),
-            force=self._params.force_constant * float(states[_CURRENT]),
+            velocity=values[_VELOCITY],
+            force=self._params.force_constant * values[_CURRENT],
             measured_position=float(self._encoder.quantise(position + error)),
-            measured_velocity=float(states[_VELOCITY_ESTIMATE]),
+            measured_velocity=values[_VELOCITY_ESTIMATE],
             saturated=saturated,
         )
         return self._state

@@ -107,10 +107,7 @@ class DriveRecord:
 
 
 def _series(stamps_ns: NDArray[np.int64], *channels: NDArray[np.float64]) -> StampedSeries:
-    series = StampedSeries(len(channels))
-    for k, stamp in enumerate(stamps_ns.tolist()):
-        series.append(stamp, [float(c[k]) for c in channels])
-    return series
+    return StampedSeries.from_arrays(stamps_ns, np.stack(channels, axis=1))
 
 
 def y_drive_parameters(sections: Mapping[str, Mapping[str, Any]], seeds: Mapping[str, int]
