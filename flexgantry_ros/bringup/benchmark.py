@@ -2,9 +2,12 @@
 
 Runs the experiment once as fast as the machine allows and once slowly (2x real time by default) with the same
 seed, and reports the ratio to real time, CPU per process, whether both runs gave the same result, and how many
-messages per second the suite moved, beside what a bare rclpy publisher/subscriber pair moves on this machine::
+messages per second the suite moved, beside what a bare rclpy publisher/subscriber pair moves on this machine and
+how fast the ROS-free simulation of the same protocol runs (`simulate_pivot_experiment`, the same arithmetic in one
+process: its ratio of machine time to CPU time, the mean of ``--simulation-runs`` runs)::
 
     python -m flexgantry_ros.bringup.benchmark [--config 1a] [--seed 0] [--slow-rate 2] [--skip-slow] [--sweep]
+                                               [--simulation-runs 3]
 
 ``--sweep`` also runs the Section 5.2 experiment (``config/sweep.yaml``: two passes of the Y sweep, the table
 between them) as fast as the machine allows, with the p1 the fast run identified.
@@ -26,6 +29,7 @@ from pathlib import Path
 
 from flexgantry_ros.bringup.experiment import RunOptions, RunResult, run
 from flexgantry_ros.bringup.processes import package_share, raise_on_stop_signals, suite_environment
+from flexgantry_ros.core.simulation.pivot_experiment import SimulationResult, simulate_pivot_experiment
 from flexgantry_ros.core.testbench import SWEEP_FILE, configuration_files
 
 #: Messages the bare pair sends: no more than the stream history holds (qos.SENSOR_STREAM), so none can be lost.
@@ -108,6 +112,17 @@ def machine() -> str:
             f"{platform.python_version()}, rclpy {version('ros-jazzy-rclpy')}")
 
 
+def simulation_speed(design: Path, truth: Path, seed: int, runs: int) -> tuple[SimulationResult, float]:
+    """The ROS-free simulation of the protocol ``runs`` times (after one run that is not counted: imports and the
+    joints' models); its last result and the mean CPU time of the counted runs, s."""
+    result = simulate_pivot_experiment(design, truth, seed)
+    cpu = []
+    for _ in range(runs):
+        result = simulate_pivot_experiment(design, truth, seed)
+        cpu.append(result.process_time)
+    return result, sum(cpu) / len(cpu)
+
+
 def _run(opts: RunOptions) -> tuple[RunResult, int, int]:
     result = run(opts)
     published, received = message_counts(result.log_dir)
@@ -122,6 +137,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--slow-rate", type=float, default=2.0, help="real-time factor of the slow run")
     parser.add_argument("--skip-slow", action="store_true", help="only the fast run")
     parser.add_argument("--sweep", action="store_true", help="also the Section 5.2 experiment, as fast as possible")
+    parser.add_argument("--simulation-runs", type=int, default=3,
+                        help="runs of the ROS-free simulation whose CPU time is averaged (>= 1)")
     parser.add_argument("--output-dir", type=Path, default=Path("flexgantry_benchmark"))
     a = parser.parse_args(argv)
     config = package_share() / "config"
@@ -141,6 +158,13 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"({rec / fast.wall_time / pair:.2f} of the bare pair's rate)")
     d_fast = fast.result["pivot_distance_m"]
     print(f"  identified d_G = {d_fast} m from {fast.result['n_samples']} samples")
+    simulated, sim_cpu = simulation_speed(design, truth, a.seed, max(a.simulation_runs, 1))
+    sim_ratio = simulated.machine_time / sim_cpu
+    print(f"ROS-free simulation (simulate_pivot_experiment, one process): {simulated.machine_time:.1f} s of machine "
+          f"time in {sim_cpu:.3f} s of CPU (mean of {max(a.simulation_runs, 1)} runs) = {sim_ratio:.0f}x; d_G = "
+          f"{simulated.fit.pivot_distance!r} m ({'the same as' if simulated.fit.pivot_distance == d_fast else 'NOT'}"
+          f" the suite's)")
+    print(f"  the suite runs at {fast.sim_time / fast.wall_time / sim_ratio:.1%} of the simulation's speed")
     if a.sweep:
         sweep, _, received = _run(RunOptions(**base, sweep_file=config / SWEEP_FILE,
                                              p1=float(fast.result["p1_rad_per_m"])))

@@ -161,6 +161,29 @@ def test_lifted_stepping_with_coupling_spring_and_varying_force_equals_the_refer
         assert_allclose(a.force, b.force, rtol=0.0, atol=1e-9)
 
 
+def test_limits_are_reported_as_the_reference_meets_them_from_far_below_to_beyond() -> None:
+    """Most frames are cleared by a bound of the commands, those near a limit by the predicted commands, the rest
+    run tick by tick: over jumps from 1 µm to 3 mm a frame is reported saturated exactly where the reference is."""
+    rng = np.random.default_rng(11)
+    saturated = []
+    for jump in np.geomspace(1e-6, 3e-3, 30):
+        lifted = DriveModel(COUPLED, LinearEncoder(Y_SCALE, np.random.default_rng(4)), 5e-3, initial_position=0.3)
+        reference = DriveModel(COUPLED, LinearEncoder(Y_SCALE, np.random.default_rng(4)), 5e-3, initial_position=0.3)
+        n = lifted.ticks_per_frame
+        for _ in range(2):
+            velocity = rng.normal(0.0, 1e-3) + np.cumsum(rng.normal(0.0, 1e-5, n))
+            position = lifted.state.position + jump + np.cumsum(velocity) * Y_DRIVE.position_period
+            anchor = 0.3 + rng.normal(0.0, jump) + np.cumsum(rng.normal(0.0, 1e-7, n))
+            force = rng.normal(0.0, 20.0, n)
+            a = lifted.step(position, velocity, force, anchor)
+            b = reference.step_tick_by_tick(position, velocity, force, anchor)
+            saturated.append(a.saturated)
+            assert a.saturated == b.saturated
+            assert_allclose(state_vector(a)[[0, 1, 4]], state_vector(b)[[0, 1, 4]], rtol=0.0, atol=1e-12)
+    first_frames = saturated[::2]  # the frames of the jumps; the second ones settle
+    assert not any(first_frames[:15]) and all(first_frames[-5:])
+
+
 def test_coupling_spring_is_held_by_the_motor_at_rest() -> None:
     """At rest the integrator supplies the spring force k (x - anchor): the drive's effort shows the reaction."""
     drive = DriveModel(COUPLED, ideal_encoder(), frame_period=50e-3, initial_position=0.2)

@@ -702,10 +702,7 @@ class DriveModel:
         setpoint += velocity
         np.tanh(velocity / params.coulomb_smoothing_velocity, out=force)
         force *= -params.coulomb_friction
-        if np.ndim(external_force) == 0:
-            force += float(external_force)
-        else:
-            force += self._per_tick("external_force", external_force)
+        force += self._per_tick("external_force", external_force)
         if params.coupling_stiffness > 0.0:
             if anchor is None:
                 raise ValueError(
@@ -723,11 +720,11 @@ class DriveModel:
         start[_PREVIOUS_POSITION] -= origin
         return start, inputs, origin
 
-    def _per_tick(self, name: str, value: ArrayLike) -> NDArray[np.float64]:
-        """``value`` as one float per position tick (a scalar is held over the frame)."""
+    def _per_tick(self, name: str, value: ArrayLike) -> float | NDArray[np.float64]:
+        """``value`` as one float per position tick, or one float held over the frame."""
         values = np.asarray(value, dtype=float)
         if values.ndim == 0:
-            values = np.full(self._ticks, float(values))
+            return float(values)
         if values.shape != (self._ticks,):
             raise ValueError(f"{name} must be a float or have shape ({self._ticks},), got shape {values.shape}")
         return values

@@ -220,6 +220,11 @@ class SimulationResult:
         Frames of the Y drives in which a limit was active (0 for the paper's protocol).
     wall_time : float
         Wall-clock time of the simulation, s.
+    process_time : float
+        CPU time of this process during the simulation, s (`time.process_time`: what other processes on the
+        machine take does not count).
+    machine_time : float
+        Machine time the run covers, s: the protocol from the clock's start to its end.
     drives : mapping of str to DriveRecord
         What the Y drives published ("y1", "y2"), with their motor and joint forces.
     completeness : Completeness
@@ -234,6 +239,8 @@ class SimulationResult:
     source_seeds: Mapping[str, int]
     saturated_frames: int
     wall_time: float
+    process_time: float
+    machine_time: float
     drives: Mapping[str, DriveRecord]
     completeness: Completeness
 
@@ -268,7 +275,7 @@ def simulate_pivot_experiment(
     CalibrationError
         The samples do not allow a fit.
     """
-    started = time.perf_counter()
+    started, started_cpu = time.perf_counter(), time.process_time()
     design = load_params_files([design_file])
     emulated = load_params_files([design_file, *([truth_file] if truth_file is not None else []), *emulator_files])
     seeds = source_seeds(seed)
@@ -308,6 +315,8 @@ def simulate_pivot_experiment(
         source_seeds=MappingProxyType(seeds),
         saturated_frames=sum(r.saturated_frames for r in records.values()),
         wall_time=time.perf_counter() - started,
+        process_time=time.process_time() - started_cpu,
+        machine_time=end_ns / 1e9,
         drives=MappingProxyType(records),
         completeness=run.completeness(),
     )
