@@ -277,7 +277,7 @@ class StampedSeries:
             p_out[high:] = v[-1, position]
             if high > low:
                 _hermite_between(t, *channels, q[low:high], p_out[low:high],
-                                 v_out[low:high] if with_velocity else None)
+                                 v_out[low:high] if with_velocity else None, increasing=True)
             return p_out, v_out
         before = q <= t[0]
         after = q >= t[-1]
@@ -286,7 +286,8 @@ class StampedSeries:
         inside = ~(before | after)
         if np.any(inside):
             p_inside, v_inside = np.empty(int(inside.sum())), np.empty(int(inside.sum()))
-            _hermite_between(t, *channels, q[inside], p_inside, v_inside if with_velocity else None)
+            _hermite_between(t, *channels, q[inside], p_inside, v_inside if with_velocity else None,
+                             increasing=False)
             p_out[inside] = p_inside
             v_out[inside] = v_inside if with_velocity else 0.0
         return p_out, v_out
@@ -296,13 +297,13 @@ class StampedSeries:
 _HERMITE_CHUNK = 16384
 
 
-def _following_sample(t: np.ndarray, q: np.ndarray) -> np.ndarray:
+def _following_sample(t: np.ndarray, q: np.ndarray, increasing: bool) -> np.ndarray:
     """``numpy.searchsorted(t, q, side="right")``: for each stamp of ``q`` the index of the first sample after it.
 
-    For increasing stamps (a drive's ticks) counted from the few samples they span: the binary search of every
+    For ``increasing`` stamps (a drive's ticks) counted from the few samples they span: the binary search of every
     stamp costs more than the interpolation.
     """
-    if len(q) < 2 or not bool(np.all(q[1:] >= q[:-1])):
+    if not increasing:
         return np.searchsorted(t, q, side="right")
     low, high = np.searchsorted(t, q[[0, -1]], side="right").tolist()
     # Samples k < low lie at or before every stamp, samples k >= high after every one; sample k in between lies at
@@ -314,7 +315,7 @@ def _following_sample(t: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 
 def _hermite_between(t: np.ndarray, p: np.ndarray, m: np.ndarray, q: np.ndarray, p_out: np.ndarray,
-                     v_out: np.ndarray | None) -> None:
+                     v_out: np.ndarray | None, increasing: bool) -> None:
     """Cubic Hermite interpolation at stamps ``q`` that lie strictly between the first and the last sample.
 
     The cubic of `StampedSeries.hermite` between the bracketing samples ``i``, ``i + 1`` (stamps ``t`` ns,
@@ -324,7 +325,8 @@ def _hermite_between(t: np.ndarray, p: np.ndarray, m: np.ndarray, q: np.ndarray,
         x = (2 s³ - 3 s² + 1) p_i + (s³ - 2 s² + s) h m_i + (-2 s³ + 3 s²) p_{i+1} + (s³ - s²) h m_{i+1}
         v = ((6 s² - 6 s) p_i + (3 s² - 4 s + 1) h m_i + (-6 s² + 6 s) p_{i+1} + (3 s² - 2 s) h m_{i+1}) / h
 
-    written to ``p_out`` and ``v_out`` (shape of ``q``; the velocity only with ``v_out``). Every number is
+    written to ``p_out`` and ``v_out`` (shape of ``q``; the velocity only with ``v_out``); ``increasing``: whether
+    the stamps never decrease (then the bracketing samples are counted, not searched). Every number is
     computed by the same operations in the same order as these expressions, in chunks of `_HERMITE_CHUNK` stamps
     into scratch arrays: large temporaries cost more to allocate than the arithmetic.
     """
@@ -337,7 +339,7 @@ def _hermite_between(t: np.ndarray, p: np.ndarray, m: np.ndarray, q: np.ndarray,
         if n < size:
             ticks, delta = ticks[:n], delta[:n]
             h, s, s2, s3, p0, p1, m0, m1, a, b = (x[:n] for x in (h, s, s2, s3, p0, p1, m0, m1, a, b))
-        i = _following_sample(t, qc)
+        i = _following_sample(t, qc, increasing)
         np.take(t, i, out=ticks, mode="clip")
         np.take(p, i, out=p1, mode="clip")
         np.take(m, i, out=m1, mode="clip")
