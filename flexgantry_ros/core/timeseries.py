@@ -295,6 +295,8 @@ class StampedSeries:
 
 # Stamps evaluated at once by `_hermite_between`: its scratch arrays stay in the processor's cache.
 _HERMITE_CHUNK = 16384
+# Fewer increasing stamps than this are searched (`_following_sample`): counting has a larger fixed cost.
+_COUNTED_FROM = 2048
 
 
 def _following_sample(t: np.ndarray, q: np.ndarray, increasing: bool) -> np.ndarray:
@@ -303,7 +305,7 @@ def _following_sample(t: np.ndarray, q: np.ndarray, increasing: bool) -> np.ndar
     For ``increasing`` stamps (a drive's ticks) counted from the few samples they span: the binary search of every
     stamp costs more than the interpolation.
     """
-    if not increasing:
+    if not increasing or len(q) < _COUNTED_FROM:
         return np.searchsorted(t, q, side="right")
     low, high = np.searchsorted(t, q[[0, -1]], side="right").tolist()
     # Samples k < low lie at or before every stamp, samples k >= high after every one; sample k in between lies at

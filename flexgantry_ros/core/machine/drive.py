@@ -40,8 +40,11 @@ evaluating the control law (the same code that the tick-by-tick simulation runs)
 to a whole frame: ``state_end = Phi @ start + Gamma @ inputs``. Each frame, the unclipped velocity and force
 commands at every tick are predicted: free response plus FFT convolutions of the two input sequences with the
 precomputed impulse responses. Only if one of them can reach its limit is the frame simulated tick by tick with
-clipping. Positions are handled relative to the frame's start position, which keeps the large absolute positions
-out of the products (the anchor too: ``k_j (x_anchor - origin)`` enters ``F``).
+clipping. Most frames need no prediction: a bound of every command (the free response's largest coefficients
+times the start vector's magnitudes, plus the impulse responses' sums of magnitudes times the inputs' peaks) far
+below the limits clears them, with the same decision as the prediction. Positions are handled relative to the
+frame's start position, which keeps the large absolute positions out of the products (the anchor too:
+``k_j (x_anchor - origin)`` enters ``F``).
 """
 
 from __future__ import annotations
