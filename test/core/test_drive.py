@@ -184,6 +184,30 @@ def test_limits_are_reported_as_the_reference_meets_them_from_far_below_to_beyon
     assert not any(first_frames[:15]) and all(first_frames[-5:])
 
 
+@pytest.mark.parametrize("params", [Y_DRIVE, COUPLED], ids=["uncoupled", "coupled"])
+def test_frames_prepared_at_once_step_as_frame_by_frame_to_the_last_bit(params: DriveParams) -> None:
+    encoder = LinearEncoder(Y_SCALE, np.random.default_rng(6))
+    one_by_one = DriveModel(params, encoder, 5e-3, initial_position=0.35)
+    prepared = DriveModel(params, encoder, 5e-3, initial_position=0.35)
+    n, frames = one_by_one.ticks_per_frame, 8
+    rng = np.random.default_rng(9)
+    velocity = rng.normal(0.0, 5e-3, (frames, 1)) + np.cumsum(rng.normal(0.0, 1e-4, (frames, n)), axis=1)
+    velocity[2] = 0.0  # at rest: the friction's sign of zero
+    position = 0.35 + np.cumsum(velocity, axis=1) * params.position_period
+    force = rng.normal(0.0, 20.0, (frames, n))
+    anchor = 0.35 + rng.normal(0.0, 0.4e-3, (frames, n)) if params.coupling_stiffness > 0.0 else None
+    inputs = prepared.frame_inputs(position, velocity, force, anchor)
+    assert len(inputs) == frames
+    for j in range(frames):
+        a = one_by_one.step(position[j], velocity[j], force[j], None if anchor is None else anchor[j])
+        b = prepared.step_frame(inputs, j)
+        assert state_vector(a).tobytes() == state_vector(b).tobytes() and a.saturated == b.saturated
+    with pytest.raises(ValueError, match="shape"):
+        prepared.frame_inputs(position, velocity[:-1], force, anchor)
+    with pytest.raises(ValueError, match="external_force"):
+        prepared.frame_inputs(position, velocity, force[:-1], anchor)
+
+
 def test_coupling_spring_is_held_by_the_motor_at_rest() -> None:
     """At rest the integrator supplies the spring force k (x - anchor): the drive's effort shows the reaction."""
     drive = DriveModel(COUPLED, ideal_encoder(), frame_period=50e-3, initial_position=0.2)

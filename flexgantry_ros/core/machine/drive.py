@@ -521,6 +521,30 @@ class _FrameMaps:
         return float(np.max(np.abs(commands))) < 1.0
 
 
+@dataclass(frozen=True)
+class FrameInputs:
+    """The inputs of ``F`` consecutive frames that do not depend on the drive's state (`DriveModel.frame_inputs`).
+
+    Attributes
+    ----------
+    positions : ndarray, shape (F, R, N)
+        Per frame the position setpoint and, for a coupled drive (R = 2), the spring's anchor at each position
+        tick, m.
+    offsets : ndarray, shape (F, 2, N)
+        Per frame the velocity feed-forward (m/s) and the input forces but the spring's,
+        ``F_ext - F_c tanh(v_set / v_s)`` (N).
+    gains : ndarray, shape (R, 1)
+        The position gain ``K_p`` (1/s) and the coupling stiffness ``k_j`` (N/m) the positions enter with.
+    """
+
+    positions: NDArray[np.float64]
+    offsets: NDArray[np.float64]
+    gains: NDArray[np.float64]
+
+    def __len__(self) -> int:
+        return len(self.positions)
+
+
 class DriveModel:
     """One drive axis (motor, guide, encoder, cascaded servo control) stepped one frame at a time.
 
@@ -641,7 +665,12 @@ class DriveModel:
         ValueError
             Inputs of the wrong shape, not finite, or no anchor for a coupled drive.
         """
-        start, inputs, origin = self._frame_inputs(setpoint_position, setpoint_velocity, external_force, anchor)
+        return self.step_frame(self.frame_inputs(setpoint_position, setpoint_velocity, external_force, anchor), 0)
+
+    def step_frame(self, frames: FrameInputs, index: int) -> DriveState:
+        """Advance by one frame, frame ``index`` of ``frames`` (`frame_inputs`): what `step` does with that frame's
+        arguments, their state-independent part computed once for many frames."""
+        start, inputs, origin = self._relative(frames, index)
         maps = self._maps
         if maps.within_limits(start, inputs):
             end = maps.transition @ start + maps.input_map @ inputs.ravel()
@@ -662,7 +691,8 @@ class DriveModel:
         The reference that `step` falls back to when a limit is active, and equals otherwise; parameters and
         result as in `step`. About a hundred times slower than `step`.
         """
-        start, inputs, origin = self._frame_inputs(setpoint_position, setpoint_velocity, external_force, anchor)
+        frames = self.frame_inputs(setpoint_position, setpoint_velocity, external_force, anchor)
+        start, inputs, origin = self._relative(frames, 0)
         end, saturated = self._simulate_ticks(start, inputs)
         return self._finish(end, origin, saturated)
 
@@ -677,58 +707,80 @@ class DriveModel:
             self._maps_by_mass.move_to_end(mass)
         return maps
 
-    def _frame_inputs(
+    def frame_inputs(
         self,
         setpoint_position: ArrayLike,
         setpoint_velocity: ArrayLike,
-        external_force: ArrayLike,
-        anchor: ArrayLike | None,
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
-        """Validate a frame's inputs; return the extended start vector (8,), the inputs (2, N) and the origin (m).
+        external_force: ArrayLike = 0.0,
+        anchor: ArrayLike | None = None,
+    ) -> FrameInputs:
+        """The inputs of consecutive frames that do not depend on the drive's state, checked once (`step_frame`).
 
-        Positions in both are relative to the origin, the true position at the frame's start.
+        Parameters as in `step`, for ``F`` frames: the setpoints of shape (F, ticks_per_frame) (or
+        (ticks_per_frame,) for one frame); ``external_force`` and ``anchor`` a float (held over all frames), one
+        frame's values (ticks_per_frame,) or one row per frame.
+
+        Raises
+        ------
+        ValueError
+            Inputs of the wrong shape, not finite, or no anchor for a coupled drive.
         """
         position = np.asarray(setpoint_position, dtype=float)
         velocity = np.asarray(setpoint_velocity, dtype=float)
-        if position.shape != (self._ticks,) or velocity.shape != (self._ticks,):
+        if position.ndim == 1 and velocity.ndim == 1:
+            position, velocity = position[None], velocity[None]
+        if position.ndim != 2 or position.shape[1:] != (self._ticks,) or velocity.shape != position.shape:
             raise ValueError(
-                f"setpoints must have shape ({self._ticks},) (one value per position tick), got "
-                f"{position.shape} and {velocity.shape}"
+                f"setpoints must have shape ({self._ticks},) (one value per position tick) or (frames, "
+                f"{self._ticks}), got {np.shape(setpoint_position)} and {np.shape(setpoint_velocity)}"
             )
         params = self._params
-        origin = float(self._extended[_POSITION])
-        inputs = np.empty((3, self._ticks))
-        setpoint, force, spring = inputs
-        # K_p (x_set - origin) + v_set and -F_c tanh(v_set / v_s) + F_ext + k_j (x_anchor - origin), in place.
-        np.subtract(position, origin, out=setpoint)
-        setpoint *= params.position_gain
-        setpoint += velocity
-        np.tanh(velocity / params.coulomb_smoothing_velocity, out=force)
+        # -F_c tanh(v_set / v_s) + F_ext; the spring's k_j (x_anchor - origin) is added frame by frame.
+        force = np.tanh(velocity / params.coulomb_smoothing_velocity)
         force *= -params.coulomb_friction
-        force += self._per_tick("external_force", external_force)
+        force += self._per_tick("external_force", external_force, len(position))
+        rows, gains = [position], [params.position_gain]
         if params.coupling_stiffness > 0.0:
             if anchor is None:
                 raise ValueError(
                     f"an anchor position is required: coupling_stiffness = {params.coupling_stiffness!r} N/m"
                 )
-            np.subtract(self._per_tick("anchor", anchor), origin, out=spring)
-            spring *= params.coupling_stiffness
-            force += spring
-        inputs = inputs[:2]
-        # A non-finite input makes the sum non-finite: one reduction checks all sequences.
-        if not math.isfinite(float(inputs.sum())):
+            rows.append(np.broadcast_to(self._per_tick("anchor", anchor, len(position)), position.shape))
+            gains.append(params.coupling_stiffness)
+        positions, offsets = np.stack(rows, axis=1), np.stack([velocity, force], axis=1)
+        # A non-finite input makes a sum non-finite: one reduction checks all sequences.
+        if not (math.isfinite(float(positions.sum())) and math.isfinite(float(offsets.sum()))):
             raise ValueError("setpoints, external_force and anchor must be finite")
+        return FrameInputs(positions, offsets, np.array(gains)[:, None])
+
+    def _relative(
+        self, frames: FrameInputs, index: int
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+        """Frame ``index`` of ``frames`` from the present state: the extended start vector (8,), the inputs (2, N)
+        and the origin (m), the true position at the frame's start, that positions in both are relative to."""
+        origin = float(self._extended[_POSITION])
+        if not math.isfinite(origin):
+            raise ValueError(f"the drive's position is not finite ({origin!r} m)")
+        # K_p (x_set - origin) + v_set and k_j (x_anchor - origin) + (-F_c tanh(v_set / v_s) + F_ext).
+        relative = np.subtract(frames.positions[index], origin)
+        relative *= frames.gains
+        if len(relative) == 2:
+            relative += frames.offsets[index]
+            inputs = relative
+        else:
+            inputs = frames.offsets[index].copy()
+            inputs[0] += relative[0]
         start = self._extended.copy()
         start[_POSITION] = 0.0
         start[_PREVIOUS_POSITION] -= origin
         return start, inputs, origin
 
-    def _per_tick(self, name: str, value: ArrayLike) -> float | NDArray[np.float64]:
-        """``value`` as one float per position tick, or one float held over the frame."""
+    def _per_tick(self, name: str, value: ArrayLike, frames: int) -> float | NDArray[np.float64]:
+        """``value`` as one float per position tick (of one frame or of each of ``frames``), or one float held."""
         values = np.asarray(value, dtype=float)
         if values.ndim == 0:
             return float(values)
-        if values.shape != (self._ticks,):
+        if values.shape not in ((self._ticks,), (frames, self._ticks)):
             raise ValueError(f"{name} must be a float or have shape ({self._ticks},), got shape {values.shape}")
         return values
 

@@ -409,6 +409,9 @@ class DriveEmulator:
                 partner = self._partner.hermite_position(ticks).reshape(shape)
             x3_at_start = (self._x3.interpolate(starts)[:, 0].tolist() if self._x3 is not None and len(self._x3)
                            else None)
+            # No setpoint for the other drive yet: the bridge is taken as unyawed.
+            anchors = (partner if partner is not None else self.params.initial_position) if self._coupled else None
+            inputs = self._model.frame_inputs(sp_position, sp_velocity, anchor=anchors)
             for j, end in enumerate(block.tolist()):
                 k = first + j
                 if x3_at_start is not None:
@@ -416,14 +419,13 @@ class DriveEmulator:
                 if self._hold is not None:
                     # Tripped: the quick stop holds the position where the drive was.
                     frame_position = np.full(ticks_per_frame, self._hold)
-                    frame_velocity = np.zeros(ticks_per_frame)
+                    anchor = None
+                    if self._coupled:
+                        anchor = partner[j] if partner is not None else self.params.initial_position
+                    state = self._model.step(frame_position, np.zeros(ticks_per_frame), anchor=anchor)
                 else:
-                    frame_position, frame_velocity = sp_position[j], sp_velocity[j]
-                anchor = None
-                if self._coupled:
-                    # No setpoint for the other drive yet: the bridge is taken as unyawed.
-                    anchor = partner[j] if partner is not None else self.params.initial_position
-                state = self._model.step(frame_position, frame_velocity, anchor=anchor)
+                    frame_position = sp_position[j]
+                    state = self._model.step_frame(inputs, j)
                 reading = state.measured_position
                 other_end = float(partner[j, -1]) if partner is not None else None
                 self._note(trips, self._protection.check(end, float(frame_position[-1]), reading, other_end),
