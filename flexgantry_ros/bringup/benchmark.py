@@ -160,10 +160,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"  identified d_G = {d_fast} m from {fast.result['n_samples']} samples")
     simulated, sim_cpu = simulation_speed(design, truth, a.seed, max(a.simulation_runs, 1))
     sim_ratio = simulated.machine_time / sim_cpu
+    same_as_suite = "the same as" if simulated.fit.pivot_distance == float(d_fast) else "NOT"
     print(f"ROS-free simulation (simulate_pivot_experiment, one process): {simulated.machine_time:.1f} s of machine "
           f"time in {sim_cpu:.3f} s of CPU (mean of {max(a.simulation_runs, 1)} runs) = {sim_ratio:.0f}x; d_G = "
-          f"{simulated.fit.pivot_distance!r} m ({'the same as' if simulated.fit.pivot_distance == d_fast else 'NOT'}"
-          f" the suite's)")
+          f"{simulated.fit.pivot_distance!r} m ({same_as_suite} the suite's)")
     print(f"  the suite runs at {fast.sim_time / fast.wall_time / sim_ratio:.1%} of the simulation's speed")
     if a.sweep:
         sweep, _, received = _run(RunOptions(**base, sweep_file=config / SWEEP_FILE,
