@@ -40,8 +40,11 @@ evaluating the control law (the same code that the tick-by-tick simulation runs)
 to a whole frame: ``state_end = Phi @ start + Gamma @ inputs``. Each frame, the unclipped velocity and force
 commands at every tick are predicted: free response plus FFT convolutions of the two input sequences with the
 precomputed impulse responses. Only if one of them can reach its limit is the frame simulated tick by tick with
-clipping. Positions are handled relative to the frame's start position, which keeps the large absolute positions
-out of the products (the anchor too: ``k_j (x_anchor - origin)`` enters ``F``).
+clipping. Most frames need no prediction: a bound of every command (the free response's largest coefficients
+times the start vector's magnitudes, plus the impulse responses' sums of magnitudes times the inputs' peaks) far
+below the limits clears them, with the same decision as the prediction. Positions are handled relative to the
+frame's start position, which keeps the large absolute positions out of the products (the anchor too:
+``k_j (x_anchor - origin)`` enters ``F``).
 """
 
 from __future__ import annotations
@@ -64,6 +67,9 @@ _RATIO_TOLERANCE = 1e-9
 # Predicted commands within this relative distance of a limit take the exact tick-by-tick path: the prediction
 # carries rounding errors of order 1e-12 relative, so the lifted result is used only where it is certainly exact.
 _LIMIT_MARGIN = 1e-9
+# The cheap bound of `_FrameMaps.within_limits` must stay this far below 1 (scaled commands) to decide a frame
+# without the convolutions: far above the convolutions' rounding errors (about 1e-12), so both decide alike.
+_BOUND_MARGIN = 1e-6
 # Frame maps are kept for this many distinct masses (least recently used are dropped).
 _MASS_CACHE_SIZE = 64
 # The state vector: x, v, i, velocity integral, current integral, position at the last velocity tick, velocity
@@ -421,6 +427,13 @@ class _FrameMaps:
     input_spectra : ndarray, shape (2, C, N + 1), complex
         Real FFT (length ``2 N``, enough for a linear convolution) of the impulse responses from the two input
         sequences to the scaled commands, per m/s and per N.
+    free_gains : ndarray, shape (8,)
+        The largest magnitude of each column of ``free_commands``: the free response of every command stays within
+        ``free_gains @ |start|``.
+    input_gains : ndarray, shape (2,)
+        The largest sum of magnitudes (l1 norm) of those impulse responses, over the commands, per input: with the
+        inputs within ``±u`` (2,) the forced response of every command stays within ``input_gains @ u`` (Young's
+        inequality).
     """
 
     cascade: _Cascade
@@ -428,6 +441,8 @@ class _FrameMaps:
     input_map: NDArray[np.float64]
     free_commands: NDArray[np.float64]
     input_spectra: NDArray[np.complex128]
+    free_gains: NDArray[np.float64]
+    input_gains: NDArray[np.float64]
 
     @classmethod
     def build(cls, cascade: _Cascade, ticks: int, params: DriveParams, mass: float) -> _FrameMaps:
@@ -472,25 +487,62 @@ class _FrameMaps:
         limits = np.array([params.velocity_limit] + [params.force_limit] * cascade.velocity_ticks)
         headroom = limits * (1.0 - _LIMIT_MARGIN)
         free = np.transpose(c_ext @ powers[:ticks], (1, 0, 2)) / headroom[:, None, None]
-        spectra = np.fft.rfft(np.transpose(impulse, (2, 1, 0)) / headroom[:, None], n=2 * ticks, axis=-1)
+        scaled_impulse = np.transpose(impulse, (2, 1, 0)) / headroom[:, None]
+        spectra = np.fft.rfft(scaled_impulse, n=2 * ticks, axis=-1)
+        free_commands = np.ascontiguousarray(free.reshape(-1, _EXTENDED))
         return cls(
             cascade=cascade,
             transition=np.ascontiguousarray(powers[ticks, :_STATES]),
             input_map=np.ascontiguousarray(input_map),
-            free_commands=np.ascontiguousarray(free.reshape(-1, _EXTENDED)),
+            free_commands=free_commands,
             input_spectra=spectra,
+            free_gains=np.abs(free_commands).max(axis=0),
+            input_gains=np.abs(scaled_impulse).sum(axis=-1).max(axis=1),
         )
 
     def within_limits(self, start: NDArray[np.float64], inputs: NDArray[np.float64]) -> bool:
-        """Whether no limit can become active in the frame from ``start`` (8,) with the inputs (2, N)."""
+        """Whether no limit can become active in the frame from ``start`` (8,) with the inputs (2, N).
+
+        Decided by the predicted commands (free response plus the convolutions), unless a bound of them,
+        ``free_gains @ |start| + input_gains @ max|inputs|``, is below 1 by `_BOUND_MARGIN` already: then the
+        predicted commands are below 1 too, and the prediction, most of a frame's cost, is not needed.
+        """
+        bound = self.free_gains @ np.abs(start) + self.input_gains @ np.abs(inputs).max(axis=1)
+        if bound < 1.0 - _BOUND_MARGIN:
+            return True
+        free = self.free_commands @ start
         ticks = inputs.shape[1]
         forced_spectrum = self.input_spectra[0] * np.fft.rfft(inputs[0], n=2 * ticks)
         # No force input in the frame (at rest, without joints): its convolution is zero.
         if inputs[1].any():
             forced_spectrum += self.input_spectra[1] * np.fft.rfft(inputs[1], n=2 * ticks)
         forced = np.fft.irfft(forced_spectrum, n=2 * ticks)
-        commands = (self.free_commands @ start).reshape(forced.shape[0], ticks) + forced[:, :ticks]
+        commands = free.reshape(forced.shape[0], ticks) + forced[:, :ticks]
         return float(np.max(np.abs(commands))) < 1.0
+
+
+@dataclass(frozen=True)
+class FrameInputs:
+    """The inputs of ``F`` consecutive frames that do not depend on the drive's state (`DriveModel.frame_inputs`).
+
+    Attributes
+    ----------
+    positions : ndarray, shape (F, R, N)
+        Per frame the position setpoint and, for a coupled drive (R = 2), the spring's anchor at each position
+        tick, m.
+    offsets : ndarray, shape (F, 2, N)
+        Per frame the velocity feed-forward (m/s) and the input forces but the spring's,
+        ``F_ext - F_c tanh(v_set / v_s)`` (N).
+    gains : ndarray, shape (R, 1)
+        The position gain ``K_p`` (1/s) and the coupling stiffness ``k_j`` (N/m) the positions enter with.
+    """
+
+    positions: NDArray[np.float64]
+    offsets: NDArray[np.float64]
+    gains: NDArray[np.float64]
+
+    def __len__(self) -> int:
+        return len(self.positions)
 
 
 class DriveModel:
@@ -613,7 +665,12 @@ class DriveModel:
         ValueError
             Inputs of the wrong shape, not finite, or no anchor for a coupled drive.
         """
-        start, inputs, origin = self._frame_inputs(setpoint_position, setpoint_velocity, external_force, anchor)
+        return self.step_frame(self.frame_inputs(setpoint_position, setpoint_velocity, external_force, anchor), 0)
+
+    def step_frame(self, frames: FrameInputs, index: int) -> DriveState:
+        """Advance by one frame, frame ``index`` of ``frames`` (`frame_inputs`): what `step` does with that frame's
+        arguments, their state-independent part computed once for many frames."""
+        start, inputs, origin = self._relative(frames, index)
         maps = self._maps
         if maps.within_limits(start, inputs):
             end = maps.transition @ start + maps.input_map @ inputs.ravel()
@@ -634,7 +691,8 @@ class DriveModel:
         The reference that `step` falls back to when a limit is active, and equals otherwise; parameters and
         result as in `step`. About a hundred times slower than `step`.
         """
-        start, inputs, origin = self._frame_inputs(setpoint_position, setpoint_velocity, external_force, anchor)
+        frames = self.frame_inputs(setpoint_position, setpoint_velocity, external_force, anchor)
+        start, inputs, origin = self._relative(frames, 0)
         end, saturated = self._simulate_ticks(start, inputs)
         return self._finish(end, origin, saturated)
 
@@ -649,52 +707,80 @@ class DriveModel:
             self._maps_by_mass.move_to_end(mass)
         return maps
 
-    def _frame_inputs(
+    def frame_inputs(
         self,
         setpoint_position: ArrayLike,
         setpoint_velocity: ArrayLike,
-        external_force: ArrayLike,
-        anchor: ArrayLike | None,
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
-        """Validate a frame's inputs; return the extended start vector (8,), the inputs (2, N) and the origin (m).
+        external_force: ArrayLike = 0.0,
+        anchor: ArrayLike | None = None,
+    ) -> FrameInputs:
+        """The inputs of consecutive frames that do not depend on the drive's state, checked once (`step_frame`).
 
-        Positions in both are relative to the origin, the true position at the frame's start.
+        Parameters as in `step`, for ``F`` frames: the setpoints of shape (F, ticks_per_frame) (or
+        (ticks_per_frame,) for one frame); ``external_force`` and ``anchor`` a float (held over all frames), one
+        frame's values (ticks_per_frame,) or one row per frame.
+
+        Raises
+        ------
+        ValueError
+            Inputs of the wrong shape, not finite, or no anchor for a coupled drive.
         """
         position = np.asarray(setpoint_position, dtype=float)
         velocity = np.asarray(setpoint_velocity, dtype=float)
-        if position.shape != (self._ticks,) or velocity.shape != (self._ticks,):
+        if position.ndim == 1 and velocity.ndim == 1:
+            position, velocity = position[None], velocity[None]
+        if position.ndim != 2 or position.shape[1:] != (self._ticks,) or velocity.shape != position.shape:
             raise ValueError(
-                f"setpoints must have shape ({self._ticks},) (one value per position tick), got "
-                f"{position.shape} and {velocity.shape}"
+                f"setpoints must have shape ({self._ticks},) (one value per position tick) or (frames, "
+                f"{self._ticks}), got {np.shape(setpoint_position)} and {np.shape(setpoint_velocity)}"
             )
         params = self._params
-        origin = float(self._extended[_POSITION])
-        inputs = np.empty((2, self._ticks))
-        np.multiply(position - origin, params.position_gain, out=inputs[0])
-        inputs[0] += velocity
-        np.tanh(velocity / params.coulomb_smoothing_velocity, out=inputs[1])
-        inputs[1] *= -params.coulomb_friction
-        inputs[1] += self._per_tick("external_force", external_force)
+        # -F_c tanh(v_set / v_s) + F_ext; the spring's k_j (x_anchor - origin) is added frame by frame.
+        force = np.tanh(velocity / params.coulomb_smoothing_velocity)
+        force *= -params.coulomb_friction
+        force += self._per_tick("external_force", external_force, len(position))
+        rows, gains = [position], [params.position_gain]
         if params.coupling_stiffness > 0.0:
             if anchor is None:
                 raise ValueError(
                     f"an anchor position is required: coupling_stiffness = {params.coupling_stiffness!r} N/m"
                 )
-            inputs[1] += params.coupling_stiffness * (self._per_tick("anchor", anchor) - origin)
-        # A non-finite input makes the sum non-finite: one reduction checks all sequences.
-        if not math.isfinite(float(inputs.sum())):
+            rows.append(np.broadcast_to(self._per_tick("anchor", anchor, len(position)), position.shape))
+            gains.append(params.coupling_stiffness)
+        positions, offsets = np.stack(rows, axis=1), np.stack([velocity, force], axis=1)
+        # A non-finite input makes a sum non-finite: one reduction checks all sequences.
+        if not (math.isfinite(float(positions.sum())) and math.isfinite(float(offsets.sum()))):
             raise ValueError("setpoints, external_force and anchor must be finite")
+        return FrameInputs(positions, offsets, np.array(gains)[:, None])
+
+    def _relative(
+        self, frames: FrameInputs, index: int
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+        """Frame ``index`` of ``frames`` from the present state: the extended start vector (8,), the inputs (2, N)
+        and the origin (m), the true position at the frame's start, that positions in both are relative to."""
+        origin = float(self._extended[_POSITION])
+        if not math.isfinite(origin):
+            raise ValueError(f"the drive's position is not finite ({origin!r} m)")
+        # K_p (x_set - origin) + v_set and k_j (x_anchor - origin) + (-F_c tanh(v_set / v_s) + F_ext).
+        relative = np.subtract(frames.positions[index], origin)
+        relative *= frames.gains
+        if len(relative) == 2:
+            relative += frames.offsets[index]
+            inputs = relative
+        else:
+            inputs = frames.offsets[index].copy()
+            inputs[0] += relative[0]
         start = self._extended.copy()
         start[_POSITION] = 0.0
         start[_PREVIOUS_POSITION] -= origin
         return start, inputs, origin
 
-    def _per_tick(self, name: str, value: ArrayLike) -> NDArray[np.float64]:
-        """``value`` as one float per position tick (a scalar is held over the frame)."""
+    def _per_tick(self, name: str, value: ArrayLike, frames: int) -> float | NDArray[np.float64]:
+        """``value`` as one float per position tick (of one frame or of each of ``frames``), or one float held."""
         values = np.asarray(value, dtype=float)
         if values.ndim == 0:
-            values = np.full(self._ticks, float(values))
-        if values.shape != (self._ticks,):
+            return float(values)
+        if values.shape not in ((self._ticks,), (frames, self._ticks)):
             raise ValueError(f"{name} must be a float or have shape ({self._ticks},), got shape {values.shape}")
         return values
 
@@ -721,16 +807,17 @@ class DriveModel:
 
     def _publish(self, states: NDArray[np.float64], saturated: bool) -> DriveState:
         """Store the absolute state (7,) and the encoder error at its position; return the published state."""
-        position = float(states[_POSITION])
+        values = states.tolist()
+        position = values[_POSITION]
         error = float(self._encoder.error(position))
         self._extended[:_STATES] = states
         self._extended[_STATES] = error
         self._state = DriveState(
             position=position,
-            velocity=float(states[_VELOCITY]),
-            force=self._params.force_constant * float(states[_CURRENT]),
+            velocity=values[_VELOCITY],
+            force=self._params.force_constant * values[_CURRENT],
             measured_position=float(self._encoder.quantise(position + error)),
-            measured_velocity=float(states[_VELOCITY_ESTIMATE]),
+            measured_velocity=values[_VELOCITY_ESTIMATE],
             saturated=saturated,
         )
         return self._state

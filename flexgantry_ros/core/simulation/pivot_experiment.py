@@ -107,10 +107,7 @@ class DriveRecord:
 
 
 def _series(stamps_ns: NDArray[np.int64], *channels: NDArray[np.float64]) -> StampedSeries:
-    series = StampedSeries(len(channels))
-    for k, stamp in enumerate(stamps_ns.tolist()):
-        series.append(stamp, [float(c[k]) for c in channels])
-    return series
+    return StampedSeries.from_arrays(stamps_ns, np.stack(channels, axis=1))
 
 
 def y_drive_parameters(sections: Mapping[str, Mapping[str, Any]], seeds: Mapping[str, int]
@@ -147,7 +144,7 @@ def simulate_y_drive(params: DriveEmulatorParams, setpoints: Mapping[str, Stampe
     frames = emulator.advance(-(-until_ns // truth_ns) * truth_ns)
     joint_force = np.zeros(len(frames.stamps_ns))
     if emulator.coupling_stiffness > 0.0 and params.partner_axis is not None:
-        anchor = setpoints[params.partner_axis].hermite(frames.stamps_ns)[0]
+        anchor = setpoints[params.partner_axis].hermite_position(frames.stamps_ns)
         joint_force = -emulator.coupling_stiffness * (frames.position - anchor)
     truth = frames.ground_truth
     return DriveRecord(frames.stamps_ns, frames.measured_position, frames.stamps_ns[truth], frames.position[truth],
@@ -223,6 +220,11 @@ class SimulationResult:
         Frames of the Y drives in which a limit was active (0 for the paper's protocol).
     wall_time : float
         Wall-clock time of the simulation, s.
+    process_time : float
+        CPU time of this process during the simulation, s (`time.process_time`: what other processes on the
+        machine take does not count).
+    machine_time : float
+        Machine time the run covers, s: the protocol from the clock's start to its end.
     drives : mapping of str to DriveRecord
         What the Y drives published ("y1", "y2"), with their motor and joint forces.
     completeness : Completeness
@@ -237,6 +239,8 @@ class SimulationResult:
     source_seeds: Mapping[str, int]
     saturated_frames: int
     wall_time: float
+    process_time: float
+    machine_time: float
     drives: Mapping[str, DriveRecord]
     completeness: Completeness
 
@@ -271,7 +275,7 @@ def simulate_pivot_experiment(
     CalibrationError
         The samples do not allow a fit.
     """
-    started = time.perf_counter()
+    started, started_cpu = time.perf_counter(), time.process_time()
     design = load_params_files([design_file])
     emulated = load_params_files([design_file, *([truth_file] if truth_file is not None else []), *emulator_files])
     seeds = source_seeds(seed)
@@ -311,6 +315,8 @@ def simulate_pivot_experiment(
         source_seeds=MappingProxyType(seeds),
         saturated_frames=sum(r.saturated_frames for r in records.values()),
         wall_time=time.perf_counter() - started,
+        process_time=time.process_time() - started_cpu,
+        machine_time=end_ns / 1e9,
         drives=MappingProxyType(records),
         completeness=run.completeness(),
     )
