@@ -48,7 +48,7 @@ from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
 from flexgantry_ros.core.interfaces import Y_AXES
 from flexgantry_ros.core.io.params_files import PathLike, load_params_files, node_parameters
 from flexgantry_ros.core.machine.drive_emulator import DriveEmulator, DriveEmulatorParams
-from flexgantry_ros.core.machine.laser import LaserEmulator, LaserInterferometerParams
+from flexgantry_ros.core.machine.laser import LaserEmulator, LaserInterferometerParams, LaserOutput
 from flexgantry_ros.core.machine.protection import Trip
 from flexgantry_ros.core.paper import TABLE2, TABLE2_HALF_UNIT
 from flexgantry_ros.core.parameters import from_values
@@ -227,6 +227,11 @@ class SimulationResult:
         What the Y drives published ("y1", "y2"), with their motor and joint forces.
     completeness : Completeness
         What the phase events promised against what the calibration kept (complete for an undisturbed run).
+    events : tuple of PhaseEvent
+        The phase events the trajectory generator published.
+    readings : LaserOutput
+        What the laser published: ``kept_ns`` and ``yaw`` (with the drives' records, everything a recording of the
+        run holds).
     """
 
     fit: PivotFit
@@ -239,6 +244,8 @@ class SimulationResult:
     wall_time: float
     drives: Mapping[str, DriveRecord]
     completeness: Completeness
+    events: tuple[PhaseEvent, ...] = ()
+    readings: LaserOutput | None = None
 
 
 def simulate_pivot_experiment(
@@ -313,6 +320,8 @@ def simulate_pivot_experiment(
         wall_time=time.perf_counter() - started,
         drives=MappingProxyType(records),
         completeness=run.completeness(),
+        events=tuple(published.events),
+        readings=readings,
     )
 
 

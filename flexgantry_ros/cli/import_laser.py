@@ -1,0 +1,153 @@
+"""Import a laser PC's export into a bag of the axes: ``python -m flexgantry_ros.cli.import_laser AXES_BAG CSV``.
+
+Usage::
+
+    python -m flexgantry_ros.cli.import_laser AXES_BAG LASER_CSV [--output BAG]
+        [--time-column C] [--yaw-column C] [--delimiter D] [--decimal {.,,}] [--header-rows N]
+        [--time-format {s,ms,us,ns,iso}] [--yaw-unit UNIT]
+        [--offset S | [--offset-range LOW HIGH] [--min-overlap F] [--curve-knots K] [--max-uncertainty S]]
+
+On the real machine the laser interferometer is read by its own PC, whose clock differs from the axes'. The command
+reads the laser's time-stamped export (`flexgantry_ros.core.io.laser_import.read_laser_csv`: the columns by number
+or header name, the delimiter, decimal mark, header lines, time format and yaw unit as given), estimates the offset
+between the two clocks from the data (`flexgantry_ros.core.calibration.clock_offset.estimate_clock_offset`: the
+yaw follows x_rel = y1 − y2 of the encoders over the Section 5.1 step profile; for a sweep, ``--curve-knots``
+adds the yaw's curve over x_lin), prints it with its uncertainty, and writes a new bag (default: beside the axes'
+bag, ``<name>_laser``): the axes' bag's messages as they are, plus ``/laser_interferometer/yaw`` stamped on the
+axes' clock, laser stamp + offset. ``--offset`` gives the offset instead of estimating it. Calibrate the new bag
+with ``python -m flexgantry_ros.cli.calibrate_bag``.
+
+The offset is refused when the data do not determine it (the records do not overlap, the yaw does not follow
+x_rel, several offsets fit about equally well, the uncertainty is above ``--max-uncertainty``); the message says
+why and what would help.
+
+Exit code: 0 the bag is written; 2 bad arguments, an export or bag that cannot be read (one ``error:`` line naming
+the file and, for the export, the line), or an offset refused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from flexgantry_ros.core.calibration.clock_offset import (
+    ClockOffset,
+    ClockOffsetOptions,
+    OffsetUndetermined,
+    estimate_clock_offset,
+)
+from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.io.bags import BagError, new_bag_path
+from flexgantry_ros.core.io.laser_import import (
+    TIME_FORMATS,
+    YAW_UNITS,
+    LaserCsvFormat,
+    axes_record,
+    merge_laser_into_bag,
+    read_laser_csv,
+)
+from flexgantry_ros.core.timeseries import NS_PER_S
+
+#: Exit codes (module docstring).
+EXIT_OK, EXIT_REFUSED = 0, 2
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="import_laser", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("bag", type=Path, help="the bag of the axes (/y1/joint_states, /y2/joint_states, ...)")
+    parser.add_argument("csv", type=Path, help="the laser's export")
+    parser.add_argument("--output", type=Path, help="the new bag (must not exist; default <bag>_laser beside it)")
+    default = LaserCsvFormat()
+    parser.add_argument("--time-column", default=default.time_column,
+                        help="column of the time: a 1-based number or a header name (default 1)")
+    parser.add_argument("--yaw-column", default=default.yaw_column,
+                        help="column of the yaw: a 1-based number or a header name (default 2)")
+    parser.add_argument("--delimiter", default=default.delimiter, help="field separator (default ','; 'tab' for a tab)")
+    parser.add_argument("--decimal", default=default.decimal, choices=(".", ","), help="decimal mark (default '.')")
+    parser.add_argument("--header-rows", type=int, default=default.header_rows,
+                        help="lines before the first reading, the last holding the column names (default 1)")
+    parser.add_argument("--time-format", default=default.time_format, choices=sorted(TIME_FORMATS),
+                        help="numbers of s, ms, us or ns, or ISO-8601 date-times, naive ones UTC (default s)")
+    parser.add_argument("--yaw-unit", default=default.yaw_unit, choices=sorted(YAW_UNITS),
+                        help="unit of the yaw column (default rad)")
+    parser.add_argument("--offset", type=float, metavar="S",
+                        help="the clock offset, s (laser stamp + offset = axes stamp): not estimated")
+    options = ClockOffsetOptions()
+    parser.add_argument("--offset-range", type=float, nargs=2, metavar=("LOW", "HIGH"),
+                        help="search the offset in [LOW, HIGH] s only (default: every offset at which the records "
+                             "overlap enough)")
+    parser.add_argument("--min-overlap", type=float, default=options.min_overlap,
+                        help="least fraction of the shorter record the two must share (default %(default)s)")
+    parser.add_argument("--curve-knots", type=int, default=options.curve_knots,
+                        help="B-spline coefficients of the yaw's curve over x_lin, for a sweep (default 0: none)")
+    parser.add_argument("--max-uncertainty", type=float, metavar="S",
+                        help="refuse an offset less certain than this, s (default: half the readings' interval)")
+    args = parser.parse_args(argv)
+    if args.offset is not None and not math.isfinite(args.offset):
+        parser.error(f"--offset = {args.offset}: expected a finite number of s")
+    if args.delimiter == "tab":
+        args.delimiter = "\t"
+    return args
+
+
+def _error(exc: BaseException) -> str:
+    """One line for stderr."""
+    return "error: " + " ".join(str(exc).split())
+
+
+def describe(estimate: ClockOffset) -> str:
+    """What is printed for an estimated offset."""
+    p1 = estimate.coefficients[0]
+    lines = [
+        f"clock offset: {estimate.offset:+.6f} s ± {estimate.uncertainty:.6f} s (1 sigma; laser stamp + offset = "
+        f"axes stamp)",
+        f"  statistical ± {estimate.statistical:.6f} s, interpolation between encoder samples ± "
+        f"{estimate.interpolation:.6f} s",
+        f"  from {estimate.readings} readings (interval {estimate.sample_period:.4f} s), the records sharing "
+        f"{estimate.overlap:.1%} of the shorter one; offsets searched {estimate.searched[0]:+.3f} to "
+        f"{estimate.searched[1]:+.3f} s",
+        f"  fit: p1 = {p1:.6g} rad/m, explains {estimate.explained:.6%} "
+        f"of the yaw's variance, residual rms {estimate.residual_rms:.3g} rad",
+    ]
+    if estimate.runner_up is not None:
+        lines.append(f"  next best offset {estimate.runner_up:+.4f} s: mean squared residual "
+                     f"{estimate.runner_up_ratio:.3g} times the estimate's")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command; returns the exit code (see module docstring)."""
+    args = parse_args(argv)
+    try:
+        fmt = LaserCsvFormat(time_column=args.time_column, yaw_column=args.yaw_column, delimiter=args.delimiter,
+                             decimal=args.decimal, header_rows=args.header_rows, time_format=args.time_format,
+                             yaw_unit=args.yaw_unit)
+        options = ClockOffsetOptions(
+            min_overlap=args.min_overlap, curve_knots=args.curve_knots, max_uncertainty=args.max_uncertainty,
+            offset_range=None if args.offset_range is None else (args.offset_range[0], args.offset_range[1]))
+        laser = read_laser_csv(args.csv, fmt)
+        axes = axes_record(args.bag)
+        print(f"{args.csv}: {len(laser.stamps_ns)} readings; {args.bag}: {len(axes.stamps_ns[0])} and "
+              f"{len(axes.stamps_ns[1])} encoder readings of y1 and y2")
+        if args.offset is not None:
+            offset_ns = int(round(args.offset * NS_PER_S))
+            print(f"clock offset: {args.offset:+.6f} s as given (laser stamp + offset = axes stamp)")
+        else:
+            estimate = estimate_clock_offset(laser.stamps_ns, laser.yaw, axes, options)
+            offset_ns = estimate.offset_ns
+            print(describe(estimate))
+        out = args.output if args.output is not None else new_bag_path(args.bag.parent, f"{args.bag.name}_laser")
+        written = merge_laser_into_bag(args.bag, laser, offset_ns, out)
+    except (ConfigurationError, OffsetUndetermined, BagError, FileExistsError, OSError) as exc:
+        print(_error(exc), file=sys.stderr)
+        return EXIT_REFUSED
+    print(f"{written} readings written on /laser_interferometer/yaw with the axes' messages to {out}")
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

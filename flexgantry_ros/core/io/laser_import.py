@@ -1,0 +1,286 @@
+"""A laser interferometer's own export (CSV) read, and merged into a bag of the axes on the axes' clock.
+
+On the real machine the laser is read by its own PC. `read_laser_csv` reads its time-stamped export, one reading a
+line, with the columns, delimiter, decimal mark, header lines, time format and yaw unit of `LaserCsvFormat`; any
+line that does not parse raises one `LaserExportError` naming the file, the line number and the problem.
+`axes_record` reads the Y drives' encoders from a bag of the axes (``/y1/joint_states``, ``/y2/joint_states``),
+`flexgantry_ros.core.calibration.clock_offset.estimate_clock_offset` estimates the offset between the two clocks, and
+`merge_laser_into_bag` writes a new bag: every message of the axes' bag as it was, plus the readings on
+``/laser_interferometer/yaw`` (geometry_msgs/Vector3Stamped, yaw in ``vector.z``, x and y NaN, as the
+laser_interferometer node publishes them), stamped and received at laser stamp + offset.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import heapq
+import math
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass
+from decimal import Decimal, InvalidOperation
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from flexgantry_ros.core.calibration.clock_offset import AxesRecord
+from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.interfaces import ENCODER_TOPICS, Y_AXES, YAW_TOPIC
+from flexgantry_ros.core.io.bags import (
+    BagError,
+    BagWriter,
+    bag_topics,
+    offered_qos,
+    read_messages,
+    serialize,
+    vector3_stamped,
+)
+from flexgantry_ros.core.timeseries import NS_PER_S, stamp_to_ns
+
+#: Time formats of the export's time column, with the ns per unit of the plain numbers.
+TIME_FORMATS = {"s": NS_PER_S, "ms": 1_000_000, "us": 1_000, "ns": 1, "iso": 0}
+#: Yaw units of the export's yaw column, in rad per unit (mm/m and µm/m: the slope, as laser software shows it).
+YAW_UNITS = {"rad": 1.0, "mrad": 1e-3, "urad": 1e-6, "µrad": 1e-6, "arcsec": math.pi / 648_000, "deg": math.pi / 180,
+             "mm/m": 1e-3, "um/m": 1e-6, "µm/m": 1e-6}
+#: frame_id of the imported readings (the laser_interferometer node's default).
+LASER_FRAME_ID = "laser"
+
+_EPOCH = _dt.datetime(1970, 1, 1, tzinfo=_dt.timezone.utc)
+_FRACTION = re.compile(r"(?<=\d\d:\d\d:\d\d)[.,](\d+)")
+
+
+class LaserExportError(ConfigurationError):
+    """A laser export cannot be read as asked: the message names the file, the line and the problem."""
+
+
+@dataclass(frozen=True)
+class LaserCsvFormat:
+    """How a laser export is laid out.
+
+    Attributes
+    ----------
+    time_column, yaw_column : str
+        The column of the time stamps and of the yaw: a 1-based column number, or a name from the last header line.
+    delimiter : str
+        The field separator, one character (``","``, ``";"``, ``"\\t"`` …).
+    decimal : str
+        The decimal mark of the numbers, ``"."`` or ``","`` (then the delimiter must not be ``","``).
+    header_rows : int
+        Lines before the first reading (>= 0); with columns given by name the last of them holds the names.
+    time_format : str
+        A key of `TIME_FORMATS`: a number of s, ms, µs or ns (since any origin: the offset absorbs it), or an
+        ISO-8601 date and time (``2026-12-19T18:44:38.125``, a naive one taken as UTC).
+    yaw_unit : str
+        A key of `YAW_UNITS`.
+    """
+
+    time_column: str = "1"
+    yaw_column: str = "2"
+    delimiter: str = ","
+    decimal: str = "."
+    header_rows: int = 1
+    time_format: str = "s"
+    yaw_unit: str = "rad"
+
+    def __post_init__(self) -> None:
+        if len(self.delimiter) != 1 or self.delimiter in "\r\n\"":
+            raise ConfigurationError(f"delimiter = {self.delimiter!r} is invalid: expected one character")
+        if self.decimal not in (".", ","):
+            raise ConfigurationError(f"decimal = {self.decimal!r} is invalid: expected '.' or ','")
+        if self.decimal == self.delimiter:
+            raise ConfigurationError(f"decimal = delimiter = {self.decimal!r}: the two must differ")
+        if self.header_rows < 0:
+            raise ConfigurationError(f"header_rows = {self.header_rows} is invalid: expected >= 0")
+        if self.time_format not in TIME_FORMATS:
+            raise ConfigurationError(f"time_format = {self.time_format!r} is invalid: expected one of "
+                                     f"{', '.join(TIME_FORMATS)}")
+        if self.yaw_unit not in YAW_UNITS:
+            raise ConfigurationError(f"yaw_unit = {self.yaw_unit!r} is invalid: expected one of "
+                                     f"{', '.join(YAW_UNITS)}")
+        for name in ("time_column", "yaw_column"):
+            value = getattr(self, name)
+            if not value.strip() or (value.strip().isdigit() and int(value) < 1):
+                raise ConfigurationError(f"{name} = {value!r} is invalid: expected a column number >= 1 or a name")
+            if not value.strip().isdigit() and self.header_rows == 0:
+                raise ConfigurationError(f"{name} = {value!r} is a name, but header_rows = 0: no line holds names")
+
+
+@dataclass(frozen=True)
+class LaserExport:
+    """The readings of a laser export.
+
+    Attributes
+    ----------
+    path : str
+    stamps_ns : ndarray of int64, shape (n,)
+        Stamps on the laser PC's clock, ns, increasing.
+    yaw : ndarray, shape (n,)
+        The yaw, rad.
+    """
+
+    path: str
+    stamps_ns: NDArray[np.int64]
+    yaw: NDArray[np.float64]
+
+
+def _number(text: str, decimal: str) -> Decimal:
+    value = Decimal(text.strip().replace(decimal, ".") if decimal == "," else text.strip())
+    if not value.is_finite():
+        raise InvalidOperation
+    return value
+
+
+def _iso_ns(text: str) -> int:
+    """An ISO-8601 date and time as ns since the epoch, to the ns given (naive: UTC)."""
+    text = text.strip()
+    fraction = _FRACTION.search(text)
+    digits = fraction.group(1) if fraction else ""
+    whole = _dt.datetime.fromisoformat(_FRACTION.sub("", text, count=1) if fraction else text)
+    if whole.tzinfo is None:
+        whole = whole.replace(tzinfo=_dt.timezone.utc)
+    delta = whole - _EPOCH
+    ns = (delta.days * 86_400 + delta.seconds) * NS_PER_S + delta.microseconds * 1_000
+    return ns + (int(digits[:9].ljust(9, "0")) if digits else 0)
+
+
+def _column(spec: str, names: list[str] | None, what: str, where: str) -> int:
+    spec = spec.strip()
+    if spec.isdigit():
+        return int(spec) - 1
+    assert names is not None  # LaserCsvFormat: a name needs a header line
+    stripped = [n.strip() for n in names]
+    if spec not in stripped:
+        raise LaserExportError(f"{where}: no column named {spec!r} for the {what}; the header names "
+                               f"{', '.join(repr(n) for n in stripped)}")
+    return stripped.index(spec)
+
+
+def read_laser_csv(path: str | Path, fmt: LaserCsvFormat = LaserCsvFormat()) -> LaserExport:
+    """Read a laser export (module docstring).
+
+    Blank lines are skipped; every other line after the ``header_rows`` must hold a time and a yaw, the times
+    strictly increasing.
+
+    Raises
+    ------
+    LaserExportError
+        The file cannot be read, or a line does not parse: the message names the file and the line (1-based).
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as err:
+        raise LaserExportError(f"{path}: cannot be read as a UTF-8 text file ({err})") from err
+    rows = csv.reader(text.splitlines(), delimiter=fmt.delimiter, strict=True)
+    names: list[str] | None = None
+    stamps: list[int] = []
+    yaw: list[float] = []
+    time_col = yaw_col = -1
+    scale = TIME_FORMATS[fmt.time_format]
+    unit = YAW_UNITS[fmt.yaw_unit]
+    try:
+        for line, row in enumerate(rows, start=1):
+            where = f"{path}:{line}"
+            if line <= fmt.header_rows:
+                names = row
+                if line == fmt.header_rows:
+                    time_col = _column(fmt.time_column, names, "time", where)
+                    yaw_col = _column(fmt.yaw_column, names, "yaw", where)
+                continue
+            if time_col < 0:
+                time_col = _column(fmt.time_column, None, "time", where)
+                yaw_col = _column(fmt.yaw_column, None, "yaw", where)
+            if not any(field.strip() for field in row):
+                continue
+            need = max(time_col, yaw_col) + 1
+            if len(row) < need:
+                raise LaserExportError(f"{where}: {len(row)} field(s) separated by {fmt.delimiter!r}, the time and "
+                                       f"yaw columns need {need}")
+            field = row[time_col]
+            try:
+                t_ns = _iso_ns(field) if scale == 0 else int((_number(field, fmt.decimal) * scale).to_integral_value())
+            except (InvalidOperation, ValueError, OverflowError) as err:
+                kind = "an ISO-8601 date and time" if scale == 0 else f"a number of {fmt.time_format}"
+                raise LaserExportError(f"{where}: the time {field.strip()!r} is not {kind}") from err
+            field = row[yaw_col]
+            try:
+                value = float(_number(field, fmt.decimal)) * unit
+            except (InvalidOperation, ValueError, OverflowError) as err:
+                raise LaserExportError(f"{where}: the yaw {field.strip()!r} is not a number of "
+                                       f"{fmt.yaw_unit}") from err
+            if stamps and t_ns <= stamps[-1]:
+                raise LaserExportError(f"{where}: the time {row[time_col].strip()!r} is not after the previous "
+                                       "reading's: an export must be in time order, one reading per stamp")
+            stamps.append(t_ns)
+            yaw.append(value)
+    except csv.Error as err:
+        raise LaserExportError(f"{path}:{rows.line_num}: not CSV ({err})") from err
+    if not stamps:
+        raise LaserExportError(f"{path}: no readings after the {fmt.header_rows} header line(s)")
+    return LaserExport(str(path), np.array(stamps, dtype=np.int64), np.array(yaw, dtype=np.float64))
+
+
+def axes_record(bag: str | Path) -> AxesRecord:
+    """The Y drives' encoder readings of a bag (header stamps, ns; the position of the joint named like the axis).
+
+    Raises
+    ------
+    BagError
+        The bag cannot be read, or holds fewer than two readings of an axis.
+    """
+    wanted = {topic: axis for axis, topic in ENCODER_TOPICS.items()}
+    data: dict[str, list[tuple[int, float]]] = {axis: [] for axis in Y_AXES}
+    for message in read_messages(bag, wanted):
+        axis = wanted[message.topic]
+        msg = message.message
+        names = list(msg.name)
+        if axis in names and len(msg.position) > names.index(axis):
+            data[axis].append((stamp_to_ns(msg.header.stamp), float(msg.position[names.index(axis)])))
+    stamps, positions = [], []
+    for axis in Y_AXES:
+        samples = sorted(dict(data[axis]).items())  # one reading per stamp, in stamp order
+        if len(samples) < 2:
+            raise BagError(f"{bag}: {len(samples)} readings of joint {axis!r} on {ENCODER_TOPICS[axis]}; the clock "
+                           "offset needs the encoders of both Y drives")
+        stamps.append(np.array([s for s, _ in samples], dtype=np.int64))
+        positions.append(np.array([x for _, x in samples], dtype=np.float64))
+    return AxesRecord((stamps[0], stamps[1]), (positions[0], positions[1]))
+
+
+def merge_laser_into_bag(axes_bag: str | Path, laser: LaserExport, offset_ns: int, out: str | Path,
+                         frame_id: str = LASER_FRAME_ID) -> int:
+    """Write a new bag ``out``: the messages of ``axes_bag`` as they are, plus the readings on `YAW_TOPIC`, stamped
+    and received at laser stamp + ``offset_ns``; returns the readings written.
+
+    Raises
+    ------
+    BagError
+        The axes' bag cannot be read, or already holds `YAW_TOPIC`.
+    FileExistsError
+        ``out`` exists.
+    """
+    topics = bag_topics(axes_bag)
+    held = sum(t.message_count for t in topics if t.topic == YAW_TOPIC)
+    if held:
+        raise BagError(f"{axes_bag}: already holds {held} readings on {YAW_TOPIC}; the laser export is merged into "
+                       "a bag of the axes only")
+    storage = "sqlite3" if sorted(Path(axes_bag).glob("*.db3")) else "mcap"
+    stamps = laser.stamps_ns + np.int64(offset_ns)
+
+    def readings() -> Iterator[tuple[int, str, bytes]]:
+        for t_ns, phi in zip(stamps.tolist(), laser.yaw.tolist(), strict=True):
+            yield t_ns, YAW_TOPIC, serialize(vector3_stamped(t_ns, frame_id, [math.nan, math.nan, phi]))
+
+    recorded = ((m.t_ns, m.topic, m.message) for m in read_messages(axes_bag, serialized=True))
+    with BagWriter(out, storage=storage) as writer:  # type: ignore[arg-type]
+        for topic in topics:
+            writer.add_topic(topic.topic, topic.msgtype, qos_profiles=topic.qos_profiles)
+        if not any(t.topic == YAW_TOPIC for t in topics):  # else recorded with no message: its QoS is kept
+            # As the recorder stores the laser_interferometer's publisher (the graph reports no history or depth).
+            writer.add_topic(YAW_TOPIC, "geometry_msgs/msg/Vector3Stamped", qos_profiles=[
+                offered_qos(depth=0, reliable=True, transient_local=True, history="unknown")])
+        for t_ns, topic, data in heapq.merge(recorded, readings(), key=lambda m: m[0]):
+            writer.write(topic, t_ns, data)
+    return len(stamps)

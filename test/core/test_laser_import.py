@@ -1,0 +1,334 @@
+"""A laser PC's export merged into a bag of the axes (issue 11): the clock offset recovered from the data, the merged
+bag calibrated to the original's d_G, refusals where the data do not determine the offset, one error line for a
+malformed export."""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import math
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_bag_calibration import T0, write_bag
+from test_pivot_calibration import S, Streams
+
+from flexgantry_ros.cli import import_laser as command
+from flexgantry_ros.core.calibration.clock_offset import (
+    AxesRecord,
+    ClockOffsetOptions,
+    OffsetUndetermined,
+    estimate_clock_offset,
+)
+from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.interfaces import YAW_TOPIC
+from flexgantry_ros.core.io import bags
+from flexgantry_ros.core.io.bag_calibration import BagResult, PivotDistanceFromBag, calibrate_bag
+from flexgantry_ros.core.io.laser_import import (
+    LaserCsvFormat,
+    LaserExport,
+    LaserExportError,
+    axes_record,
+    merge_laser_into_bag,
+    read_laser_csv,
+)
+from flexgantry_ros.core.io.params_files import load_params_files
+from flexgantry_ros.core.simulation.pivot_experiment import SimulationResult, simulate_pivot_experiment
+from flexgantry_ros.core.timeseries import stamp_to_ns
+
+CONFIG = Path(__file__).resolve().parents[2] / "config"
+OFFSET_NS = 7_345_600_000  # laser stamp + offset = axes stamp: 73.456 sample periods of 0.1 s
+PERIOD_NS = 100_000_000  # the laser's sample period in config/1a.yaml
+JITTER_NS = 1_000_000  # the laser PC's stamps: 1 ms rms of jitter
+
+
+@pytest.fixture(scope="module")
+def run() -> SimulationResult:
+    """The emulated Section 5.1 experiment of configuration 1a (seed 0)."""
+    return simulate_pivot_experiment(CONFIG / "1a.yaml", CONFIG / "1a_truth.yaml", seed=0)
+
+
+def streams(run: SimulationResult, laser: bool = True) -> Streams:
+    """What the run published, for `write_bag` (which puts it on T0, wall time)."""
+    assert run.readings is not None
+    yaw = (run.readings.kept_ns, run.readings.yaw) if laser else (np.empty(0, np.int64), np.empty(0))
+    return Streams(list(run.events), {a: (r.frame_ends_ns, r.measured_position) for a, r in run.drives.items()}, yaw)
+
+
+@pytest.fixture(scope="module")
+def recorded(run: SimulationResult, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """The run recorded with the laser (``original``) and without it (``axes``: the laser ran on its own PC)."""
+    tmp = tmp_path_factory.mktemp("laser_import")
+    write_bag(tmp / "original", streams(run))
+    write_bag(tmp / "axes", streams(run, laser=False))
+    return {"original": tmp / "original", "axes": tmp / "axes", "tmp": tmp}
+
+
+def laser_clock(run: SimulationResult, seed: int = 1, jitter_ns: int = JITTER_NS) -> tuple[np.ndarray, np.ndarray]:
+    """The readings as the laser PC stamps them: on its own clock, OFFSET_NS behind the axes', with jitter."""
+    assert run.readings is not None
+    rng = np.random.default_rng(seed)
+    true_ns = T0 + run.readings.kept_ns
+    return true_ns - OFFSET_NS + np.round(rng.normal(0.0, jitter_ns, len(true_ns))).astype(np.int64), run.readings.yaw
+
+
+def write_seconds_csv(path: Path, stamps_ns: np.ndarray, yaw: np.ndarray) -> LaserCsvFormat:
+    """The export in the default format: s since the epoch to the µs, yaw in rad, comma separated."""
+    lines = ["time_s,yaw_rad"] + [f"{t // 10**9}.{t % 10**9 // 1000:06d},{phi!r}"
+                                  for t, phi in zip(stamps_ns.tolist(), yaw.tolist(), strict=True)]
+    path.write_text("\n".join(lines) + "\n")
+    return LaserCsvFormat()
+
+
+def write_iso_csv(path: Path, stamps_ns: np.ndarray, yaw: np.ndarray) -> LaserCsvFormat:
+    """The export as German laser software writes it: metadata lines, ';' separated, decimal comma, local time with
+    its UTC offset to the ms, yaw in µrad."""
+    zone = dt.timezone(dt.timedelta(hours=1))
+    lines = ["Export XD Laser", "Achse;Gierwinkel", "Index;Zeit;Gierwinkel;Temperatur"]
+    for i, (t, phi) in enumerate(zip(stamps_ns.tolist(), yaw.tolist(), strict=True)):
+        when = dt.datetime.fromtimestamp(round(t / 1e6) / 1e3, zone).isoformat(timespec="milliseconds")
+        lines.append(f"{i};{when};{phi * 1e6:.6f}".replace(".", ",") + ";20,1")
+    path.write_text("\n".join(lines) + "\n")
+    return LaserCsvFormat(time_column="Zeit", yaw_column="Gierwinkel", delimiter=";", decimal=",", header_rows=3,
+                          time_format="iso", yaw_unit="urad")
+
+
+def run_command(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    code = command.main(argv)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def pivot_result(bag: Path) -> BagResult:
+    sections = load_params_files([CONFIG / "1a.yaml"])
+    (result,) = calibrate_bag(bag, [lambda: PivotDistanceFromBag.from_sections(sections)]).results
+    assert result.error is None, result.error
+    return result
+
+
+def format_args(fmt: LaserCsvFormat) -> list[str]:
+    return ["--time-column", fmt.time_column, "--yaw-column", fmt.yaw_column, "--delimiter", fmt.delimiter,
+            "--decimal", fmt.decimal, "--header-rows", str(fmt.header_rows), "--time-format", fmt.time_format,
+            "--yaw-unit", fmt.yaw_unit]
+
+
+@pytest.mark.parametrize("writer", [write_seconds_csv, write_iso_csv], ids=["seconds", "iso"])
+def test_the_offset_is_recovered_and_the_merged_bag_gives_the_original_pivot_distance(
+        run: SimulationResult, recorded: dict[str, Path], capsys: pytest.CaptureFixture[str],
+        writer: Callable[[Path, np.ndarray, np.ndarray], LaserCsvFormat]) -> None:
+    csv_path = recorded["tmp"] / f"{writer.__name__}.csv"
+    fmt = writer(csv_path, *laser_clock(run, jitter_ns=0))
+    merged = recorded["tmp"] / f"merged_{writer.__name__}"
+    code, out, err = run_command([str(recorded["axes"]), str(csv_path), "--output", str(merged), *format_args(fmt)],
+                                 capsys)
+    assert code == 0 and err == "", out + err
+    laser = read_laser_csv(csv_path, fmt)
+    estimate = estimate_clock_offset(laser.stamps_ns, laser.yaw, axes_record(recorded["axes"]))
+    assert f"clock offset: {estimate.offset:+.6f} s ± {estimate.uncertainty:.6f} s" in out
+    # Recovered within one sample period, as the issue asks. In fact within 0.1 ms and its uncertainty of the offset
+    # of the export as written: the ISO times, to the ms, put every reading 0.4 ms earlier.
+    true_ns = T0 + run.readings.kept_ns  # type: ignore[union-attr]
+    written = int(np.median(true_ns - laser.stamps_ns))
+    assert written == OFFSET_NS + (400_000 if fmt.time_format == "iso" else 0)
+    assert abs(estimate.offset_ns - OFFSET_NS) < PERIOD_NS
+    error_ns = estimate.offset_ns - written
+    assert abs(error_ns) < 100_000 and abs(error_ns) <= estimate.uncertainty * 1e9, (error_ns, estimate)
+    assert 0.0 < estimate.uncertainty < 1e-3 and estimate.runner_up_ratio > 100.0
+
+    # The merged bag: the axes' messages as they were, the readings on the axes' clock.
+    messages = list(bags.read_messages(merged))
+    yaw = [m for m in messages if m.topic == YAW_TOPIC]
+    assert len(yaw) == len(laser.stamps_ns) and len(messages) - len(yaw) == sum(
+        1 for _ in bags.read_messages(recorded["axes"]))
+    stamps = np.array([stamp_to_ns(m.message.header.stamp) for m in yaw])
+    np.testing.assert_array_equal(stamps, laser.stamps_ns + estimate.offset_ns)
+    np.testing.assert_allclose([m.message.vector.z for m in yaw], run.readings.yaw, rtol=1e-12, atol=1e-18)
+    assert all(m.message.header.frame_id == "laser" and math.isnan(m.message.vector.x) for m in yaw)
+
+    # d_G of the merged bag. The readings keep their values; all their stamps move by one amount, the offset's error
+    # (µs), far below the 0.1 s sample interval. A dwell's window [start + settling, end) of 35 intervals then still
+    # holds 35 readings: every dwell is whole and the result complete. But the simulation's readings lie exactly on
+    # the windows' edges, so a shift of either sign trades, in every dwell, the reading at one edge for the one at the
+    # other (the one at the dwell's end, when the next move starts). So d_G is that of the original with the stamps
+    # moved by the offset's error (and the yaw as the export writes it), to the last digit, and within one standard error of the original's.
+    original, result = pivot_result(recorded["original"]), pivot_result(merged)
+    assert original.document["pivot_distance_m"] == run.fit.pivot_distance  # the original is the run, exactly
+    assert result.document["status"] == "complete" and result.document["n_samples"] == original.document["n_samples"]
+    moved = recorded["tmp"] / f"moved_{writer.__name__}"
+    write_bag(moved, dataclasses.replace(streams(run), yaw=(laser.stamps_ns + estimate.offset_ns - T0, laser.yaw)))
+    assert pivot_result(moved).document == result.document
+    se = original.document["pivot_distance_stderr_m"]
+    change = result.document["pivot_distance_m"] - original.document["pivot_distance_m"]
+    assert abs(change) < se, (change, se)
+
+
+def test_an_offset_given_is_applied_as_it_is(run: SimulationResult, recorded: dict[str, Path],
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    csv_path = recorded["tmp"] / "given.csv"
+    write_seconds_csv(csv_path, *laser_clock(run, jitter_ns=0))
+    merged = recorded["tmp"] / "merged_given"
+    code, out, err = run_command([str(recorded["axes"]), str(csv_path), "--output", str(merged),
+                                  "--offset", "7.3456"], capsys)
+    assert code == 0, out + err
+    assert "clock offset: +7.345600 s as given" in out
+    stamps = [m.t_ns for m in bags.read_messages(merged, [YAW_TOPIC])]
+    np.testing.assert_array_equal(stamps, T0 + run.readings.kept_ns)  # type: ignore[union-attr]
+    # No jitter, no offset error: the original's readings, d_G to the last digit.
+    assert pivot_result(merged).document["pivot_distance_m"] == run.fit.pivot_distance
+
+
+def axes_of(run: SimulationResult) -> AxesRecord:
+    d = run.drives
+    return AxesRecord((T0 + d["y1"].frame_ends_ns, T0 + d["y2"].frame_ends_ns),
+                      (d["y1"].measured_position, d["y2"].measured_position))
+
+
+def test_the_uncertainty_is_of_the_size_of_the_error(run: SimulationResult) -> None:
+    """Laser PCs whose stamps jitter by 1 to 4 ms rms: the error is within 4 sigma of the stated uncertainty, and
+    beyond 2 sigma at most once in six."""
+    ratios = []
+    for seed in range(6):
+        stamps, yaw = laser_clock(run, seed=seed, jitter_ns=JITTER_NS * (1 + seed % 4))
+        estimate = estimate_clock_offset(stamps, yaw, axes_of(run))
+        ratios.append(abs(estimate.offset_ns - OFFSET_NS) / (estimate.uncertainty * 1e9))
+        assert estimate.uncertainty < 2e-3
+    assert max(ratios) <= 4.0 and sum(r > 2.0 for r in ratios) <= 1, ratios
+
+
+def test_the_estimate_is_refused_when_the_data_do_not_determine_it(run: SimulationResult) -> None:
+    stamps, yaw = laser_clock(run)
+    axes = axes_of(run)
+    # Even with a third of either record hanging over, the ends of the profile tell its three repetitions apart.
+    assert abs(estimate_clock_offset(stamps, yaw, axes, ClockOffsetOptions(min_overlap=0.6)).offset_ns
+               - OFFSET_NS) < 1_000_000
+    # An export of the second repetition only fits the first and the third as well.
+    dwells = [e.start_ns for e in run.events if e.kind == "dwell"]
+    period = dwells[32] - dwells[0]
+    second = (stamps >= T0 - OFFSET_NS + dwells[32] - 2 * S) & (stamps < T0 - OFFSET_NS + dwells[64] - 2 * S)
+    with pytest.raises(OffsetUndetermined, match="several offsets fit about equally well"):
+        estimate_clock_offset(stamps[second], yaw[second], axes)
+    # ... unless the search is limited to offsets near the true one (a rough idea of the clocks is enough).
+    found = estimate_clock_offset(stamps[second], yaw[second], axes,
+                                  ClockOffsetOptions(offset_range=(-0.4 * period / S, 0.4 * period / S)))
+    assert abs(found.offset_ns - OFFSET_NS) < 1_000_000
+    # A range that misses the true offset: its best fit lies at one end.
+    with pytest.raises(OffsetUndetermined, match="at the end of the offsets searched"):
+        estimate_clock_offset(stamps, yaw, axes, ClockOffsetOptions(offset_range=(10.0, 30.0)))
+    # x_rel held constant: the yaw follows nothing.
+    still = AxesRecord(axes.stamps_ns, (np.full(len(axes.positions[0]), 1e-3), np.full(len(axes.positions[1]), 0.0)))
+    with pytest.raises(OffsetUndetermined, match="does not follow p1·x_rel"):
+        estimate_clock_offset(stamps, yaw, still)
+    # A yaw drowned in noise.
+    noisy = yaw + np.random.default_rng(5).normal(0.0, 3e-4, len(yaw))
+    with pytest.raises(OffsetUndetermined, match="does not follow|only to"):
+        estimate_clock_offset(stamps, noisy, axes)
+    # Records of different experiments, hours apart.
+    with pytest.raises(OffsetUndetermined, match="overlap over 90% of the shorter one at no offset in"):
+        estimate_clock_offset(stamps, yaw, axes, ClockOffsetOptions(offset_range=(3600.0, 3700.0)))
+    with pytest.raises(OffsetUndetermined, match="at least 20 are needed"):
+        estimate_clock_offset(stamps[:10], yaw[:10], axes)
+
+
+def test_the_options_are_checked() -> None:
+    for bad in ({"min_overlap": 0.0}, {"curve_knots": 2}, {"ambiguity_ratio": 1.0}, {"offset_range": (3.0, 1.0)},
+                {"max_uncertainty": -1.0}):
+        with pytest.raises(ConfigurationError, match=next(iter(bad))):
+            ClockOffsetOptions(**bad)  # type: ignore[arg-type]
+    for bad_format in ({"time_format": "hours"}, {"yaw_unit": "grad"}, {"delimiter": ";;"},
+                       {"decimal": ",", "delimiter": ","}, {"time_column": "0"}, {"header_rows": 0,
+                                                                                  "yaw_column": "yaw"}):
+        with pytest.raises(ConfigurationError):
+            LaserCsvFormat(**bad_format)  # type: ignore[arg-type]
+
+
+def test_the_csv_options_read_units_and_times_exactly(tmp_path: Path) -> None:
+    path = tmp_path / "e.csv"
+    path.write_text("# t\tx\tyaw\n\n1765000000.000000001\t0\t1.5\n1765000000.1\t0\t-2\n")
+    read = read_laser_csv(path, LaserCsvFormat(time_column="1", yaw_column="3", delimiter="\t", yaw_unit="arcsec"))
+    np.testing.assert_array_equal(read.stamps_ns, [1_765_000_000_000_000_001, 1_765_000_000_100_000_000])
+    np.testing.assert_allclose(read.yaw, np.array([1.5, -2.0]) * math.pi / 648_000, rtol=1e-15)
+    path.write_text("t;yaw\n1765000000000,5;0,25\n1765000000100;1e-1\n")
+    read = read_laser_csv(path, LaserCsvFormat(time_column="t", yaw_column="yaw", delimiter=";", decimal=",",
+                                               time_format="ms", yaw_unit="mm/m"))
+    np.testing.assert_array_equal(read.stamps_ns, [1_765_000_000_000_500_000, 1_765_000_000_100_000_000])
+    np.testing.assert_allclose(read.yaw, [0.25e-3, 0.1e-3], rtol=1e-15)
+    path.write_text("2026-12-19T18:44:38.123456789Z,1\n2026-12-19 19:44:38.2+01:00,2\n2026-12-19T18:44:39,3\n")
+    read = read_laser_csv(path, LaserCsvFormat(header_rows=0, time_format="iso", yaw_unit="urad"))
+    epoch = int(dt.datetime(2026, 12, 19, 18, 44, 38, tzinfo=dt.timezone.utc).timestamp()) * 10**9
+    np.testing.assert_array_equal(read.stamps_ns - epoch, [123_456_789, 200_000_000, 1_000_000_000])
+
+
+@pytest.mark.fault("files")
+@pytest.mark.parametrize(("content", "expected"), [
+    ("time,yaw\n1.0,1e-5\n1.1,abc\n", "e.csv:3: the yaw 'abc' is not a number of rad"),
+    ("time,yaw\n1.0,1e-5\n1.1\n", "e.csv:3: 1 field(s) separated by ',', the time and yaw columns need 2"),
+    ("time,yaw\n1.0,1e-5\n0.9,1e-5\n", "e.csv:3: the time '0.9' is not after the previous reading's"),
+    ("time,yaw\n1.0,1e-5\n1.0,1e-5\n", "e.csv:3: the time '1.0' is not after the previous reading's"),
+    ("time,yaw\n1.0,1e-5\n1.2.3,1e-5\n", "e.csv:3: the time '1.2.3' is not a number of s"),
+    ("time,yaw\n1.0,nan\n", "e.csv:2: the yaw 'nan' is not a number of rad"),
+    ("time,yaw\n", "e.csv: no readings after the 1 header line(s)"),
+    ("", "e.csv: no readings after the 1 header line(s)"),
+    (b"\xff\xfe\x00\x01garbage", "e.csv: cannot be read as a UTF-8 text file"),
+    ("time,yaw\n1.0,\"1e-5\n", "e.csv:2: not CSV"),
+])
+def test_a_malformed_export_is_one_error_line_with_its_line_number(
+        recorded: dict[str, Path], capsys: pytest.CaptureFixture[str], content: str | bytes, expected: str) -> None:
+    path = recorded["tmp"] / "e.csv"
+    if isinstance(content, bytes):
+        path.write_bytes(content)
+    else:
+        path.write_text(content)
+    with pytest.raises(LaserExportError) as info:
+        read_laser_csv(path)
+    assert str(info.value).startswith(str(path)) and expected.split("e.csv", 1)[1] in str(info.value)
+    code, out, err = run_command([str(recorded["axes"]), str(path)], capsys)
+    assert code == command.EXIT_REFUSED and "Traceback" not in out + err
+    assert err.startswith("error: ") and len(err.strip().splitlines()) == 1 and "e.csv" in err
+
+
+@pytest.mark.fault("files")
+def test_a_column_name_not_in_the_header_names_the_header(tmp_path: Path) -> None:
+    path = tmp_path / "e.csv"
+    path.write_text("t,phi\n1,2\n")
+    with pytest.raises(LaserExportError, match=r"e.csv:1: no column named 'yaw' for the yaw; the header names 't', "
+                                               r"'phi'"):
+        read_laser_csv(path, LaserCsvFormat(time_column="t", yaw_column="yaw"))
+
+
+@pytest.mark.fault("files")
+def test_bags_that_cannot_take_the_readings_are_refused(run: SimulationResult, recorded: dict[str, Path],
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    laser = LaserExport("x.csv", *laser_clock(run))
+    with pytest.raises(bags.BagError, match="already holds 3986 readings on /laser_interferometer/yaw"):
+        merge_laser_into_bag(recorded["original"], laser, OFFSET_NS, recorded["tmp"] / "twice")
+    assert not (recorded["tmp"] / "twice").exists()
+    csv_path = recorded["tmp"] / "refused.csv"
+    write_seconds_csv(csv_path, *laser_clock(run))
+    for bag, expected in ((recorded["tmp"] / "missing", "no such bag directory"),
+                          (recorded["tmp"] / "refused.csv", "no such bag directory")):
+        code, out, err = run_command([str(bag), str(csv_path)], capsys)
+        assert code == command.EXIT_REFUSED and expected in err and len(err.strip().splitlines()) == 1
+    with bags.BagWriter(recorded["tmp"] / "no_encoders") as writer:
+        writer.add_topic("/other", "std_msgs/msg/Float64")
+    code, out, err = run_command([str(recorded["tmp"] / "no_encoders"), str(csv_path)], capsys)
+    assert code == command.EXIT_REFUSED and "0 readings of joint 'y1' on /y1/joint_states" in err
+    code, out, err = run_command([str(recorded["axes"]), str(csv_path), "--offset-range", "20", "30"], capsys)
+    assert code == command.EXIT_REFUSED and err.startswith("error: the best fit lies at the end of the offsets")
+
+
+def test_the_default_output_is_a_new_bag_beside_the_axes_one(run: SimulationResult, recorded: dict[str, Path],
+                                                             capsys: pytest.CaptureFixture[str]) -> None:
+    csv_path = recorded["tmp"] / "default.csv"
+    write_seconds_csv(csv_path, *laser_clock(run))
+    axes = recorded["tmp"] / "default"
+    shutil.copytree(recorded["axes"], axes)
+    for name in ("default_laser", "default_laser_2"):
+        code, out, err = run_command([str(axes), str(csv_path)], capsys)
+        assert code == 0, err
+        assert f"to {recorded['tmp'] / name}" in out and (recorded["tmp"] / name / "metadata.yaml").is_file()
+    # The readings are received at their stamps.
+    assert all(m.t_ns == stamp_to_ns(m.message.header.stamp)
+               for m in bags.read_messages(recorded["tmp"] / "default_laser", [YAW_TOPIC]))
