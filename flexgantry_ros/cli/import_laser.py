@@ -5,17 +5,18 @@ Usage::
     python -m flexgantry_ros.cli.import_laser AXES_BAG LASER_CSV [--output BAG]
         [--time-column C] [--yaw-column C] [--delimiter D] [--decimal {.,,}] [--header-rows N]
         [--time-format {s,ms,us,ns,iso}] [--yaw-unit UNIT]
-        [--offset S | [--offset-range LOW HIGH] [--min-overlap F] [--curve-knots K] [--max-uncertainty S]]
+        [--offset S | [--offset-range LOW HIGH] [--min-overlap F] [--max-uncertainty S]]
 
 On the real machine the laser interferometer is read by its own PC, whose clock differs from the axes'. The command
 reads the laser's time-stamped export (`flexgantry_ros.core.io.laser_import.read_laser_csv`: the columns by number
 or header name, the delimiter, decimal mark, header lines, time format and yaw unit as given), estimates the offset
 between the two clocks from the data (`flexgantry_ros.core.calibration.clock_offset.estimate_clock_offset`: the
-yaw follows x_rel = y1 − y2 of the encoders over the Section 5.1 step profile; for a sweep, ``--curve-knots``
-adds the yaw's curve over x_lin), prints it with its uncertainty, and writes a new bag (default: beside the axes'
-bag, ``<name>_laser``): the axes' bag's messages as they are, plus ``/laser_interferometer/yaw`` stamped on the
-axes' clock, laser stamp + offset. ``--offset`` gives the offset instead of estimating it. Calibrate the new bag
-with ``python -m flexgantry_ros.cli.calibrate_bag``.
+yaw follows x_rel = y1 − y2 of the encoders over the Section 5.1 step profile), prints it with its uncertainty,
+and writes a new bag (default: beside the axes' bag, ``<name>_laser``): the axes' bag's messages as they are, plus
+``/laser_interferometer/yaw`` stamped on the axes' clock, laser stamp + offset. ``--offset`` gives the offset
+instead of estimating it: a Section 5.2 sweep holds x_rel at 0, which does not determine it, so take the offset of
+a step experiment recorded in the same laser export. Calibrate the new bag with
+``python -m flexgantry_ros.cli.calibrate_bag``.
 
 The offset is refused when the data do not determine it (the records do not overlap, the yaw does not follow
 x_rel, several offsets fit about equally well, the uncertainty is above ``--max-uncertainty``); the message says
@@ -82,8 +83,6 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                              "overlap enough)")
     parser.add_argument("--min-overlap", type=float, default=options.min_overlap,
                         help="least fraction of the shorter record the two must share (default %(default)s)")
-    parser.add_argument("--curve-knots", type=int, default=options.curve_knots,
-                        help="B-spline coefficients of the yaw's curve over x_lin, for a sweep (default 0: none)")
     parser.add_argument("--max-uncertainty", type=float, metavar="S",
                         help="refuse an offset less certain than this, s (default: half the readings' interval)")
     args = parser.parse_args(argv)
@@ -127,7 +126,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                              decimal=args.decimal, header_rows=args.header_rows, time_format=args.time_format,
                              yaw_unit=args.yaw_unit)
         options = ClockOffsetOptions(
-            min_overlap=args.min_overlap, curve_knots=args.curve_knots, max_uncertainty=args.max_uncertainty,
+            min_overlap=args.min_overlap, max_uncertainty=args.max_uncertainty,
             offset_range=None if args.offset_range is None else (args.offset_range[0], args.offset_range[1]))
         laser = read_laser_csv(args.csv, fmt)
         axes = axes_record(args.bag)

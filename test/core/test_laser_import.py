@@ -153,7 +153,8 @@ def test_the_offset_is_recovered_and_the_merged_bag_gives_the_original_pivot_dis
     # holds 35 readings: every dwell is whole and the result complete. But the simulation's readings lie exactly on
     # the windows' edges, so a shift of either sign trades, in every dwell, the reading at one edge for the one at the
     # other (the one at the dwell's end, when the next move starts). So d_G is that of the original with the stamps
-    # moved by the offset's error (and the yaw as the export writes it), to the last digit, and within one standard error of the original's.
+    # moved by the offset's error (and the yaw as the export writes it), to the last digit, and within one standard
+    # error of the original's.
     original, result = pivot_result(recorded["original"]), pivot_result(merged)
     assert original.document["pivot_distance_m"] == run.fit.pivot_distance  # the original is the run, exactly
     assert result.document["status"] == "complete" and result.document["n_samples"] == original.document["n_samples"]
@@ -233,7 +234,7 @@ def test_the_estimate_is_refused_when_the_data_do_not_determine_it(run: Simulati
 
 
 def test_the_options_are_checked() -> None:
-    for bad in ({"min_overlap": 0.0}, {"curve_knots": 2}, {"ambiguity_ratio": 1.0}, {"offset_range": (3.0, 1.0)},
+    for bad in ({"min_overlap": 0.0}, {"min_explained": 1.0}, {"ambiguity_ratio": 1.0}, {"offset_range": (3.0, 1.0)},
                 {"max_uncertainty": -1.0}):
         with pytest.raises(ConfigurationError, match=next(iter(bad))):
             ClockOffsetOptions(**bad)  # type: ignore[arg-type]
@@ -315,7 +316,7 @@ def test_bags_that_cannot_take_the_readings_are_refused(run: SimulationResult, r
         writer.add_topic("/other", "std_msgs/msg/Float64")
     code, out, err = run_command([str(recorded["tmp"] / "no_encoders"), str(csv_path)], capsys)
     assert code == command.EXIT_REFUSED and "0 readings of joint 'y1' on /y1/joint_states" in err
-    code, out, err = run_command([str(recorded["axes"]), str(csv_path), "--offset-range", "20", "30"], capsys)
+    code, out, err = run_command([str(recorded["axes"]), str(csv_path), "--offset-range", "10", "30"], capsys)
     assert code == command.EXIT_REFUSED and err.startswith("error: the best fit lies at the end of the offsets")
 
 

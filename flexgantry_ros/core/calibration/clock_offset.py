@@ -21,9 +21,10 @@ The uncertainty (one standard deviation) combines the statistical one, from the 
 problem in ``(τ, model coefficients)`` with the residuals' variance, inflated for their lag-1 autocorrelation ρ
 by sqrt((1 + ρ)/(1 − ρ)), and the interpolation term |τ_PCHIP − τ_linear|.
 
-For a Y sweep (Section 5.2, x_rel held at 0) the yaw follows the guideway's angular error along the travel instead:
-``curve_knots`` > 0 adds a cubic B-spline of x_lin = (x1 + x2)/2 with that many coefficients to the model, so that
-the yaw's curve over the sweep, fitted at each ``τ``, lines up the moves between the sweep's dwells.
+A Y sweep (Section 5.2) holds x_rel at 0, so its yaw follows nothing of this model: its offset is refused. Fitting
+the yaw's curve over x_lin = (x1 + x2)/2 as well (a cubic B-spline, at each ``τ``) was tried on the emulated sweep
+and does not determine the offset either (README "Laser data from its own PC"); a sweep's offset comes from a step
+experiment recorded in the same laser export, or is given.
 
 The estimate is refused (`OffsetUndetermined`) when the data do not determine it: too few readings in the overlap,
 no ``τ`` with enough overlap, a best fit explaining less than ``min_explained`` of the yaw's variance (x_rel
@@ -40,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.interpolate import BSpline, PchipInterpolator
+from scipy.interpolate import PchipInterpolator
 from scipy.optimize import brentq, minimize_scalar
 
 from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
@@ -74,9 +75,6 @@ class ClockOffsetOptions:
     offset_range : tuple of float, or None
         ``(low, high)``: search only offsets in this range, s (laser stamp + offset = axes stamp); None: every offset
         with enough overlap.
-    curve_knots : int
-        Coefficients of the cubic B-spline of x_lin added to the model (0: the Section 5.1 model φ = p1·x_rel + p0;
-        a sweep needs >= 4).
     ambiguity_ratio : float
         A candidate outside the best one's valley whose mean squared residual is below this multiple of the best's
         makes the estimate ambiguous (> 1).
@@ -90,17 +88,14 @@ class ClockOffsetOptions:
 
     min_overlap: float = 0.9
     offset_range: tuple[float, float] | None = None
-    curve_knots: int = 0
     ambiguity_ratio: float = 2.0
     min_explained: float = 0.9
     max_uncertainty: float | None = None
     max_encoder_gap: float = 1.0
 
     def __post_init__(self) -> None:
-        checks = [
+        checks: list[tuple[str, object, bool, str]] = [
             ("min_overlap", self.min_overlap, 0.0 < self.min_overlap <= 1.0, "a fraction in (0, 1]"),
-            ("curve_knots", self.curve_knots, self.curve_knots == 0 or self.curve_knots >= 4,
-             "0 (no curve) or at least 4 coefficients"),
             ("ambiguity_ratio", self.ambiguity_ratio, self.ambiguity_ratio > 1.0, "a ratio > 1"),
             ("min_explained", self.min_explained, 0.0 <= self.min_explained < 1.0, "a fraction in [0, 1)"),
             ("max_uncertainty", self.max_uncertainty,
@@ -149,8 +144,7 @@ class ClockOffset:
     interpolation : float
         The interpolation term |τ_PCHIP − τ_linear|, s.
     coefficients : tuple of float
-        The model's coefficients at the estimate: ``(p1 rad/m, p0 rad)`` without a curve, else p1 and the B-spline's
-        coefficients (rad).
+        The model's coefficients at the estimate: ``(p1 rad/m, p0 rad)``.
     residual_rms : float
         RMS of the residuals at the estimate, rad.
     explained : float
@@ -212,17 +206,8 @@ class _Problem:
         self.end = min(float(t[-1]) for t in self.axes_t)
         self.linear: tuple[Interpolant, Interpolant] = tuple(  # type: ignore[assignment]
             (lambda u, t=t, x=x: np.interp(u, t, x)) for t, x in zip(self.axes_t, self.axes_x, strict=True))
-        self.pchip: tuple[Interpolant, Interpolant] = tuple(  # type: ignore[assignment]
+        self.pchip: tuple[Interpolant, Interpolant] = tuple(
             PchipInterpolator(t, x, extrapolate=False) for t, x in zip(self.axes_t, self.axes_x, strict=True))
-        self.knots: NDArray[np.float64] | None = None
-        if options.curve_knots:
-            # x_lin lies between the smallest and the largest reading of either axis.
-            lo = min(float(x.min()) for x in self.axes_x)
-            hi = max(float(x.max()) for x in self.axes_x)
-            if not hi > lo:
-                hi = lo + 1e-9
-            inner = np.linspace(lo, hi, options.curve_knots - 2)
-            self.knots = np.concatenate([[lo] * 3, inner, [hi] * 3])
 
     def shift(self) -> float:
         """offset − delta, s."""
@@ -241,30 +226,24 @@ class _Problem:
         u = self.t + delta
         ok = self._valid(u)
         x1, x2 = (f(u[ok]) for f in interp)
-        columns = [x1 - x2]
-        if self.knots is None:
-            columns.append(np.ones(len(columns[0])))
-            return ok, np.column_stack(columns)
-        x_lin = 0.5 * (x1 + x2)
-        spline = BSpline.design_matrix(np.clip(x_lin, self.knots[0], self.knots[-1]), self.knots, 3).toarray()
-        return ok, np.column_stack([columns[0], spline])
+        return ok, np.column_stack([x1 - x2, np.ones(len(x1))])
 
     def fit(self, delta: float, interp: tuple[Interpolant, Interpolant], weights: NDArray[np.float64] | None = None
             ) -> tuple[float, int, NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
         """Mean squared residual (rad²), readings, coefficients, readings used and design matrix at ``delta``;
         ``weights`` (shape (n_readings,)) count each reading so many times (a bootstrap's resample)."""
         ok, a = self.design(delta, interp)
-        n, p = a.shape
+        n, p = int(a.shape[0]), int(a.shape[1])
         if n <= p + 1:
             return math.inf, n, np.zeros(p), ok, a
         y = self.yaw[ok]
         if weights is None:
-            coef, *_ = np.linalg.lstsq(a, y, rcond=None)
+            coef = np.asarray(np.linalg.lstsq(a, y, rcond=None)[0], dtype=np.float64)
             residual = y - a @ coef
             return float(residual @ residual) / (n - p), n, coef, ok, a
         w = weights[ok]
         root = np.sqrt(w)
-        coef, *_ = np.linalg.lstsq(a * root[:, None], y * root, rcond=None)
+        coef = np.asarray(np.linalg.lstsq(a * root[:, None], y * root, rcond=None)[0], dtype=np.float64)
         residual = y - a @ coef
         return float(w @ residual ** 2) / max(float(w.sum()) - p, 1.0), n, coef, ok, a
 
@@ -277,8 +256,6 @@ class _Problem:
     def coarse(self, deltas: NDArray[np.float64]) -> NDArray[np.float64]:
         """Mean squared residual at each candidate ``delta``, encoders interpolated linearly (inf where the fit is
         not possible)."""
-        if self.knots is not None:
-            return np.array([self.fit(float(d), self.linear)[0] for d in deltas])
         out = np.empty(len(deltas))
         chunk = max(1, 2_000_000 // len(self.t))
         for k in range(0, len(deltas), chunk):
@@ -370,10 +347,6 @@ def estimate_clock_offset(laser_ns: ArrayLike, yaw: ArrayLike, axes: AxesRecord,
         i1 += 1
     outside = np.ones(len(msr), dtype=bool)
     outside[i0:i1 + 1] = False
-    if best in (0, len(msr) - 1):
-        raise OffsetUndetermined(
-            f"the best fit lies at the end of the offsets searched ({searched_range[0]:.4f} to "
-            f"{searched_range[1]:.4f} s): the offset is outside them, or not determined")
 
     def refine(center: float, interp: tuple[Interpolant, Interpolant]) -> tuple[float, float]:
         """The offset of least mean squared residual within a coarse step of ``center``, and that residual."""
@@ -383,21 +356,6 @@ def estimate_clock_offset(laser_ns: ArrayLike, yaw: ArrayLike, axes: AxesRecord,
 
     delta, least = refine(float(deltas[best]), problem.linear)
     delta_pchip, _ = refine(float(deltas[best]), problem.pchip)
-    # The coarse grid misses each minimum by up to half a step, which on a step profile costs far more than the
-    # noise: the deepest coarse minima outside the valley are refined before they are compared with the best.
-    runner_up: float | None = None
-    runner_up_ratio = math.inf
-    minima = [i for i in np.flatnonzero(outside)
-              if np.isfinite(msr[i]) and msr[i] <= msr[max(i - 1, 0)] and msr[i] <= msr[min(i + 1, len(msr) - 1)]]
-    for i in sorted(minima, key=lambda i: msr[i])[:RUNNER_UP_CANDIDATES]:
-        other, value = refine(float(deltas[i]), problem.linear)
-        if value / least < runner_up_ratio:
-            runner_up, runner_up_ratio = other + problem.shift(), value / least
-    if runner_up is not None and runner_up_ratio <= options.ambiguity_ratio:
-        raise OffsetUndetermined(
-            f"several offsets fit about equally well: {delta + problem.shift():.4f} s and {runner_up:.4f} s (mean "
-            f"squared residual {runner_up_ratio:.2f} times the best's; ambiguity_ratio {options.ambiguity_ratio}): "
-            "give the offset, or a narrower --offset-range")
     variance, n, coef, ok, a = problem.fit(delta, problem.linear)
     y = phi[ok]
     residual = y - a @ coef
@@ -406,11 +364,32 @@ def estimate_clock_offset(laser_ns: ArrayLike, yaw: ArrayLike, axes: AxesRecord,
         raise OffsetUndetermined(f"only {n} readings fall on encoder data at the best offset; at least "
                                  f"{MIN_READINGS} are needed")
     if not explained >= options.min_explained:
-        model = "p1·x_rel + p0" if problem.knots is None else "p1·x_rel + a curve of x_lin"
         raise OffsetUndetermined(
-            f"the yaw does not follow {model} at any offset: the best fit explains {max(explained, 0.0):.1%} of "
-            f"its variance (min_explained {options.min_explained:.0%}); x_rel must change during the record "
-            "(a step profile), or for a sweep give curve_knots")
+            f"the yaw does not follow p1·x_rel + p0 at any offset searched ({searched_range[0]:.4f} to "
+            f"{searched_range[1]:.4f} s): the best fit explains {max(explained, 0.0):.1%} of its variance "
+            f"(min_explained {options.min_explained:.0%}); x_rel must change during the record (a step profile; a "
+            "sweep holds it): give the offset")
+
+    if best in (0, len(msr) - 1):
+        raise OffsetUndetermined(
+            f"the best fit lies at the end of the offsets searched ({searched_range[0]:.4f} to "
+            f"{searched_range[1]:.4f} s): the offset is outside them, or not determined")
+    # The coarse grid misses each minimum by up to half a step, which on a step profile costs far more than the
+    # noise: the deepest coarse minima outside the valley are refined before they are compared with the best.
+    runner_up: float | None = None
+    runner_up_ratio = math.inf
+    values: list[float] = msr.tolist()
+    minima = [i for i in np.flatnonzero(outside).tolist() if math.isfinite(values[i])
+              and values[i] <= values[max(i - 1, 0)] and values[i] <= values[min(i + 1, len(values) - 1)]]
+    for i in sorted(minima, key=lambda i: values[i])[:RUNNER_UP_CANDIDATES]:
+        other, value = refine(float(deltas[i]), problem.linear)
+        if value / least < runner_up_ratio:
+            runner_up, runner_up_ratio = other + problem.shift(), value / least
+    if runner_up is not None and runner_up_ratio <= options.ambiguity_ratio:
+        raise OffsetUndetermined(
+            f"several offsets fit about equally well: {delta + problem.shift():.4f} s and {runner_up:.4f} s (mean "
+            f"squared residual {runner_up_ratio:.2f} times the best's; ambiguity_ratio {options.ambiguity_ratio}): "
+            "give the offset, or a narrower --offset-range")
 
     # Statistical uncertainty: the profile-likelihood interval, where the residual sum of squares exceeds its
     # minimum by at most one residual variance (inflated for the residuals' lag-1 autocorrelation rho). Unlike the
@@ -432,7 +411,7 @@ def estimate_clock_offset(laser_ns: ArrayLike, yaw: ArrayLike, axes: AxesRecord,
     level = variance + max(weighted, variance) * (1 + rho) / (1 - rho) / (n - p)
 
     def excess(d: float) -> float:
-        return problem.fit(d, problem.linear)[0] - level
+        return float(problem.fit(d, problem.linear)[0] - level)
 
     sides = []
     for end in (delta - step, delta + step):

@@ -281,6 +281,6 @@ def merge_laser_into_bag(axes_bag: str | Path, laser: LaserExport, offset_ns: in
             # As the recorder stores the laser_interferometer's publisher (the graph reports no history or depth).
             writer.add_topic(YAW_TOPIC, "geometry_msgs/msg/Vector3Stamped", qos_profiles=[
                 offered_qos(depth=0, reliable=True, transient_local=True, history="unknown")])
-        for t_ns, topic, data in heapq.merge(recorded, readings(), key=lambda m: m[0]):
-            writer.write(topic, t_ns, data)
+        for t_ns, name, data in heapq.merge(recorded, readings(), key=lambda m: m[0]):
+            writer.write(name, t_ns, data)
     return len(stamps)
