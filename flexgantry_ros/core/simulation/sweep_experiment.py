@@ -37,10 +37,9 @@ from flexgantry_ros.core.calibration.pivot import PivotSampleSelector
 from flexgantry_ros.core.calibration.run import Progress
 from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
 from flexgantry_ros.core.io.params_files import PathLike, load_params_files, node_parameters
-from flexgantry_ros.core.machine.laser import LaserEmulator, LaserOutput, laser_from_parameters
+from flexgantry_ros.core.machine.laser import LaserEmulator, laser_from_parameters
 from flexgantry_ros.core.parameters import from_values
 from flexgantry_ros.core.protocols.generator import SetpointBatch, TrajectoryGenerator, TrajectoryGeneratorParams
-from flexgantry_ros.core.protocols.schedule import PhaseEvent
 from flexgantry_ros.core.seeds import source_seeds
 from flexgantry_ros.core.simulation.pivot_experiment import (
     TRAJECTORY_NODE,
@@ -80,10 +79,6 @@ class SweepSimulationResult:
     seed : int
     drives : mapping of str to DriveRecord
         What the Y drives published over the whole run.
-    events : tuple of PhaseEvent
-        The phase events the trajectory generator published over the whole run.
-    readings : LaserOutput
-        What the laser published over the whole run (``kept_ns``, ``yaw``).
     wall_time : float
         Wall-clock time of the simulation, s.
     """
@@ -98,8 +93,6 @@ class SweepSimulationResult:
     drives: Mapping[str, DriveRecord] = field(repr=False)
     wall_time: float = 0.0
     directional: DirectionalCorrection | None = None
-    events: tuple[PhaseEvent, ...] = field(default=(), repr=False)
-    readings: LaserOutput | None = field(default=None, repr=False)
 
 
 def simulate_sweep_experiment(
@@ -157,8 +150,6 @@ def simulate_sweep_experiment(
     margin_ns = setpoint_margin_ns(drives)
     published: list[SetpointBatch] = []
 
-    laser_out: list[LaserOutput] = []
-
     def run(until_ns: int, setpoint_end_ns: int) -> tuple[dict[str, DriveRecord], Progress, PivotSampleSelector,
                                                            Mapping[int, float]]:
         """Drives, laser and selection from the start up to ``until_ns``; setpoints published up to the other."""
@@ -171,7 +162,6 @@ def simulate_sweep_experiment(
         x3 = _series(stamps, positions[2], velocities[2], efforts)
         records = {axis: simulate_y_drive(drives[axis], {**series, "x3": x3}, until_ns) for axis in drives}
         readings = LaserEmulator(laser_p, 0, ground_truth(records)).catch_up(until_ns)
-        laser_out.append(readings)
         clean = laser_from_parameters(quiet_p).measure(*readings.true_positions) - laser_p.mounting_offset
         events = [event for batch in published for event in batch.events]
         calibration, progress = calibrate(params, events, records, readings.kept_ns, readings.yaw)
@@ -221,6 +211,4 @@ def simulate_sweep_experiment(
         drives=MappingProxyType(records),
         wall_time=time.perf_counter() - started,
         directional=both,
-        events=tuple(event for batch in published for event in batch.events),
-        readings=laser_out[-1],
     )
