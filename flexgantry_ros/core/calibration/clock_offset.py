@@ -12,14 +12,22 @@ linear model to the readings that fall in the axes' record and takes the ``τ`` 
 1. a coarse search over every ``τ`` (step: the readings' median interval, or coarser so that at most
    `MAX_COARSE_LAGS` are tried) at which the two records overlap over at least ``min_overlap`` of the shorter one,
    with the encoders interpolated linearly;
-2. a refinement, bounded to one coarse step on either side, with the encoders interpolated linearly and, separately,
-   with a shape-preserving cubic (PCHIP). The PCHIP value is the estimate: the drives move smoothly between encoder
-   samples, which PCHIP follows and straight lines do not. The two values differ by what the interpolation between
-   encoder samples decides; that difference is part of the uncertainty.
+2. a refinement, bounded to one coarse step on either side of the best candidate, to 0.1 µs, with the encoders
+   interpolated linearly: the estimate, as the calibration pairs each reading with linearly interpolated encoders;
+   and again with a shape-preserving cubic (PCHIP). The drives move smoothly between encoder samples; how far the two
+   estimates differ is what the interpolation between encoder samples decides, a term of the uncertainty.
 
-The uncertainty (one standard deviation) combines the statistical one, from the Jacobian of the least-squares
-problem in ``(τ, model coefficients)`` with the residuals' variance, inflated for their lag-1 autocorrelation ρ
-by sqrt((1 + ρ)/(1 − ρ)), and the interpolation term |τ_PCHIP − τ_linear|.
+The deepest coarse minima outside the best one's valley are refined as well: the best of them is the runner-up.
+
+The uncertainty (one standard deviation) combines, in quadrature, the interpolation term |τ_PCHIP − τ_linear| and
+the larger of two statistical ones: the profile-likelihood interval (where the mean squared residual exceeds its
+minimum by one residual variance over the degrees of freedom; the variance weighted by each reading's sensitivity
+to τ, since the readings on the moves carry τ, and inflated by (1 + ρ)/(1 − ρ) for the residuals' lag-1
+autocorrelation ρ), which unlike the curvature also holds for the V-shaped minimum of readings taken at the
+encoders' own instants; and a moving-block bootstrap (`BOOTSTRAP_REPLICATES` resamples of blocks of
+`BOOTSTRAP_BLOCK` consecutive readings, seeded).
+
+p1's sign is left free: no sign convention of the laser is assumed.
 
 A Y sweep (Section 5.2) holds x_rel at 0, so its yaw follows nothing of this model: its offset is refused. Fitting
 the yaw's curve over x_lin = (x1 + x2)/2 as well (a cubic B-spline, at each ``τ``) was tried on the emulated sweep
@@ -30,7 +38,8 @@ The estimate is refused (`OffsetUndetermined`) when the data do not determine it
 no ``τ`` with enough overlap, a best fit explaining less than ``min_explained`` of the yaw's variance (x_rel
 constant, a yaw that does not follow it), a best ``τ`` at an end of the range searched, another ``τ`` outside the
 best one's valley whose mean squared residual is within ``ambiguity_ratio`` of the best (several minima of equal
-depth, e.g. a shift by a whole repetition of the profile), or an uncertainty above ``max_uncertainty``.
+depth, e.g. an export of one repetition of the profile, which fits the others as well), or an uncertainty above
+``max_uncertainty``.
 """
 
 from __future__ import annotations
