@@ -199,6 +199,22 @@ def test_the_uncertainty_is_of_the_size_of_the_error(run: SimulationResult) -> N
     assert max(ratios) <= 4.0 and sum(r > 2.0 for r in ratios) <= 1, ratios
 
 
+def test_an_export_longer_than_the_axes_record_gives_the_same_offset(run: SimulationResult) -> None:
+    """The laser PC logged at rest for 450 s before and after the experiment, longer than the axes' record: at
+    offsets that put the axes' record on the rest, p1 = 0 fits the readings to their noise (0.3 µrad, the
+    instrument's and less structural jitter than on the moves), better in residual than the true offset; in the
+    fraction of the yaw's variance explained it is no fit at all."""
+    stamps, yaw = laser_clock(run, jitter_ns=0)
+    rest = 4_500
+    rng = np.random.default_rng(3)
+    longer = np.concatenate([stamps[0] - np.arange(rest, 0, -1) * PERIOD_NS, stamps,
+                             stamps[-1] + np.arange(1, rest + 1) * PERIOD_NS])
+    at_rest = yaw[0] + rng.normal(0.0, 3e-7, rest)
+    estimate = estimate_clock_offset(longer, np.concatenate([at_rest, yaw, at_rest[::-1]]), axes_of(run))
+    assert estimate.searched[1] - estimate.searched[0] > 900.0  # every offset with the axes on the rest, too
+    assert abs(estimate.offset_ns - OFFSET_NS) < 10_000 and abs(estimate.readings - len(stamps)) <= 2
+
+
 def test_the_estimate_is_refused_when_the_data_do_not_determine_it(run: SimulationResult) -> None:
     stamps, yaw = laser_clock(run)
     axes = axes_of(run)

@@ -7,15 +7,18 @@ unknown offset ``τ``: a reading stamped ``t_L`` by the laser PC was taken at ``
 Section 5.1: the measured yaw follows the encoders' relative position, φ ≈ p1·x_rel + p0 (Eq. 1 with p1 = 1/d_G),
 x_rel = x1 − x2 interpolated at the reading's time. Over a step profile x_rel changes at every move, so only the true
 offset lines the yaw's steps up with the encoders'. `estimate_clock_offset` fits, for each candidate ``τ``, the
-linear model to the readings that fall in the axes' record and takes the ``τ`` of the least mean squared residual:
+linear model to the readings that fall in the axes' record:
 
 1. a coarse search over every ``τ`` (step: the readings' median interval, or coarser so that at most
    `MAX_COARSE_LAGS` are tried) at which the two records overlap over at least ``min_overlap`` of the shorter one,
-   with the encoders interpolated linearly;
-2. a refinement, bounded to one coarse step on either side of the best candidate, to 0.1 µs, with the encoders
-   interpolated linearly: the estimate, as the calibration pairs each reading with linearly interpolated encoders;
-   and again with a shape-preserving cubic (PCHIP). The drives move smoothly between encoder samples; how far the two
-   estimates differ is what the interpolation between encoder samples decides, a term of the uncertainty.
+   with the encoders interpolated linearly, for the least fraction of the yaw's variance left unexplained (not
+   the least residual: an export longer than the axes' record holds readings at rest, which p1 = 0 fits to their
+   noise);
+2. a refinement of the least mean squared residual, bounded to one coarse step on either side of the best
+   candidate, to 0.1 µs, with the encoders interpolated linearly: the estimate, as the calibration pairs each
+   reading with linearly interpolated encoders; and again with a shape-preserving cubic (PCHIP). The drives move
+   smoothly between encoder samples; how far the two estimates differ is what the interpolation between encoder
+   samples decides, a term of the uncertainty.
 
 The deepest coarse minima outside the best one's valley are refined as well: the best of them is the runner-up.
 
@@ -37,9 +40,9 @@ experiment recorded in the same laser export, or is given.
 The estimate is refused (`OffsetUndetermined`) when the data do not determine it: too few readings in the overlap,
 no ``τ`` with enough overlap, a best fit explaining less than ``min_explained`` of the yaw's variance (x_rel
 constant, a yaw that does not follow it), a best ``τ`` at an end of the range searched, another ``τ`` outside the
-best one's valley whose mean squared residual is within ``ambiguity_ratio`` of the best (several minima of equal
-depth, e.g. an export of one repetition of the profile, which fits the others as well), or an uncertainty above
-``max_uncertainty``.
+best one's valley that leaves unexplained less than ``ambiguity_ratio`` times the best's fraction of the yaw's
+variance (several minima of equal depth, e.g. an export of one repetition of the profile, which fits the others as
+well), or an uncertainty above ``max_uncertainty``.
 """
 
 from __future__ import annotations
@@ -85,8 +88,8 @@ class ClockOffsetOptions:
         ``(low, high)``: search only offsets in this range, s (laser stamp + offset = axes stamp); None: every offset
         with enough overlap.
     ambiguity_ratio : float
-        A candidate outside the best one's valley whose mean squared residual is below this multiple of the best's
-        makes the estimate ambiguous (> 1).
+        A candidate outside the best one's valley that leaves less than this multiple of the best's unexplained
+        fraction of the yaw's variance makes the estimate ambiguous (> 1).
     min_explained : float
         Least fraction of the yaw's variance the best fit must explain, in [0, 1).
     max_uncertainty : float or None
@@ -169,7 +172,7 @@ class ClockOffset:
     runner_up : float or None
         The best offset outside the estimate's valley, s (None when every other candidate lies in it).
     runner_up_ratio : float
-        Its mean squared residual over the estimate's (inf when there is none).
+        The fraction of the yaw's variance it leaves unexplained over the estimate's (inf when there is none).
     """
 
     offset_ns: int
@@ -256,6 +259,13 @@ class _Problem:
         residual = y - a @ coef
         return float(w @ residual ** 2) / max(float(w.sum()) - p, 1.0), n, coef, ok, a
 
+    def unexplained(self, delta: float) -> float:
+        """The fraction of the yaw's variance that the fit at ``delta`` leaves unexplained (inf: no fit)."""
+        variance, n, _, ok, a = self.fit(delta, self.linear)
+        y = self.yaw[ok]
+        total = float(((y - y.mean()) ** 2).sum()) if n else 0.0
+        return variance * (n - a.shape[1]) / total if total > 0.0 and math.isfinite(variance) else math.inf
+
     def overlap(self, delta: float) -> float:
         laser_span = float(self.t[-1] - self.t[0])
         axes_span = self.end - self.start
@@ -263,17 +273,21 @@ class _Problem:
         return max(shared, 0.0) / min(laser_span, axes_span)
 
     def coarse(self, deltas: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Mean squared residual at each candidate ``delta``, encoders interpolated linearly (inf where the fit is
-        not possible)."""
+        """`unexplained` at each candidate ``delta``, encoders interpolated linearly."""
         out = np.empty(len(deltas))
-        chunk = max(1, 2_000_000 // len(self.t))
+        # Candidates in chunks, each with only the readings that can fall in the axes' record for one of them: an
+        # export much longer than the axes' record costs its length once, not once per candidate.
+        per_chunk = int(np.searchsorted(self.t, self.t[0] + (self.end - self.start), side="right"))
+        chunk = max(1, 2_000_000 // max(per_chunk, 1))
         for k in range(0, len(deltas), chunk):
             d = deltas[k:k + chunk, None]
-            u = self.t[None, :] + d
+            i0 = int(np.searchsorted(self.t, self.start - float(d[-1, 0]), side="left"))
+            i1 = int(np.searchsorted(self.t, self.end - float(d[0, 0]), side="right"))
+            u = self.t[None, i0:i1] + d
             ok = self._valid(u.ravel()).reshape(u.shape)
             x = np.where(ok, np.interp(u, self.axes_t[0], self.axes_x[0]) - np.interp(u, self.axes_t[1],
                                                                                         self.axes_x[1]), 0.0)
-            y = np.where(ok, self.yaw[None, :], 0.0)
+            y = np.where(ok, self.yaw[None, i0:i1], 0.0)
             n = ok.sum(axis=1)
             with np.errstate(invalid="ignore", divide="ignore"):
                 mx, my = x.sum(axis=1) / n, y.sum(axis=1) / n
@@ -281,7 +295,7 @@ class _Problem:
                 syy = (np.where(ok, y - my[:, None], 0.0) ** 2).sum(axis=1)
                 sxy = (np.where(ok, (x - mx[:, None]) * (y - my[:, None]), 0.0)).sum(axis=1)
                 rss = np.where(sxx > 0.0, syy - sxy ** 2 / sxx, syy)
-                out[k:k + chunk] = np.where(n > 3, np.maximum(rss, 0.0) / (n - 2), np.inf)
+                out[k:k + chunk] = np.where((n > 3) & (syy > 0.0), np.maximum(rss, 0.0) / syy, np.inf)
         return out
 
 
@@ -340,13 +354,14 @@ def estimate_clock_offset(laser_ns: ArrayLike, yaw: ArrayLike, axes: AxesRecord,
             f"({problem.end - problem.start:.1f} s) overlap over {options.min_overlap:.0%} of the shorter one at no "
             f"offset{searched}: they are not records of the same experiment, or give --min-overlap")
     searched_range = (float(deltas[0]) + problem.shift(), float(deltas[-1]) + problem.shift())
-    msr = problem.coarse(deltas)
-    if not np.isfinite(msr).any():
+    unexplained = problem.coarse(deltas)
+    if not np.isfinite(unexplained).any():
         raise OffsetUndetermined(f"fewer than {MIN_READINGS} readings fall on encoder data at any offset")
-    best = int(np.nanargmin(msr))
+    best = int(np.nanargmin(unexplained))
 
     # The best one's valley: downhill to it from either side, and every candidate around it below ambiguity_ratio
-    # times its mean squared residual (so that noise on the valley's floor does not end it).
+    # times its unexplained fraction (so that noise on the valley's floor does not end it).
+    msr = unexplained
     low_enough = msr <= options.ambiguity_ratio * msr[best]
     i0 = best
     while i0 > 0 and (low_enough[i0 - 1] or msr[i0 - 1] >= msr[i0]):
@@ -363,7 +378,8 @@ def estimate_clock_offset(laser_ns: ArrayLike, yaw: ArrayLike, axes: AxesRecord,
                                 method="bounded", options={"xatol": 1e-7})
         return float(found.x), float(found.fun)
 
-    delta, least = refine(float(deltas[best]), problem.linear)
+    delta, _ = refine(float(deltas[best]), problem.linear)
+    least = problem.unexplained(delta)
     delta_pchip, _ = refine(float(deltas[best]), problem.pchip)
     variance, n, coef, ok, a = problem.fit(delta, problem.linear)
     y = phi[ok]
@@ -391,14 +407,16 @@ def estimate_clock_offset(laser_ns: ArrayLike, yaw: ArrayLike, axes: AxesRecord,
     minima = [i for i in np.flatnonzero(outside).tolist() if math.isfinite(values[i])
               and values[i] <= values[max(i - 1, 0)] and values[i] <= values[min(i + 1, len(values) - 1)]]
     for i in sorted(minima, key=lambda i: values[i])[:RUNNER_UP_CANDIDATES]:
-        other, value = refine(float(deltas[i]), problem.linear)
+        found = minimize_scalar(lambda d: problem.unexplained(float(d)), bounds=(deltas[i] - step, deltas[i] + step),
+                                method="bounded", options={"xatol": 1e-7})
+        other, value = float(found.x), float(found.fun)
         if value / least < runner_up_ratio:
             runner_up, runner_up_ratio = other + problem.shift(), value / least
     if runner_up is not None and runner_up_ratio <= options.ambiguity_ratio:
         raise OffsetUndetermined(
-            f"several offsets fit about equally well: {delta + problem.shift():.4f} s and {runner_up:.4f} s (mean "
-            f"squared residual {runner_up_ratio:.2f} times the best's; ambiguity_ratio {options.ambiguity_ratio}): "
-            "give the offset, or a narrower --offset-range")
+            f"several offsets fit about equally well: {delta + problem.shift():.4f} s and {runner_up:.4f} s (the "
+            f"yaw's variance left unexplained {runner_up_ratio:.2f} times the best's; ambiguity_ratio "
+            f"{options.ambiguity_ratio}): give the offset, or a narrower --offset-range")
 
     # Statistical uncertainty: the profile-likelihood interval, where the residual sum of squares exceeds its
     # minimum by at most one residual variance (inflated for the residuals' lag-1 autocorrelation rho). Unlike the
