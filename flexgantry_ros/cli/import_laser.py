@@ -88,6 +88,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     if args.offset is not None and not math.isfinite(args.offset):
         parser.error(f"--offset = {args.offset}: expected a finite number of s")
+    if args.offset is not None and args.offset_range is not None:
+        parser.error("--offset gives the offset, --offset-range searches for it: give one of them")
     if args.delimiter == "tab":
         args.delimiter = "\t"
     return args

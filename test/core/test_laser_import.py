@@ -332,6 +332,9 @@ def test_bags_that_cannot_take_the_readings_are_refused(run: SimulationResult, r
         writer.add_topic("/other", "std_msgs/msg/Float64")
     code, out, err = run_command([str(recorded["tmp"] / "no_encoders"), str(csv_path)], capsys)
     assert code == command.EXIT_REFUSED and "0 readings of joint 'y1' on /y1/joint_states" in err
+    with pytest.raises(SystemExit) as usage:
+        command.main([str(recorded["axes"]), str(csv_path), "--offset", "7", "--offset-range", "0", "10"])
+    assert usage.value.code == command.EXIT_REFUSED and "give one of them" in capsys.readouterr().err
     code, out, err = run_command([str(recorded["axes"]), str(csv_path), "--offset-range", "10", "30"], capsys)
     assert code == command.EXIT_REFUSED and err.startswith("error: the best fit lies at the end of the offsets")
 
