@@ -16,6 +16,7 @@ only once the data it needs have arrived, so the decision does not depend on arr
 
 from __future__ import annotations
 
+import array
 import bisect
 import collections
 import math
@@ -210,10 +211,12 @@ class PivotSampleSelector:
         """The experiment's ``done`` event once it has arrived."""
         self.processed_ns = -1
         """Stamp of the newest yaw sample decided, ns (−1 before the first)."""
-        self._stamps: list[int] = []
-        self._x_rel: list[float] = []
-        self._phi: list[float] = []
-        self._dwells: list[int] = []
+        # The kept samples, as machine numbers (8 bytes each, against about 35 for a list's Python number): a
+        # ten-hour experiment keeps 300,000 of them (README "Speed": memory over ten hours).
+        self._stamps = array.array("q")
+        self._x_rel = array.array("d")
+        self._phi = array.array("d")
+        self._dwells = array.array("q")
         self.samples_without_encoder_data = 0
         """Yaw samples in a calibration window that had no usable encoder samples."""
         self.refused: collections.Counter[tuple[str, str]] = collections.Counter()
