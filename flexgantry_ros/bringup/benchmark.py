@@ -155,7 +155,8 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"{fast.sim_time / fast.wall_time:.1f}x real time; CPU {cpu:.1f} s "
           f"({', '.join(f'{k} {v:.1f}' for k, v in fast.cpu_seconds.items())})")
     print(f"  messages: {pub:,} published, {rec:,} received = {rec / fast.wall_time:,.0f} received/s "
-          f"({rec / fast.wall_time / pair:.2f} of the bare pair's rate)")
+          f"({rec / fast.wall_time / pair:.2f} of the bare pair's rate); CPU per received message "
+          f"{cpu / rec * 1e6:.0f} us (all processes)")
     d_fast = fast.result["pivot_distance_m"]
     print(f"  identified d_G = {d_fast} m from {fast.result['n_samples']} samples")
     simulated, sim_cpu = simulation_speed(design, truth, a.seed, max(a.simulation_runs, 1))
