@@ -177,11 +177,14 @@ class Run:
 
 
 def start_mid_run(tmp_path: Path, timeout: float = 60.0) -> Run:
-    """Start ``flexgantry-experiment`` on the short profile at real time and return once its clock runs."""
+    """Start ``flexgantry-experiment`` on the short profile at half real time and return once its clock runs.
+
+    At half real time the run (10.8 s of machine time) lasts about 22 s: at real time a CI run once saw the main job
+    end by itself before the test's signal reached it (exit 0 instead of 129)."""
     env = ament_environment()
     output_dir = tmp_path / "out"
     argv = [str(package_executable("experiment", env)), "--params", str(short_design(tmp_path / "short.yaml")),
-            "--truth", str(CONFIG / "1a_truth.yaml"), "--section", "5.1", "--rate", "1.0", "--no-progress",
+            "--truth", str(CONFIG / "1a_truth.yaml"), "--section", "5.1", "--rate", "0.5", "--no-progress",
             "--output-dir", str(output_dir)]
     proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
                             text=True)
