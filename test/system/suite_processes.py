@@ -7,6 +7,7 @@ runner puts in every child's environment (``FLEXGANTRY_PARENT_PID``) once it may
 from __future__ import annotations
 
 import os
+import signal
 import socket
 import struct
 import subprocess
@@ -176,18 +177,25 @@ class Run:
         self.proc.communicate()
 
 
-def start_mid_run(tmp_path: Path, timeout: float = 60.0) -> Run:
-    """Start ``flexgantry-experiment`` on the short profile at half real time and return once its clock runs.
+def _default_stop_signals() -> None:
+    """In the child before it executes the main job: SIGINT, SIGTERM and SIGHUP as a shell's foreground job has them."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_DFL)
 
-    At half real time the run (10.8 s of machine time) lasts about 22 s: at real time a CI run once saw the main job
-    end by itself before the test's signal reached it (exit 0 instead of 129)."""
+
+def start_mid_run(tmp_path: Path, timeout: float = 60.0) -> Run:
+    """Start ``flexgantry-experiment`` on the short profile at real time and return once its clock runs.
+
+    The main job starts with the default disposition of the stop signals, whatever this process inherited: it keeps a
+    signal that it was started with ignored (``nohup``, a background job of a script), and a test run under ``nohup``
+    would otherwise see SIGHUP ignored (as a local CI run once did)."""
     env = ament_environment()
     output_dir = tmp_path / "out"
     argv = [str(package_executable("experiment", env)), "--params", str(short_design(tmp_path / "short.yaml")),
-            "--truth", str(CONFIG / "1a_truth.yaml"), "--section", "5.1", "--rate", "0.5", "--no-progress",
+            "--truth", str(CONFIG / "1a_truth.yaml"), "--section", "5.1", "--rate", "1.0", "--no-progress",
             "--output-dir", str(output_dir)]
     proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
-                            text=True)
+                            text=True, preexec_fn=_default_stop_signals)
     run = Run(proc, output_dir, [])
     deadline = time.monotonic() + timeout
     try:
