@@ -1,5 +1,5 @@
-# twincat_bridge on the real testbench (README "On the real testbench"): copy this file, set your PLC's address and
-# your symbol names, and start the bridge with
+# The params file of twincat_bridge on the real testbench, to copy and edit (README "On the real testbench").
+# Set your PLC's address and your symbol names, and start the bridge with
 #   ros2 run flexgantry_ros twincat_bridge --ros-args --params-file my_twincat_bridge.yaml
 # The symbol names here are those of the example declaration GVL_Flexgantry in the README; every parameter the bridge
 # takes, with its unit and range, is in the README's reference (twincat_bridge) and `twincat_bridge --help`.
