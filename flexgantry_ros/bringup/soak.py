@@ -9,7 +9,8 @@ of machine time (a design params file written beside the results, the only chang
 (``VmRSS`` of ``/proc/<pid>/status``) of each of the runner's child processes is written to ``memory.csv`` with the
 wall and the machine time. At the end: ``memory.png`` (each process's RSS over machine time), and per process the
 RSS after the first tenth of the run, at the end, and the growth per hour of machine time in between (a bounded
-history shows as a flat line after the start; a leak as a slope).
+history shows as a flat line after the start; a leak as a slope). Exit codes as the main job's: 0 a complete
+result, 3 a partial one (the memory figures are written all the same), 1 an error.
 """
 
 from __future__ import annotations
@@ -26,9 +27,10 @@ from pathlib import Path
 
 import yaml
 
-from flexgantry_ros.bringup.experiment import RunOptions, run
+from flexgantry_ros.bringup.experiment import EXIT_PARTIAL, PartialResultError, RunOptions, run
 from flexgantry_ros.bringup.processes import package_share, raise_on_stop_signals
 from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
+from flexgantry_ros.core.paper import CONFIGURATIONS
 from flexgantry_ros.core.parameters import from_values
 from flexgantry_ros.core.protocols.generator import TrajectoryGenerator, TrajectoryGeneratorParams
 from flexgantry_ros.core.testbench import configuration_files
@@ -180,7 +182,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     raise_on_stop_signals()
     parser = argparse.ArgumentParser(prog="soak", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--config", default="1a", help="paper configuration (default 1a)")
+    parser.add_argument("--config", default="1a", choices=CONFIGURATIONS, help="paper configuration (default 1a)")
     parser.add_argument("--hours", type=float, default=10.0, help="machine time to run at least, h (default 10)")
     parser.add_argument("--period", type=float, default=5.0, help="sampling period, s of wall time (default 5)")
     parser.add_argument("--seed", type=int, default=0)
@@ -201,23 +203,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     opts = RunOptions(design=soak_file, truth=truth, configuration=a.config, seed=a.seed, output_dir=a.output_dir,
                       timeout=10 * 24 * 3600.0, progress=False, domain_id=a.domain_id,
                       record=None if a.no_record else a.output_dir / f"bag_{stamp}")
+    partial = None
     try:
         outcome = run(opts, monitor=sampler)
+    except PartialResultError as exc:
+        # The memory was sampled all the same; the result's status is said, and the exit code is the main job's.
+        outcome, partial = exc.outcome, str(exc)
     except (RuntimeError, FileExistsError) as exc:
         sampler.write()
         print(f"error: {exc}", file=sys.stderr)
         return 1
     sampler(outcome.sim_time)
     sampler.write()
+    d_g = float(outcome.result.get("pivot_distance_m", "nan"))
     print(f"{outcome.sim_time:.0f} s of machine time in {outcome.wall_time:.0f} s of wall time "
-          f"({outcome.sim_time / outcome.wall_time:.1f}x); d_G = {float(outcome.result['pivot_distance_m']) * 1e3:.3f} "
-          f"mm from {outcome.result['n_samples']} samples ({outcome.result['status']})")
+          f"({outcome.sim_time / outcome.wall_time:.1f}x); d_G = {d_g * 1e3:.3f} mm from "
+          f"{outcome.result.get('n_samples', '?')} samples ({outcome.result.get('status', '?')})")
     plot(sampler.rows, a.output_dir / "memory.png",
          f"Configuration {a.config}: resident memory over {outcome.sim_time / 3600.0:.1f} h of machine time")
     print(f"{'process':32s}{'after 10 % (MiB)':>18s}{'end (MiB)':>12s}{'peak (MiB)':>12s}{'MiB/h':>9s}")
     for g in growth(sampler.rows):
         print(f"{g.process:32s}{g.early_mib:18.1f}{g.end_mib:12.1f}{g.peak_mib:12.1f}{g.slope_mib_per_h:9.2f}")
     print(f"samples {sampler.path}, figure {a.output_dir / 'memory.png'}")
+    if partial is not None:
+        print(f"PARTIAL: {partial}", file=sys.stderr)
+        return EXIT_PARTIAL
     return 0
 
 
