@@ -196,7 +196,8 @@ for _axis in GANTRY_JOINTS:
 SERVICE_EFFECTS: dict[str, str] = {
     "/calibration/fit": ("fit now with the samples collected so far; publish and write the result (response: d_G "
                          "or why the fit failed; `success` only for a complete result); with `dwells.source` "
-                         "positions it ends the experiment (later samples wait for `/calibration/reset`)"),
+                         "positions it ends the experiment (later samples wait for `/calibration/reset`) and "
+                         "publishes the table of a sweep's first pass that this decides, before the result"),
     "/calibration/reset": "discard the samples collected so far",
     "/sim_clock/start": "start the clock (with `autostart` false)",
     "/twincat_bridge/write_correction": ("write the correction table (the last on `/calibration/correction_table`, "

@@ -168,8 +168,16 @@ class CalibrationNode(GantryNode):
                 logger.info(line)
 
     def _on_fit(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        # Detected dwells: the data cannot show the experiment's end, so a request for the result ends it.
-        result = self._run.fit() if self._phase_sub is not None else self._run.conclude()
+        # Detected dwells: the data cannot show the experiment's end, so a request for the result ends it (and
+        # decides a sweep's first pass whose last dwell the machine still stands in: its table comes first).
+        if self._phase_sub is not None:
+            result = self._run.fit()
+        else:
+            concluded = self._run.conclude()
+            if concluded.table is not None:
+                self._publish_table(concluded.table)
+            assert concluded.result is not None
+            result = concluded.result
         self._publish_result(result)
         response.message, response.success = result.reply, result.status == "complete"
         return response

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sweep_data import short_sweep_files, waiting_first_pass
 from test_bag_calibration import run_command, write_bag
 from test_pivot_calibration import PARAMS, S, Streams, streams
 
@@ -108,16 +109,7 @@ def test_the_step_profile_from_positions_selects_the_phase_samples_but_the_first
 
 
 def test_a_sweep_from_positions_gives_the_phase_statistics_and_table(tmp_path: Path) -> None:
-    sweep = tmp_path / "sweep.yaml"
-    short = ("    sweep:\n      start: -0.32\n      interval: 0.02\n      count: 5\n      overrun: 0.005\n"
-             "      overrun_dwell: 0.5\n      x_rel: 0.0\n      passes: 2\n    repetitions: 2\n")
-    text = (CONFIG / "sweep.yaml").read_text()
-    body = text[text.index("/trajectory_generator:"):text.index("# The Y drives start")]
-    head = body[:body.index("    sweep:")].replace("    repetitions: 3\n", "")
-    sweep.write_text(head + short + text[text.index("# The Y drives start"):])
-    detected = tmp_path / "positions.yaml"
-    detected.write_text(sweep.read_text() + '/calibration:\n  ros__parameters:\n    dwells:\n      source: "positions"'
-                        '\n      profile: "sweep"\n      sweep_runs: 2\n')
+    sweep, detected = short_sweep_files(tmp_path)
     args = (CONFIG / "1a.yaml", CONFIG / "1a_truth.yaml")
     a = simulate_sweep_experiment(args[0], sweep, args[1], 1.4, 0)
     b = simulate_sweep_experiment(args[0], detected, args[1], 1.4, 0)
@@ -131,6 +123,32 @@ def test_a_sweep_from_positions_gives_the_phase_statistics_and_table(tmp_path: P
         assert da.pop("positions_m") != db.pop("positions_m")
         assert db == da  # every ISO 230-2 figure, per target and of the axis, bit for bit
     assert len(a.passes) == len(b.passes) == 2
+
+
+def test_concluding_a_sweep_whose_machine_waits_after_the_first_pass_gives_the_table(tmp_path: Path) -> None:
+    # A PLC runs the first pass and waits in the overrun below the first target for the table: the data cannot show
+    # that the pass is over (the overrun's standstill goes on), so only the end of the experiment (the node's ~/fit)
+    # decides the pass, and it must give the table then, before the second pass runs.
+    data = waiting_first_pass(tmp_path)
+    t, x1 = data.encoders["y1"]
+    x_lin = 0.5 * (x1 + data.encoders["y2"][1])
+    waiting = t >= 104_600_000_000
+    assert np.ptp(x_lin[waiting]) < 1e-6 and abs(x_lin[waiting][0] + 0.325) < 1e-5
+    run = CalibrationRun(data.params)
+    for axis, (stamps, positions) in data.encoders.items():
+        for stamp, position in zip(stamps.tolist(), positions.tolist(), strict=True):
+            run.add_encoder(axis, stamp, position)
+    for stamp, yaw in zip(*(a.tolist() for a in data.yaw), strict=True):
+        run.add_yaw(stamp, yaw)
+    assert run.process(phases=False, encoders=True, yaw=True).table is None
+    concluded = run.conclude()
+    assert concluded.table is not None and concluded.table.table is not None, concluded.table
+    # The table of the whole run (decided once the second pass moved), bit for bit; and the first pass's result.
+    assert concluded.table.table.y1.tolist() == data.whole.table.y1.tolist()
+    assert concluded.table.table.y2.tolist() == data.whole.table.y2.tolist()
+    assert concluded.result is not None and concluded.result.status == "complete"
+    assert concluded.result.passes[0].statistics.to_dict() == data.whole.passes[0].statistics.to_dict()
+    assert run.conclude().table is None  # decided once
 
 
 def gap(data: Streams, axis: str, start_ns: int, end_ns: int) -> Streams:

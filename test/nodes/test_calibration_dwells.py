@@ -7,9 +7,12 @@ from pathlib import Path
 
 import numpy as np
 from geometry_msgs.msg import Vector3Stamped
+from rclpy.parameter import Parameter
 from ros_harness import Ros, level_of
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
+from sweep_data import waiting_first_pass
 from test_calibration_node import (
     DESIGN_D,
     ENCODER_PERIOD_NS,
@@ -25,10 +28,13 @@ from test_calibration_node import (
     _x_rel,
 )
 
+from flexgantry_ros.core.calibration.correction import CorrectionTable, correction_from_flat
 from flexgantry_ros.core.calibration.params import CalibrationParams
 from flexgantry_ros.core.calibration.run import CalibrationRun
 from flexgantry_ros.core.interfaces import PHASE_TOPIC
 from flexgantry_ros.core.timeseries import set_stamp
+from flexgantry_ros.nodes import qos
+from flexgantry_ros.nodes.calibration import CalibrationNode
 
 
 def test_dwells_from_positions_need_no_phase_topic_and_fit_ends_the_experiment(ros: Ros, tmp_path: Path) -> None:
@@ -68,10 +74,52 @@ def test_dwells_from_positions_need_no_phase_topic_and_fit_ends_the_experiment(r
     response = future.result()
     assert response is not None and response.success, response.message
     ros.spin_until(lambda: bool(inputs.d) and bool(inputs.results), what="the calibration result")
-    expected = core.conclude()
+    expected = core.conclude().result
+    assert expected is not None
     values = _values(inputs.results[-1])
     assert level_of(inputs.results[-1].status[0]) == 0 and values["status"] == "complete"
     # The data begin with a standstill (the hold and the first dwell) and end in one (the last): no dwells.
     assert values["dwell_source"] == "positions" and int(values["dwells_detected"]) == 3
     assert int(values["n_samples"]) == expected.document["n_samples"] == 3 * 10
     assert inputs.d == [expected.document["pivot_distance_m"]]  # to the last digit
+
+
+def test_fit_on_a_sweep_waiting_after_its_first_pass_publishes_the_table_first(ros: Ros, tmp_path: Path) -> None:
+    # Another controller's sweep: after the first pass the machine waits for the table, which only ~/fit decides
+    # (test_dwell_detection); the node must publish it, so that twincat_bridge's ~/write_correction can take it.
+    data = waiting_first_pass(tmp_path)
+    calibration = ros.add(CalibrationNode(context=ros.context, parameter_overrides=[
+        Parameter(name, value=value) for name, value in
+        {**data.parameters, "output_dir": str(tmp_path / "results")}.items()]))
+    inputs = Inputs(ros)
+    tables: list[Float64MultiArray] = []
+    ros.probe.create_subscription(Float64MultiArray, "/calibration/correction_table", tables.append, qos.LATCHED)
+    ros.spin_until(lambda: all(p.get_subscription_count() == 1 for p in (inputs.yaw, *inputs.encoders.values())),
+                   what="discovery of the calibration's inputs")
+    for axis, (stamps, positions) in data.encoders.items():
+        for t, position in zip(stamps.tolist(), positions.tolist(), strict=True):
+            msg = JointState(name=[axis], position=[position], velocity=[0.0], effort=[0.0])
+            set_stamp(msg.header.stamp, t)
+            inputs.encoders[axis].publish(msg)
+    for t, yaw in zip(*(a.tolist() for a in data.yaw), strict=True):
+        msg = Vector3Stamped()
+        set_stamp(msg.header.stamp, t)
+        msg.vector.x = msg.vector.y = float("nan")
+        msg.vector.z = yaw
+        inputs.yaw.publish(msg)
+    ros.spin_for(1.0)
+    assert tables == [] and inputs.results == []  # the data do not show the pass's end
+    client = ros.probe.create_client(Trigger, "/calibration/fit")
+    assert client.wait_for_service(timeout_sec=5.0)
+    future = client.call_async(Trigger.Request())
+    ros.spin_until(future.done, what="the ~/fit answer")
+    response = future.result()
+    assert response is not None and response.success, response.message
+    ros.spin_until(lambda: bool(tables) and bool(inputs.results), what="the table and the result")
+    assert len(tables) == 1
+    table = correction_from_flat(list(tables[0].data), tables[0].layout.dim, data.params.p1,
+                                 tables[0].layout.data_offset)
+    assert isinstance(table, CorrectionTable)
+    assert table.y1.tolist() == data.whole.table.y1.tolist() and table.y2.tolist() == data.whole.table.y2.tolist()
+    assert _values(inputs.results[-1])["status"] == "complete"
+    assert calibration.get_name() == "calibration"  # the node under test stays referenced until here

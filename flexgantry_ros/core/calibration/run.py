@@ -417,15 +417,21 @@ class CalibrationRun:
             self._detector.flush()
         return self._decide(False, False, False)
 
-    def conclude(self) -> CalibrationResult:
-        """End the experiment now and give its result: with dwells from positions the data cannot show the end, so
-        whoever runs the experiment says it is over (the node's ``~/fit``). Everything received is decided as by
-        `end_of_input` (the standstill going on, which the data end in, is no dwell); later samples wait for
-        `reset`."""
+    def conclude(self) -> Progress:
+        """End the experiment now: with dwells from positions the data cannot show the end, so whoever runs the
+        experiment says it is over (the node's ``~/fit``). Everything received is decided as by `end_of_input`
+        (the standstill going on, which the data end in, is no dwell); later samples wait for `reset`.
+
+        Returns
+        -------
+        Progress
+            Its ``result`` always set; its ``table`` when this decided a sweep's first pass (the last dwell of a
+            pass after which the machine stands still, waiting for the table, is decided only here).
+        """
         if self._finished:
-            return self.fit()
+            return Progress(result=self.fit())
         progress = self.end_of_input()
-        return progress.result if progress.result is not None else self.finish()
+        return progress if progress.result is not None else dataclasses.replace(progress, result=self.finish())
 
     def _decide(self, phases_live: bool, encoders_live: bool, yaw_live: bool) -> Progress:
         if self._detector is not None:
