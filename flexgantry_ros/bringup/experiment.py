@@ -47,6 +47,8 @@ from flexgantry_ros.core.paper import CONFIGURATIONS, TABLE2
 from flexgantry_ros.core.parameters import specs
 from flexgantry_ros.core.testbench import (
     DEFAULT_OUTPUT_DIR,
+    FAST_PACING,
+    PACED_PACING,
     RUNNER_SUBSCRIBES,
     SWEEP_FILE,
     ClockOptions,
@@ -84,8 +86,9 @@ class RunOptions:
     configuration: str
     seed: int = 0
     rate: float = 0.0
-    clock_step: float = 0.5
-    lag: float = 2.0
+    clock_step: float | None = None
+    """None: the rate's default (`flexgantry_ros.core.testbench.ClockOptions.paced`); so is ``lag``."""
+    lag: float | None = None
     output_dir: Path = DEFAULT_OUTPUT_DIR
     timeout: float = 600.0
     stall_timeout: float = 60.0
@@ -153,7 +156,7 @@ def suite_of(opts: RunOptions) -> Testbench:
     return testbench(opts.design, opts.truth, opts.configuration, opts.seed, sweep_file=opts.sweep_file, p1=opts.p1,
                      correction_mode=opts.correction_mode,
                      machine_files=opts.machine_files, output_dir=opts.output_dir,
-                     clock=ClockOptions(opts.rate, opts.clock_step, opts.lag, autostart=False),
+                     clock=ClockOptions.paced(opts.rate, opts.clock_step, opts.lag),
                      record=None if opts.record is None else Recording(opts.record, opts.record_storage))
 
 
@@ -598,10 +601,11 @@ def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path,
     parser.add_argument("--seed", type=int, default=0, help="run seed; the same seed gives the same result")
     parser.add_argument("--rate", type=float, default=0.0,
                         help="real-time factor of the sim clock; 0 (default) runs as fast as the machine allows")
-    parser.add_argument("--clock-step", type=float, default=ClockOptions.clock_step,
-                        help=f"sim clock step in s (default {ClockOptions.clock_step})")
-    parser.add_argument("--lag", type=float, default=2.0,
-                        help="how far (s) the sim clock may run ahead of the slowest node (default 2.0)")
+    parser.add_argument("--clock-step", type=float,
+                        help=f"sim clock step in s (default {FAST_PACING[0]} with --rate 0, else {PACED_PACING[0]})")
+    parser.add_argument("--lag", type=float,
+                        help=f"how far (s) the sim clock may run ahead of the slowest node (default {FAST_PACING[1]} "
+                             f"with --rate 0, else {PACED_PACING[1]})")
     parser.add_argument("--output-dir", type=Path, default=DEFAULT_OUTPUT_DIR,
                         help="where result files and logs go (default ./flexgantry_output)")
     parser.add_argument("--timeout", type=float, default=600.0, help="give up after this many wall seconds")
@@ -632,6 +636,8 @@ def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path,
         parser.error("--section 5.2 needs p1: give --p1 or --pivot-result (or run both sections)")
     if a.p1 is not None and not (math.isfinite(a.p1) and a.p1 > 0):
         parser.error(f"--p1 = {a.p1}: expected a finite slope > 0 rad/m")
+    pacing = ClockOptions.paced(a.rate, a.clock_step, a.lag)
+    a.clock_step, a.lag = pacing.clock_step, pacing.lag
     problem = _numeric_problem(a)
     if problem is not None:
         parser.error(problem)

@@ -22,6 +22,8 @@ from flexgantry_ros.core.parameters import from_values
 from flexgantry_ros.core.testbench import (
     DEFAULT_OUTPUT_DIR,
     EXPERIMENTS,
+    FAST_PACING,
+    PACED_PACING,
     SWEEP_FILE,
     ClockOptions,
     Testbench,
@@ -57,8 +59,10 @@ ARGUMENTS = (
                    "<output_dir>/results"),
     LaunchArgument("rate", repr(ClockOptions.rate), "real-time factor of the sim clock; 0 runs as fast as the "
                    "machine allows"),
-    LaunchArgument("clock_step", repr(ClockOptions.clock_step), "sim clock step, s"),
-    LaunchArgument("lag", repr(ClockOptions.lag), "how far (s) the sim clock may run ahead of the slowest node"),
+    LaunchArgument("clock_step", "", f"sim clock step, s (default {FAST_PACING[0]} with rate 0, else "
+                   f"{PACED_PACING[0]})"),
+    LaunchArgument("lag", "", f"how far (s) the sim clock may run ahead of the slowest node (default "
+                   f"{FAST_PACING[1]} with rate 0, else {PACED_PACING[1]})"),
 )
 
 
@@ -106,7 +110,10 @@ def launch_testbench(values: Mapping[str, str], config_dir: Path | None = None) 
     if sweep and not p1 > 0:
         raise ValueError(f"launch argument p1:={values['p1']!r}: expected a slope > 0 rad/m")
     # The clock's ranges and its lag >= clock_step, as the sim_clock would refuse them.
-    clock = from_values(SimClockParams, {name: _number(values, name) for name in ("rate", "clock_step", "lag")},
+    rate = _number(values, "rate")
+    given = [_number(values, name) if values[name] else None for name in ("clock_step", "lag")]
+    pacing = ClockOptions.paced(rate, *given)
+    clock = from_values(SimClockParams, {"rate": rate, "clock_step": pacing.clock_step, "lag": pacing.lag},
                         "the sim_clock")
     design, truth = configuration_files(config_dir, configuration)
     machine = tuple(_machine_file(text.strip(), config_dir) for text in values["machine"].split(",") if text.strip())

@@ -114,18 +114,37 @@ PARTICIPANTS: tuple[str, ...] = tuple(role.fqn for role in NODES)
 RUNNER_SUBSCRIBES = (PHASE_TOPIC, RESULT_TOPIC, PROGRESS_TOPIC)
 
 
+#: The sim clock's step and lag (s) when they are not given, by pace. As fast as the machine allows: long steps and
+#: the longest lag the stamps allow (10 s), so that each node computes many frames per wake-up and the nodes of the
+#: pipeline (generator, drives, laser, calibration) work at the same time; 2.3x the speed of (0.5, 2.0) on two
+#: cores, with the same results to the last digit (README "Speed"). At a real-time rate: short steps, a smooth clock.
+FAST_PACING = (2.5, 10.0)
+PACED_PACING = (0.5, 2.0)
+
+
 @dataclass(frozen=True)
 class ClockOptions:
-    """How the sim clock paces a run (its parameters ``rate``, ``clock_step``, ``lag``; the runner's defaults)."""
+    """How the sim clock paces a run (its parameters ``rate``, ``clock_step``, ``lag``; the runner's defaults).
+
+    Build it with `paced` to get the defaults of the rate (`FAST_PACING`, `PACED_PACING`).
+    """
 
     rate: float = 0.0
     """Real-time factor; 0: as fast as the slowest node allows."""
-    clock_step: float = 0.5
+    clock_step: float = FAST_PACING[0]
     """s, the clock's step."""
-    lag: float = 2.0
+    lag: float = FAST_PACING[1]
     """s, how far the clock may run ahead of the slowest participant."""
     autostart: bool = False
     """Start once every participant has reported; False: on ``~/start`` (the runner calls it once the graph is up)."""
+
+    @classmethod
+    def paced(cls, rate: float, clock_step: float | None = None, lag: float | None = None,
+              autostart: bool = False) -> ClockOptions:
+        """The options at ``rate``, the step and the lag not given (None) being that rate's defaults."""
+        default_step, default_lag = FAST_PACING if rate == 0 else PACED_PACING
+        return cls(rate, default_step if clock_step is None else clock_step, default_lag if lag is None else lag,
+                   autostart)
 
 
 @dataclass(frozen=True)

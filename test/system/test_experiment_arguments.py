@@ -10,6 +10,7 @@ import pytest
 
 from flexgantry_ros.bringup.experiment import command_lines, parse_args, suite_of
 from flexgantry_ros.bringup.processes import suite_environment
+from flexgantry_ros.core.testbench import FAST_PACING, PACED_PACING
 
 # (arguments, words of the parser's error)
 INVALID = {
@@ -97,3 +98,20 @@ def test_truth_far_from_the_design_is_warned(tmp_path: Path, capsys: pytest.Capt
             "design 0.7096 m (more than 10%)") in err
     parse_args([])  # the installed 1a truth: 0.87 % from the design
     assert "warning" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("argv", "expected"), [
+    ([], FAST_PACING),
+    (["--rate", "0"], FAST_PACING),
+    (["--rate", "2"], PACED_PACING),
+    (["--rate", "2", "--clock-step", "0.1"], (0.1, PACED_PACING[1])),
+    (["--lag", "3"], (FAST_PACING[0], 3.0)),
+])
+def test_the_clock_step_and_lag_default_by_the_rate(argv: list[str], expected: tuple[float, float]) -> None:
+    # As fast as possible: long steps and the longest lag (the speed); at a rate: a smooth clock. The sim_clock
+    # gets what the runner resolved.
+    opts, *_ = parse_args(argv)
+    assert (opts.clock_step, opts.lag) == expected
+    sim_clock = command_lines(suite_of(opts), suite_environment(7))["sim_clock"]
+    assert f"clock_step:={expected[0]!r}" in sim_clock and f"lag:={expected[1]!r}" in sim_clock, sim_clock
+    assert FAST_PACING != PACED_PACING
