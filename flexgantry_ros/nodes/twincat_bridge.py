@@ -26,7 +26,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from flexgantry_ros.core.calibration.correction import Correction, correction_from_flat
+from flexgantry_ros.core.calibration.correction import Correction, correction_from_flat, read_correction_file
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.interfaces import CORRECTION_TABLE_TOPIC, GANTRY_JOINTS, JOINT_STATE_TOPICS
 from flexgantry_ros.core.io.ads_bridge import (
@@ -40,7 +40,6 @@ from flexgantry_ros.core.io.ads_bridge import (
 )
 from flexgantry_ros.core.io.pyads_client import PyadsClient
 from flexgantry_ros.core.parameters import specs
-from flexgantry_ros.core.protocols.generator import read_correction_file
 from flexgantry_ros.core.timeseries import set_stamp
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import GantryNode, run_node

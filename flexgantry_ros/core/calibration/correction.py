@@ -749,6 +749,17 @@ def read_correction_yaml(path: PathLike) -> Correction:
     return _table_from_header(body, layout, [body[key] for key in layout.yaml_keys], str(path))
 
 
+def read_correction_file(path: str | Path) -> Correction:
+    """A correction (one table, or a direction-dependent one) from a ``.csv`` or ``.yaml``/``.yml`` file as the
+    calibration writes them; ConfigurationError or OSError says why not."""
+    suffix = Path(path).suffix.lower()
+    if suffix == ".csv":
+        return read_correction_csv(path)
+    if suffix in (".yaml", ".yml"):
+        return read_correction_yaml(path)
+    raise ConfigurationError(f"correction_file {str(path)!r}: expected a .csv or .yaml file")
+
+
 def read_correction_csv(path: PathLike) -> Correction:
     """Read and validate a correction written by `write_correction_csv` (either layout).
 

@@ -43,7 +43,6 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -55,8 +54,7 @@ from flexgantry_ros.core.calibration.correction import (
     apply_correction,
     apply_correction_rate,
     check_correction_bound,
-    read_correction_csv,
-    read_correction_yaml,
+    read_correction_file,
 )
 from flexgantry_ros.core.errors import ConfigurationError, JointModelError
 from flexgantry_ros.core.machine.joints import SPRING_STEEL_ALLOWABLE_STRESS, max_x_rel
@@ -380,17 +378,6 @@ class TrajectoryGeneratorParams:
     def x_rel(self) -> float:
         """Largest ``|x1 - x2|`` the profile commands, m."""
         return self.x_rel_max if self.profile == "step" else abs(self.sweep_x_rel)
-
-
-def read_correction_file(path: str | Path) -> Correction:
-    """A correction (one table, or a direction-dependent one) from a ``.csv`` or ``.yaml``/``.yml`` file as the
-    calibration writes them; ConfigurationError or OSError says why not."""
-    suffix = Path(path).suffix.lower()
-    if suffix == ".csv":
-        return read_correction_csv(path)
-    if suffix in (".yaml", ".yml"):
-        return read_correction_yaml(path)
-    raise ConfigurationError(f"correction_file {str(path)!r}: expected a .csv or .yaml file")
 
 
 def joint_skew_limit(configuration: str, allowable_stress: float) -> tuple[float | None, str]:
