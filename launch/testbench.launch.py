@@ -10,37 +10,11 @@ result; the calibration writes it into ``<output_dir>/results`` and publishes it
 Stop the testbench with Ctrl-C once the result is in.
 """
 
-from typing import Any, List  # noqa: UP035 - launch accepts typing.List[str] as a type, not list[str]
-
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction
-from launch.substitutions import LaunchConfiguration
-from launch_ros.actions import Node
-from launch_ros.parameter_descriptions import ParameterValue
 
-from flexgantry_ros.bringup.processes import PACKAGE
+from flexgantry_ros.bringup.launch_actions import launch_description
 from flexgantry_ros.bringup.testbench_launch import ARGUMENTS, launch_testbench
 
 
-def _typed(value: Any) -> ParameterValue:
-    """A parameter value with its type stated: launch would otherwise read a string such as ``123`` as a number."""
-    return ParameterValue(value, value_type=List[str] if isinstance(value, list) else type(value))  # noqa: UP006
-
-
-def _nodes(context: Any, *args: Any, **kwargs: Any) -> list[Node]:
-    bench = launch_testbench({a.name: LaunchConfiguration(a.name).perform(context) for a in ARGUMENTS})
-    return [Node(package=PACKAGE, executable=node.executable, name=node.name,
-                 **({"namespace": node.namespace} if node.namespace else {}),
-                 parameters=[*(str(path) for path in node.params_files),
-                             {name: _typed(value) for name, value in node.overrides.items()}],
-                 output="screen")
-            for node in bench.nodes]
-
-
 def generate_launch_description() -> LaunchDescription:
-    return LaunchDescription([
-        *(DeclareLaunchArgument(a.name, default_value=a.default, description=a.description,
-                                **({"choices": list(a.choices)} if a.choices else {}))
-          for a in ARGUMENTS),
-        OpaqueFunction(function=_nodes),
-    ])
+    return launch_description(ARGUMENTS, launch_testbench)

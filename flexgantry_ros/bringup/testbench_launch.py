@@ -10,7 +10,7 @@ starts it through ``~/start`` once it has seen every stream matched; the result 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -62,7 +62,8 @@ ARGUMENTS = (
 )
 
 
-def _number(values: Mapping[str, str], name: str) -> float:
+def number(values: Mapping[str, str], name: str) -> float:
+    """Launch argument ``name`` of ``values`` as a finite number (ValueError, one line, if it is not one)."""
     try:
         value = float(values[name])
     except ValueError:
@@ -78,11 +79,20 @@ def _seed(text: str) -> int:
     return int(text)
 
 
-def _machine_file(text: str, config_dir: Path) -> Path:
+def params_file(name: str, text: str, config_dir: Path) -> Path:
+    """The params file of launch argument ``name``: a path, or a bare name of one of the files in ``config_dir``."""
     path = Path(text) if Path(text).is_file() or "/" in text else config_dir / text
     if not path.is_file():
-        raise ValueError(f"launch argument machine: no such params file {path}")
+        raise ValueError(f"launch argument {name}: no such params file {path}")
     return path
+
+
+def check_choices(arguments: Sequence[LaunchArgument], values: Mapping[str, str]) -> None:
+    """Refuse a value of an argument with choices that is not one of them (ValueError, one line)."""
+    for argument in arguments:
+        if argument.choices and values[argument.name] not in argument.choices:
+            raise ValueError(f"launch argument {argument.name}:={values[argument.name]!r}: expected one of "
+                             f"{', '.join(argument.choices)}")
 
 
 def launch_testbench(values: Mapping[str, str], config_dir: Path | None = None) -> Testbench:
@@ -95,21 +105,19 @@ def launch_testbench(values: Mapping[str, str], config_dir: Path | None = None) 
     ValueError
         An argument is invalid; the one-line message names it and what is allowed.
     """
-    for argument in ARGUMENTS:
-        if argument.choices and values[argument.name] not in argument.choices:
-            raise ValueError(f"launch argument {argument.name}:={values[argument.name]!r}: expected one of "
-                             f"{', '.join(argument.choices)}")
+    check_choices(ARGUMENTS, values)
     config_dir = config_dir or package_share() / "config"
     configuration = values["configuration"]
     sweep = values["experiment"] == "sweep"
-    p1 = _number(values, "p1") if values["p1"] else TABLE2[configuration].p1
+    p1 = number(values, "p1") if values["p1"] else TABLE2[configuration].p1
     if sweep and not p1 > 0:
         raise ValueError(f"launch argument p1:={values['p1']!r}: expected a slope > 0 rad/m")
     # The clock's ranges and its lag >= clock_step, as the sim_clock would refuse them.
-    clock = from_values(SimClockParams, {name: _number(values, name) for name in ("rate", "clock_step", "lag")},
+    clock = from_values(SimClockParams, {name: number(values, name) for name in ("rate", "clock_step", "lag")},
                         "the sim_clock")
     design, truth = configuration_files(config_dir, configuration)
-    machine = tuple(_machine_file(text.strip(), config_dir) for text in values["machine"].split(",") if text.strip())
+    machine = tuple(params_file("machine", text.strip(), config_dir) for text in values["machine"].split(",")
+                    if text.strip())
     return testbench(design, truth, configuration, _seed(values["seed"]),
                      sweep_file=config_dir / SWEEP_FILE if sweep else None, p1=p1 if sweep else 0.0,
                      correction_mode=values["correction_mode"],

@@ -2,36 +2,32 @@
 
 ROS 2's ``launch`` and ``launch_ros`` are not on PyPI for Jazzy (only a ROS 2 install has them), so the installed
 launch file's ``generate_launch_description()`` runs here against minimal stand-ins of the Jazzy API it uses
-(``launch.LaunchDescription``, ``launch.actions.DeclareLaunchArgument`` and ``OpaqueFunction``,
-``launch.substitutions.LaunchConfiguration``, ``launch_ros.actions.Node``,
-``launch_ros.parameter_descriptions.ParameterValue``), put into ``sys.modules`` by the test; they record the actions
-and their arguments. The nodes the launch file asks for are compared with the command lines the runner starts for
-the same configuration, and then started as ``launch_ros`` starts them (``--params-file`` per file, the parameters
-as one more params file under the node's name) and run to the end: the result is the core simulation's.
+(test/system/launch_stand_ins.py), which record the actions and their arguments. The nodes the launch file asks for
+are compared with the command lines the runner starts for the same configuration, and then started as
+``launch_ros`` starts them (``--params-file`` per file, the parameters as one more params file under the node's
+name) and run to the end: the result is the core simulation's.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
-import sys
 import time
 import types
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import launch_stand_ins
 import pytest
 import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
+from launch_stand_ins import Node, command_line, from_launch, load_launch_file
 from rclpy.executors import SingleThreadedExecutor
 
 from flexgantry_ros.bringup.experiment import command_lines, parse_args, suite_of
 from flexgantry_ros.bringup.processes import (
     ProcessGroup,
     ament_environment,
-    package_executable,
     package_share,
     suite_environment,
 )
@@ -42,100 +38,15 @@ from flexgantry_ros.core.testbench import SIM_CLOCK
 from flexgantry_ros.nodes import qos
 
 
-class _Action:
-    """A recorded action: its positional and keyword arguments."""
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        self.args, self.kwargs = args, kwargs
-
-
-class LaunchDescription(_Action):
-    pass
-
-
-class DeclareLaunchArgument(_Action):
-    def __init__(self, name: str, *, default_value: str | None = None, description: str = "",
-                 choices: list[str] | None = None) -> None:
-        super().__init__(name, default_value=default_value, description=description, choices=choices)
-
-
-class OpaqueFunction(_Action):
-    def __init__(self, *, function: Any, args: Any = None, kwargs: Any = None) -> None:
-        super().__init__(function=function, args=args or [], kwargs=kwargs or {})
-
-
-class LaunchConfiguration:
-    def __init__(self, variable_name: str, *, default: str | None = None) -> None:
-        self.variable_name, self.default = variable_name, default
-
-    def perform(self, context: Any) -> str:
-        return context.launch_configurations[self.variable_name]
-
-
-class Node(_Action):
-    def __init__(self, *, executable: str, package: str | None = None, name: str | None = None,
-                 namespace: str | None = None, parameters: list[Any] | None = None, **kwargs: Any) -> None:
-        super().__init__(executable=executable, package=package, name=name, namespace=namespace,
-                         parameters=parameters or [], **kwargs)
-
-
-class ParameterValue:
-    def __init__(self, value: Any, *, value_type: Any = None) -> None:
-        self.value, self.value_type = value, value_type
-
-
-STAND_INS = {
-    "launch": {"LaunchDescription": LaunchDescription},
-    "launch.actions": {"DeclareLaunchArgument": DeclareLaunchArgument, "OpaqueFunction": OpaqueFunction},
-    "launch.substitutions": {"LaunchConfiguration": LaunchConfiguration},
-    "launch_ros": {},
-    "launch_ros.actions": {"Node": Node},
-    "launch_ros.parameter_descriptions": {"ParameterValue": ParameterValue},
-}
-
-
 @pytest.fixture
-def launch_file(monkeypatch: pytest.MonkeyPatch) -> Iterator[types.ModuleType]:
+def launch_file(monkeypatch: pytest.MonkeyPatch) -> types.ModuleType:
     """The installed launch file, imported with the stand-ins of launch and launch_ros."""
-    for name, attributes in STAND_INS.items():
-        module = types.ModuleType(name)
-        module.__dict__.update(attributes)
-        monkeypatch.setitem(sys.modules, name, module)
-    path = package_share() / "launch" / "testbench.launch.py"
-    assert path.is_file(), f"{path} is not installed (setup.py data_files)"
-    spec = importlib.util.spec_from_file_location("testbench_launch_file", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    yield module
+    return load_launch_file(monkeypatch, "testbench.launch.py")
 
 
 def launched(launch_file: types.ModuleType, **arguments: str) -> list[Node]:
     """The Node actions of ``ros2 launch flexgantry_ros testbench.launch.py name:=value ...``."""
-    description = launch_file.generate_launch_description()
-    declared = [e for e in description.args[0] if isinstance(e, DeclareLaunchArgument)]
-    (opaque,) = [e for e in description.args[0] if isinstance(e, OpaqueFunction)]
-    assert [d.args[0] for d in declared] == [a.name for a in ARGUMENTS]
-    configurations = {d.args[0]: d.kwargs["default_value"] for d in declared}
-    unknown = set(arguments) - set(configurations)
-    assert not unknown, f"not launch arguments: {unknown}"
-    configurations.update(arguments)
-    context = types.SimpleNamespace(launch_configurations=configurations)
-    return opaque.kwargs["function"](context, *opaque.kwargs["args"], **opaque.kwargs["kwargs"])
-
-
-def _from_launch(node: Node) -> dict[str, Any]:
-    """Executable, namespace, params files and parameters of a launched node."""
-    *files, values = node.kwargs["parameters"]
-    assert all(isinstance(f, str) for f in files) and isinstance(values, dict)
-    for value in values.values():
-        # Every value typed, as launch would otherwise read a string such as "1e3" or "123" as a number.
-        assert isinstance(value, ParameterValue) and value.value_type is not None
-        expected = list if getattr(value.value_type, "__origin__", None) is list else value.value_type
-        assert isinstance(value.value, expected), (value.value, value.value_type)
-    assert node.kwargs["package"] == "flexgantry_ros" and node.kwargs["name"] == node.kwargs["executable"]
-    return {"executable": node.kwargs["executable"], "namespace": node.kwargs["namespace"] or "",
-            "files": files, "parameters": {name: v.value for name, v in values.items()}}
+    return launch_stand_ins.launched(launch_file, [a.name for a in ARGUMENTS], **arguments)
 
 
 def _from_runner(argv: list[str]) -> dict[str, Any]:
@@ -179,7 +90,7 @@ def test_the_launch_file_starts_the_nodes_the_runner_starts(launch_file: types.M
         (mode,) = corrections
         opts = dataclasses.replace(opts, sweep_file=sweep_file, p1=p1, correction_mode=mode)
     runner = {label: _from_runner(argv) for label, argv in command_lines(suite_of(opts), suite_environment(7)).items()}
-    nodes = [_from_launch(n) for n in launched(launch_file, **arguments)]
+    nodes = [from_launch(n) for n in launched(launch_file, **arguments)]
     assert [(n["executable"], n["namespace"]) for n in nodes] == [(r["executable"], r["namespace"])
                                                                   for r in runner.values()]
     for node, (label, started) in zip(nodes, runner.items(), strict=True):
@@ -201,15 +112,6 @@ def test_the_launch_arguments_are_checked_with_one_line_each(launch_file: types.
         assert words in str(info.value) and "\n" not in str(info.value)
 
 
-def _params_file(node: Node, folder: Path) -> Path:
-    """The params file launch_ros writes for a node's dict of parameters: under its fully qualified name."""
-    values = {name: value.value for name, value in node.kwargs["parameters"][-1].items()}
-    fqn = f"{node.kwargs['namespace'] or ''}/{node.kwargs['name']}"
-    path = folder / f"launch_params_{fqn.strip('/').replace('/', '_')}.yaml"
-    path.write_text(yaml.dump({fqn: {"ros__parameters": values}}, default_flow_style=False), encoding="utf-8")
-    return path
-
-
 def test_the_launched_testbench_gives_the_core_simulations_result(
         launch_file: types.ModuleType, probe: tuple[rclpy.node.Node, SingleThreadedExecutor], tmp_path: Path) -> None:
     """What ``ros2 launch`` would start, started: each node as launch_ros runs it, the clock on its own."""
@@ -221,12 +123,7 @@ def test_the_launched_testbench_gives_the_core_simulations_result(
     try:
         with ProcessGroup(env, tmp_path / "logs") as group:
             for action in nodes:
-                name, namespace = action.kwargs["name"], action.kwargs["namespace"] or ""
-                argv = [str(package_executable(action.kwargs["executable"], env)), "--ros-args",
-                        "-r", f"__node:={name}", *(["-r", f"__ns:={namespace}"] if namespace else [])]
-                for path in [*action.kwargs["parameters"][:-1], _params_file(action, tmp_path)]:
-                    argv += ["--params-file", str(path)]
-                group.start(f"{namespace}/{name}".strip("/").replace("/", "_"), argv)
+                group.start(launch_stand_ins.label(action), command_line(action, env, tmp_path))
             deadline = time.monotonic() + 180.0
             while not results:
                 assert not group.failed(), {label: group.log(label)[-2000:] for label in group.failed()}
