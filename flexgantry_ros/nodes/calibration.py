@@ -61,6 +61,7 @@ class CalibrationNode(GantryNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("calibration", **kwargs)
         params = self.declare_params(CalibrationParams)
+        self._receiving: set[str] = set()
         self._run = CalibrationRun(params, write_files=True, dropped=lambda: self.dropped,
                                    publishers=self._input_publishers)
         self._encoder_subs = [
@@ -80,8 +81,16 @@ class CalibrationNode(GantryNode):
         self._process()
 
     # -- inputs ---------------------------------------------------------------------------------------------
-    def _on_encoder(self, axis: str, topic: str, msg: JointState) -> None:
+    def _note_received(self, topic: str) -> None:
+        """Count a message; the first of each input is logged, so that whoever brings the calibration up (on the
+        real testbench: beside the bridge and the laser's driver) sees every input arrive."""
         self.count_received(topic)
+        if topic not in self._receiving:
+            self._receiving.add(topic)
+            self.get_logger().info(f"receiving {topic}")
+
+    def _on_encoder(self, axis: str, topic: str, msg: JointState) -> None:
+        self._note_received(topic)
         try:
             self._run.add_joint_state(axis, stamp_to_ns(msg.header.stamp), msg.name, msg.position, msg.velocity,
                                       msg.effort, received_ns=self.now_ns())
@@ -89,14 +98,14 @@ class CalibrationNode(GantryNode):
             self.drop(topic, str(exc))
 
     def _on_yaw(self, msg: Vector3Stamped) -> None:
-        self.count_received(YAW_TOPIC)
+        self._note_received(YAW_TOPIC)
         try:
             self._run.add_yaw(stamp_to_ns(msg.header.stamp), msg.vector.z, received_ns=self.now_ns())
         except (SampleRejected, InvalidStamp) as exc:
             self.drop(YAW_TOPIC, str(exc))
 
     def _on_phase(self, msg: DiagnosticArray) -> None:
-        self.count_received(PHASE_TOPIC)
+        self._note_received(PHASE_TOPIC)
         for status in msg.status:
             try:
                 news = self._run.add_phase_fields({kv.key: kv.value for kv in status.values}, received_ns=self.now_ns())

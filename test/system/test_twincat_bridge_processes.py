@@ -13,21 +13,19 @@ sees the gap: the laser samples in it have no encoder data, their dwells are lef
 
 from __future__ import annotations
 
-import json
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 import yaml
-from ads_plc import free_port, running_plc
+from ads_plc import running_plc
+from machine_behind_plc import running_machine
 from process_helpers import end_process
 from suite_processes import short_design
 
 from flexgantry_ros.bringup.processes import ament_environment, package_executable, package_share
 
-HERE = Path(__file__).resolve().parent
 SEED = 5
 
 
@@ -43,55 +41,45 @@ def test_the_calibration_on_the_bridge_finds_the_direct_runs_pivot_distance(
     env = ament_environment()
     design = short_design(tmp_path / "short.yaml")
     truth = package_share(env) / "config" / "1a_truth.yaml"
-    direct_json, results = tmp_path / "direct.json", tmp_path / "results"
-    port = free_port()
-    names = ("machine", "bridge", "calibration", "sim_clock")
+    results = tmp_path / "results"
+    names = ("bridge", "calibration", "sim_clock")
     logs = {name: open(tmp_path / f"{name}.log", "wb") for name in names}  # noqa: SIM115
     procs: list[subprocess.Popen[bytes]] = []
-    try:
-        procs.append(subprocess.Popen(
-            [sys.executable, str(HERE / "machine_behind_plc.py"), str(design), str(truth), str(SEED), str(port),
-             str(direct_json), *([f"{outage[0]}:{outage[1]}"] if outage else [])],
-            env=env, stdout=logs["machine"], stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
-        deadline = time.monotonic() + 120.0
-        while "serving" not in (tmp_path / "machine.log").read_text(errors="replace"):
-            assert procs[0].poll() is None, (tmp_path / "machine.log").read_text(errors="replace")
-            assert time.monotonic() < deadline, "the machine process did not start serving"
-            time.sleep(0.2)
-        procs.append(subprocess.Popen(
-            [str(package_executable("twincat_bridge", env)), "--ros-args", "-p", f"ip:=127.0.0.1:{port}",
-             "-p", "timestamp.epoch:=unix", "-p", "cycle_time:=0.005", "-p", "y1.velocity:=''", "-p", "y1.effort:=''",
-             "-p", "y2.velocity:=''", "-p", "y2.effort:=''", "-p", "x3.velocity:=''", "-p", "x3.effort:=''"],
-            env=env, stdout=logs["bridge"], stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
-        # The PLC clock is the run's machine time (ns from 0, epoch unix), so the calibration runs on a sim clock that
-        # waits for it: it reports (and the clock starts) only once every input of it has a publisher.
-        deadline = time.monotonic() + 60.0
-        while "frames served" not in (tmp_path / "machine.log").read_text(errors="replace"):
-            assert procs[1].poll() is None, (tmp_path / "bridge.log").read_text(errors="replace")
-            assert time.monotonic() < deadline, "the bridge did not read every frame"
-            time.sleep(0.2)
-        procs.append(subprocess.Popen(
-            [str(package_executable("calibration", env)), "--ros-args", "--params-file", str(design),
-             "-p", f"output_dir:={results}", "-p", "use_sim_time:=true"], env=env, stdout=logs["calibration"],
-            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
-        procs.append(subprocess.Popen(
-            [str(package_executable("sim_clock", env)), "--ros-args", "-p", "participants:=['/calibration']"],
-            env=env, stdout=logs["sim_clock"], stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
-        deadline = time.monotonic() + 150.0
-        while not list(results.glob("pivot_distance_*.yaml")):
-            for proc, name in zip(procs, names, strict=True):
-                assert proc.poll() is None, f"{name} ended: " + (tmp_path / f"{name}.log").read_text(errors="replace")
-            assert time.monotonic() < deadline, "no result: " + (tmp_path / "calibration.log").read_text(
-                errors="replace")[-3000:]
-            time.sleep(0.5)
-    finally:
-        for proc in reversed(procs):
-            end_process(proc)
-        for log in logs.values():
-            log.close()
+    with running_machine(tmp_path, design, truth, SEED, outage=outage, env=env) as machine:
+        try:
+            procs.append(subprocess.Popen(
+                [str(package_executable("twincat_bridge", env)), "--ros-args", "-p", f"ip:=127.0.0.1:{machine.port}",
+                 "-p", "timestamp.epoch:=unix", "-p", "cycle_time:=0.005", "-p", "y1.velocity:=''", "-p",
+                 "y1.effort:=''", "-p", "y2.velocity:=''", "-p", "y2.effort:=''", "-p", "x3.velocity:=''", "-p",
+                 "x3.effort:=''"],
+                env=env, stdout=logs["bridge"], stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
+            # The PLC clock is the run's machine time (ns from 0, epoch unix), so the calibration runs on a sim clock
+            # that waits for it: it reports (and the clock starts) only once every input of it has a publisher.
+            machine.wait_for("frames served", 60.0, *procs)
+            procs.append(subprocess.Popen(
+                [str(package_executable("calibration", env)), "--ros-args", "--params-file", str(design),
+                 "-p", f"output_dir:={results}", "-p", "use_sim_time:=true"], env=env, stdout=logs["calibration"],
+                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
+            procs.append(subprocess.Popen(
+                [str(package_executable("sim_clock", env)), "--ros-args", "-p", "participants:=['/calibration']"],
+                env=env, stdout=logs["sim_clock"], stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
+            deadline = time.monotonic() + 150.0
+            while not list(results.glob("pivot_distance_*.yaml")):
+                for proc, name in zip(procs, names, strict=True):
+                    assert proc.poll() is None, f"{name} ended: " + (tmp_path / f"{name}.log").read_text(
+                        errors="replace")
+                assert machine.proc.poll() is None, machine.log.read_text(errors="replace")
+                assert time.monotonic() < deadline, "no result: " + (tmp_path / "calibration.log").read_text(
+                    errors="replace")[-3000:]
+                time.sleep(0.5)
+            direct = machine.direct()
+        finally:
+            for proc in reversed(procs):
+                end_process(proc)
+            for log in logs.values():
+                log.close()
     (result_file,) = results.glob("pivot_distance_*.yaml")
     result = yaml.safe_load(result_file.read_text())
-    direct = json.loads(direct_json.read_text())
     difference = abs(result["pivot_distance_m"] - direct["pivot_distance_m"])
     print(f"d_G over ADS {result['pivot_distance_m']!r} m ({result['status']}), direct "
           f"{direct['pivot_distance_m']!r} m, "
