@@ -1,4 +1,4 @@
-"""The real testbench's bring-up: twincat_bridge on your PLC and the calibration on its streams (issue 11)::
+"""The real testbench's bring-up: twincat_bridge on your PLC and the calibration on its streams::
 
     ros2 launch flexgantry_ros real_testbench.launch.py bridge_params:=my_twincat_bridge.yaml [design:=1a.yaml]
         [profile:=step|sweep] [dwells:=positions|phases] [laser:=topic|export] [output_dir:=...]

@@ -28,6 +28,7 @@ extra progress reports on its domain.
 from __future__ import annotations
 
 import argparse
+import ast
 import importlib
 import inspect
 import os
@@ -674,6 +675,25 @@ def _read_config(path: Path) -> tuple[str, dict[str, dict[str, Any]]]:
         raise ReferenceDocsError(str(exc)) from exc
 
 
+def _launch_files(launch_dir: Path) -> list[tuple[str, str, str]]:
+    """(file, what it starts, its arguments) of every launch file: the first line of its docstring, and the names
+    in ``ARGUMENTS`` of the ROS-free module it imports them from (the files themselves import ``launch``)."""
+    rows = []
+    for path in sorted(launch_dir.glob("*.launch.py")):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        doc = ast.get_docstring(tree) or ""
+        sources = [node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) and node.module
+                   and any(alias.name == "ARGUMENTS" for alias in node.names)]
+        if not doc or len(sources) != 1:
+            raise ReferenceDocsError(f"{path.name}: expected a docstring and ARGUMENTS imported from one module")
+        summary = re.sub(r"``([^`]+)``", r"`\1`", doc.splitlines()[0]).removesuffix("::").rstrip(":.")
+        arguments = importlib.import_module(sources[0]).ARGUMENTS
+        rows.append((f"`launch/{path.name}`", summary + ".", ", ".join(f"`{a.name}`" for a in arguments)))
+    if not rows:
+        raise ReferenceDocsError(f"no launch files in {launch_dir}")
+    return rows
+
+
 def _files_section(suite: Suite, config_dir: Path) -> list[str]:
     calibration = _calibration(suite)
     if any(spec.name.startswith(TRUTH_PREFIX) for spec in calibration.module.PARAMETERS):
@@ -746,6 +766,9 @@ def _files_section(suite: Suite, config_dir: Path) -> list[str]:
              "`<configuration>_truth.yaml` holds the EMULATED MACHINE TRUTH (`truth.*` parameters), read by the "
              "emulators only."), ""]
     lines += _table(("File", "Holds", "Node sections"), file_rows)
+    lines += ["", "Launch files in `launch/` (installed in `share/flexgantry_ros/launch/`: `ros2 launch flexgantry_ros "
+              "<file> name:=value ...`, `--show-args` lists the arguments):", ""]
+    lines += _table(("File", "Starts", "Arguments"), _launch_files(config_dir.parent / "launch"))
     lines += ["", "Values that differ between the configurations:", ""]
     lines += _table(("Node section", "Parameter", "Unit", *configurations),
                     [(_section(s), f"`{n}`", unit(s, n) or "—", *(_value(v[c]) if c in v else "—"

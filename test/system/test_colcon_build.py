@@ -288,8 +288,10 @@ def test_install_layout_is_what_ros2_run_relies_on(workspace: Workspace) -> None
     for config in CONFIGURATIONS:
         assert (share / "config" / f"{config}.yaml").is_file()
         assert (share / "config" / f"{config}_truth.yaml").is_file()
-    launch_file = Path("launch") / "testbench.launch.py"
-    assert (share / launch_file).read_text() == (REPO / launch_file).read_text()
+    launch_files = sorted(p.relative_to(REPO) for p in (REPO / "launch").glob("*.launch.py"))
+    assert [p.name for p in launch_files] == ["real_testbench.launch.py", "testbench.launch.py"]
+    for launch_file in launch_files:
+        assert (share / launch_file).read_text() == (REPO / launch_file).read_text()
     assert (ws.prefix / "share" / "ament_index" / "resource_index" / "packages" / PACKAGE).is_file()
     # Built as a ROS package (colcon-ros' ament_python task, not colcon-core's plain python one): the hook that
     # puts the prefix on AMENT_PREFIX_PATH, and the run dependencies read from package.xml.

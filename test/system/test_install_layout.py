@@ -38,9 +38,11 @@ def test_ament_index_resolves_the_package(ament_prefix: Path) -> None:
     for config in CONFIGURATIONS:
         assert (share / "config" / f"{config}.yaml").is_file()
         assert (share / "config" / f"{config}_truth.yaml").is_file()
-    # Where ros2 launch flexgantry_ros testbench.launch.py finds it.
-    launch_file = Path("launch") / "testbench.launch.py"
-    assert (share / launch_file).read_text() == (REPO / launch_file).read_text()
+    # Where ros2 launch flexgantry_ros <name>.launch.py finds them: the emulated and the real testbench's.
+    launch_files = sorted(p.relative_to(REPO) for p in (REPO / "launch").glob("*.launch.py"))
+    assert [p.name for p in launch_files] == ["real_testbench.launch.py", "testbench.launch.py"]
+    for launch_file in launch_files:
+        assert (share / launch_file).read_text() == (REPO / launch_file).read_text()
 
 
 @pytest.mark.parametrize("name", (*NODES, "experiment"))
