@@ -141,9 +141,9 @@ def main(argv: list[str]) -> int:
                            strict=True)]
     # The same data with the dwells detected in the positions, as a calibration without phase events sees them.
     params = from_values(CalibrationParams, node_parameters(load_params_files([design]), CALIBRATION_NODE))
-    run, _ = calibrate(dataclasses.replace(params, dwell_source="positions"), direct.events, direct.drives,
-                       readings.kept_ns, readings.yaw)
-    positions = run.conclude().document
+    run, progress = calibrate(dataclasses.replace(params, dwell_source="positions"), direct.events, direct.drives,
+                              readings.kept_ns, readings.yaw)
+    positions = (progress.result if progress.result is not None else run.finish()).document
     result_json.write_text(json.dumps({
         "pivot_distance_m": direct.fit.pivot_distance, "pivot_distance_stderr_m": direct.fit.pivot_distance_stderr,
         "positions": {key: positions[key] for key in ("status", "pivot_distance_m", "n_samples", "dwells_detected")},
