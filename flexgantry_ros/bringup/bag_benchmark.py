@@ -14,28 +14,24 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import statistics
 import sys
 import tempfile
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
-
-import yaml
 
 from flexgantry_ros.bringup.benchmark import machine
 from flexgantry_ros.bringup.experiment import RunOptions, RunResult, run
 from flexgantry_ros.bringup.processes import package_share, raise_on_stop_signals
+from flexgantry_ros.bringup.soak import repetitions_for, soak_design
 from flexgantry_ros.core.io.bag_calibration import PivotDistanceFromBag, calibrate_bag
-from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
-from flexgantry_ros.core.parameters import from_values
-from flexgantry_ros.core.protocols.generator import TrajectoryGeneratorParams
-from flexgantry_ros.core.testbench import NODES, configuration_files
+from flexgantry_ros.core.io.params_files import load_params_files
+from flexgantry_ros.core.paper import CONFIGURATIONS
+from flexgantry_ros.core.testbench import configuration_files
 
 HOUR_S = 3600.0
-
-TRAJECTORY_GENERATOR = next(role for role in NODES if role.executable == "trajectory_generator")
 
 
 def _ratio(result: RunResult) -> float:
@@ -62,29 +58,57 @@ def recording_pairs(base: dict[str, object], pairs: int, output_dir: Path) -> li
 
 def hour_design(design: Path, path: Path) -> tuple[Path, float]:
     """``design`` with as many repetitions of the profile as make at least an hour; returns it and its duration."""
-    document = yaml.safe_load(design.read_text())
-    section = document["/trajectory_generator"]["ros__parameters"]
-    fqn = TRAJECTORY_GENERATOR.fqn
-    params = from_values(TrajectoryGeneratorParams, node_parameters(load_params_files([design]), fqn), fqn)
-    repetitions, duration = 0, 0.0
-    while duration < HOUR_S:
-        repetitions += 1
-        duration = dataclasses.replace(params, repetitions=repetitions).plan().duration
-    section["repetitions"] = repetitions
-    path.write_text(yaml.safe_dump(document, sort_keys=False))
-    return path, duration
+    repetitions, duration = repetitions_for(design, HOUR_S)
+    return soak_design(design, repetitions, path), duration
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    raise_on_stop_signals()
+@dataclass(frozen=True)
+class RecordingOverhead:
+    """What recording cost over the pairs: the median ratios to real time, plain and recorded, the fraction of the
+    speed recording costs (from the medians, and per pair), and whether every run identified the same d_G."""
+
+    plain: float
+    recorded: float
+    cost: float
+    per_pair: tuple[float, ...]
+    same_result: bool
+
+    def line(self) -> str:
+        return (f"median {self.plain:.1f}x plain, {self.recorded:.1f}x recorded: recording costs "
+                f"{100 * self.cost:.1f} % of the speed (per pair: "
+                f"{', '.join(f'{100 * c:+.1f} %' for c in self.per_pair)}); same d_G in every run: "
+                f"{'yes' if self.same_result else 'NO'}")
+
+
+def recording_overhead(pairs: Sequence[tuple[RunResult, RunResult]]) -> RecordingOverhead:
+    """`RecordingOverhead` of (plain, recorded) runs."""
+    plain = [_ratio(p) for p, _ in pairs]
+    recorded = [_ratio(r) for _, r in pairs]
+    return RecordingOverhead(
+        statistics.median(plain), statistics.median(recorded),
+        1 - statistics.median(recorded) / statistics.median(plain),
+        tuple(1.0 - r / p for p, r in zip(plain, recorded, strict=True)),
+        all(p.result["pivot_distance_m"] == r.result["pivot_distance_m"] for p, r in pairs))
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    """The command line (exit code 2 and one error line for a bad one, before any process starts)."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--config", default="1a")
+    parser.add_argument("--config", default="1a", choices=CONFIGURATIONS)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--pairs", type=int, default=3, help="interleaved pairs of plain and recorded runs")
+    parser.add_argument("--pairs", type=int, default=3, help="interleaved pairs of plain and recorded runs (>= 1)")
     parser.add_argument("--skip-pairs", action="store_true", help="no recording-overhead runs")
     parser.add_argument("--skip-hour", action="store_true", help="no one-hour recording")
     parser.add_argument("--output-dir", type=Path, default=Path("flexgantry_benchmark"))
     a = parser.parse_args(argv)
+    if a.pairs < 1 and not a.skip_pairs:
+        parser.error(f"--pairs {a.pairs}: expected at least 1 (or --skip-pairs)")
+    return a
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    a = parse_args(argv)
+    raise_on_stop_signals()
     config = package_share() / "config"
     design, truth = configuration_files(config, a.config)
     a.output_dir.mkdir(parents=True, exist_ok=True)
@@ -95,15 +119,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"command: python -m flexgantry_ros.bringup.bag_benchmark {' '.join(argv or sys.argv[1:])}".rstrip())
     if not a.skip_pairs:
         print(f"recording every topic, configuration {a.config}, {a.pairs} interleaved pairs:")
-        pairs = recording_pairs(base, a.pairs, work)
-        plain = [_ratio(p) for p, _ in pairs]
-        recorded = [_ratio(r) for _, r in pairs]
-        per_pair = [1.0 - r / p for p, r in zip(plain, recorded, strict=True)]
-        same = all(p.result["pivot_distance_m"] == r.result["pivot_distance_m"] for p, r in pairs)
-        print(f"  median {statistics.median(plain):.1f}x plain, {statistics.median(recorded):.1f}x recorded: "
-              f"recording costs {100 * (1 - statistics.median(recorded) / statistics.median(plain)):.1f} % of the "
-              f"speed (per pair: {', '.join(f'{100 * c:+.1f} %' for c in per_pair)}); same d_G in every run: "
-              f"{'yes' if same else 'NO'}")
+        print(f"  {recording_overhead(recording_pairs(base, a.pairs, work)).line()}")
     if not a.skip_hour:
         long_design, duration = hour_design(design, work / f"{a.config}_hour.yaml")
         print(f"one-hour recording: {long_design.name}, {duration:.1f} s of machine time …", flush=True)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import math
 import os
 import platform
 import re
@@ -29,6 +30,7 @@ from pathlib import Path
 
 from flexgantry_ros.bringup.experiment import RunOptions, RunResult, run
 from flexgantry_ros.bringup.processes import package_share, raise_on_stop_signals, suite_environment
+from flexgantry_ros.core.paper import CONFIGURATIONS
 from flexgantry_ros.core.simulation.pivot_experiment import SimulationResult, simulate_pivot_experiment
 from flexgantry_ros.core.testbench import SWEEP_FILE, configuration_files
 
@@ -129,18 +131,28 @@ def _run(opts: RunOptions) -> tuple[RunResult, int, int]:
     return result, published, received
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    raise_on_stop_signals()
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    """The command line (exit code 2 and one error line for a bad one, before any process starts)."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--config", default="1a")
+    parser.add_argument("--config", default="1a", choices=CONFIGURATIONS)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--slow-rate", type=float, default=2.0, help="real-time factor of the slow run")
+    parser.add_argument("--slow-rate", type=float, default=2.0, help="real-time factor of the slow run (> 0)")
     parser.add_argument("--skip-slow", action="store_true", help="only the fast run")
     parser.add_argument("--sweep", action="store_true", help="also the Section 5.2 experiment, as fast as possible")
     parser.add_argument("--simulation-runs", type=int, default=3,
                         help="runs of the ROS-free simulation whose CPU time is averaged (>= 1)")
     parser.add_argument("--output-dir", type=Path, default=Path("flexgantry_benchmark"))
     a = parser.parse_args(argv)
+    if not (math.isfinite(a.slow_rate) and a.slow_rate > 0):
+        parser.error(f"--slow-rate {a.slow_rate}: expected a real-time factor > 0")
+    if a.simulation_runs < 1:
+        parser.error(f"--simulation-runs {a.simulation_runs}: expected at least 1")
+    return a
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    a = parse_args(argv)
+    raise_on_stop_signals()
     config = package_share() / "config"
     design, truth = configuration_files(config, a.config)
     base = dict(design=design, truth=truth, configuration=a.config, seed=a.seed, output_dir=a.output_dir,
@@ -159,11 +171,11 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"{cpu / rec * 1e6:.0f} us (all processes)")
     d_fast = fast.result["pivot_distance_m"]
     print(f"  identified d_G = {d_fast} m from {fast.result['n_samples']} samples")
-    simulated, sim_cpu = simulation_speed(design, truth, a.seed, max(a.simulation_runs, 1))
+    simulated, sim_cpu = simulation_speed(design, truth, a.seed, a.simulation_runs)
     sim_ratio = simulated.machine_time / sim_cpu
     same_as_suite = "the same as" if simulated.fit.pivot_distance == float(d_fast) else "NOT"
     print(f"ROS-free simulation (simulate_pivot_experiment, one process): {simulated.machine_time:.1f} s of machine "
-          f"time in {sim_cpu:.3f} s of CPU (mean of {max(a.simulation_runs, 1)} runs) = {sim_ratio:.0f}x; d_G = "
+          f"time in {sim_cpu:.3f} s of CPU (mean of {a.simulation_runs} runs) = {sim_ratio:.0f}x; d_G = "
           f"{simulated.fit.pivot_distance!r} m ({same_as_suite} the suite's)")
     print(f"  the suite runs at {fast.sim_time / fast.wall_time / sim_ratio:.1%} of the simulation's speed")
     if a.sweep:

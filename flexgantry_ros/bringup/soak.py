@@ -2,6 +2,7 @@
 processes with the recorder on, each process's resident memory sampled (issue 13, README "Speed")::
 
     python -m flexgantry_ros.bringup.soak [--config 1a] [--hours 10] [--period 5] [--output-dir DIR] [--no-record]
+    python -m flexgantry_ros.bringup.soak --summarize DIR/memory.csv
 
 The experiment is the configuration's step profile with ``repetitions`` raised until it lasts at least ``--hours``
 of machine time (a design params file written beside the results, the only change). While the main job's runner
@@ -10,7 +11,8 @@ of machine time (a design params file written beside the results, the only chang
 wall and the machine time. At the end: ``memory.png`` (each process's RSS over machine time), and per process the
 RSS after the first tenth of the run, at the end, and the growth per hour of machine time in between (a bounded
 history shows as a flat line after the start; a leak as a slope). Exit codes as the main job's: 0 a complete
-result, 3 a partial one (the memory figures are written all the same), 1 an error.
+result, 3 a partial one (the memory figures are written all the same), 1 an error. ``--summarize`` prints the
+table and writes the figure of an earlier run's ``memory.csv`` (beside it), without running anything.
 """
 
 from __future__ import annotations
@@ -107,7 +109,7 @@ class MemorySampler:
     path: Path
     period: float
     started: float = field(default_factory=time.monotonic)
-    rows: list[tuple[float, float, str, int]] = field(default_factory=list)
+    rows: list[Sample] = field(default_factory=list)
     _next: float = 0.0
 
     def __call__(self, machine_time: float) -> None:
@@ -123,8 +125,31 @@ class MemorySampler:
     def write(self) -> None:
         with self.path.open("w", newline="", encoding="utf-8") as f:
             writer = csv.writer(f)
-            writer.writerow(("wall_s", "machine_s", "process", "rss_kib"))
+            writer.writerow(COLUMNS)
             writer.writerows(self.rows)
+
+
+#: One memory sample: wall time (s since the start), machine time (s), process, resident memory (KiB).
+Sample = tuple[float, float, str, int]
+
+#: The columns of ``memory.csv``.
+COLUMNS = ("wall_s", "machine_s", "process", "rss_kib")
+
+
+def read_samples(path: Path) -> list[Sample]:
+    """The samples of a ``memory.csv`` as `MemorySampler` writes it (ValueError naming the line if one is not)."""
+    with path.open(newline="", encoding="utf-8") as f:
+        reader = csv.reader(f)
+        if tuple(next(reader, ())) != COLUMNS:
+            raise ValueError(f"{path}: expected the header {','.join(COLUMNS)}")
+        rows = []
+        for number, row in enumerate(reader, start=2):
+            try:
+                wall, machine, process, rss = row
+                rows.append((float(wall), float(machine), process, int(rss)))
+            except ValueError:
+                raise ValueError(f"{path}:{number}: expected wall_s,machine_s,process,rss_kib, got {row}") from None
+    return rows
 
 
 @dataclass(frozen=True)
@@ -139,7 +164,7 @@ class Growth:
     slope_mib_per_h: float
 
 
-def growth(rows: Sequence[tuple[float, float, str, int]]) -> list[Growth]:
+def growth(rows: Sequence[Sample]) -> list[Growth]:
     """`Growth` of every process in the samples."""
     import numpy as np
 
@@ -156,7 +181,7 @@ def growth(rows: Sequence[tuple[float, float, str, int]]) -> list[Growth]:
     return out
 
 
-def plot(rows: Sequence[tuple[float, float, str, int]], path: Path, title: str) -> None:
+def plot(rows: Sequence[Sample], path: Path, title: str) -> None:
     """Each process's RSS over machine time (PNG)."""
     import matplotlib
 
@@ -178,8 +203,16 @@ def plot(rows: Sequence[tuple[float, float, str, int]], path: Path, title: str) 
     plt.close(figure)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    raise_on_stop_signals()
+def summary_lines(rows: Sequence[Sample]) -> list[str]:
+    """The table of every process's memory (`growth`): after the first tenth, at the end, peak, growth per hour."""
+    lines = [f"{'process':32s}{'after 10 % (MiB)':>18s}{'end (MiB)':>12s}{'peak (MiB)':>12s}{'MiB/h':>9s}"]
+    lines += [f"{g.process:32s}{g.early_mib:18.1f}{g.end_mib:12.1f}{g.peak_mib:12.1f}{g.slope_mib_per_h:9.2f}"
+              for g in growth(rows)]
+    return lines
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    """The command line (exit code 2 and one error line for a bad one)."""
     parser = argparse.ArgumentParser(prog="soak", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", default="1a", choices=CONFIGURATIONS, help="paper configuration (default 1a)")
@@ -189,9 +222,36 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--output-dir", type=Path, default=Path("flexgantry_output") / "soak")
     parser.add_argument("--no-record", action="store_true", help="without the recorder")
     parser.add_argument("--domain-id", type=int)
+    parser.add_argument("--summarize", type=Path, metavar="CSV",
+                        help="only summarize an earlier run's memory.csv (table and figure), run nothing")
     a = parser.parse_args(argv)
     if not (math.isfinite(a.hours) and a.hours > 0) or not (math.isfinite(a.period) and a.period > 0):
         parser.error("--hours and --period must be > 0")
+    return a
+
+
+def summarize(path: Path) -> int:
+    """``--summarize``: the table of ``path`` printed, its figure ``memory.png`` written beside it."""
+    try:
+        rows = read_samples(path)
+    except (OSError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    if not rows:
+        print(f"error: {path} holds no samples", file=sys.stderr)
+        return 1
+    plot(rows, path.with_name("memory.png"), f"{path}: resident memory over "
+         f"{max(r[1] for r in rows) / 3600.0:.1f} h of machine time")
+    print("\n".join(summary_lines(rows)))
+    print(f"figure {path.with_name('memory.png')}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    a = parse_args(argv)
+    if a.summarize is not None:
+        return summarize(a.summarize)
+    raise_on_stop_signals()
     a.output_dir.mkdir(parents=True, exist_ok=True)
     design, truth = configuration_files(package_share() / "config", a.config)
     repetitions, machine = repetitions_for(design, a.hours * 3600.0)
@@ -221,9 +281,7 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"{outcome.result.get('n_samples', '?')} samples ({outcome.result.get('status', '?')})")
     plot(sampler.rows, a.output_dir / "memory.png",
          f"Configuration {a.config}: resident memory over {outcome.sim_time / 3600.0:.1f} h of machine time")
-    print(f"{'process':32s}{'after 10 % (MiB)':>18s}{'end (MiB)':>12s}{'peak (MiB)':>12s}{'MiB/h':>9s}")
-    for g in growth(sampler.rows):
-        print(f"{g.process:32s}{g.early_mib:18.1f}{g.end_mib:12.1f}{g.peak_mib:12.1f}{g.slope_mib_per_h:9.2f}")
+    print("\n".join(summary_lines(sampler.rows)))
     print(f"samples {sampler.path}, figure {a.output_dir / 'memory.png'}")
     if partial is not None:
         print(f"PARTIAL: {partial}", file=sys.stderr)
