@@ -6,9 +6,11 @@ positions, the recorder for a laser export) and one clear line for each bad argu
 are started as launch_ros starts them against the test PLC (test/system/machine_behind_plc.py: a short Section 5.1
 run of configuration 1a, its Y drives' encoder frames as PLC symbols over real ADS on 127.0.0.1, the laser's yaw
 on ``/laser_interferometer/yaw`` as a laser driver publishes it), with a copy of the installed
-``config/twincat_bridge.yaml`` as the user's params file: the calibration, ended by ``~/fit`` as on the machine,
-identifies from the bridge's streams the d_G of the same run calibrated directly with dwells from the positions, to
-the last digit; and one ``~/write_correction`` call writes a table file into the PLC, read back equal.
+``config/twincat_bridge.yaml`` as the user's params file. The PLC waits at its first sample until the calibration
+logs that it receives every input (as an operator starts the experiment once the bring-up is up); then the
+calibration, ended by ``~/fit`` as on the machine, identifies from the bridge's streams the d_G of the same run
+calibrated directly with dwells from the positions, to the last digit; and one ``~/write_correction`` call writes a
+table file into the PLC, read back equal.
 """
 
 from __future__ import annotations
