@@ -78,6 +78,10 @@ CASES = {
     "1a Section 5.2, a table per direction": (
         {"experiment": "sweep", "p1": "1.397", "correction_mode": "directional"},
         ["--section", "5.2", "--p1", "1.397", "--correction", "directional"]),
+    # The clock's step and lag by the rate when not given (ClockOptions.paced), as the runner resolves them.
+    "1a Section 5.1 at real time": ({"rate": "1.0"}, ["--section", "5.1", "--rate", "1"]),
+    "1a Section 5.1 at real time, a lag": ({"rate": "1.0", "lag": "4.0"},
+                                           ["--section", "5.1", "--rate", "1", "--lag", "4"]),
 }
 
 
