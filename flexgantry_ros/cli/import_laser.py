@@ -5,22 +5,24 @@ Usage::
     python -m flexgantry_ros.cli.import_laser AXES_BAG LASER_CSV [--output BAG]
         [--time-column C] [--yaw-column C] [--delimiter D] [--decimal {.,,}] [--header-rows N]
         [--time-format {s,ms,us,ns,iso}] [--yaw-unit UNIT]
-        [--offset S | [--offset-range LOW HIGH] [--min-overlap F] [--max-uncertainty S]]
+        [--offset S | [--offset-range LOW HIGH] [--min-overlap F] [--max-uncertainty S]
+                      [--model {auto,step,sweep}] [--knot-spacing M]]
 
 On the real machine the laser interferometer is read by its own PC, whose clock differs from the axes'. The command
 reads the laser's time-stamped export (`flexgantry_ros.core.io.laser_import.read_laser_csv`: the columns by number
 or header name, the delimiter, decimal mark, header lines, time format and yaw unit as given), estimates the offset
-between the two clocks from the data (`flexgantry_ros.core.calibration.clock_offset.estimate_clock_offset`: the
-yaw follows x_rel = y1 − y2 of the encoders over the Section 5.1 step profile), prints it with its uncertainty,
-and writes a new bag (default: beside the axes' bag, ``<name>_laser``): the axes' bag's messages as they are, plus
-``/laser_interferometer/yaw`` stamped on the axes' clock, laser stamp + offset. ``--offset`` gives the offset
-instead of estimating it: a Section 5.2 sweep holds x_rel at 0, which does not determine it, so take the offset of
-a step experiment recorded in the same laser export. Calibrate the new bag with
+between the two clocks from the data (`flexgantry_ros.core.calibration.clock_offset.estimate_clock_offset`:
+``--model step``, the yaw follows x_rel = y1 − y2 of the encoders over the Section 5.1 step profile; ``--model
+sweep``, it follows p1·x_rel plus a curve of x_lin = (y1 + y2)/2 per direction of motion over a Section 5.2 sweep
+of both passes; ``auto``, the default, takes the sweep model when x_lin's range exceeds 10 times x_rel's), prints
+it with its uncertainty and the model used, and writes a new bag (default: beside the axes' bag,
+``<name>_laser``): the axes' bag's messages as they are, plus ``/laser_interferometer/yaw`` stamped on the axes'
+clock, laser stamp + offset. ``--offset`` gives the offset instead of estimating it. Calibrate the new bag with
 ``python -m flexgantry_ros.cli.calibrate_bag``.
 
-The offset is refused when the data do not determine it (the records do not overlap, the yaw does not follow
-x_rel, several offsets fit about equally well, the uncertainty is above ``--max-uncertainty``); the message says
-why and what would help.
+The offset is refused when the data do not determine it (the records do not overlap, the yaw does not follow the
+model, several offsets fit about equally well, or every offset searched about as well, as for a sweep of one pass,
+the uncertainty is above ``--max-uncertainty``); the message says why and what would help.
 
 Exit code: 0 the bag is written; 2 bad arguments, an export or bag that cannot be read (one ``error:`` line naming
 the file and, for the export, the line), or an offset refused.
@@ -35,6 +37,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from flexgantry_ros.core.calibration.clock_offset import (
+    MODEL_FORMULAS,
+    MODELS,
     ClockOffset,
     ClockOffsetOptions,
     OffsetUndetermined,
@@ -85,6 +89,13 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         help="least fraction of the shorter record the two must share (default %(default)s)")
     parser.add_argument("--max-uncertainty", type=float, metavar="S",
                         help="refuse an offset less certain than this, s (default: half the readings' interval)")
+    parser.add_argument("--model", default=options.model, choices=MODELS,
+                        help="step: φ = p1·x_rel + p0 (Section 5.1); sweep: φ = p1·x_rel + g_d(x_lin), a curve of "
+                             "x_lin per direction of motion (Section 5.2); auto: sweep when x_lin's range exceeds "
+                             "10 times x_rel's (default %(default)s)")
+    parser.add_argument("--knot-spacing", type=float, default=options.knot_spacing, metavar="M",
+                        help="the sweep model's curves: cubic B-spline knots every M m of x_lin (default "
+                             "%(default)s)")
     args = parser.parse_args(argv)
     if args.offset is not None and not math.isfinite(args.offset):
         parser.error(f"--offset = {args.offset}: expected a finite number of s")
@@ -111,6 +122,7 @@ def describe(estimate: ClockOffset) -> str:
         f"  from {estimate.readings} readings (interval {estimate.sample_period:.4f} s), the records sharing "
         f"{estimate.overlap:.1%} of the shorter one; offsets searched {estimate.searched[0]:+.3f} to "
         f"{estimate.searched[1]:+.3f} s",
+        f"  model: {estimate.model} (φ = {MODEL_FORMULAS[estimate.model]})",
         f"  fit: p1 = {p1:.6g} rad/m, explains {estimate.explained:.6%} "
         f"of the yaw's variance, residual rms {estimate.residual_rms:.3g} rad",
     ]
@@ -128,7 +140,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                              decimal=args.decimal, header_rows=args.header_rows, time_format=args.time_format,
                              yaw_unit=args.yaw_unit)
         options = ClockOffsetOptions(
-            min_overlap=args.min_overlap, max_uncertainty=args.max_uncertainty,
+            min_overlap=args.min_overlap, max_uncertainty=args.max_uncertainty, model=args.model,
+            knot_spacing=args.knot_spacing,
             offset_range=None if args.offset_range is None else (args.offset_range[0], args.offset_range[1]))
         laser = read_laser_csv(args.csv, fmt)
         axes = axes_record(args.bag)

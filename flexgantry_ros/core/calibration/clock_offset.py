@@ -54,6 +54,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import PchipInterpolator
+from scipy.linalg import solveh_banded
 from scipy.optimize import brentq, minimize_scalar
 
 from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
@@ -70,6 +71,22 @@ BOOTSTRAP_BLOCK = 50
 BOOTSTRAP_SEED = 11
 #: Coarse minima outside the best one's valley that are refined to find the runner-up.
 RUNNER_UP_CANDIDATES = 5
+#: The sweep model's coarse step, s (or the readings' interval, if longer): each candidate is a least-squares fit of
+#: the curves, and the valley of the true offset is wider than this (on the emulated sweeps of 1a and 2b the
+#: unexplained fraction stays within 1.4 times its least over ±1 s, and below twice it over ±4 s); its best is then
+#: refined on a grid of the readings' interval within one coarse step, before the bounded refinement.
+SWEEP_COARSE_STEP = 2.0
+#: The sweep model's bootstrap replicates (each a refinement of some 30 fits).
+SWEEP_BOOTSTRAP_REPLICATES = 20
+#: The sweep model's normal equations get this fraction of their largest diagonal entry added to the band's
+#: diagonal, so that a curve's coefficient that hardly any reading touches stays determined (near 0).
+RIDGE = 1e-10
+#: ``model: auto`` takes the sweep model when x_lin's range over the axes' record exceeds this multiple of x_rel's.
+AUTO_SWEEP_RATIO = 10.0
+#: The models (`ClockOffsetOptions.model`).
+MODELS = ("auto", "step", "sweep")
+#: What each model fits the yaw φ with.
+MODEL_FORMULAS = {"step": "p1·x_rel + p0", "sweep": "p1·x_rel + g_d(x_lin)"}
 
 
 class OffsetUndetermined(CalibrationError):
@@ -96,6 +113,15 @@ class ClockOffsetOptions:
         Largest accepted uncertainty, s; None: half the readings' median interval.
     max_encoder_gap : float
         A reading between two encoder samples further apart than this is not used, s (> 0).
+    model : str
+        ``step``: φ = p1·x_rel + p0 (Section 5.1); ``sweep``: φ = p1·x_rel + g_d(x_lin) (Section 5.2, one curve per
+        direction of motion); ``auto``: the sweep model when x_lin's range over the axes' record exceeds
+        `AUTO_SWEEP_RATIO` times x_rel's, else the step model.
+    knot_spacing : float
+        The sweep model: the interval of the curves' uniform cubic B-spline knots over x_lin, m (> 0).
+    reversal_play : float
+        The sweep model: the direction of motion is that of the last travel beyond this play (backlash) width of
+        x_lin, m (> 0; more than the machine's reversal takes to switch, less than a sweep's overrun).
     """
 
     min_overlap: float = 0.9
@@ -104,6 +130,9 @@ class ClockOffsetOptions:
     min_explained: float = 0.9
     max_uncertainty: float | None = None
     max_encoder_gap: float = 1.0
+    model: str = "auto"
+    knot_spacing: float = 0.01
+    reversal_play: float = 1e-4
 
     def __post_init__(self) -> None:
         checks: list[tuple[str, object, bool, str]] = [
@@ -115,6 +144,11 @@ class ClockOffsetOptions:
              "an interval > 0 s"),
             ("max_encoder_gap", self.max_encoder_gap,
              math.isfinite(self.max_encoder_gap) and self.max_encoder_gap > 0.0, "an interval > 0 s"),
+            ("model", self.model, self.model in MODELS, f"one of {', '.join(MODELS)}"),
+            ("knot_spacing", self.knot_spacing, math.isfinite(self.knot_spacing) and self.knot_spacing > 0.0,
+             "a length > 0 m"),
+            ("reversal_play", self.reversal_play, math.isfinite(self.reversal_play) and self.reversal_play > 0.0,
+             "a length > 0 m"),
         ]
         if self.offset_range is not None:
             low, high = self.offset_range
@@ -156,7 +190,8 @@ class ClockOffset:
     interpolation : float
         The interpolation term |τ_PCHIP − τ_linear|, s.
     coefficients : tuple of float
-        The model's coefficients at the estimate: ``(p1 rad/m, p0 rad)``.
+        The model's coefficients at the estimate: ``(p1 rad/m, p0 rad)`` (step model), ``(p1 rad/m,)`` (sweep
+        model; its curves' coefficients are not given).
     residual_rms : float
         RMS of the residuals at the estimate, rad.
     explained : float
@@ -173,6 +208,8 @@ class ClockOffset:
         The best offset outside the estimate's valley, s (None when every other candidate lies in it).
     runner_up_ratio : float
         The fraction of the yaw's variance it leaves unexplained over the estimate's (inf when there is none).
+    model : str
+        The model the estimate comes from: ``step`` or ``sweep``.
     """
 
     offset_ns: int
@@ -188,6 +225,7 @@ class ClockOffset:
     searched: tuple[float, float]
     runner_up: float | None
     runner_up_ratio: float
+    model: str = "step"
 
     @property
     def offset(self) -> float:
@@ -196,6 +234,167 @@ class ClockOffset:
 
 
 Interpolant = Callable[[NDArray[np.float64]], NDArray[np.float64]]
+
+
+class _BandedDesign:
+    """A design matrix of dense columns and a band: row i holds ``values[i, k]`` in the band's column
+    ``first[i] + k`` (the B-spline basis of the sweep model's curves), solved through its normal equations."""
+
+    def __init__(self, dense: NDArray[np.float64], first: NDArray[np.intp], values: NDArray[np.float64],
+                 width: int) -> None:
+        self.dense, self.first, self.values, self.width = dense, first, values, width
+        self.shape = (int(dense.shape[0]), int(dense.shape[1]) + width)
+
+    def __matmul__(self, coef: NDArray[np.float64]) -> NDArray[np.float64]:
+        q, band = self.dense.shape[1], self.values.shape[1]
+        block = coef[q:][self.first[:, None] + np.arange(band)]
+        return np.asarray(self.dense @ coef[:q] + (self.values * block).sum(axis=1), dtype=np.float64)
+
+    def solve(self, y: NDArray[np.float64], weights: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+        """The (weighted) least-squares coefficients from the normal equations: the band's block by a banded
+        Cholesky factorization (a column no reading touches is held at 0), the dense columns (scaled to unit rms)
+        through its Schur complement."""
+        n, q = self.dense.shape
+        band, width = self.values.shape[1], self.width
+        w = np.ones(n) if weights is None else weights
+        scale = np.sqrt((self.dense ** 2).mean(axis=0))
+        scale[scale == 0.0] = 1.0
+        dense = self.dense / scale
+        starts = width - band + 1
+        # The band's block in LAPACK's upper banded storage: banded[band - 1 + i - j, j] = block[i, j].
+        banded = np.zeros((band, width))
+        cross = np.zeros((width, q))
+        rhs = np.zeros(width)
+        for k in range(band):
+            wv = w * self.values[:, k]
+            rhs[k:k + starts] += np.bincount(self.first, wv * y, minlength=starts)
+            for c in range(q):
+                cross[k:k + starts, c] += np.bincount(self.first, wv * dense[:, c], minlength=starts)
+            for m in range(k, band):
+                banded[band - 1 - (m - k), m:m + starts] += np.bincount(self.first, wv * self.values[:, m],
+                                                                        minlength=starts)
+        diagonal = banded[band - 1]
+        unused = diagonal <= 1e-12 * diagonal.max()
+        banded[band - 1] += RIDGE * diagonal.max()  # a column few readings touch may still be degenerate
+        banded[:, unused] = 0.0
+        for offset in range(1, band):  # the entries of the unused columns' rows, too
+            banded[band - 1 - offset, offset:][unused[:-offset]] = 0.0
+        banded[band - 1, unused] = 1.0
+        cross[unused] = 0.0
+        rhs[unused] = 0.0
+        try:
+            solved = solveh_banded(banded, np.column_stack([rhs, cross]))
+        except np.linalg.LinAlgError:
+            full = np.diag(banded[band - 1])
+            for offset in range(1, band):
+                upper = np.diag(banded[band - 1 - offset, offset:], offset)
+                full += upper + upper.T
+            solved = np.linalg.lstsq(full, np.column_stack([rhs, cross]), rcond=None)[0]
+        schur = (dense * w[:, None]).T @ dense - cross.T @ solved[:, 1:]
+        coef_dense = np.linalg.solve(schur, dense.T @ (w * y) - cross.T @ solved[:, 0])
+        coef = np.concatenate([coef_dense / scale, solved[:, 0] - solved[:, 1:] @ coef_dense])
+        return coef
+
+
+Design = NDArray[np.float64] | _BandedDesign
+
+
+class _StepModel:
+    """Section 5.1: φ = p1·x_rel + p0."""
+
+    name = "step"
+    coarse_step: float | None = None
+    grid_refinement = False
+    bootstrap_replicates = BOOTSTRAP_REPLICATES
+    follows = MODEL_FORMULAS["step"]
+    needs = "x_rel must change during the record (a step profile)"
+    ambiguous = "the yaw's steps do not tell the offsets apart"
+
+    def design(self, problem: _Problem, u: NDArray[np.float64], ok: NDArray[np.bool_],
+               interp: tuple[Interpolant, Interpolant]) -> tuple[NDArray[np.bool_], Design]:
+        x1, x2 = (f(u[ok]) for f in interp)
+        return ok, np.column_stack([x1 - x2, np.ones(len(x1))])
+
+    def coarse(self, problem: _Problem, deltas: NDArray[np.float64]) -> NDArray[np.float64]:
+        """`_Problem.unexplained` at each candidate, encoders interpolated linearly, vectorized."""
+        out = np.empty(len(deltas))
+        # Candidates in chunks, each with only the readings that can fall in the axes' record for one of them: an
+        # export much longer than the axes' record costs its length once, not once per candidate.
+        t, start, end = problem.t, problem.start, problem.end
+        per_chunk = int(np.searchsorted(t, t[0] + (end - start), side="right"))
+        chunk = max(1, 2_000_000 // max(per_chunk, 1))
+        for k in range(0, len(deltas), chunk):
+            d = deltas[k:k + chunk, None]
+            i0 = int(np.searchsorted(t, start - float(d[-1, 0]), side="left"))
+            i1 = int(np.searchsorted(t, end - float(d[0, 0]), side="right"))
+            u = t[None, i0:i1] + d
+            ok = problem.valid(u.ravel()).reshape(u.shape)
+            x = np.where(ok, np.interp(u, problem.axes_t[0], problem.axes_x[0])
+                         - np.interp(u, problem.axes_t[1], problem.axes_x[1]), 0.0)
+            y = np.where(ok, problem.yaw[None, i0:i1], 0.0)
+            n = ok.sum(axis=1)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                mx, my = x.sum(axis=1) / n, y.sum(axis=1) / n
+                sxx = (np.where(ok, x - mx[:, None], 0.0) ** 2).sum(axis=1)
+                syy = (np.where(ok, y - my[:, None], 0.0) ** 2).sum(axis=1)
+                sxy = (np.where(ok, (x - mx[:, None]) * (y - my[:, None]), 0.0)).sum(axis=1)
+                rss = np.where(sxx > 0.0, syy - sxy ** 2 / sxx, syy)
+                out[k:k + chunk] = np.where((n > 3) & (syy > 0.0), np.maximum(rss, 0.0) / syy, np.inf)
+        return out
+
+
+class _SweepModel:
+    """Section 5.2: φ = p1·x_rel + g_d(x_lin), g_+ and g_− uniform cubic B-splines of x_lin = (x1 + x2)/2 (knots
+    every ``knot_spacing`` over the record's range of x_lin), d the direction of the last motion beyond
+    ``reversal_play`` (a play operator on the encoders' x_lin; readings before the first such motion are not used)."""
+
+    name = "sweep"
+    coarse_step: float | None = SWEEP_COARSE_STEP
+    grid_refinement = True
+    bootstrap_replicates = SWEEP_BOOTSTRAP_REPLICATES
+    follows = MODEL_FORMULAS["sweep"]
+    needs = ("the yaw must follow x_lin over the sweep well above the laser's noise (a curve too flat, or only "
+             "noise, does not carry the offset)")
+    ambiguous = ("a curve of x_lin fits the yaw as well at offsets one or more targets' move and dwell apart: the "
+                 "export must hold both passes of the sweep, whose correction table changes x_rel from target to "
+                 "target")
+
+    def __init__(self, axes_t: tuple[NDArray[np.float64], NDArray[np.float64]],
+                 axes_x: tuple[NDArray[np.float64], NDArray[np.float64]], options: ClockOffsetOptions) -> None:
+        self.stamps = axes_t[0]
+        x_lin = 0.5 * (axes_x[0] + np.interp(axes_t[0], axes_t[1], axes_x[1]))
+        half = 0.5 * options.reversal_play
+        state = np.zeros(len(x_lin), dtype=np.intp)
+        play, direction = float(x_lin[0]), 0
+        for i, x in enumerate(x_lin.tolist()):
+            if x - play > half:
+                play, direction = x - half, 1
+            elif play - x > half:
+                play, direction = x + half, -1
+            state[i] = direction
+        self.state = state
+        self.low = float(x_lin.min())
+        self.spacing = options.knot_spacing
+        self.intervals = max(1, math.ceil((float(x_lin.max()) - self.low) / self.spacing))
+        self.basis = self.intervals + 3
+
+    def design(self, problem: _Problem, u: NDArray[np.float64], ok: NDArray[np.bool_],
+               interp: tuple[Interpolant, Interpolant]) -> tuple[NDArray[np.bool_], Design]:
+        i = np.clip(np.searchsorted(self.stamps, u, side="right") - 1, 0, len(self.stamps) - 1)
+        direction = self.state[i]
+        ok = ok & (direction != 0)
+        x1, x2 = (f(u[ok]) for f in interp)
+        position = (0.5 * (x1 + x2) - self.low) / self.spacing
+        j = np.clip(np.floor(position).astype(np.intp), 0, self.intervals - 1)
+        s = np.clip(position - j, 0.0, 1.0)
+        values = np.column_stack([(1 - s) ** 3, 3 * s ** 3 - 6 * s ** 2 + 4, -3 * s ** 3 + 3 * s ** 2 + 3 * s + 1,
+                                  s ** 3]) / 6.0
+        first = j + np.where(direction[ok] > 0, 0, self.basis)
+        return ok, _BandedDesign((x1 - x2)[:, None], first, values, 2 * self.basis)
+
+    def coarse(self, problem: _Problem, deltas: NDArray[np.float64]) -> NDArray[np.float64]:
+        """`_Problem.unexplained` at each candidate."""
+        return np.array([problem.unexplained(float(d)) for d in deltas])
 
 
 class _Problem:
@@ -220,28 +419,33 @@ class _Problem:
             (lambda u, t=t, x=x: np.interp(u, t, x)) for t, x in zip(self.axes_t, self.axes_x, strict=True))
         self.pchip: tuple[Interpolant, Interpolant] = tuple(
             PchipInterpolator(t, x, extrapolate=False) for t, x in zip(self.axes_t, self.axes_x, strict=True))
+        model = options.model
+        if model == "auto":
+            x2 = np.interp(self.axes_t[0], self.axes_t[1], self.axes_x[1])
+            x_lin, x_rel = np.ptp(0.5 * (self.axes_x[0] + x2)), np.ptp(self.axes_x[0] - x2)
+            model = "sweep" if x_lin > AUTO_SWEEP_RATIO * x_rel else "step"
+        self.model: _StepModel | _SweepModel = (
+            _SweepModel(self.axes_t, self.axes_x, options) if model == "sweep" else _StepModel())
 
     def shift(self) -> float:
         """offset − delta, s."""
         return (self.axes_origin - self.laser_origin) / NS_PER_S
 
-    def _valid(self, u: NDArray[np.float64]) -> NDArray[np.bool_]:
+    def valid(self, u: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """The axes' times ``u`` (s) in the axes' record and between encoder samples close enough."""
         ok = (u >= self.start) & (u <= self.end)
         for t in self.axes_t:
             i = np.clip(np.searchsorted(t, u), 1, len(t) - 1)
             ok &= (t[i] - t[i - 1]) <= self.options.max_encoder_gap
         return ok
 
-    def design(self, delta: float, interp: tuple[Interpolant, Interpolant]
-               ) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+    def design(self, delta: float, interp: tuple[Interpolant, Interpolant]) -> tuple[NDArray[np.bool_], Design]:
         """The readings used at ``delta`` and the model's design matrix for them, shape (n, p)."""
         u = self.t + delta
-        ok = self._valid(u)
-        x1, x2 = (f(u[ok]) for f in interp)
-        return ok, np.column_stack([x1 - x2, np.ones(len(x1))])
+        return self.model.design(self, u, self.valid(u), interp)
 
     def fit(self, delta: float, interp: tuple[Interpolant, Interpolant], weights: NDArray[np.float64] | None = None
-            ) -> tuple[float, int, NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
+            ) -> tuple[float, int, NDArray[np.float64], NDArray[np.bool_], Design]:
         """Mean squared residual (rad²), readings, coefficients, readings used and design matrix at ``delta``;
         ``weights`` (shape (n_readings,)) count each reading so many times (a bootstrap's resample)."""
         ok, a = self.design(delta, interp)
@@ -249,6 +453,13 @@ class _Problem:
         if n <= p + 1:
             return math.inf, n, np.zeros(p), ok, a
         y = self.yaw[ok]
+        if isinstance(a, _BandedDesign):
+            w_ok = None if weights is None else weights[ok]
+            coef = a.solve(y, w_ok)
+            residual = y - a @ coef
+            if w_ok is None:
+                return float(residual @ residual) / (n - p), n, coef, ok, a
+            return float(w_ok @ residual ** 2) / max(float(w_ok.sum()) - p, 1.0), n, coef, ok, a
         if weights is None:
             coef = np.asarray(np.linalg.lstsq(a, y, rcond=None)[0], dtype=np.float64)
             residual = y - a @ coef
@@ -274,29 +485,7 @@ class _Problem:
 
     def coarse(self, deltas: NDArray[np.float64]) -> NDArray[np.float64]:
         """`unexplained` at each candidate ``delta``, encoders interpolated linearly."""
-        out = np.empty(len(deltas))
-        # Candidates in chunks, each with only the readings that can fall in the axes' record for one of them: an
-        # export much longer than the axes' record costs its length once, not once per candidate.
-        per_chunk = int(np.searchsorted(self.t, self.t[0] + (self.end - self.start), side="right"))
-        chunk = max(1, 2_000_000 // max(per_chunk, 1))
-        for k in range(0, len(deltas), chunk):
-            d = deltas[k:k + chunk, None]
-            i0 = int(np.searchsorted(self.t, self.start - float(d[-1, 0]), side="left"))
-            i1 = int(np.searchsorted(self.t, self.end - float(d[0, 0]), side="right"))
-            u = self.t[None, i0:i1] + d
-            ok = self._valid(u.ravel()).reshape(u.shape)
-            x = np.where(ok, np.interp(u, self.axes_t[0], self.axes_x[0]) - np.interp(u, self.axes_t[1],
-                                                                                        self.axes_x[1]), 0.0)
-            y = np.where(ok, self.yaw[None, i0:i1], 0.0)
-            n = ok.sum(axis=1)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                mx, my = x.sum(axis=1) / n, y.sum(axis=1) / n
-                sxx = (np.where(ok, x - mx[:, None], 0.0) ** 2).sum(axis=1)
-                syy = (np.where(ok, y - my[:, None], 0.0) ** 2).sum(axis=1)
-                sxy = (np.where(ok, (x - mx[:, None]) * (y - my[:, None]), 0.0)).sum(axis=1)
-                rss = np.where(sxx > 0.0, syy - sxy ** 2 / sxx, syy)
-                out[k:k + chunk] = np.where((n > 3) & (syy > 0.0), np.maximum(rss, 0.0) / syy, np.inf)
-        return out
+        return self.model.coarse(self, deltas)
 
 
 def estimate_clock_offset(laser_ns: ArrayLike, yaw: ArrayLike, axes: AxesRecord,
@@ -343,7 +532,11 @@ def estimate_clock_offset(laser_ns: ArrayLike, yaw: ArrayLike, axes: AxesRecord,
     if options.offset_range is not None:
         lo = max(lo, options.offset_range[0] - problem.shift())
         hi = min(hi, options.offset_range[1] - problem.shift())
-    step = max(period, (hi - lo) / MAX_COARSE_LAGS) if hi > lo else period
+    model = problem.model
+    if model.coarse_step is not None:
+        step = max(period, model.coarse_step)
+    else:
+        step = max(period, (hi - lo) / MAX_COARSE_LAGS) if hi > lo else period
     deltas = np.arange(lo, hi + 0.5 * step, step) if hi >= lo else np.empty(0)
     deltas = deltas[[problem.overlap(float(d)) >= options.min_overlap for d in deltas]]
     if len(deltas) < 3:
@@ -372,15 +565,24 @@ def estimate_clock_offset(laser_ns: ArrayLike, yaw: ArrayLike, axes: AxesRecord,
     outside = np.ones(len(msr), dtype=bool)
     outside[i0:i1 + 1] = False
 
+    # The sweep model's coarse step may exceed the readings' interval: its best is first looked for on a grid of
+    # the interval within a coarse step, and refined within an interval of that (the mean squared residual has a
+    # kink wherever the readings fall on encoder samples, once every interval).
+    center, bound = float(deltas[best]), step
+    if model.grid_refinement and step > period:
+        grid = center + period * np.arange(-math.ceil(step / period), math.ceil(step / period) + 1)
+        center = float(grid[int(np.argmin([problem.fit(float(d), problem.linear)[0] for d in grid]))])
+        bound = period
+
     def refine(center: float, interp: tuple[Interpolant, Interpolant]) -> tuple[float, float]:
-        """The offset of least mean squared residual within a coarse step of ``center``, and that residual."""
-        found = minimize_scalar(lambda d: problem.fit(float(d), interp)[0], bounds=(center - step, center + step),
+        """The offset of least mean squared residual within ``bound`` of ``center``, and that residual."""
+        found = minimize_scalar(lambda d: problem.fit(float(d), interp)[0], bounds=(center - bound, center + bound),
                                 method="bounded", options={"xatol": 1e-7})
         return float(found.x), float(found.fun)
 
-    delta, _ = refine(float(deltas[best]), problem.linear)
+    delta, _ = refine(center, problem.linear)
     least = problem.unexplained(delta)
-    delta_pchip, _ = refine(float(deltas[best]), problem.pchip)
+    delta_pchip, _ = refine(center, problem.pchip)
     variance, n, coef, ok, a = problem.fit(delta, problem.linear)
     y = phi[ok]
     residual = y - a @ coef
@@ -390,15 +592,20 @@ def estimate_clock_offset(laser_ns: ArrayLike, yaw: ArrayLike, axes: AxesRecord,
                                  f"{MIN_READINGS} are needed")
     if not explained >= options.min_explained:
         raise OffsetUndetermined(
-            f"the yaw does not follow p1·x_rel + p0 at any offset searched ({searched_range[0]:.4f} to "
+            f"the yaw does not follow {model.follows} at any offset searched ({searched_range[0]:.4f} to "
             f"{searched_range[1]:.4f} s): the best fit explains {max(explained, 0.0):.1%} of its variance "
-            f"(min_explained {options.min_explained:.0%}); x_rel must change during the record (a step profile; a "
-            "sweep holds it): give the offset")
+            f"(min_explained {options.min_explained:.0%}; {model.name} model); {model.needs}: give the offset")
 
     if best in (0, len(msr) - 1):
         raise OffsetUndetermined(
             f"the best fit lies at the end of the offsets searched ({searched_range[0]:.4f} to "
             f"{searched_range[1]:.4f} s): the offset is outside them, or not determined")
+    if i0 == 0 and i1 == len(msr) - 1:
+        raise OffsetUndetermined(
+            f"the fit is about as good at every offset searched ({searched_range[0]:.4f} to "
+            f"{searched_range[1]:.4f} s): each leaves less than {options.ambiguity_ratio} times the best's "
+            f"unexplained fraction of the yaw's variance, or the best's valley reaches both ends; "
+            f"{model.ambiguous}: give the offset, or a narrower --offset-range")
     # The coarse grid misses each minimum by up to half a step, which on a step profile costs far more than the
     # noise: the deepest coarse minima outside the valley are refined before they are compared with the best.
     runner_up: float | None = None
@@ -441,7 +648,7 @@ def estimate_clock_offset(laser_ns: ArrayLike, yaw: ArrayLike, axes: AxesRecord,
         return float(problem.fit(d, problem.linear)[0] - level)
 
     sides = []
-    for end in (delta - step, delta + step):
+    for end in (delta - bound, delta + bound):
         sides.append(abs(brentq(excess, delta, end, xtol=1e-7) - delta) if excess(end) > 0.0 else math.inf)
     statistical = max(sides)
     # And a moving-block bootstrap: resampled blocks of BOOTSTRAP_BLOCK consecutive readings keep what the readings
@@ -450,12 +657,12 @@ def estimate_clock_offset(laser_ns: ArrayLike, yaw: ArrayLike, axes: AxesRecord,
     count = len(phi)
     starts = np.arange(0, max(count - BOOTSTRAP_BLOCK, 0) + 1)
     replicates = []
-    for _ in range(BOOTSTRAP_REPLICATES):
+    for _ in range(model.bootstrap_replicates):
         picked = rng.choice(starts, size=-(-count // BOOTSTRAP_BLOCK))
         weights = np.bincount((picked[:, None] + np.arange(BOOTSTRAP_BLOCK)).ravel().clip(0, count - 1),
                               minlength=count).astype(float)
         found = minimize_scalar(lambda d, w=weights: problem.fit(float(d), problem.linear, w)[0],
-                                bounds=(delta - step, delta + step), method="bounded", options={"xatol": 1e-7})
+                                bounds=(delta - bound, delta + bound), method="bounded", options={"xatol": 1e-7})
         replicates.append(float(found.x))
     statistical = max(statistical, float(np.std(replicates, ddof=1)))
     interpolation = abs(delta_pchip - delta)
@@ -464,9 +671,11 @@ def estimate_clock_offset(laser_ns: ArrayLike, yaw: ArrayLike, axes: AxesRecord,
     if not uncertainty <= max_uncertainty:
         raise OffsetUndetermined(
             f"the data determine the offset ({offset_ns / NS_PER_S:.4f} s) only to ±{uncertainty:.4f} s, more than "
-            f"max_uncertainty {max_uncertainty:.4f} s: the yaw's steps are too few or too noisy")
+            f"max_uncertainty {max_uncertainty:.4f} s: the yaw's "
+            f"{'steps' if model.name == 'step' else 'changes over the moves'} are too few or too noisy")
     return ClockOffset(
         offset_ns=offset_ns, uncertainty=uncertainty, statistical=statistical, interpolation=interpolation,
-        coefficients=tuple(float(c) for c in coef), residual_rms=math.sqrt(float(residual @ residual) / n),
+        coefficients=tuple(float(c) for c in (coef if model.name == "step" else coef[:1])),
+        residual_rms=math.sqrt(float(residual @ residual) / n),
         explained=explained, readings=n, overlap=problem.overlap(delta), sample_period=period,
-        searched=searched_range, runner_up=runner_up, runner_up_ratio=runner_up_ratio)
+        searched=searched_range, runner_up=runner_up, runner_up_ratio=runner_up_ratio, model=model.name)

@@ -37,9 +37,10 @@ from flexgantry_ros.core.calibration.pivot import PivotSampleSelector
 from flexgantry_ros.core.calibration.run import Progress
 from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
 from flexgantry_ros.core.io.params_files import PathLike, load_params_files, node_parameters
-from flexgantry_ros.core.machine.laser import LaserEmulator, laser_from_parameters
+from flexgantry_ros.core.machine.laser import LaserEmulator, LaserOutput, laser_from_parameters
 from flexgantry_ros.core.parameters import from_values
 from flexgantry_ros.core.protocols.generator import SetpointBatch, TrajectoryGenerator, TrajectoryGeneratorParams
+from flexgantry_ros.core.protocols.schedule import PhaseEvent
 from flexgantry_ros.core.seeds import source_seeds
 from flexgantry_ros.core.simulation.pivot_experiment import (
     TRAJECTORY_NODE,
@@ -80,6 +81,10 @@ class SweepSimulationResult:
         What the Y drives published over the whole run.
     wall_time : float
         Wall-clock time of the simulation, s.
+    events : tuple of PhaseEvent
+        The phase events the trajectory generator published, both passes.
+    readings : LaserOutput or None
+        The laser's readings over the whole run.
     """
 
     passes: tuple[SweepPass, ...]
@@ -91,6 +96,8 @@ class SweepSimulationResult:
     seed: int
     drives: Mapping[str, DriveRecord] = field(repr=False)
     wall_time: float = 0.0
+    events: tuple[PhaseEvent, ...] = field(default=(), repr=False)
+    readings: LaserOutput | None = field(default=None, repr=False)
 
 
 def simulate_sweep_experiment(
@@ -150,7 +157,7 @@ def simulate_sweep_experiment(
     published: list[SetpointBatch] = []
 
     def run(until_ns: int, setpoint_end_ns: int) -> tuple[dict[str, DriveRecord], Progress, PivotSampleSelector,
-                                                           Mapping[int, float]]:
+                                                           Mapping[int, float], LaserOutput]:
         """Drives, laser and selection from the start up to ``until_ns``; setpoints published up to the other."""
         published.append(generator.catch_up(setpoint_end_ns + generator.grid_ns))
         stamps = np.concatenate([batch.stamps_ns for batch in published])
@@ -165,7 +172,7 @@ def simulate_sweep_experiment(
         events = [event for batch in published for event in batch.events]
         calibration, progress = calibrate(params, events, records, readings.kept_ns, readings.yaw)
         return records, progress, calibration.selector, dict(zip(readings.stamps_ns.tolist(), clean.tolist(),
-                                                                 strict=True))
+                                                                 strict=True)), readings
 
     def evaluate(selector: PivotSampleSelector, phi: ArrayLike, pass_index: int,
                  exclude: Collection[int] = ()) -> SweepPass:
@@ -181,7 +188,8 @@ def simulate_sweep_experiment(
         return evaluate(selector, [clean[s] for s in selector.samples.stamps_ns.tolist()], pass_index).statistics.mean
 
     first_end = generator.setpoints.boundaries_ns[1] if passes > 1 else generator.end_ns
-    records, progress, selector, clean = run(first_end, first_end if passes > 1 else generator.end_ns + margin_ns)
+    records, progress, selector, clean, readings = run(first_end,
+                                                       first_end if passes > 1 else generator.end_ns + margin_ns)
     # The node builds the table once the first pass is decided (or, with one pass, at the end).
     if progress.table is None or progress.table.table is None:
         raise CalibrationError(progress.table.message if progress.table is not None else
@@ -191,7 +199,7 @@ def simulate_sweep_experiment(
     true_corrected = np.full(len(true_curve), np.nan)
     if passes > 1:
         generator.accept_table(table)
-        records, progress, selector, clean = run(generator.end_ns, generator.end_ns + margin_ns)
+        records, progress, selector, clean, readings = run(generator.end_ns, generator.end_ns + margin_ns)
         true_corrected = true_means(selector, clean, passes - 1)
     result = progress.result
     if result is None or result.error is not None:
@@ -206,4 +214,6 @@ def simulate_sweep_experiment(
         seed=seed,
         drives=MappingProxyType(records),
         wall_time=time.perf_counter() - started,
+        events=tuple(generator.events),
+        readings=readings,
     )
