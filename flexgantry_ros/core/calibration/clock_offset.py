@@ -32,14 +32,30 @@ encoders' own instants; and a moving-block bootstrap (`BOOTSTRAP_REPLICATES` res
 
 p1's sign is left free: no sign convention of the laser is assumed.
 
-A Y sweep (Section 5.2) holds x_rel at 0, so its yaw follows nothing of this model: its offset is refused. Fitting
-the yaw's curve over x_lin = (x1 + x2)/2 as well (a cubic B-spline, at each ``τ``) was tried on the emulated sweep
-and does not determine the offset either (README "Laser data from its own PC"); a sweep's offset comes from a step
-experiment recorded in the same laser export, or is given.
+Two models of the yaw, each a design-matrix builder under the one search, uncertainty and refusal path above
+(``ClockOffsetOptions.model``; ``auto``, the default, takes the sweep model when x_lin's range over the axes'
+record exceeds `AUTO_SWEEP_RATIO` times x_rel's, else the step model; `ClockOffset.model` says which was used):
+
+- ``step`` (Section 5.1): φ = p1·x_rel + p0, as above.
+- ``sweep`` (Section 5.2): φ = p1·x_rel + g_d(x_lin), x_lin = (x1 + x2)/2, with g_+ and g_− uniform cubic
+  B-splines of x_lin (knots every ``knot_spacing``, default 10 mm, half the sweep's target interval: the rails'
+  curve is smooth over that), one per direction of the last motion d, taken from the encoders' x_lin through a play
+  operator of width ``reversal_play`` (the machine's reversal term switches within it). A sweep's x_rel is not 0
+  in its second pass: the correction table shifts it from target to target, which the p1 term carries, so both
+  passes share one model (p1 comes out as the table's). The readings on the moves carry τ: at a wrong τ they are
+  paired with the wrong x_lin, which no curve of x_lin fits together with the dwells' readings. Solved through
+  the normal equations, banded (`_BandedDesign`). The coarse step is `SWEEP_COARSE_STEP` (each candidate is a
+  fit), its best is searched again on a grid of the readings' interval within a coarse step, and the refinement
+  and the uncertainty's searches stay within one interval of it; `SWEEP_BOOTSTRAP_REPLICATES` replicates.
+  A sweep of one pass only (or a few of its targets) is refused: its yaw is a curve of x_lin at offsets one or
+  more targets' move and dwell apart, too (no free level per dwell is fitted for the same reason: a shift by one
+  move and dwell would only relabel them); the second pass's x_rel tells them apart.
 
 The estimate is refused (`OffsetUndetermined`) when the data do not determine it: too few readings in the overlap,
-no ``τ`` with enough overlap, a best fit explaining less than ``min_explained`` of the yaw's variance (x_rel
-constant, a yaw that does not follow it), a best ``τ`` at an end of the range searched, another ``τ`` outside the
+no ``τ`` with enough overlap, a best fit explaining less than ``min_explained`` of the yaw's variance (step: x_rel
+constant, a yaw that does not follow it; sweep: a curve too flat against the noise, or only noise), a best ``τ``
+at an end of the range searched, a best one's valley that takes in every ``τ`` searched (a fit about as good at
+every offset: a sweep of one pass), another ``τ`` outside the
 best one's valley that leaves unexplained less than ``ambiguity_ratio`` times the best's fraction of the yaw's
 variance (several minima of equal depth, e.g. an export of one repetition of the profile, which fits the others as
 well), or an uncertainty above ``max_uncertainty``.
