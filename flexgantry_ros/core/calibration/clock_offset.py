@@ -307,7 +307,7 @@ class _BandedDesign:
                 full += upper + upper.T
             solved = np.linalg.lstsq(full, np.column_stack([rhs, cross]), rcond=None)[0]
         schur = (dense * w[:, None]).T @ dense - cross.T @ solved[:, 1:]
-        coef_dense = np.linalg.solve(schur, dense.T @ (w * y) - cross.T @ solved[:, 0])
+        coef_dense = np.linalg.lstsq(schur, dense.T @ (w * y) - cross.T @ solved[:, 0], rcond=None)[0]
         coef = np.concatenate([coef_dense / scale, solved[:, 0] - solved[:, 1:] @ coef_dense])
         return coef
 
@@ -441,7 +441,7 @@ class _Problem:
             x_lin, x_rel = np.ptp(0.5 * (self.axes_x[0] + x2)), np.ptp(self.axes_x[0] - x2)
             model = "sweep" if x_lin > AUTO_SWEEP_RATIO * x_rel else "step"
         self.model: _StepModel | _SweepModel = (
-            _SweepModel(self.axes_t, self.axes_x, options) if model == "sweep" else _StepModel())
+            _SweepModel((self.axes_t[0], self.axes_t[1]), self.axes_x, options) if model == "sweep" else _StepModel())
 
     def shift(self) -> float:
         """offset − delta, s."""
