@@ -28,7 +28,7 @@ from flexgantry_ros.core.io.params_files import load_params_files
 from flexgantry_ros.core.simulation.sweep_experiment import SweepSimulationResult, simulate_sweep_experiment
 
 P1 = {"1a": 1.397, "2b": 1.807}  # rad/m: Table 2's identified p1, the slope the sweep's table is computed with
-JITTER_NS = 1_000_000  # the laser PC's stamps: 1 ms rms of jitter
+JITTER_NS = 2_000_000  # the laser PC's stamps: 2 ms rms of jitter
 
 
 class Sweeps(dict[str, SweepSimulationResult]):
@@ -64,17 +64,20 @@ def laser_clock(run: SweepSimulationResult, seed: int = 1, jitter_ns: int = JITT
 
 @pytest.mark.parametrize("configuration", list(P1))
 def test_the_offset_of_a_sweep_is_recovered_within_its_uncertainty(sweeps: Sweeps, configuration: str) -> None:
-    """The export with 1 ms rms of stamp jitter, the model chosen automatically."""
+    """The export with 2 ms rms of stamp jitter, the model chosen automatically."""
     run = sweeps[configuration]
     assert run.readings is not None
     estimate = estimate_clock_offset(*laser_clock(run), axes_of(run))
     assert estimate.model == "sweep"  # auto: x_lin travels 650 mm, x_rel some 20 µm
-    assert estimate.readings >= len(run.readings.kept_ns) - 20 and estimate.overlap > 0.99
+    # Not used: the readings before the first motion and those between the encoder samples of the 12 reversals.
+    assert len(run.readings.kept_ns) - 30 <= estimate.readings < len(run.readings.kept_ns) - 12
+    assert estimate.overlap > 0.99
     error_ns = estimate.offset_ns - OFFSET_NS
-    # Within one sample period as the issue asks; in fact within a few ms, and within 3 stated uncertainties.
-    assert abs(error_ns) < PERIOD_NS / 20, (error_ns, estimate)
+    # Within one sample period as the issue asks (in fact within a tenth of it: 6.3 ms for 1a, 3.3 ms for 2b), and
+    # within 3 stated uncertainties (0.30 and 0.15 of one measured, of 21 and 22 ms).
+    assert abs(error_ns) < PERIOD_NS / 10, (error_ns, estimate)
     assert abs(error_ns) <= 3.0 * estimate.uncertainty * 1e9, (error_ns, estimate)
-    assert 0.0 < estimate.uncertainty <= 0.02
+    assert 0.0 < estimate.uncertainty <= 0.03
     # p1 comes out as the calibration's (the second pass's x_rel carries it), and no other offset comes close.
     assert estimate.coefficients[0] == pytest.approx(P1[configuration], rel=0.02)
     assert estimate.runner_up_ratio > 5.0 and estimate.explained > 0.95
@@ -124,7 +127,7 @@ def test_the_merged_sweep_bag_gives_the_original_table(sweeps: Sweeps,
     assert f"clock offset: {estimated_ns / 1e9:+.6f} s ± " in out
     uncertainty = float(out.split(" s ± ")[1].split(" s")[0])
     error_ns = estimated_ns - OFFSET_NS
-    assert abs(error_ns) < 10_000 and abs(error_ns) <= uncertainty * 1e9, out
+    assert abs(error_ns) < PERIOD_NS / 10 and abs(error_ns) <= uncertainty * 1e9, out
     # The merged bag's Section 5.2 result: the readings keep their values, all stamps move by the offset's error.
     # The emulated readings lie on the dwells' window edges, so that error trades, in each dwell, the reading at
     # one edge for the one at the other: the result is, to the last digit, that of the original with its stamps

@@ -362,7 +362,8 @@ class _StepModel:
 class _SweepModel:
     """Section 5.2: φ = p1·x_rel + g_d(x_lin), g_+ and g_− uniform cubic B-splines of x_lin = (x1 + x2)/2 (knots
     every ``knot_spacing`` over the record's range of x_lin), d the direction of the last motion beyond
-    ``reversal_play`` (a play operator on the encoders' x_lin; readings before the first such motion are not used)."""
+    ``reversal_play`` (a play operator on the encoders' x_lin; readings before the first such motion, and those
+    between the two encoder samples where it changes, are not used)."""
 
     name = "sweep"
     coarse_step: float | None = SWEEP_COARSE_STEP
@@ -398,7 +399,9 @@ class _SweepModel:
                interp: tuple[Interpolant, Interpolant]) -> tuple[NDArray[np.bool_], Design]:
         i = np.clip(np.searchsorted(self.stamps, u, side="right") - 1, 0, len(self.stamps) - 1)
         direction = self.state[i]
-        ok = ok & (direction != 0)
+        # A reading between the encoder samples where the direction changes may be either side of the machine's
+        # reversal (its yaw jumps there): not used, or its label would flip with its stamp's jitter.
+        ok = ok & (direction != 0) & (self.state[np.minimum(i + 1, len(self.stamps) - 1)] == direction)
         x1, x2 = (f(u[ok]) for f in interp)
         position = (0.5 * (x1 + x2) - self.low) / self.spacing
         j = np.clip(np.floor(position).astype(np.intp), 0, self.intervals - 1)
