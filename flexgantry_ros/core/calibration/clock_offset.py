@@ -40,7 +40,9 @@ record exceeds `AUTO_SWEEP_RATIO` times x_rel's, else the step model; `ClockOffs
 - ``sweep`` (Section 5.2): φ = p1·x_rel + g_d(x_lin), x_lin = (x1 + x2)/2, with g_+ and g_− uniform cubic
   B-splines of x_lin (knots every ``knot_spacing``, default 10 mm, half the sweep's target interval: the rails'
   curve is smooth over that), one per direction of the last motion d, taken from the encoders' x_lin through a play
-  operator of width ``reversal_play`` (the machine's reversal term switches within it). A sweep's x_rel is not 0
+  operator of width ``reversal_play`` (the machine's reversal term switches within it; the readings between the
+  two encoder samples where d changes are not used: their label would flip with their stamps' jitter, and the
+  reversal's jump of the yaw would pin the estimate to those few readings). A sweep's x_rel is not 0
   in its second pass: the correction table shifts it from target to target, which the p1 term carries, so both
   passes share one model (p1 comes out as the table's). The readings on the moves carry τ: at a wrong τ they are
   paired with the wrong x_lin, which no curve of x_lin fits together with the dwells' readings. Solved through
