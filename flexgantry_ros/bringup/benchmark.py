@@ -7,10 +7,12 @@ how fast the ROS-free simulation of the same protocol runs (`simulate_pivot_expe
 process: its ratio of machine time to CPU time, the mean of ``--simulation-runs`` runs)::
 
     python -m flexgantry_ros.bringup.benchmark [--config 1a] [--seed 0] [--slow-rate 2] [--skip-slow] [--sweep]
-                                               [--simulation-runs 3]
+                                               [--simulation-runs 3] [--clock-step 2.5] [--lag 10]
 
 ``--sweep`` also runs the Section 5.2 experiment (``config/sweep.yaml``: two passes of the Y sweep, the table
-between them) as fast as the machine allows, with the p1 the fast run identified.
+between them) as fast as the machine allows, with the p1 the fast run identified. ``--clock-step`` and ``--lag`` set
+the sim clock of the fast runs (default: the runner's as fast as possible, `flexgantry_ros.core.testbench.FAST_PACING`;
+``--clock-step 0.5 --lag 2`` is the pacing of earlier versions); the slow run keeps the defaults of its rate.
 """
 
 from __future__ import annotations
@@ -30,9 +32,12 @@ from pathlib import Path
 
 from flexgantry_ros.bringup.experiment import RunOptions, RunResult, run
 from flexgantry_ros.bringup.processes import package_share, raise_on_stop_signals, suite_environment
+from flexgantry_ros.core.clock import SimClockParams
+from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.paper import CONFIGURATIONS
+from flexgantry_ros.core.parameters import from_values
 from flexgantry_ros.core.simulation.pivot_experiment import SimulationResult, simulate_pivot_experiment
-from flexgantry_ros.core.testbench import SWEEP_FILE, configuration_files
+from flexgantry_ros.core.testbench import FAST_PACING, SWEEP_FILE, ClockOptions, configuration_files
 
 #: Messages the bare pair sends: no more than the stream history holds (qos.SENSOR_STREAM), so none can be lost.
 PAIR_MESSAGES = 10000
@@ -142,7 +147,15 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--simulation-runs", type=int, default=3,
                         help="runs of the ROS-free simulation whose CPU time is averaged (>= 1)")
     parser.add_argument("--output-dir", type=Path, default=Path("flexgantry_benchmark"))
+    parser.add_argument("--clock-step", type=float, help=f"the fast runs' sim clock step, s (default {FAST_PACING[0]})")
+    parser.add_argument("--lag", type=float, help=f"the fast runs' sim clock lag, s (default {FAST_PACING[1]})")
     a = parser.parse_args(argv)
+    fast = ClockOptions.paced(0.0, a.clock_step, a.lag)
+    try:
+        from_values(SimClockParams, {"clock_step": fast.clock_step, "lag": fast.lag}, "the sim_clock")
+    except ConfigurationError as exc:
+        parser.error(str(exc))
+    a.clock_step, a.lag = fast.clock_step, fast.lag
     if not (math.isfinite(a.slow_rate) and a.slow_rate > 0):
         parser.error(f"--slow-rate {a.slow_rate}: expected a real-time factor > 0")
     if a.simulation_runs < 1:
@@ -157,13 +170,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     design, truth = configuration_files(config, a.config)
     base = dict(design=design, truth=truth, configuration=a.config, seed=a.seed, output_dir=a.output_dir,
                 progress=False)
+    fast_clock = dict(clock_step=a.clock_step, lag=a.lag)
     print(f"machine: {machine()}")
     print(f"command: python -m flexgantry_ros.bringup.benchmark {' '.join(argv or sys.argv[1:])}".rstrip())
     pair = bare_pair_rate()
     print(f"bare rclpy publisher/subscriber pair: {pair:,.0f} messages/s")
-    fast, pub, rec = _run(RunOptions(**base))
+    fast, pub, rec = _run(RunOptions(**base, **fast_clock))
     cpu = sum(fast.cpu_seconds.values())
-    print(f"fast run: {fast.sim_time:.1f} s of machine time in {fast.wall_time:.2f} s of wall time = "
+    print(f"fast run (clock step {a.clock_step:g} s, lag {a.lag:g} s): {fast.sim_time:.1f} s of machine time in "
+          f"{fast.wall_time:.2f} s of wall time = "
           f"{fast.sim_time / fast.wall_time:.1f}x real time; CPU {cpu:.1f} s "
           f"({', '.join(f'{k} {v:.1f}' for k, v in fast.cpu_seconds.items())})")
     print(f"  messages: {pub:,} published, {rec:,} received = {rec / fast.wall_time:,.0f} received/s "
@@ -179,7 +194,7 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"{simulated.fit.pivot_distance!r} m ({same_as_suite} the suite's)")
     print(f"  the suite runs at {fast.sim_time / fast.wall_time / sim_ratio:.1%} of the simulation's speed")
     if a.sweep:
-        sweep, _, received = _run(RunOptions(**base, sweep_file=config / SWEEP_FILE,
+        sweep, _, received = _run(RunOptions(**base, **fast_clock, sweep_file=config / SWEEP_FILE,
                                              p1=float(fast.result["p1_rad_per_m"])))
         print(f"Section 5.2 run: {sweep.sim_time:.1f} s of machine time in {sweep.wall_time:.2f} s of wall time = "
               f"{sweep.sim_time / sweep.wall_time:.1f}x real time; CPU {sum(sweep.cpu_seconds.values()):.1f} s; "

@@ -15,6 +15,7 @@ from flexgantry_ros.bringup.experiment import RunResult
 from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
 from flexgantry_ros.core.parameters import from_values
 from flexgantry_ros.core.protocols.generator import TrajectoryGenerator, TrajectoryGeneratorParams
+from flexgantry_ros.core.testbench import FAST_PACING
 
 CONFIG = Path(__file__).resolve().parents[2] / "config"
 
@@ -90,6 +91,8 @@ def test_the_memory_sampler_writes_what_it_read_back(tmp_path: Path) -> None:
     (benchmark, ["--config", "3c"], "invalid choice: '3c'"),
     (benchmark, ["--slow-rate", "0"], "--slow-rate 0.0: expected a real-time factor > 0"),
     (benchmark, ["--simulation-runs", "0"], "--simulation-runs 0: expected at least 1"),
+    (benchmark, ["--clock-step", "4", "--lag", "2"], "'lag' = 2.0 s must be >= 'clock_step' = 4.0 s"),
+    (benchmark, ["--lag", "12"], "lag"),
     (bag_benchmark, ["--config", "1c"], "invalid choice: '1c'"),
     (bag_benchmark, ["--pairs", "0"], "--pairs 0: expected at least 1 (or --skip-pairs)"),
 ])
@@ -105,6 +108,10 @@ def test_bad_arguments_exit_2_with_one_error_line_before_anything_runs(
 def test_the_defaults_are_accepted() -> None:
     assert soak.parse_args([]).hours == 10.0 and soak.parse_args([]).summarize is None
     assert benchmark.parse_args([]).simulation_runs == 3
+    # The fast runs' clock: the runner's as fast as possible, or what is given (earlier versions': 0.5 s, 2 s).
+    assert (benchmark.parse_args([]).clock_step, benchmark.parse_args([]).lag) == FAST_PACING
+    given = benchmark.parse_args(["--clock-step", "0.5", "--lag", "2"])
+    assert (given.clock_step, given.lag) == (0.5, 2.0)
     assert bag_benchmark.parse_args(["--pairs", "0", "--skip-pairs"]).pairs == 0
 
 
