@@ -37,6 +37,16 @@ from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.calibration import CalibrationNode
 
 
+def call_fit(ros: Ros) -> None:
+    """Call the calibration's ~/fit and wait for a successful answer."""
+    client = ros.probe.create_client(Trigger, "/calibration/fit")
+    assert client.wait_for_service(timeout_sec=5.0)
+    future = client.call_async(Trigger.Request())
+    ros.spin_until(future.done, what="the ~/fit answer")
+    response = future.result()
+    assert response is not None and response.success, response.message
+
+
 def test_dwells_from_positions_need_no_phase_topic_and_fit_ends_the_experiment(ros: Ros, tmp_path: Path) -> None:
     events = _schedule([0.0, 5e-5, 1e-4, 1.5e-4, 5e-5])  # they only shape the data: none is published
     calibration = _calibration(ros, tmp_path, dwells__source="positions")
@@ -67,12 +77,7 @@ def test_dwells_from_positions_need_no_phase_topic_and_fit_ends_the_experiment(r
     ros.spin_for(0.5)
     assert inputs.results == []  # the data cannot show the end: no result before ~/fit
 
-    client = ros.probe.create_client(Trigger, "/calibration/fit")
-    assert client.wait_for_service(timeout_sec=5.0)
-    future = client.call_async(Trigger.Request())
-    ros.spin_until(future.done, what="the ~/fit answer")
-    response = future.result()
-    assert response is not None and response.success, response.message
+    call_fit(ros)
     ros.spin_until(lambda: bool(inputs.d) and bool(inputs.results), what="the calibration result")
     expected = core.conclude().result
     assert expected is not None
@@ -109,12 +114,7 @@ def test_fit_on_a_sweep_waiting_after_its_first_pass_publishes_the_table_first(r
         inputs.yaw.publish(msg)
     ros.spin_for(1.0)
     assert tables == [] and inputs.results == []  # the data do not show the pass's end
-    client = ros.probe.create_client(Trigger, "/calibration/fit")
-    assert client.wait_for_service(timeout_sec=5.0)
-    future = client.call_async(Trigger.Request())
-    ros.spin_until(future.done, what="the ~/fit answer")
-    response = future.result()
-    assert response is not None and response.success, response.message
+    call_fit(ros)
     ros.spin_until(lambda: bool(tables) and bool(inputs.results), what="the table and the result")
     assert len(tables) == 1
     table = correction_from_flat(list(tables[0].data), tables[0].layout.dim, data.params.p1,
