@@ -116,7 +116,7 @@ RUNNER_SUBSCRIBES = (PHASE_TOPIC, RESULT_TOPIC, PROGRESS_TOPIC)
 
 #: The sim clock's step and lag (s) when they are not given, by pace. As fast as the machine allows: long steps and
 #: the longest lag the stamps allow (10 s), so that each node computes many frames per wake-up and the nodes of the
-#: pipeline (generator, drives, laser, calibration) work at the same time; 2.3x the speed of (0.5, 2.0) on two
+#: pipeline (generator, drives, laser, calibration) work at the same time; 2.0 to 2.5x the speed of (0.5, 2.0) on two
 #: cores, with the same results to the last digit (README "Speed"). At a real-time rate: short steps, a smooth clock.
 FAST_PACING = (2.5, 10.0)
 PACED_PACING = (0.5, 2.0)
