@@ -16,10 +16,7 @@ from numpy.typing import NDArray
 
 from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CalibrationParams
 from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
-from flexgantry_ros.core.machine.laser import LaserEmulator
 from flexgantry_ros.core.parameters import from_values
-from flexgantry_ros.core.seeds import source_seeds
-from flexgantry_ros.core.simulation import pivot_experiment as sim
 from flexgantry_ros.core.simulation.sweep_experiment import SweepSimulationResult, simulate_sweep_experiment
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
@@ -75,12 +72,10 @@ def waiting_first_pass(tmp_path: Path) -> WaitingFirstPass:
     _, detected = short_sweep_files(tmp_path)
     whole = simulate_sweep_experiment(CONFIG / "1a.yaml", detected, CONFIG / "1a_truth.yaml", P1, 0)
     design = load_params_files([CONFIG / "1a.yaml", detected])
-    emulated = load_params_files([CONFIG / "1a.yaml", detected, CONFIG / "1a_truth.yaml"])
     parameters = {**node_parameters(design, CALIBRATION_NODE), "p1": P1}
     params = dataclasses.replace(from_values(CalibrationParams, node_parameters(design, CALIBRATION_NODE)), p1=P1)
-    end_ns = int(whole.drives["y1"].frame_ends_ns[-1])
-    readings = LaserEmulator(sim.laser_parameters(emulated, source_seeds(0)["laser"]), 0,
-                             sim.ground_truth(whole.drives)).catch_up(end_ns)
+    readings = whole.readings
+    assert readings is not None
     encoders = {}
     for axis in ("y1", "y2"):
         record = whole.drives[axis]

@@ -35,9 +35,8 @@ from flexgantry_ros.core.io.params_files import load_params_files, node_paramete
 from flexgantry_ros.core.paper import CONFIGURATIONS
 from flexgantry_ros.core.parameters import from_values
 from flexgantry_ros.core.protocols.generator import TrajectoryGenerator, TrajectoryGeneratorParams
+from flexgantry_ros.core.simulation.pivot_experiment import TRAJECTORY_NODE
 from flexgantry_ros.core.testbench import configuration_files
-
-TRAJECTORY_NODE = "/trajectory_generator"
 
 
 def repetitions_for(design: Path, seconds: float) -> tuple[int, float]:
@@ -275,6 +274,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     sampler(outcome.sim_time)
     sampler.write()
+    if not sampler.rows:
+        print(f"error: no process of the run was sampled ({sampler.path} holds no samples)", file=sys.stderr)
+        return 1
     d_g = float(outcome.result.get("pivot_distance_m", "nan"))
     print(f"{outcome.sim_time:.0f} s of machine time in {outcome.wall_time:.0f} s of wall time "
           f"({outcome.sim_time / outcome.wall_time:.1f}x); d_G = {d_g * 1e3:.3f} mm from "

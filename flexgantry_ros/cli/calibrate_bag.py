@@ -57,7 +57,7 @@ import yaml
 
 from flexgantry_ros.core.calibration.correction import Correction, DirectionalCorrection, write_correction_files
 from flexgantry_ros.core.calibration.dwell_detection import DWELL_SOURCES
-from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CORRECTION_MODES
+from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CORRECTION_MODES, CalibrationParams
 from flexgantry_ros.core.calibration.run import ANGULAR_EXPERIMENT, PIVOT_EXPERIMENT, correction_table_stem
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.interfaces import PHASE_TOPIC
@@ -73,6 +73,9 @@ from flexgantry_ros.core.io.params_files import load_params_files, node_paramete
 from flexgantry_ros.core.io.results import write_new_yaml
 from flexgantry_ros.core.paper import CONFIGURATIONS
 from flexgantry_ros.core.protocols.schedule import PROFILES
+
+#: The calibration's parameter defaults (where a bag's params file does not set a value).
+_DEFAULTS = CalibrationParams()
 
 
 def _default_config_dir() -> Path:
@@ -225,11 +228,11 @@ def _calibrate(args: argparse.Namespace) -> int:
             calibration["correction_mode"] = args.correction_mode
         if args.dwells is not None:
             calibration["dwells.source"] = args.dwells
-        elif has_phase_events(args.bag) is False and given.get("dwells.source", "phases") == "phases":
+        elif has_phase_events(args.bag) is False and given.get("dwells.source", _DEFAULTS.dwell_source) == "phases":
             calibration["dwells.source"] = "positions"
             notes.append(f"the bag has no phase events ({PHASE_TOPIC}): the dwells are detected in the encoder "
                          "positions (dwells.source positions, profile "
-                         f"{args.dwell_profile or given.get('dwells.profile', 'step')})")
+                         f"{args.dwell_profile or given.get('dwells.profile', _DEFAULTS.dwell_profile)})")
         if args.dwell_profile is not None:
             calibration["dwells.profile"] = args.dwell_profile
         # In the registry's order, the pivot distance first: a bag without the inputs gets its error, as ever.

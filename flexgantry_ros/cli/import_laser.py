@@ -127,7 +127,7 @@ def describe(estimate: ClockOffset) -> str:
         f"of the yaw's variance, residual rms {estimate.residual_rms:.3g} rad",
     ]
     if estimate.runner_up is not None:
-        lines.append(f"  next best offset {estimate.runner_up:+.4f} s: mean squared residual "
+        lines.append(f"  next best offset {estimate.runner_up:+.4f} s: unexplained fraction of the yaw's variance "
                      f"{estimate.runner_up_ratio:.3g} times the estimate's")
     return "\n".join(lines)
 

@@ -126,7 +126,8 @@ PACED_PACING = (0.5, 2.0)
 class ClockOptions:
     """How the sim clock paces a run (its parameters ``rate``, ``clock_step``, ``lag``; the runner's defaults).
 
-    Build it with `paced` to get the defaults of the rate (`FAST_PACING`, `PACED_PACING`).
+    Build it with `paced` to get the defaults of the rate (`FAST_PACING`, `PACED_PACING`): the fields' own defaults
+    are those of rate 0 only.
     """
 
     rate: float = 0.0

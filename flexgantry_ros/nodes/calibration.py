@@ -185,7 +185,8 @@ class CalibrationNode(GantryNode):
             concluded = self._run.conclude()
             if concluded.table is not None:
                 self._publish_table(concluded.table)
-            assert concluded.result is not None
+            if concluded.result is None:
+                raise RuntimeError("CalibrationRun.conclude gave no result")
             result = concluded.result
         self._publish_result(result)
         response.message, response.success = result.reply, result.status == "complete"

@@ -9,12 +9,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 from test_bag_calibration import T0, write_bag
-from test_laser_import import CONFIG, OFFSET_NS, PERIOD_NS, format_args, run_command, write_seconds_csv
+from test_laser_import import (
+    CONFIG,
+    OFFSET_NS,
+    PERIOD_NS,
+    axes_of,
+    format_args,
+    laser_clock,
+    run_command,
+    write_seconds_csv,
+)
 from test_pivot_calibration import Streams
 
 from flexgantry_ros.cli import import_laser as command
 from flexgantry_ros.core.calibration.clock_offset import (
-    AxesRecord,
     ClockOffsetOptions,
     OffsetUndetermined,
     estimate_clock_offset,
@@ -47,27 +55,12 @@ def sweeps() -> Sweeps:
     return Sweeps()
 
 
-def axes_of(run: SweepSimulationResult) -> AxesRecord:
-    d = run.drives
-    return AxesRecord((T0 + d["y1"].frame_ends_ns, T0 + d["y2"].frame_ends_ns),
-                      (d["y1"].measured_position, d["y2"].measured_position))
-
-
-def laser_clock(run: SweepSimulationResult, seed: int = 1, jitter_ns: int = JITTER_NS
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """The readings as the laser PC stamps them: OFFSET_NS (73.456 sample periods) behind the axes', with jitter."""
-    assert run.readings is not None
-    rng = np.random.default_rng(seed)
-    true_ns = T0 + run.readings.kept_ns
-    return true_ns - OFFSET_NS + np.round(rng.normal(0.0, jitter_ns, len(true_ns))).astype(np.int64), run.readings.yaw
-
-
 @pytest.mark.parametrize("configuration", list(P1))
 def test_the_offset_of_a_sweep_is_recovered_within_its_uncertainty(sweeps: Sweeps, configuration: str) -> None:
     """The export with 2 ms rms of stamp jitter, the model chosen automatically."""
     run = sweeps[configuration]
     assert run.readings is not None
-    estimate = estimate_clock_offset(*laser_clock(run), axes_of(run))
+    estimate = estimate_clock_offset(*laser_clock(run, jitter_ns=JITTER_NS), axes_of(run))
     assert estimate.model == "sweep"  # auto: x_lin travels 650 mm, x_rel some 20 µm
     # Not used: the readings before the first motion and those between the encoder samples of the 12 reversals.
     assert len(run.readings.kept_ns) - 30 <= estimate.readings < len(run.readings.kept_ns) - 12
@@ -147,7 +140,7 @@ def test_the_merged_sweep_bag_gives_the_original_table(sweeps: Sweeps,
 def test_a_sweep_that_does_not_determine_the_offset_is_refused(sweeps: Sweeps) -> None:
     run = sweeps["1a"]
     assert run.readings is not None
-    stamps, yaw = laser_clock(run)
+    stamps, yaw = laser_clock(run, jitter_ns=JITTER_NS)
     axes = axes_of(run)
     # A flat guideway: the yaw is only the laser's noise (0.6 µrad rms, as at rest), it follows no curve of x_lin.
     noise = np.random.default_rng(5).normal(0.0, 6e-7, len(yaw))

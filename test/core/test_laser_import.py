@@ -37,12 +37,15 @@ from flexgantry_ros.core.io.laser_import import (
 )
 from flexgantry_ros.core.io.params_files import load_params_files
 from flexgantry_ros.core.simulation.pivot_experiment import SimulationResult, simulate_pivot_experiment
+from flexgantry_ros.core.simulation.sweep_experiment import SweepSimulationResult
 from flexgantry_ros.core.timeseries import stamp_to_ns
 
 CONFIG = Path(__file__).resolve().parents[2] / "config"
 OFFSET_NS = 7_345_600_000  # laser stamp + offset = axes stamp: 73.456 sample periods of 0.1 s
 PERIOD_NS = 100_000_000  # the laser's sample period in config/1a.yaml
 JITTER_NS = 1_000_000  # the laser PC's stamps: 1 ms rms of jitter
+#: A simulation with the drives' records and the laser's readings (Section 5.1's or 5.2's).
+Recorded = SimulationResult | SweepSimulationResult
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +70,7 @@ def recorded(run: SimulationResult, tmp_path_factory: pytest.TempPathFactory) ->
     return {"original": tmp / "original", "axes": tmp / "axes", "tmp": tmp}
 
 
-def laser_clock(run: SimulationResult, seed: int = 1, jitter_ns: int = JITTER_NS) -> tuple[np.ndarray, np.ndarray]:
+def laser_clock(run: Recorded, seed: int = 1, jitter_ns: int = JITTER_NS) -> tuple[np.ndarray, np.ndarray]:
     """The readings as the laser PC stamps them: on its own clock, OFFSET_NS behind the axes', with jitter."""
     assert run.readings is not None
     rng = np.random.default_rng(seed)
@@ -181,7 +184,7 @@ def test_an_offset_given_is_applied_as_it_is(run: SimulationResult, recorded: di
     assert pivot_result(merged).document["pivot_distance_m"] == run.fit.pivot_distance
 
 
-def axes_of(run: SimulationResult) -> AxesRecord:
+def axes_of(run: Recorded) -> AxesRecord:
     d = run.drives
     return AxesRecord((T0 + d["y1"].frame_ends_ns, T0 + d["y2"].frame_ends_ns),
                       (d["y1"].measured_position, d["y2"].measured_position))

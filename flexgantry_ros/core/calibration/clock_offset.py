@@ -539,7 +539,9 @@ def estimate_clock_offset(laser_ns: ArrayLike, yaw: ArrayLike, axes: AxesRecord,
     if len(t_ns) < MIN_READINGS:
         raise OffsetUndetermined(f"{len(t_ns)} laser readings; at least {MIN_READINGS} are needed")
     for stamps, x in zip(axes.stamps_ns, axes.positions, strict=True):
-        if len(stamps) < 2 or len(stamps) != len(x):
+        if len(stamps) != len(x):
+            raise ValueError(f"an axis has {len(stamps)} encoder stamps but {len(x)} positions")
+        if len(stamps) < 2:
             raise OffsetUndetermined(f"{len(stamps)} encoder samples of an axis; at least 2 are needed")
     if np.any(np.diff(t_ns) <= 0) or any(np.any(np.diff(s) <= 0) for s in axes.stamps_ns):
         raise ValueError("stamps must be increasing")

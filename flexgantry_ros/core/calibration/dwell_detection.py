@@ -156,6 +156,7 @@ class _Axis:
         if self.runs and not self.runs[-1].closed:
             self.runs[-1].closed = self.runs[-1].at_end = True
 
+
 @dataclass
 class _Dwell:
     start_ns: int

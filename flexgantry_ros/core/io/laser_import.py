@@ -101,9 +101,9 @@ class LaserCsvFormat:
                                      f"{', '.join(YAW_UNITS)}")
         for name in ("time_column", "yaw_column"):
             value = getattr(self, name)
-            if not value.strip() or (value.strip().isdigit() and int(value) < 1):
+            if not value.strip() or (value.strip().isdecimal() and int(value) < 1):
                 raise ConfigurationError(f"{name} = {value!r} is invalid: expected a column number >= 1 or a name")
-            if not value.strip().isdigit() and self.header_rows == 0:
+            if not value.strip().isdecimal() and self.header_rows == 0:
                 raise ConfigurationError(f"{name} = {value!r} is a name, but header_rows = 0: no line holds names")
 
 
@@ -147,7 +147,7 @@ def _iso_ns(text: str) -> int:
 
 def _column(spec: str, names: list[str] | None, what: str, where: str) -> int:
     spec = spec.strip()
-    if spec.isdigit():
+    if spec.isdecimal():
         return int(spec) - 1
     assert names is not None  # LaserCsvFormat: a name needs a header line
     stripped = [n.strip() for n in names]
