@@ -21,12 +21,10 @@ from flexgantry_ros.core.calibration.run import CalibrationResult, CalibrationRu
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.io.bag_calibration import PivotDistanceFromBag, calibrate_bag
 from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
-from flexgantry_ros.core.machine.laser import LaserEmulator
 from flexgantry_ros.core.parameters import from_values
-from flexgantry_ros.core.protocols.generator import TrajectoryGenerator, TrajectoryGeneratorParams
 from flexgantry_ros.core.protocols.schedule import PhaseEvent
-from flexgantry_ros.core.seeds import source_seeds
 from flexgantry_ros.core.simulation import pivot_experiment as sim
+from flexgantry_ros.core.simulation.pivot_experiment import simulate_pivot_experiment
 from flexgantry_ros.core.simulation.sweep_experiment import simulate_sweep_experiment
 
 CONFIG = Path(__file__).resolve().parents[2] / "config"
@@ -38,30 +36,18 @@ class Recording:
     """What the emulated suite published in a Section 5.1 run (as `simulate_pivot_experiment` computes it)."""
 
     params: CalibrationParams
-    start_delay_ns: int
     data: Streams
 
 
 @pytest.fixture(scope="module")
 def step_run() -> Recording:
     """Configuration 1a, seed 0: the phase events, both Y encoders and the laser readings."""
-    design = load_params_files([CONFIG / "1a.yaml"])
-    emulated = load_params_files([CONFIG / "1a.yaml", CONFIG / "1a_truth.yaml"])
-    seeds = source_seeds(0)
-    trajectory = from_values(TrajectoryGeneratorParams, node_parameters(design, sim.TRAJECTORY_NODE))
-    generator = TrajectoryGenerator(trajectory, 0)
-    drives = sim.y_drive_parameters(emulated, seeds)
-    published = generator.catch_up(generator.end_ns + sim.setpoint_margin_ns(drives) + generator.grid_ns)
-    efforts = np.zeros(len(published.stamps_ns))
-    setpoints = {axis: sim._series(published.stamps_ns, published.positions[i], published.velocities[i], efforts)
-                 for i, axis in enumerate(("y1", "y2", "x3"))}
-    records = {axis: sim.simulate_y_drive(drives[axis], setpoints, generator.end_ns) for axis in drives}
-    readings = LaserEmulator(sim.laser_parameters(emulated, seeds["laser"]), 0,
-                             sim.ground_truth(records)).catch_up(generator.end_ns)
-    params = from_values(CalibrationParams, node_parameters(design, CALIBRATION_NODE))
-    encoders = {axis: (r.frame_ends_ns, r.measured_position) for axis, r in records.items()}
-    return Recording(params, round(trajectory.start_delay * S),
-                     Streams(list(published.events), encoders, (readings.kept_ns, readings.yaw)))
+    run = simulate_pivot_experiment(CONFIG / "1a.yaml", CONFIG / "1a_truth.yaml", 0)
+    assert run.readings is not None
+    params = from_values(CalibrationParams, node_parameters(load_params_files([CONFIG / "1a.yaml"]),
+                                                            CALIBRATION_NODE))
+    encoders = {axis: (r.frame_ends_ns, r.measured_position) for axis, r in run.drives.items()}
+    return Recording(params, Streams(list(run.events), encoders, (run.readings.kept_ns, run.readings.yaw)))
 
 
 def calibrated(params: CalibrationParams, data: Streams) -> tuple[CalibrationRun, CalibrationResult]:
