@@ -197,9 +197,12 @@ for _axis in GANTRY_JOINTS:
 SERVICE_EFFECTS: dict[str, str] = {
     "/calibration/fit": ("fit now with the samples collected so far; publish and write the result (response: d_G "
                          "or why the fit failed; `success` only for a complete result); with `dwells.source` "
-                         "positions it ends the experiment (later samples wait for `/calibration/reset`) and "
-                         "publishes the table of a sweep's first pass that this decides, before the result"),
-    "/calibration/reset": "discard the samples collected so far",
+                         "positions it ends the experiment (later samples wait for `/calibration/reset`; data "
+                         "that end before the experiment does give a partial result) and publishes the table of a "
+                         "sweep's first pass that this decides, before the result"),
+    "/calibration/reset": ("discard the samples collected so far; with `dwells.source` positions, after a sweep "
+                           "whose table was decided, the next experiment is its next pass, measured with the table "
+                           "(no table is built from it; the response says so)"),
     "/sim_clock/start": "start the clock (with `autostart` false)",
     "/twincat_bridge/write_correction": ("write the correction table (the last on `/calibration/correction_table`, "
                                          "or `table_file`) for y1 and y2 into the PLC and read it back; refused "

@@ -66,6 +66,19 @@ class WaitingFirstPass:
     encoders: dict[str, tuple[NDArray[np.int64], NDArray[np.float64]]]
     yaw: tuple[NDArray[np.int64], NDArray[np.float64]]
 
+    def corrected_pass(self) -> tuple[dict[str, tuple[NDArray[np.int64], NDArray[np.float64]]],
+                                      tuple[NDArray[np.int64], NDArray[np.float64]]]:
+        """The rest of the whole run's data, after `WAITING_NS`: the second pass, with the table (as `encoders` and
+        `yaw`)."""
+        readings = self.whole.readings
+        assert readings is not None
+        encoders = {}
+        for axis, record in self.whole.drives.items():
+            keep = record.frame_ends_ns > WAITING_NS
+            encoders[axis] = (record.frame_ends_ns[keep], record.measured_position[keep])
+        later = readings.kept_ns > WAITING_NS
+        return encoders, (readings.kept_ns[later], readings.yaw[later])
+
 
 def waiting_first_pass(tmp_path: Path) -> WaitingFirstPass:
     """The short sweep's data up to where the machine waits for the table after the first pass (module docstring)."""

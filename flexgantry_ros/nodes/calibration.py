@@ -22,7 +22,9 @@ statistics of every pass go to ``~/result`` and a YAML file.
 With ``dwells.source: positions`` (data of another controller, no trajectory generator) the node does not subscribe
 to the phase events: the run detects the dwells in the encoder positions, a dwell once its end is seen; the
 experiment has no end the node could see, so ``~/fit`` ends it: the result is final (d̄_G published when
-complete; the standstill going on, which the data end in, is no dwell), and the next samples wait for ``~/reset``.
+complete; the standstill going on, which the data end in, is no dwell; partial when the data show the experiment
+was not over), and the next samples wait for ``~/reset``; after a sweep whose table was decided, the experiment
+after ``~/reset`` is its next pass, measured with the table, and no table is built from it.
 
 All of this is decided by `flexgantry_ros.core.calibration.run.CalibrationRun`, the object the bag calibration and
 the ROS-free simulations feed too; the node converts the messages, tells the run which inputs have a publisher,
@@ -69,8 +71,8 @@ class CalibrationNode(GantryNode):
                            qos.SENSOR_STREAM, self._process)
             for axis, topic in ENCODER_TOPICS.items()]
         self._yaw_sub = self.subscribe(Vector3Stamped, YAW_TOPIC, self._on_yaw, qos.SENSOR_STREAM, self._process)
-        self._phase_sub = (None if params.dwell_source == "positions" else
-                           self.subscribe(DiagnosticArray, PHASE_TOPIC, self._on_phase, qos.EVENTS, self._process))
+        self._phase_sub = (self.subscribe(DiagnosticArray, PHASE_TOPIC, self._on_phase, qos.EVENTS, self._process)
+                           if self._run.reads_phases else None)
         self._d_pub = self.create_publisher(Float64, "~/pivot_distance", qos.LATCHED)
         self._result_pub = self.create_publisher(DiagnosticArray, "~/result", qos.LATCHED)
         self._table_pub = self.create_publisher(Float64MultiArray, "~/correction_table", qos.LATCHED)
@@ -177,25 +179,18 @@ class CalibrationNode(GantryNode):
                 logger.info(line)
 
     def _on_fit(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        # Detected dwells: the data cannot show the experiment's end, so a request for the result ends it (and
-        # decides a sweep's first pass whose last dwell the machine still stands in: its table comes first).
-        if self._phase_sub is not None:
-            result = self._run.fit()
-        else:
-            concluded = self._run.conclude()
-            if concluded.table is not None:
-                self._publish_table(concluded.table)
-            if concluded.result is None:
-                raise RuntimeError("CalibrationRun.conclude gave no result")
-            result = concluded.result
-        self._publish_result(result)
-        response.message, response.success = result.reply, result.status == "complete"
+        progress = self._run.result_now()
+        if progress.table is not None:  # a sweep's first pass this decided: its table before the result
+            self._publish_table(progress.table)
+        if progress.result is None:
+            raise RuntimeError("CalibrationRun.result_now gave no result")
+        self._publish_result(progress.result)
+        response.message, response.success = progress.result.reply, progress.result.status == "complete"
         return response
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        self._run.reset()
+        response.message = self._run.reset()
         response.success = True
-        response.message = "samples discarded"
         return response
 
 

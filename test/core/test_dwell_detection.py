@@ -17,7 +17,7 @@ from test_pivot_calibration import PARAMS, S, Streams, streams
 from flexgantry_ros.core.calibration.dwell_detection import DwellDetector
 from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CalibrationParams
 from flexgantry_ros.core.calibration.pivot import fit_samples
-from flexgantry_ros.core.calibration.run import CalibrationResult, CalibrationRun
+from flexgantry_ros.core.calibration.run import CalibrationResult, CalibrationRun, Progress
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.io.bag_calibration import PivotDistanceFromBag, calibrate_bag
 from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
@@ -259,3 +259,141 @@ def test_sweep_dwells_are_targets_when_passed_through_and_overruns_where_the_mot
     # The standstills the data begin with and end in are no dwells; the one at 15 mm reverses: an overrun.
     assert dwells == [(0, 1, 0), (1, 1, 1), (-1, 1, -1), (1, -1, 2), (0, -1, 3)]
     assert detector.dwells == 4
+
+
+def cut(data: Streams, end_ns: int) -> Streams:
+    """The streams up to ``end_ns``: the recording stopped there (or ``~/fit`` was called)."""
+    t_yaw, yaw = data.yaw
+    return Streams([e for e in data.events if e.start_ns <= end_ns],
+                   {axis: (t[t <= end_ns], x[t <= end_ns]) for axis, (t, x) in data.encoders.items()},
+                   (t_yaw[t_yaw <= end_ns], yaw[t_yaw <= end_ns]))
+
+
+#: Detected dwells of the emulated step profile: its 97 less the first and the last, which the data begin and end in.
+STEP_DWELLS = 95
+
+
+@pytest.mark.fault("results")
+@pytest.mark.parametrize("cut_s", [30.35, 169.6, 171.1, 302.5, 349.9, 392.0])
+def test_step_data_cut_off_mid_experiment_give_a_partial_result(step_run: Recording, cut_s: float) -> None:
+    positions = dataclasses.replace(step_run.params, dwell_source="positions")
+    data = cut(step_run.data, round(cut_s * S))
+    into = cut_s - max(e.start_ns for e in step_run.data.events if e.kind == "dwell" and e.start_ns <= cut_s * S) / S
+    # The drives came to rest less than dwells.min_time (1 s) before the end: they move, the experiment goes on.
+    _, result = feed_all(positions, data)
+    moving = [m for m in result.document["missing"] if m.startswith("the encoder data end while the Y drives move")]
+    assert result.status == ("partial" if into < 1.0 else "complete") and len(moving) == (into < 1.0)
+    # With the experiment's dwell count known, any cut is seen, inside a dwell too (the data then end in a long
+    # standstill, as after the experiment); only a cut inside the last dwell (from 394.6 s) loses nothing: the
+    # standstill the data end in is never a dwell.
+    _, known = feed_all(dataclasses.replace(positions, dwell_expected=STEP_DWELLS), data)
+    assert known.status == "partial" and known.pivot_distance is None
+    (count,) = [m for m in known.document["missing"] if "dwells.expected" in m]
+    assert count.startswith(f"{known.document['dwells_detected']} dwells found") and "data end before" in count
+    assert known.document["dwells_detected"] < STEP_DWELLS
+
+
+def test_the_whole_step_run_with_its_dwell_count_is_complete_with_the_same_pivot_distance(
+        step_run: Recording) -> None:
+    positions = dataclasses.replace(step_run.params, dwell_source="positions")
+    _, unknown = feed_all(positions, step_run.data)
+    _, known = feed_all(dataclasses.replace(positions, dwell_expected=STEP_DWELLS), step_run.data)
+    assert unknown.status == known.status == "complete", known.document["missing"]
+    assert known.document["dwells_detected"] == STEP_DWELLS
+    assert known.document["pivot_distance_m"] == unknown.document["pivot_distance_m"] == 0.7157588604796865
+    # A count that does not match is said too: standstills of another experiment, or a wrong parameter.
+    _, wrong = feed_all(dataclasses.replace(positions, dwell_expected=STEP_DWELLS - 1), step_run.data)
+    assert wrong.status == "partial" and any("more than the experiment has" in m for m in wrong.document["missing"])
+
+
+@pytest.mark.fault("results")
+@pytest.mark.parametrize("cut_s", [20.0, 61.0, 75.3])
+def test_a_sweep_cut_off_before_its_pass_is_whole_gives_a_partial_result(tmp_path: Path, cut_s: float) -> None:
+    data = waiting_first_pass(tmp_path)
+    whole = Streams([], data.encoders, data.yaw)
+    _, complete = feed_all(data.params, whole)
+    assert complete.status == "complete", complete.document["missing"]
+    _, result = feed_all(data.params, cut(whole, round(cut_s * S)))
+    assert result.status in ("partial", "error")
+    (problem,) = [m for m in result.document["missing"] if m.startswith("pass 0 of the sweep is not whole")]
+    assert "dwells.sweep_runs = 2 expected" in problem
+
+
+@pytest.mark.fault("results")
+def test_a_reset_forgets_the_gaps_of_the_experiment_before(step_run: Recording) -> None:
+    positions = dataclasses.replace(step_run.params, dwell_source="positions")
+    dwell = next(e for e in step_run.data.events if e.kind == "dwell" and e.dwell_index == 3)
+    data = gap(step_run.data, "y1", dwell.end_ns - 300_000_000, dwell.end_ns - 100_000_000)
+    reset_ns = dwell.end_ns + 10 * S
+    run = CalibrationRun(positions)
+    for start, end in ((0, reset_ns), (reset_ns, None)):
+        for axis, (t, x) in data.encoders.items():
+            keep = (t >= start) & ((t < end) if end is not None else True)
+            for stamp, position in zip(t[keep].tolist(), x[keep].tolist(), strict=True):
+                run.add_encoder(axis, stamp, position)
+        t, yaw = data.yaw
+        keep = (t >= start) & ((t < end) if end is not None else True)
+        for stamp, value in zip(t[keep].tolist(), yaw[keep].tolist(), strict=True):
+            run.add_yaw(stamp, value)
+        run.process(phases=False, encoders=True, yaw=True)
+        if end is not None:
+            assert any("gap" in m for m in run.fit().document["missing"])  # the first experiment's
+            run.reset()
+    result = run.end_of_input().result
+    assert result is not None and result.status == "complete", result.document["missing"]
+
+
+@pytest.mark.fault("results")
+def test_calibrate_bag_of_a_recording_stopped_mid_experiment_exits_partial_with_either_dwell_source(
+        tmp_path: Path, step_run: Recording, capsys: pytest.CaptureFixture[str]) -> None:
+    design = tmp_path / "design.yaml"
+    design.write_text((CONFIG / "1a.yaml").read_text())
+    counted = tmp_path / "counted.yaml"
+    section = "/calibration:\n  ros__parameters:\n"
+    counted.write_text(design.read_text().replace(section, f"{section}    dwells:\n      expected: {STEP_DWELLS}\n"))
+    for cut_s, params in ((169.6, design), (171.1, counted)):
+        bag = tmp_path / f"bag_{cut_s}"
+        write_bag(bag, cut(step_run.data, round(cut_s * S)))
+        for dwells in ("phases", "positions"):
+            code, out, err = run_command([str(bag), "--params", str(params), "--no-files", "--calibration",
+                                          "pivot_distance", "--dwells", dwells], capsys)
+            assert code == 3, (cut_s, dwells, out, err)  # PARTIAL, as the main job's code
+
+
+def test_the_pass_after_a_reset_that_follows_a_sweeps_table_is_its_corrected_pass(tmp_path: Path) -> None:
+    # A PLC waits after the first pass; ~/fit gives the table, the operator writes it, ~/reset, the corrected pass
+    # runs: that pass is pass 1 of the sweep, measured with the table, and no (residual) table is built from it.
+    data = waiting_first_pass(tmp_path)
+    run = CalibrationRun(data.params)
+    feed(run, data.encoders, data.yaw)
+    first = run.result_now()
+    assert first.table is not None and first.table.table is not None
+    assert first.result is not None and sorted(k for k in first.result.document if k.startswith("pass_")) == ["pass_0"]
+    assert run.reset().startswith("samples discarded; the next experiment is pass 1 of the sweep")
+    progress = feed(run, *data.corrected_pass())
+    concluded = run.result_now()
+    assert progress.table is None and concluded.table is None  # no second table
+    result = concluded.result
+    assert result is not None and result.status == "complete", result.document["missing"]
+    assert sorted(k for k in result.document if k.startswith("pass_")) == ["pass_1"]
+    assert "p1_rad_per_m" not in result.document and result.table is None
+    # The corrected pass's figures are those of the whole two-pass run's pass 1 (the positions but for nm: a target
+    # is the x_lin of its first dwell in the experiment).
+    (mine,) = result.passes
+    whole = data.whole.passes[1].statistics.to_dict()
+    ours = mine.statistics.to_dict()
+    assert np.max(np.abs(np.subtract(ours.pop("positions_m"), whole.pop("positions_m")))) < 1e-7
+    assert mine.pass_index == 1 and ours == whole
+    # The experiment after the corrected pass is a first pass again.
+    assert run.reset() == "samples discarded"
+
+
+def feed(run: CalibrationRun, encoders: dict[str, tuple[np.ndarray, np.ndarray]],
+         yaw: tuple[np.ndarray, np.ndarray]) -> Progress:
+    """Feed encoders and yaw (each stream in stamp order) and decide what can be decided."""
+    for axis, (stamps, positions) in encoders.items():
+        for stamp, position in zip(stamps.tolist(), positions.tolist(), strict=True):
+            run.add_encoder(axis, stamp, position)
+    for stamp, value in zip(*(a.tolist() for a in yaw), strict=True):
+        run.add_yaw(stamp, value)
+    return run.process(phases=False, encoders=True, yaw=True)

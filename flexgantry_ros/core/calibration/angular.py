@@ -204,7 +204,8 @@ class SweepSession:
     events and, after every `PivotSampleSelector.process`, lets it look at the selector: once the selector has
     decided every sample up to the start of the second pass (a hold event with ``pass_index`` 1), or the experiment
     is complete, the first pass is evaluated and the correction table built (`table`); `finish` evaluates every
-    pass.
+    pass. An experiment that begins with a later pass (a sweep's corrected pass measured as an experiment of its
+    own, after the one whose table it applies) builds no table: its passes are measured with one.
 
     Parameters
     ----------
@@ -229,6 +230,7 @@ class SweepSession:
         self.configuration = configuration
         self._calibration = SweepCalibration(min_runs)
         self._second_pass_ns: int | None = None
+        self._first_pass: int | None = None
         self._taken = 0
         self.table: Correction | None = None
         """The correction once the first pass is evaluated (None before, or when it failed)."""
@@ -237,8 +239,20 @@ class SweepSession:
         self.evaluated: dict[int, SweepPass] = {}
         """The passes `finish` evaluated, by index."""
 
+    @property
+    def first_pass(self) -> int:
+        """The pass the experiment began with (0 before any event)."""
+        return self._first_pass or 0
+
+    @property
+    def last_pass(self) -> int:
+        """The last pass with sweep dwells (the first pass before any)."""
+        return max(self._calibration.passes, default=self.first_pass)
+
     def add_event(self, event: PhaseEvent) -> None:
         """Take one phase event of the experiment."""
+        if self._first_pass is None:
+            self._first_pass = event.pass_index
         self._calibration.add_events([event])
         if event.kind == "hold" and event.pass_index == 1 and self._second_pass_ns is None:
             self._second_pass_ns = event.start_ns
@@ -260,7 +274,7 @@ class SweepSession:
         complete : bool
             The experiment is over (`PivotSampleSelector.complete`).
         """
-        if self.table is not None or self.error is not None:
+        if self.table is not None or self.error is not None or self.first_pass > 0:
             return False
         first_pass_done = self._second_pass_ns is not None and selector.processed_ns >= self._second_pass_ns
         if not (first_pass_done or complete):

@@ -45,6 +45,14 @@ with the pass index, as the generator's), else every run is in pass 0.
 
 Events are decided with a delay: a dwell once its end is seen (and, in a sweep, its departure), the move before it
 with it; `flush` decides the rest at the end of the data. Stamps of the two drives need not coincide.
+
+The end. The data cannot show that the experiment is over, only that it is not: `flush` records in `incomplete`
+why the data end before the experiment does (the result is then partial and says so): a sweep pass not whole (a
+target without both directions, or, with ``sweep_runs``, without that many runs in each; without it, runs of
+unequal number), another number of dwells than ``expected`` (``dwells.expected``, when the experiment's count is
+known: the one way to see data cut more than ``min_time`` into a step profile's dwell, which looks like the rest
+after the experiment), or, unless the count or a sweep's runs per pass show every dwell there, the drives still
+moving (they came to rest, within ``level_tolerance``, less than ``min_time`` before the end).
 """
 
 from __future__ import annotations
@@ -151,6 +159,19 @@ class _Axis:
         self.runs.append(new)
         self.history.append(new)
 
+    def rest(self) -> tuple[int, int] | None:
+        """(Arrival, last sample) of the rest the data end in, ns: from the first of the last runs whose positions
+        all lie within ``reach`` of the last run's (the earliest remembered, at most); None without data."""
+        if not self.history or self.last_ns is None:
+            return None
+        end = self.history[-1].mean
+        arrival = self.history[-1].start_ns
+        for run in reversed(self.history):
+            if max(abs(run.low - end), abs(run.high - end)) > self.reach:
+                break
+            arrival = run.start_ns
+        return arrival, self.last_ns
+
     def close(self) -> None:
         """The data end: the open run is closed (it lasted to the end)."""
         if self.runs and not self.runs[-1].closed:
@@ -182,46 +203,57 @@ class DwellDetector:
         Consecutive samples of a drive farther apart than this are a gap in the encoder data, ns (> 0).
     sweep_runs : int
         Runs per pass of a sweep (0: a single pass).
+    expected : int
+        Dwells the experiment has, as detected (without the standstills the data begin and end in; a sweep's target
+        dwells of all its passes); 0: not known.
 
     Feed each drive's samples in stamp order with `add` (either drive first), take the decided events with
-    `events` (as they are decided), and at the end of the data `flush`. `excluded` lists the standstills not used.
+    `events` (as they are decided), and at the end of the data `flush`. `excluded` lists the standstills not used,
+    `incomplete` (after `flush`) why the data end before the experiment does.
     """
 
     def __init__(self, profile: str, min_time: float, position_tolerance: float, level_tolerance: float,
-                 max_gap_ns: int, sweep_runs: int = 0) -> None:
+                 max_gap_ns: int, sweep_runs: int = 0, expected: int = 0) -> None:
         if profile not in PROFILES:
             raise ValueError(f"profile {profile!r} is not one of {PROFILES}")
         for name, value in (("min_time", min_time), ("position_tolerance", position_tolerance),
                             ("level_tolerance", level_tolerance), ("max_gap_ns", max_gap_ns)):
             if not value > 0:
                 raise ValueError(f"{name} = {value!r} must be > 0")
-        if sweep_runs < 0:
-            raise ValueError(f"sweep_runs = {sweep_runs} must be >= 0")
+        for name, count in (("sweep_runs", sweep_runs), ("expected", expected)):
+            if count < 0:
+                raise ValueError(f"{name} = {count} must be >= 0")
         self.profile = profile
         self.min_time_ns = round(min_time * 1e9)
         self.level_tolerance = level_tolerance
         self.sweep_runs = sweep_runs
+        self.expected = expected
         self._axes = {axis: _Axis(position_tolerance, level_tolerance, max_gap_ns) for axis in ENCODER_TOPICS}
         self.excluded: list[ExcludedStandstill] = []
-        """Standstills long enough for a dwell that bordered on a gap in the encoder data, not used."""
+        """Standstills of the experiment long enough for a dwell that bordered on a gap in the encoder data, not
+        used."""
+        self.incomplete: list[str] = []
+        """Why the data end before the experiment does (set by `flush`; empty: nothing shows it)."""
         self._pending: list[_Dwell] = []
         self._decided: collections.deque[PhaseEvent] = collections.deque()
         self._flushed = False
         self.restart()
 
-    def restart(self) -> None:
-        """Number anew from the next event (a new experiment: an opening hold, dwells, levels and targets from 0);
+    def restart(self, pass_index: int = 0) -> None:
+        """Number anew from the next event (a new experiment: an opening hold, dwells, levels and targets from 0,
+        passes from ``pass_index``: > 0 when it continues a sweep whose earlier passes were another experiment);
         the still runs seen so far are kept, unless the detector was flushed: then it starts afresh on the next
-        sample."""
+        sample. What the earlier experiment left out (`excluded`) is its own: forgotten."""
         if self._flushed:
             self._axes = {axis: _Axis(a.tolerance, a.reach, a.max_gap_ns) for axis, a in self._axes.items()}
             self._pending.clear()
-            self.excluded.clear()
             self._flushed = False
+        self.excluded.clear()
+        self.incomplete.clear()
         self._index = 0
         self._dwells = 0
         self._end_ns: int | None = None
-        self._pass = 0
+        self._pass = pass_index
         self._clusters: list[float] = []
         """The step profile's x_rel levels or the sweep's targets (x_lin), m, in the order first reached."""
         self._runs_at: collections.Counter[tuple[int, int]] = collections.Counter()
@@ -231,6 +263,11 @@ class DwellDetector:
     def dwells(self) -> int:
         """Dwells announced (with a ``dwell_index``) since the start or the last `restart`."""
         return self._dwells
+
+    @property
+    def pass_index(self) -> int:
+        """The pass the last event announced belongs to (sweep; 0 for a step profile)."""
+        return self._pass
 
     # -- input -------------------------------------------------------------------------------------------------
     def add(self, axis: str, stamp_ns: int, position: float) -> None:
@@ -248,6 +285,11 @@ class DwellDetector:
             axis.close()
         self._pair()
         self._announce(final=True)
+        pattern, count = self._pass_incomplete(), self._count_mismatch()
+        # Where the experiment's dwells are known (their count, or a sweep's runs per pass) and all there, the data
+        # may end as soon as the machine has arrived (the generator's last phase: a sweep's 0.5 s overrun).
+        whole = (self.expected > 0 and not count) or (self.sweep_runs > 0 and bool(self._runs_at) and not pattern)
+        self.incomplete = ([] if whole else self._moving_at_end()) + pattern + count
         last = [a.last_ns for a in self._axes.values() if a.last_ns is not None]
         end = max(last) if last else 0
         first = [a.first_ns for a in self._axes.values() if a.first_ns is not None]
@@ -263,6 +305,47 @@ class DwellDetector:
         """The events decided since the last call, in sequence."""
         while self._decided:
             yield self._decided.popleft()
+
+    # -- the end ----------------------------------------------------------------------------------------------
+    def _moving_at_end(self) -> list[str]:
+        """The drives move where the data end: they came to rest (within ``level_tolerance`` of where they end, the
+        least excursion that is a motion) less than ``min_time`` before the end (nothing said with data of one drive
+        only: no dwell either way)."""
+        rests = [a.rest() for a in self._axes.values()]
+        if any(rest is None for rest in rests):
+            return []
+        still_ns = min(r[1] for r in rests if r is not None) - max(r[0] for r in rests if r is not None)
+        if still_ns >= self.min_time_ns:
+            return []
+        return [f"the encoder data end while the Y drives move (at rest, within dwells.level_tolerance = "
+                f"{self.level_tolerance} m, for the last {max(still_ns, 0) / 1e9:.3f} s, less than dwells.min_time = "
+                f"{self.min_time_ns / 1e9} s): the experiment was not over"]
+
+    def _pass_incomplete(self) -> list[str]:
+        """The last pass of a sweep is not whole: a target without both directions, or runs missing."""
+        if not self._runs_at:
+            return []
+        runs = self._runs_at
+        lacking = [f"target {t} {'up' if d > 0 else 'down'}: {runs[(t, d)]}"
+                   for t in range(len(self._clusters)) for d in (1, -1)
+                   if runs[(t, d)] < (self.sweep_runs or max(runs.values()))]
+        if not lacking:
+            return []
+        expected = (f"dwells.sweep_runs = {self.sweep_runs}" if self.sweep_runs
+                    else f"{max(runs.values())}, as at other targets")
+        return [f"pass {self._pass} of the sweep is not whole: runs per target and direction ({expected} "
+                f"expected) {', '.join(lacking[:6])}{', …' if len(lacking) > 6 else ''}: the data end before the "
+                "pass does"]
+
+    def _count_mismatch(self) -> list[str]:
+        """Another number of dwells than the experiment has (``expected``; standstills left out at gaps count)."""
+        found = self._dwells + len(self.excluded)
+        if not self.expected or found == self.expected:
+            return []
+        why = ("the data end before the experiment's last dwell" if found < self.expected else
+               "more than the experiment has: standstills of another experiment, or dwells.expected is wrong")
+        return [f"{self._dwells} dwells found (and {len(self.excluded)} standstills left out at gaps) where "
+                f"dwells.expected = {self.expected}: {why}"]
 
     # -- deciding ----------------------------------------------------------------------------------------------
     def _pair(self) -> None:

@@ -83,6 +83,9 @@ class CalibrationParams:
         dwell's approach and departure are motions beyond it.
     dwell_sweep_runs : int
         Runs per pass of a sweep (0: the data hold one pass).
+    dwell_expected : int
+        Dwells an experiment has, as detected (without the standstills the data begin and end in; a sweep's target
+        dwells), when known: another number found makes the result partial; 0: not known.
     """
 
     configuration: str = param("", "label of the machine configuration (e.g. 1a), used in the result")
@@ -130,6 +133,10 @@ class CalibrationParams:
                                          name="dwells.level_tolerance")
     dwell_sweep_runs: int = param(0, "dwells.source positions, sweep: runs per pass (the next run begins the next "
                                   "pass); 0: one pass", "", 0, 1000, name="dwells.sweep_runs")
+    dwell_expected: int = param(0, "dwells.source positions: dwells an experiment has, as detected (without the "
+                                "standstills the data begin and end in; a sweep's target dwells): another number "
+                                "found makes the result partial; 0: not known", "", 0, 20001,
+                                name="dwells.expected")
 
     def __post_init__(self) -> None:
         if self.dwell_source == "positions" and self.dwell_min_time <= self.settling_time:

@@ -13,13 +13,17 @@ and, optionally, the receiver's clock when it arrived. It feeds the sample selec
 - `process`: every sample that can be decided now; once the first sweep pass is decided, the correction table
   (`TableDecision`); once the experiment is over, its result (`CalibrationResult`: status complete, partial or
   error, with what is missing; the d_G a controller may take, only from a complete result);
-- `fit`: the result now, from the samples so far (the node's ``~/fit``); `reset`: forget the experiment;
+- `fit`: the result now, from the samples so far; `result_now`: what the node's ``~/fit`` gives (`fit`, or with
+  dwells from positions `conclude`); `reset`: forget the experiment;
 - `end_of_input`: decide what is left once no stream can deliver any more (the end of a bag or of a simulation).
 
 With ``dwells.source: positions`` the phase events are not read: a
 `~flexgantry_ros.core.calibration.dwell_detection.DwellDetector` makes them from the Y encoder positions the run
 receives, and they take the same path (their decisions come later: a dwell once its end is seen; the experiment's
-``done`` at `end_of_input` or `conclude`, before which `fit` gives the result of the dwells decided so far).
+``done`` at `end_of_input` or `conclude`, before which `fit` gives the result of the dwells decided so far). Data
+that end before the experiment does (the drives moving, a sweep pass not whole, fewer than ``dwells.expected``
+dwells) give a partial result that says so. After a sweep whose table was decided, the experiment after `reset`
+continues its pass numbering: it is the pass measured with that table, and no table is built from it.
 
 p1 for the table is chosen when a sweep starts: the ``p1`` parameter when > 0, else the Section 5.1 result file
 ``pivot_result_file``, else the run's own last Section 5.1 fit. With ``write_files``, results and tables are
@@ -280,20 +284,37 @@ class CalibrationRun:
         self._sources: dict[str, set[str]] = {}
         self._detector = (None if params.dwell_source != "positions" else DwellDetector(
             params.dwell_profile, params.dwell_min_time, params.dwell_position_tolerance,
-            params.dwell_level_tolerance, seconds_to_ns(params.max_encoder_gap), params.dwell_sweep_runs))
+            params.dwell_level_tolerance, seconds_to_ns(params.max_encoder_gap), params.dwell_sweep_runs,
+            params.dwell_expected))
+        self._session: SweepSession | None = None
         self.reset()
 
-    def reset(self) -> None:
+    @property
+    def reads_phases(self) -> bool:
+        """Whether the run takes the trajectory generator's phase events (not with dwells from positions, which it
+        detects itself): whoever feeds it need not subscribe to them or read them."""
+        return self._detector is None
+
+    def reset(self) -> str:
         """Forget the experiment (phases, kept samples, counts); measurements not yet decided and the own Section
         5.1 fit (a later sweep's p1) are kept; with dwells from positions, the next detected event opens a new
-        experiment."""
+        experiment, which continues a sweep whose table was decided (its passes numbered on: the pass measured with
+        the table, from which none is built). Returns what was done, in one line."""
         self._selector.reset()
+        message = "samples discarded"
         if self._detector is not None:
-            self._detector.restart()
+            session = self._session
+            next_pass = 0 if session is None or session.table is None else session.last_pass + 1
+            self._detector.restart(next_pass)
+            if next_pass:
+                message += (f"; the next experiment is pass {next_pass} of the sweep, measured with its correction "
+                            "table (no table is built from it; restart the calibration to measure a first pass "
+                            "anew)")
         self._forget()
+        return message
 
     def _forget(self) -> None:
-        self._session: SweepSession | None = None
+        self._session = None
         self._finished = False
         self._missing_warned = 0
 
@@ -433,6 +454,12 @@ class CalibrationRun:
         progress = self.end_of_input()
         return progress if progress.result is not None else dataclasses.replace(progress, result=self.finish())
 
+    def result_now(self) -> Progress:
+        """The result asked for now (the node's ``~/fit``): with phase events the result from the samples so far,
+        the experiment going on (`fit`); with dwells from positions the experiment ends (`conclude`: the data cannot
+        show its end). Its ``result`` always set, its ``table`` when this decided a sweep's first pass."""
+        return Progress(result=self.fit()) if self._detector is None else self.conclude()
+
     def _decide(self, phases_live: bool, encoders_live: bool, yaw_live: bool) -> Progress:
         if self._detector is not None:
             for event in self._detector.events():
@@ -478,14 +505,16 @@ class CalibrationRun:
 
     # -- dwells from positions -----------------------------------------------------------------------------------
     def _detection_problems(self) -> list[str]:
-        """Why dwells detected from positions are not whole: standstills at a gap not used (none from phases)."""
-        if self._detector is None or not self._detector.excluded:
+        """Why dwells detected from positions are not whole (none from phases): standstills at a gap not used, data
+        that end before the experiment does."""
+        if self._detector is None:
             return []
         excluded = self._detector.excluded
         where = ", ".join(f"{e.start_ns / 1e9:.3f} to {e.end_ns / 1e9:.3f} s" for e in excluded[:6])
-        return [f"{len(excluded)} standstills of the Y drives bordered on a gap in the encoder data (more than "
+        gaps = [f"{len(excluded)} standstills of the Y drives bordered on a gap in the encoder data (more than "
                 f"max_encoder_gap = {self.params.max_encoder_gap} s between samples) and were not used as dwells "
-                f"({where}{', …' if len(excluded) > 6 else ''})"]
+                f"({where}{', …' if len(excluded) > 6 else ''})"] if excluded else []
+        return gaps + self._detector.incomplete
 
     def _with_detection(self, result: CalibrationResult) -> CalibrationResult:
         """A result from detected dwells says so; without any dwell it is an error that says what was looked for."""

@@ -114,24 +114,25 @@ class _RunFromBag:
     The node's callbacks, one message at a time: a sample that cannot be used is dropped and counted by topic (over
     the whole bag, as the node counts over its life), and after every message the run decides what it can, every
     stream counting as live; at the end of the bag none is. With ``dwells.source: positions`` the phase events are
-    not read (nor needed): the run detects the dwells in the encoder positions. Subclasses say which of the run's
-    results (`experiment`) they give and read the online results they compare with (`_on_online`).
-    """
+    not among the topics read (`CalibrationRun.reads_phases`): the run detects the dwells in the encoder
+    positions. Subclasses say which of the run's results (`experiment`) they give and read the online results
+    they compare with (`_on_online`).
+"""
 
     name: str
     experiment: str
     """The results of the run this calibration gives (`PIVOT_EXPERIMENT` or `ANGULAR_EXPERIMENT`)."""
-    inputs = frozenset({PHASE_TOPIC, YAW_TOPIC, *ENCODER_TOPICS.values()})
-    """The topics the run reads; a subclass's `topics` add the online results it compares with."""
-    topics: frozenset[str]
+    online_topics: frozenset[str]
+    """The online calibration's outputs this calibration compares with."""
 
     def __init__(self, params: CalibrationParams) -> None:
         self.params = params
         self._dropped: collections.Counter[str] = collections.Counter()
         self._run = CalibrationRun(params, dropped=lambda: self._dropped)
-        self._positions = params.dwell_source == "positions"
-        if self._positions:
-            self.inputs = _RunFromBag.inputs - {PHASE_TOPIC}
+        self.inputs = frozenset({YAW_TOPIC, *ENCODER_TOPICS.values(), *([PHASE_TOPIC] if self._run.reads_phases
+                                                                        else [])})
+        """The topics the run reads (the phase events only if it takes them)."""
+        self.topics = self.inputs | self.online_topics
         self._axis = {topic: axis for axis, topic in ENCODER_TOPICS.items()}
         self._seen: set[str] = set()
         self._results: list[BagResult] = []
@@ -144,8 +145,6 @@ class _RunFromBag:
 
     def feed(self, message: BagMessage) -> None:
         topic, msg = message.topic, message.message
-        if self._positions and topic == PHASE_TOPIC:
-            return
         self._seen.add(topic)
         if topic not in self.inputs:
             self._on_online(topic, msg)
@@ -231,7 +230,7 @@ class PivotDistanceFromBag(_RunFromBag):
 
     name = PIVOT_EXPERIMENT
     experiment = PIVOT_EXPERIMENT
-    topics = frozenset({*_RunFromBag.inputs, RESULT_TOPIC})
+    online_topics = frozenset({RESULT_TOPIC})
 
     def __init__(self, params: CalibrationParams) -> None:
         super().__init__(params)
@@ -276,7 +275,7 @@ class AngularCorrectionFromBag(_RunFromBag):
 
     name = ANGULAR_EXPERIMENT
     experiment = ANGULAR_EXPERIMENT
-    topics = frozenset({*_RunFromBag.inputs, RESULT_TOPIC, CORRECTION_TABLE_TOPIC})
+    online_topics = frozenset({RESULT_TOPIC, CORRECTION_TABLE_TOPIC})
 
     def __init__(self, params: CalibrationParams) -> None:
         super().__init__(params)
