@@ -42,7 +42,8 @@ Exit code:
 - 2: bad arguments, or a params file that cannot be used;
 - 3: every calibration gave a result, but a partial one (the warnings and the result say why): from what could be
   salvaged of a damaged bag, from a bag whose recorder stopped writing early (a full disk), or a result that
-  marks itself partial (``status: partial``: dwells without their samples, an experiment stopped).
+  marks itself partial (``status: partial``: dwells without their samples, an experiment stopped, or, with the
+  dwells from the positions, data that end before the experiment does).
 """
 
 from __future__ import annotations
