@@ -264,11 +264,6 @@ class DwellDetector:
         """Dwells announced (with a ``dwell_index``) since the start or the last `restart`."""
         return self._dwells
 
-    @property
-    def pass_index(self) -> int:
-        """The pass the last event announced belongs to (sweep; 0 for a step profile)."""
-        return self._pass
-
     # -- input -------------------------------------------------------------------------------------------------
     def add(self, axis: str, stamp_ns: int, position: float) -> None:
         """Take an encoder position (m) of Y drive ``axis`` at ``stamp_ns`` (ns); older stamps are ignored."""

@@ -441,7 +441,8 @@ class CalibrationRun:
     def conclude(self) -> Progress:
         """End the experiment now: with dwells from positions the data cannot show the end, so whoever runs the
         experiment says it is over (the node's ``~/fit``). Everything received is decided as by `end_of_input`
-        (the standstill going on, which the data end in, is no dwell); later samples wait for `reset`.
+        (the standstill going on, which the data end in, is no dwell; data that show the experiment was not over
+        give a partial result); later samples wait for `reset`.
 
         Returns
         -------
