@@ -241,7 +241,7 @@ class SweepSession:
 
     @property
     def first_pass(self) -> int:
-        """The pass the experiment began with (0 before any event)."""
+        """The pass the experiment's opening event (index 0) belongs to (0 before any event, or without it)."""
         return self._first_pass or 0
 
     @property
@@ -252,7 +252,9 @@ class SweepSession:
     def add_event(self, event: PhaseEvent) -> None:
         """Take one phase event of the experiment."""
         if self._first_pass is None:
-            self._first_pass = event.pass_index
+            # Only an opening event says which pass the experiment begins with; events missing before it are not a
+            # later pass (the first pass's table is then still due, and its absence said).
+            self._first_pass = event.pass_index if event.index == 0 else 0
         self._calibration.add_events([event])
         if event.kind == "hold" and event.pass_index == 1 and self._second_pass_ns is None:
             self._second_pass_ns = event.start_ns
