@@ -9,6 +9,9 @@
    compared with the online one::
 
     python -m flexgantry_ros.bringup.bag_benchmark [--config 1a] [--pairs 3] [--skip-pairs] [--skip-hour]
+
+Exit code: 0 when the results agree (every run of the pairs the same d_G, the offline calibration the online
+result in every value); 1 when they do not, with one ``error:`` line on stderr saying which; 2 bad arguments.
 """
 
 from __future__ import annotations
@@ -18,11 +21,11 @@ import statistics
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from flexgantry_ros.bringup.benchmark import machine
+from flexgantry_ros.bringup.benchmark import exit_code, machine
 from flexgantry_ros.bringup.experiment import RunOptions, RunResult, run
 from flexgantry_ros.bringup.processes import package_share, raise_on_stop_signals
 from flexgantry_ros.bringup.soak import repetitions_for, soak_design
@@ -91,6 +94,18 @@ def recording_overhead(pairs: Sequence[tuple[RunResult, RunResult]]) -> Recordin
         all(p.result["pivot_distance_m"] == r.result["pivot_distance_m"] for p, r in pairs))
 
 
+def offline_disagreement(offline: Mapping[str, object], online: Mapping[str, object]) -> str | None:
+    """The keys in which the offline calibration's result document differs from the online one (the online one's
+    values are the strings of /calibration/result; its ``_``-keys and ``result_file`` are the runner's), None if in
+    none."""
+    online = {k: v for k, v in online.items() if not k.startswith("_") and k != "result_file"}
+    offline = {k: str(v) for k, v in offline.items()}
+    differ = sorted(k for k in offline.keys() | online.keys() if offline.get(k) != online.get(k))
+    if not differ:
+        return None
+    return f"the offline calibration of the one-hour recording differs from the online result in {', '.join(differ)}"
+
+
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     """The command line (exit code 2 and one error line for a bad one, before any process starts)."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -117,9 +132,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                                    output_dir=work, progress=False)
     print(f"machine: {machine()}")
     print(f"command: python -m flexgantry_ros.bringup.bag_benchmark {' '.join(argv or sys.argv[1:])}".rstrip())
+    found: list[str] = []
     if not a.skip_pairs:
         print(f"recording every topic, configuration {a.config}, {a.pairs} interleaved pairs:")
-        print(f"  {recording_overhead(recording_pairs(base, a.pairs, work)).line()}")
+        overhead = recording_overhead(recording_pairs(base, a.pairs, work))
+        print(f"  {overhead.line()}")
+        if not overhead.same_result:
+            found.append("the plain and recorded runs did not all identify the same d_G")
     if not a.skip_hour:
         long_design, duration = hour_design(design, work / f"{a.config}_hour.yaml")
         print(f"one-hour recording: {long_design.name}, {duration:.1f} s of machine time …", flush=True)
@@ -134,12 +153,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         report = calibrate_bag(bag, [lambda: PivotDistanceFromBag.from_sections(sections)])
         seconds = time.perf_counter() - started
         (result,) = report.results
-        online = {k: v for k, v in hour.result.items() if not k.startswith("_") and k != "result_file"}
-        equal = {k: str(v) for k, v in result.document.items()} == online
+        differ = offline_disagreement(result.document, hour.result)
         print(f"  offline calibration: {seconds:.2f} s for {report.messages:,} messages read; d_G = "
               f"{result.document.get('pivot_distance_m')} m from {result.document.get('n_samples')} samples; "
-              f"equal to the online result: {'yes' if equal else 'NO'}")
-    return 0
+              f"equal to the online result: {'NO' if differ else 'yes'}")
+        if differ:
+            found.append(differ)
+    return exit_code(found)
 
 
 if __name__ == "__main__":

@@ -13,6 +13,10 @@ process: its ratio of machine time to CPU time, the mean of ``--simulation-runs`
 between them) as fast as the machine allows, with the p1 the fast run identified. ``--clock-step`` and ``--lag`` set
 the sim clock of the fast runs (default: the runner's as fast as possible, `flexgantry_ros.core.testbench.FAST_PACING`;
 ``--clock-step 0.5 --lag 2`` is the pacing of earlier versions); the slow run keeps the defaults of its rate.
+
+Exit code: 0 when every run gave the same result (the fast run's d_G the ROS-free simulation's, to the last digit,
+and the slow run's d_G and samples the fast run's); 1 when one did not, with one ``error:`` line on stderr saying
+which (a speed measured on runs that disagree measures a fault, not the speed); 2 bad arguments.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from flexgantry_ros.bringup.experiment import RunOptions, RunResult, run
@@ -130,6 +134,29 @@ def simulation_speed(design: Path, truth: Path, seed: int, runs: int) -> tuple[S
     return result, sum(cpu) / len(cpu)
 
 
+def disagreements(fast: Mapping[str, object], simulated_d_g: float, slow: Mapping[str, object] | None) -> list[str]:
+    """What the runs' results disagree on, one sentence each (empty: they agree): the fast run's d_G (its result
+    document) against the ROS-free simulation's, and the slow run's d_G and samples (None: not run) against the fast
+    run's."""
+    found = []
+    if float(str(fast["pivot_distance_m"])) != simulated_d_g:
+        found.append(f"the fast run's d_G = {fast['pivot_distance_m']} m is not the ROS-free simulation's "
+                     f"{simulated_d_g!r} m")
+    if slow is not None and (slow["pivot_distance_m"], slow["n_samples"]) != (fast["pivot_distance_m"],
+                                                                               fast["n_samples"]):
+        found.append(f"the slow run's d_G = {slow['pivot_distance_m']} m from {slow['n_samples']} samples is not the "
+                     f"fast run's {fast['pivot_distance_m']} m from {fast['n_samples']}")
+    return found
+
+
+def exit_code(found: Sequence[str]) -> int:
+    """0 when nothing disagreed, else 1 and one ``error:`` line on stderr naming every disagreement."""
+    if not found:
+        return 0
+    print(f"error: the results disagree: {'; '.join(found)}", file=sys.stderr)
+    return 1
+
+
 def _run(opts: RunOptions) -> tuple[RunResult, int, int]:
     result = run(opts)
     published, received = message_counts(result.log_dir)
@@ -200,14 +227,14 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{sweep.sim_time / sweep.wall_time:.1f}x real time; CPU {sum(sweep.cpu_seconds.values()):.1f} s; "
               f"{received / sweep.wall_time:,.0f} received messages/s")
     if a.skip_slow:
-        return 0
+        return exit_code(disagreements(fast.result, simulated.fit.pivot_distance, None))
     slow, _, _ = _run(RunOptions(**base, rate=a.slow_rate))
     d_slow = slow.result["pivot_distance_m"]
     print(f"slow run at {a.slow_rate}x: {slow.sim_time:.1f} s in {slow.wall_time:.1f} s = "
           f"{slow.sim_time / slow.wall_time:.2f}x real time; d_G = {d_slow} m")
     same = d_fast == d_slow and fast.result["n_samples"] == slow.result["n_samples"]
     print(f"same result fast and slow: {'yes' if same else 'NO'}")
-    return 0 if same else 1
+    return exit_code(disagreements(fast.result, simulated.fit.pivot_distance, slow.result))
 
 
 if __name__ == "__main__":

@@ -163,3 +163,35 @@ def test_the_long_designs_repeat_the_profile_just_long_enough_and_change_nothing
     assert soak.repetitions_for(design, HOUR) == (repetitions, duration)
     fewer = soak.soak_design(design, repetitions - 1, tmp_path / "fewer.yaml")
     assert _duration(fewer) < HOUR
+
+
+def test_the_benchmark_exits_1_with_one_line_when_the_results_disagree(capsys: pytest.CaptureFixture[str]) -> None:
+    fast = {"pivot_distance_m": "0.7157770628342348", "n_samples": "3395"}
+    assert benchmark.disagreements(fast, 0.7157770628342348, None) == []
+    assert benchmark.disagreements(fast, 0.7157770628342348, dict(fast)) == []
+    assert benchmark.exit_code([]) == 0 and capsys.readouterr().err == ""
+    # The ROS-free simulation's d_G one ulp away ("NOT the same as the suite's"), with and without the slow run.
+    off = 0.7157770628342349
+    found = benchmark.disagreements(fast, off, None)
+    assert found == ["the fast run's d_G = 0.7157770628342348 m is not the ROS-free simulation's "
+                     "0.7157770628342349 m"]
+    assert benchmark.exit_code(found) == 1
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith("error: the results disagree: the fast run's d_G")
+    # A slow run with one sample fewer, and both faults at once: still one line.
+    slow = {**fast, "n_samples": "3394"}
+    assert benchmark.disagreements(fast, 0.7157770628342348, slow) == [
+        "the slow run's d_G = 0.7157770628342348 m from 3394 samples is not the fast run's 0.7157770628342348 m "
+        "from 3395"]
+    assert benchmark.exit_code(benchmark.disagreements(fast, off, slow)) == 1
+    (line,) = capsys.readouterr().err.splitlines()
+    assert "simulation's" in line and "slow run's" in line
+
+
+def test_the_bag_benchmark_names_the_values_the_offline_result_differs_in() -> None:
+    online = {"pivot_distance_m": "0.7157", "n_samples": "31395", "status": "complete", "result_file": "/x.yaml",
+              "_wall_time": "3.0"}
+    offline = {"pivot_distance_m": 0.7157, "n_samples": 31395, "status": "complete"}
+    assert bag_benchmark.offline_disagreement(offline, online) is None
+    assert bag_benchmark.offline_disagreement({**offline, "n_samples": 31394, "extra": 1}, online) == (
+        "the offline calibration of the one-hour recording differs from the online result in extra, n_samples")
