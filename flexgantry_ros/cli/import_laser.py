@@ -4,9 +4,8 @@ Usage::
 
     python -m flexgantry_ros.cli.import_laser AXES_BAG LASER_CSV [--output BAG]
         [--time-column C] [--yaw-column C] [--delimiter D] [--decimal {.,,}] [--header-rows N]
-        [--time-format {s,ms,us,ns,iso}] [--yaw-unit UNIT]
-        [--offset S | [--offset-range LOW HIGH] [--min-overlap F] [--max-uncertainty S]
-                      [--model {auto,step,sweep}] [--knot-spacing M]]
+        [--time-format {s,ms,us,ns,iso}] [--yaw-unit UNIT] [--min-overlap F]
+        [--offset S | [--offset-range LOW HIGH] [--max-uncertainty S] [--model {auto,step,sweep}] [--knot-spacing M]]
 
 On the real machine the laser interferometer is read by its own PC, whose clock differs from the axes'. The command
 reads the laser's time-stamped export (`flexgantry_ros.core.io.laser_import.read_laser_csv`: the columns by number
@@ -17,8 +16,11 @@ sweep``, it follows p1·x_rel plus a curve of x_lin = (y1 + y2)/2 per direction 
 of both passes; ``auto``, the default, takes the sweep model when x_lin's range exceeds 10 times x_rel's), prints
 it with its uncertainty and the model used, and writes a new bag (default: beside the axes' bag,
 ``<name>_laser``): the axes' bag's messages as they are, plus ``/laser_interferometer/yaw`` stamped on the axes'
-clock, laser stamp + offset. ``--offset`` gives the offset instead of estimating it. Calibrate the new bag with
-``python -m flexgantry_ros.cli.calibrate_bag``.
+clock, laser stamp + offset. ``--offset`` gives the offset instead of estimating it; it is refused when the records
+do not overlap at it over ``--min-overlap`` of the shorter one with at least 20 readings on encoder data (the message
+gives the overlap found and needed). Encoder readings recorded twice (the same stamp and position) are kept once
+and counted in the first line printed; two readings of an axis with one stamp and different positions are refused.
+Calibrate the new bag with ``python -m flexgantry_ros.cli.calibrate_bag``.
 
 The offset is refused when the data do not determine it (the records do not overlap, the yaw does not follow the
 model, several offsets fit about equally well, or every offset searched about as well, as for a sweep of one pass,
@@ -42,6 +44,7 @@ from flexgantry_ros.core.calibration.clock_offset import (
     ClockOffset,
     ClockOffsetOptions,
     OffsetUndetermined,
+    check_offset,
     estimate_clock_offset,
 )
 from flexgantry_ros.core.errors import ConfigurationError
@@ -86,7 +89,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         help="search the offset in [LOW, HIGH] s only (default: every offset at which the records "
                              "overlap enough)")
     parser.add_argument("--min-overlap", type=float, default=options.min_overlap,
-                        help="least fraction of the shorter record the two must share (default %(default)s)")
+                        help="least fraction of the shorter record the two must share, at the offset given or at "
+                             "every one searched (default %(default)s)")
     parser.add_argument("--max-uncertainty", type=float, metavar="S",
                         help="refuse an offset less certain than this, s (default: half the readings' interval)")
     parser.add_argument("--model", default=options.model, choices=MODELS,
@@ -146,10 +150,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         laser = read_laser_csv(args.csv, fmt)
         axes = axes_record(args.bag)
         print(f"{args.csv}: {len(laser.stamps_ns)} readings; {args.bag}: {len(axes.stamps_ns[0])} and "
-              f"{len(axes.stamps_ns[1])} encoder readings of y1 and y2")
+              f"{len(axes.stamps_ns[1])} encoder readings of y1 and y2"
+              + (f" ({axes.duplicates} recorded twice, kept once)" if axes.duplicates else ""))
         if args.offset is not None:
             offset_ns = int(round(args.offset * NS_PER_S))
-            print(f"clock offset: {args.offset:+.6f} s as given (laser stamp + offset = axes stamp)")
+            overlap, readings = check_offset(laser.stamps_ns, laser.yaw, axes, offset_ns, options)
+            print(f"clock offset: {args.offset:+.6f} s as given (laser stamp + offset = axes stamp); the records "
+                  f"share {overlap:.1%} of the shorter one, {readings} readings on encoder data")
         else:
             estimate = estimate_clock_offset(laser.stamps_ns, laser.yaw, axes, options)
             offset_ns = estimate.offset_ns

@@ -15,12 +15,14 @@ import numpy as np
 import pytest
 from test_bag_calibration import T0, write_bag
 from test_pivot_calibration import S, Streams
+from test_pivot_calibration import streams as small_streams
 
 from flexgantry_ros.cli import import_laser as command
 from flexgantry_ros.core.calibration.clock_offset import (
     AxesRecord,
     ClockOffsetOptions,
     OffsetUndetermined,
+    check_offset,
     estimate_clock_offset,
 )
 from flexgantry_ros.core.errors import ConfigurationError
@@ -182,6 +184,67 @@ def test_an_offset_given_is_applied_as_it_is(run: SimulationResult, recorded: di
     np.testing.assert_array_equal(stamps, T0 + run.readings.kept_ns)  # type: ignore[union-attr]
     # No jitter, no offset error: the original's readings, d_G to the last digit.
     assert pivot_result(merged).document["pivot_distance_m"] == run.fit.pivot_distance
+
+
+@pytest.mark.fault("results")
+def test_an_offset_given_at_which_the_records_do_not_overlap_is_refused(
+        run: SimulationResult, recorded: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    """A wrong --offset merged nothing usable (exit 0, and calibrate_bag failed after): now refused before the bag
+    is written, with the overlap found and needed."""
+    csv_path = recorded["tmp"] / "wrong.csv"
+    write_seconds_csv(csv_path, *laser_clock(run, jitter_ns=0))
+    merged = recorded["tmp"] / "merged_wrong"
+    code, out, err = run_command([str(recorded["axes"]), str(csv_path), "--output", str(merged),
+                                  "--offset", "1000"], capsys)
+    assert code == command.EXIT_REFUSED and not merged.exists(), out + err
+    (line,) = err.splitlines()
+    assert line.startswith("error: at the offset given (+1000.000000 s) the laser export (398.5 s) and the axes' "
+                           "record (398.5 s) share 0.0% of the shorter one, 0 readings on encoder data; at least 90% "
+                           "(min_overlap) and 20 readings are needed"), line
+    # 100 s off: a quarter of the record hangs over. Refused at the default min_overlap, taken at a lower one.
+    laser = read_laser_csv(csv_path)
+    axes = axes_record(recorded["axes"])
+    with pytest.raises(OffsetUndetermined, match=r"share 74\.\d% of the shorter one, 29\d\d readings"):
+        check_offset(laser.stamps_ns, laser.yaw, axes, OFFSET_NS + 100 * S)
+    overlap, readings = check_offset(laser.stamps_ns, laser.yaw, axes, OFFSET_NS + 100 * S,
+                                     ClockOffsetOptions(min_overlap=0.7))
+    assert 0.74 < overlap < 0.76 and 2900 < readings < 3000
+    assert check_offset(laser.stamps_ns, laser.yaw, axes, OFFSET_NS) == (pytest.approx(1.0, abs=1e-3),
+                                                                        len(laser.stamps_ns))
+
+
+@pytest.mark.fault("results")
+def test_encoder_readings_recorded_twice_are_kept_once_and_said_and_conflicting_ones_refused(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    data = small_streams(loss=0.0)
+    write_bag(tmp_path / "clean", dataclasses.replace(data, yaw=(np.empty(0, np.int64), np.empty(0))))
+    clean = axes_record(tmp_path / "clean")
+    assert clean.duplicates == 0
+    # Readings 10 to 14 of y1 and 3 of y2 recorded again, the same stamp and position: held once, and counted.
+    again = {"y1": np.r_[np.arange(len(data.encoders["y1"][0])), np.arange(10, 15)],
+             "y2": np.r_[np.arange(len(data.encoders["y2"][0])), [3]]}
+    twice = dataclasses.replace(data, yaw=(np.empty(0, np.int64), np.empty(0)), encoders={
+        axis: (t[again[axis]], x[again[axis]]) for axis, (t, x) in data.encoders.items()})
+    write_bag(tmp_path / "twice", twice)
+    held = axes_record(tmp_path / "twice")
+    assert held.duplicates == 6
+    for kept, expected in zip((*held.stamps_ns, *held.positions), (*clean.stamps_ns, *clean.positions),
+                              strict=True):
+        np.testing.assert_array_equal(kept, expected)
+    csv_path = tmp_path / "laser.csv"
+    write_seconds_csv(csv_path, T0 + data.yaw[0], data.yaw[1])
+    code, out, err = run_command([str(tmp_path / "twice"), str(csv_path), "--offset", "0", "--output",
+                                  str(tmp_path / "merged")], capsys)
+    assert code == command.EXIT_OK, out + err
+    assert "encoder readings of y1 and y2 (6 recorded twice, kept once)" in out
+    # The same stamp with another position: which one is the axis's? Refused, naming the stamp and both values.
+    t, x = data.encoders["y2"]
+    conflict = dataclasses.replace(twice, encoders={**twice.encoders, "y2": (np.r_[t, t[7]], np.r_[x, x[7] + 1e-6])})
+    write_bag(tmp_path / "conflict", conflict)
+    with pytest.raises(bags.BagError, match=rf"two readings of joint 'y2' on /y2/joint_states stamped {T0 + t[7]} ns"):
+        axes_record(tmp_path / "conflict")
+    code, out, err = run_command([str(tmp_path / "conflict"), str(csv_path), "--offset", "0"], capsys)
+    assert code == command.EXIT_REFUSED and len(err.splitlines()) == 1 and "one stamp, one reading expected" in err
 
 
 def axes_of(run: Recorded) -> AxesRecord:

@@ -65,6 +65,7 @@ well), or an uncertainty above ``max_uncertainty``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -187,10 +188,13 @@ class AxesRecord:
         Stamps of x1 (y1) and x2 (y2), ns, increasing.
     positions : tuple of two float arrays, shapes (n1,), (n2,)
         The readings, m.
+    duplicates : int
+        Readings that were recorded twice (the same stamp and position) and are held once.
     """
 
     stamps_ns: tuple[NDArray[np.int64], NDArray[np.int64]]
     positions: tuple[NDArray[np.float64], NDArray[np.float64]]
+    duplicates: int = 0
 
 
 @dataclass(frozen=True)
@@ -509,6 +513,60 @@ class _Problem:
         return self.model.coarse(self, deltas)
 
 
+def _checked(laser_ns: ArrayLike, yaw: ArrayLike, axes: AxesRecord
+             ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """The readings as arrays, once they are fit for the offset (ValueError, or OffsetUndetermined: too few)."""
+    t_ns = np.asarray(laser_ns, dtype=np.int64)
+    phi = np.asarray(yaw, dtype=np.float64)
+    if t_ns.shape != phi.shape or t_ns.ndim != 1:
+        raise ValueError(f"laser_ns and yaw must be of one shape (n,), got {t_ns.shape} and {phi.shape}")
+    if len(t_ns) < MIN_READINGS:
+        raise OffsetUndetermined(f"{len(t_ns)} laser readings; at least {MIN_READINGS} are needed")
+    for stamps, x in zip(axes.stamps_ns, axes.positions, strict=True):
+        if len(stamps) != len(x):
+            raise ValueError(f"an axis has {len(stamps)} encoder stamps but {len(x)} positions")
+        if len(stamps) < 2:
+            raise OffsetUndetermined(f"{len(stamps)} encoder samples of an axis; at least 2 are needed")
+    if np.any(np.diff(t_ns) <= 0) or any(np.any(np.diff(s) <= 0) for s in axes.stamps_ns):
+        raise ValueError("stamps must be increasing")
+    return t_ns, phi
+
+
+def check_offset(laser_ns: ArrayLike, yaw: ArrayLike, axes: AxesRecord, offset_ns: int,
+                 options: ClockOffsetOptions = ClockOffsetOptions()) -> tuple[float, int]:
+    """The overlap of the two records at an offset given (not estimated), as `estimate_clock_offset` demands it of
+    every offset it searches.
+
+    Returns
+    -------
+    overlap : float
+        Fraction of the shorter record's span the two share at ``offset_ns`` (laser stamp + offset = axes stamp).
+    readings : int
+        Readings that fall on encoder data there (in the axes' record, between encoder samples at most
+        ``max_encoder_gap`` apart).
+
+    Raises
+    ------
+    OffsetUndetermined
+        The overlap is below ``options.min_overlap``, or fewer than `MIN_READINGS` readings fall on encoder data:
+        the message gives both, found and needed.
+    """
+    t_ns, phi = _checked(laser_ns, yaw, axes)
+    # The step model's problem: no sweep model's direction labels are needed to know where the records overlap.
+    problem = _Problem(t_ns, phi, axes, dataclasses.replace(options, model="step"))
+    delta = offset_ns / NS_PER_S - problem.shift()
+    overlap = problem.overlap(delta)
+    readings = int(problem.valid(problem.t + delta).sum())
+    if overlap < options.min_overlap or readings < MIN_READINGS:
+        raise OffsetUndetermined(
+            f"at the offset given ({offset_ns / NS_PER_S:+.6f} s) the laser export ({problem.t[-1]:.1f} s) and the "
+            f"axes' record ({problem.end - problem.start:.1f} s) share {overlap:.1%} of the shorter one, "
+            f"{readings} readings on encoder data; at least {options.min_overlap:.0%} (min_overlap) and "
+            f"{MIN_READINGS} readings are needed: the offset is wrong (laser stamp + offset = axes stamp), or leave "
+            "it out to have it estimated")
+    return overlap, readings
+
+
 def estimate_clock_offset(laser_ns: ArrayLike, yaw: ArrayLike, axes: AxesRecord,
                           options: ClockOffsetOptions = ClockOffsetOptions()) -> ClockOffset:
     """Estimate the offset of the laser PC's clock from the data (module docstring).
@@ -532,19 +590,7 @@ def estimate_clock_offset(laser_ns: ArrayLike, yaw: ArrayLike, axes: AxesRecord,
     OffsetUndetermined
         The data do not determine the offset; the message says why.
     """
-    t_ns = np.asarray(laser_ns, dtype=np.int64)
-    phi = np.asarray(yaw, dtype=np.float64)
-    if t_ns.shape != phi.shape or t_ns.ndim != 1:
-        raise ValueError(f"laser_ns and yaw must be of one shape (n,), got {t_ns.shape} and {phi.shape}")
-    if len(t_ns) < MIN_READINGS:
-        raise OffsetUndetermined(f"{len(t_ns)} laser readings; at least {MIN_READINGS} are needed")
-    for stamps, x in zip(axes.stamps_ns, axes.positions, strict=True):
-        if len(stamps) != len(x):
-            raise ValueError(f"an axis has {len(stamps)} encoder stamps but {len(x)} positions")
-        if len(stamps) < 2:
-            raise OffsetUndetermined(f"{len(stamps)} encoder samples of an axis; at least 2 are needed")
-    if np.any(np.diff(t_ns) <= 0) or any(np.any(np.diff(s) <= 0) for s in axes.stamps_ns):
-        raise ValueError("stamps must be increasing")
+    t_ns, phi = _checked(laser_ns, yaw, axes)
     problem = _Problem(t_ns, phi, axes, options)
     period = float(np.median(np.diff(problem.t)))
     max_uncertainty = options.max_uncertainty if options.max_uncertainty is not None else period / 2

@@ -225,10 +225,15 @@ def read_laser_csv(path: str | Path, fmt: LaserCsvFormat = LaserCsvFormat()) -> 
 def axes_record(bag: str | Path) -> AxesRecord:
     """The Y drives' encoder readings of a bag (header stamps, ns; the position of the joint named like the axis).
 
+    A reading recorded twice, the same stamp and position (a writer handing its history to a reader it matched
+    anew), is kept once and counted in `AxesRecord.duplicates`, as the calibration ignores it; the same stamp with
+    another position is a conflict the offset cannot be estimated through (which reading is the axis's?).
+
     Raises
     ------
     BagError
-        The bag cannot be read, or holds fewer than two readings of an axis.
+        The bag cannot be read, holds fewer than two readings of an axis, or two readings of an axis with one
+        stamp and different positions.
     """
     wanted = {topic: axis for axis, topic in ENCODER_TOPICS.items()}
     data: dict[str, list[tuple[int, float]]] = {axis: [] for axis in Y_AXES}
@@ -239,14 +244,21 @@ def axes_record(bag: str | Path) -> AxesRecord:
         if axis in names and len(msg.position) > names.index(axis):
             data[axis].append((stamp_to_ns(msg.header.stamp), float(msg.position[names.index(axis)])))
     stamps, positions = [], []
+    duplicates = 0
     for axis in Y_AXES:
-        samples = sorted(dict(data[axis]).items())  # one reading per stamp, in stamp order
+        samples = sorted(set(data[axis]))  # in stamp order, exact duplicates once
+        duplicates += len(data[axis]) - len(samples)
+        clash = next((i for i in range(1, len(samples)) if samples[i][0] == samples[i - 1][0]), None)
+        if clash is not None:
+            (t_ns, x), (_, other) = samples[clash - 1], samples[clash]
+            raise BagError(f"{bag}: two readings of joint {axis!r} on {ENCODER_TOPICS[axis]} stamped {t_ns} ns, at "
+                           f"{x!r} m and {other!r} m: one stamp, one reading expected")
         if len(samples) < 2:
             raise BagError(f"{bag}: {len(samples)} readings of joint {axis!r} on {ENCODER_TOPICS[axis]}; the clock "
                            "offset needs the encoders of both Y drives")
         stamps.append(np.array([s for s, _ in samples], dtype=np.int64))
         positions.append(np.array([x for _, x in samples], dtype=np.float64))
-    return AxesRecord((stamps[0], stamps[1]), (positions[0], positions[1]))
+    return AxesRecord((stamps[0], stamps[1]), (positions[0], positions[1]), duplicates)
 
 
 def merge_laser_into_bag(axes_bag: str | Path, laser: LaserExport, offset_ns: int, out: str | Path,
