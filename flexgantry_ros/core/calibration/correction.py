@@ -267,9 +267,14 @@ class CorrectionTable:
         y1, y2 = self.interpolate(x_lin)
         return y1 - y2
 
+    def rows(self) -> FloatArray:
+        """The table's columns side by side, one row per position, in the order of `COLUMNS`: shape (n, 3), m (the
+        layout of `to_flat` and the files)."""
+        return np.column_stack([self.positions, self.y1, self.y2])
+
     def to_flat(self) -> FlatTable:
         """The table in ``std_msgs/Float64MultiArray`` layout (see `FlatTable`)."""
-        return _to_flat(COLUMNS, np.column_stack([self.positions, self.y1, self.y2]))
+        return _to_flat(COLUMNS, self.rows())
 
     @classmethod
     def from_flat(
@@ -399,10 +404,15 @@ class DirectionalCorrection:
         travel are the same for both) with ``direction_mode`` `DIRECTIONAL_MODE`."""
         return {**self.positive.header(), "direction_mode": DIRECTIONAL_MODE}
 
+    def rows(self) -> FloatArray:
+        """Both tables' columns side by side, one row per position, in the order of `DIRECTIONAL_COLUMNS`: shape
+        (n, 5), m (the layout of `to_flat` and the files)."""
+        a, b = self.positive, self.negative
+        return np.column_stack([a.positions, a.y1, a.y2, b.y1, b.y2])
+
     def to_flat(self) -> FlatTable:
         """Both tables in one ``std_msgs/Float64MultiArray`` layout, columns `DIRECTIONAL_COLUMNS`."""
-        a, b = self.positive, self.negative
-        return _to_flat(DIRECTIONAL_COLUMNS, np.column_stack([a.positions, a.y1, a.y2, b.y1, b.y2]))
+        return _to_flat(DIRECTIONAL_COLUMNS, self.rows())
 
     @classmethod
     def from_flat(cls, data: Sequence[float], dims: Sequence[FlatDimension], p1: float = math.nan,
@@ -585,11 +595,8 @@ _LAYOUTS = (
 
 
 def _layout_of(correction: Correction) -> tuple[_Layout, FloatArray]:
-    """The file layout of a correction and its columns as rows (shape (n, k), m)."""
-    if isinstance(correction, DirectionalCorrection):
-        a, b = correction.positive, correction.negative
-        return _LAYOUTS[1], np.column_stack([a.positions, a.y1, a.y2, b.y1, b.y2])
-    return _LAYOUTS[0], np.column_stack([correction.positions, correction.y1, correction.y2])
+    """The file layout of a correction and its columns as rows (`CorrectionTable.rows`, shape (n, k), m)."""
+    return _LAYOUTS[1 if isinstance(correction, DirectionalCorrection) else 0], correction.rows()
 
 
 def correction_document(table: Correction) -> dict[str, Any]:
