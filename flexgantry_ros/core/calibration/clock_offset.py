@@ -76,7 +76,7 @@ from scipy.interpolate import PchipInterpolator
 from scipy.linalg import solveh_banded
 from scipy.optimize import brentq, minimize_scalar
 
-from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
+from flexgantry_ros.core.errors import CalibrationError, require
 from flexgantry_ros.core.timeseries import NS_PER_S
 
 #: Most candidate offsets the coarse search evaluates; a longer range is searched with a coarser step.
@@ -174,8 +174,7 @@ class ClockOffsetOptions:
             checks.append(("offset_range", self.offset_range,
                            math.isfinite(low) and math.isfinite(high) and low < high, "low < high, in s"))
         for name, value, ok, expected in checks:
-            if not ok:
-                raise ConfigurationError(f"{name} = {value!r} is invalid: expected {expected}")
+            require(ok, name, value, expected)
 
 
 @dataclass(frozen=True)

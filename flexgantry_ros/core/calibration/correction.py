@@ -30,6 +30,7 @@ correction (``direction_mode`` bidirectional or directional in its header); `rea
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import math
 import os
@@ -42,7 +43,7 @@ import numpy as np
 import yaml
 from numpy.typing import ArrayLike, NDArray
 
-from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.errors import ConfigurationError, invalid
 from flexgantry_ros.core.io.results import write_new_text, write_new_yaml
 from flexgantry_ros.core.machine.guideway import TRAVEL_MAX, TRAVEL_MIN
 
@@ -129,8 +130,8 @@ class FlatTable:
     data_offset: int = 0
 
 
-def _problem(name: str, value: object, expected: str) -> ConfigurationError:
-    return ConfigurationError(f"correction table {name} = {value!r} is invalid: expected {expected}")
+#: `flexgantry_ros.core.errors.invalid` for a correction table's parts.
+_problem = functools.partial(invalid, owner="correction table ")
 
 
 def _column(value: ArrayLike, name: str) -> FloatArray:

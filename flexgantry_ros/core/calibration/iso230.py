@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
+from flexgantry_ros.core.errors import CalibrationError, ConfigurationError, require
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -269,8 +269,8 @@ def _gaps(targets: FloatArray, cells: FloatArray, min_runs: int) -> tuple[SweepG
 
 
 def _check_min_runs(min_runs: int) -> None:
-    if isinstance(min_runs, bool) or not isinstance(min_runs, int) or min_runs < 2:
-        raise ConfigurationError(f"min_runs = {min_runs!r} is invalid: expected an integer >= 2 (s needs n - 1 >= 1)")
+    require(not isinstance(min_runs, bool) and isinstance(min_runs, int) and min_runs >= 2, "min_runs", min_runs,
+            "an integer >= 2 (s needs n - 1 >= 1)")
 
 
 def find_gaps(

@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flexgantry_ros.core.calibration.clock_offset import AxesRecord
-from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.errors import ConfigurationError, require
 from flexgantry_ros.core.interfaces import ENCODER_TOPICS, Y_AXES, YAW_TOPIC
 from flexgantry_ros.core.io.bags import (
     BagError,
@@ -85,24 +85,19 @@ class LaserCsvFormat:
     yaw_unit: str = "rad"
 
     def __post_init__(self) -> None:
-        if len(self.delimiter) != 1 or self.delimiter in "\r\n\"":
-            raise ConfigurationError(f"delimiter = {self.delimiter!r} is invalid: expected one character")
-        if self.decimal not in (".", ","):
-            raise ConfigurationError(f"decimal = {self.decimal!r} is invalid: expected '.' or ','")
+        require(len(self.delimiter) == 1 and self.delimiter not in "\r\n\"", "delimiter", self.delimiter,
+                "one character")
+        require(self.decimal in (".", ","), "decimal", self.decimal, "'.' or ','")
         if self.decimal == self.delimiter:
             raise ConfigurationError(f"decimal = delimiter = {self.decimal!r}: the two must differ")
-        if self.header_rows < 0:
-            raise ConfigurationError(f"header_rows = {self.header_rows} is invalid: expected >= 0")
-        if self.time_format not in TIME_FORMATS:
-            raise ConfigurationError(f"time_format = {self.time_format!r} is invalid: expected one of "
-                                     f"{', '.join(TIME_FORMATS)}")
-        if self.yaw_unit not in YAW_UNITS:
-            raise ConfigurationError(f"yaw_unit = {self.yaw_unit!r} is invalid: expected one of "
-                                     f"{', '.join(YAW_UNITS)}")
+        require(self.header_rows >= 0, "header_rows", self.header_rows, ">= 0")
+        require(self.time_format in TIME_FORMATS, "time_format", self.time_format,
+                f"one of {', '.join(TIME_FORMATS)}")
+        require(self.yaw_unit in YAW_UNITS, "yaw_unit", self.yaw_unit, f"one of {', '.join(YAW_UNITS)}")
         for name in ("time_column", "yaw_column"):
             value = getattr(self, name)
-            if not value.strip() or (value.strip().isdecimal() and int(value) < 1):
-                raise ConfigurationError(f"{name} = {value!r} is invalid: expected a column number >= 1 or a name")
+            require(bool(value.strip()) and not (value.strip().isdecimal() and int(value) < 1), name, value,
+                    "a column number >= 1 or a name")
             if not value.strip().isdecimal() and self.header_rows == 0:
                 raise ConfigurationError(f"{name} = {value!r} is a name, but header_rows = 0: no line holds names")
 

@@ -79,7 +79,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.errors import ConfigurationError, require
 from flexgantry_ros.core.machine.joints import CONFIGURATIONS
 
 FloatArray = NDArray[np.float64]
@@ -112,11 +112,6 @@ TRAVEL_MIN = -0.35
 
 TRAVEL_MAX = 0.35
 """Default upper end of the Y travel (m)."""
-
-
-def _require(condition: bool, name: str, value: object, expected: str) -> None:
-    if not condition:
-        raise ConfigurationError(f"{name} = {value!r} is invalid: expected {expected}")
 
 
 def _is_int(value: object) -> bool:
@@ -160,21 +155,21 @@ class GuidewayParams:
     def __post_init__(self) -> None:
         for name in ("parallelism_yaw", "straightness_yaw", "reversal_yaw"):
             value = getattr(self, name)
-            _require(math.isfinite(value) and value >= 0.0, f"GuidewayParams.{name}", value, "a finite angle >= 0 rad")
-        _require(
+            require(math.isfinite(value) and value >= 0.0, f"GuidewayParams.{name}", value, "a finite angle >= 0 rad")
+        require(
             math.isfinite(self.reversal_variation) and 0.0 <= self.reversal_variation < 1.0,
             "GuidewayParams.reversal_variation",
             self.reversal_variation,
             "a fraction in [0, 1)",
         )
-        _require(
+        require(
             math.isfinite(self.switch_distance) and self.switch_distance > 0.0,
             "GuidewayParams.switch_distance",
             self.switch_distance,
             "a finite distance > 0 m",
         )
-        _require(isinstance(self.bistable, bool), "GuidewayParams.bistable", self.bistable, "True or False")
-        _require(
+        require(isinstance(self.bistable, bool), "GuidewayParams.bistable", self.bistable, "True or False")
+        require(
             _is_int(self.harmonics) and 1 <= self.harmonics <= 16,
             "GuidewayParams.harmonics",
             self.harmonics,
@@ -182,8 +177,8 @@ class GuidewayParams:
         )
         for name in ("travel_min", "travel_max"):
             value = getattr(self, name)
-            _require(math.isfinite(value), f"GuidewayParams.{name}", value, "a finite position in m")
-        _require(
+            require(math.isfinite(value), f"GuidewayParams.{name}", value, "a finite position in m")
+        require(
             self.travel_max > self.travel_min,
             "GuidewayParams.travel_max",
             self.travel_max,
@@ -275,14 +270,14 @@ class ReversalTracker:
     """
 
     def __init__(self, switch_distance: float, initial_position: float = 0.0, initial_direction: int = 1) -> None:
-        _require(
+        require(
             math.isfinite(switch_distance) and switch_distance > 0.0,
             "switch_distance",
             switch_distance,
             "a finite distance > 0 m",
         )
-        _require(math.isfinite(initial_position), "initial_position", initial_position, "a finite position in m")
-        _require(
+        require(math.isfinite(initial_position), "initial_position", initial_position, "a finite position in m")
+        require(
             _is_int(initial_direction) and initial_direction in (-1, 1),
             "initial_direction",
             initial_direction,
@@ -426,7 +421,7 @@ class GuidewayModel:
 
     def true_unidirectional(self, y: ArrayLike, direction: int) -> FloatArray:
         """Yaw at rest after approaching `y` (m) in `direction` (+1 or -1) by more than the switch distance, rad."""
-        _require(_is_int(direction) and direction in (-1, 1), "direction", direction, "+1 or -1")
+        require(_is_int(direction) and direction in (-1, 1), "direction", direction, "+1 or -1")
         return self.yaw(y) + 0.5 * direction * self.reversal_amplitude(y)
 
 

@@ -20,16 +20,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.errors import ConfigurationError, require
 from flexgantry_ros.core.interfaces import Y_AXES
 from flexgantry_ros.core.machine.guideway import TRAVEL_MAX, TRAVEL_MIN, GuidewayEmulator, GuidewayParams
 from flexgantry_ros.core.parameters import param
 from flexgantry_ros.core.timeseries import StampedSeries, grid_points_ns, seconds_to_ns
-
-
-def _require(condition: bool, name: str, value: object, expected: str) -> None:
-    if not condition:
-        raise ConfigurationError(f"{name} = {value!r} is invalid: expected {expected}")
 
 
 @dataclass(frozen=True)
@@ -53,11 +48,11 @@ class BridgeTruth:
     mounting_offset: float = 0.0
 
     def __post_init__(self) -> None:
-        _require(np.isfinite(self.pivot_distance) and self.pivot_distance > 0, "truth.pivot_distance",
+        require(np.isfinite(self.pivot_distance) and self.pivot_distance > 0, "truth.pivot_distance",
                  self.pivot_distance, "a distance > 0 m")
-        _require(np.isfinite(self.yaw_jitter_std) and self.yaw_jitter_std >= 0, "truth.yaw_jitter_std",
+        require(np.isfinite(self.yaw_jitter_std) and self.yaw_jitter_std >= 0, "truth.yaw_jitter_std",
                  self.yaw_jitter_std, "a standard deviation >= 0 rad")
-        _require(bool(np.isfinite(self.mounting_offset)), "truth.mounting_offset", self.mounting_offset,
+        require(bool(np.isfinite(self.mounting_offset)), "truth.mounting_offset", self.mounting_offset,
                  "a finite angle in rad")
 
 
@@ -91,9 +86,9 @@ class LaserParams:
     resolution: float = 0.01e-6
 
     def __post_init__(self) -> None:
-        _require(np.isfinite(self.noise_std) and self.noise_std >= 0, "noise_std", self.noise_std,
+        require(np.isfinite(self.noise_std) and self.noise_std >= 0, "noise_std", self.noise_std,
                  "a standard deviation >= 0 rad")
-        _require(np.isfinite(self.resolution) and self.resolution > 0, "resolution", self.resolution,
+        require(np.isfinite(self.resolution) and self.resolution > 0, "resolution", self.resolution,
                  "a resolution > 0 rad")
 
 
@@ -125,11 +120,11 @@ class BeamInterruptions:
 
     def __post_init__(self) -> None:
         for start, end in self.windows:
-            _require(bool(np.isfinite(start) and np.isfinite(end) and 0 <= start < end), "truth.beam.interruptions",
+            require(bool(np.isfinite(start) and np.isfinite(end) and 0 <= start < end), "truth.beam.interruptions",
                      (start, end), "windows 'start-end' in s with 0 <= start < end")
-        _require(bool(np.isfinite(self.rate) and self.rate >= 0), "truth.beam.interruption_rate", self.rate,
+        require(bool(np.isfinite(self.rate) and self.rate >= 0), "truth.beam.interruption_rate", self.rate,
                  "a rate >= 0 per s")
-        _require(bool(np.isfinite(self.duration) and 0 <= self.duration <= _BLOCK_NS / 1e9),
+        require(bool(np.isfinite(self.duration) and 0 <= self.duration <= _BLOCK_NS / 1e9),
                  "truth.beam.interruption_duration", self.duration, "a duration in [0, 100] s")
 
     @classmethod
@@ -319,7 +314,7 @@ class LaserInterferometerParams:
                            2**31 - 1, name="truth.beam.seed")
 
     def __post_init__(self) -> None:
-        _require(bool(np.isfinite(self.sample_period) and self.sample_period > 0), "sample_period",
+        require(bool(np.isfinite(self.sample_period) and self.sample_period > 0), "sample_period",
                  self.sample_period, "an interval > 0 s")
         self.instrument()
         self.truth()

@@ -28,13 +28,14 @@ and run (`flexgantry_ros.core.calibration.iso230.evaluate_iso230`).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.errors import ConfigurationError, require
 from flexgantry_ros.core.machine.guideway import TRAVEL_MAX, TRAVEL_MIN
 from flexgantry_ros.core.machine.kinematics import drive_positions
 from flexgantry_ros.core.protocols.trajectory import MAX_WAYPOINTS, Trajectory, Waypoint, plan_point_to_point
@@ -55,9 +56,8 @@ ROLE_OVERRUN = "overrun"
 """Metadata ``role`` of a reversal point beyond the end targets."""
 
 
-def _require(condition: bool, name: str, value: object, expected: str) -> None:
-    if not condition:
-        raise ConfigurationError(f"SweepParams.{name} = {value!r} is invalid: expected {expected}")
+#: `flexgantry_ros.core.errors.require` for the fields of `SweepParams`.
+_require = functools.partial(require, owner="SweepParams.")
 
 
 def _finite(value: float) -> bool:
