@@ -355,12 +355,13 @@ def _describe(publishers: dict[str, list[str]]) -> str:
     return "; ".join(f"{', '.join(nodes)} on {topic}" for topic, nodes in sorted(publishers.items())[:6])
 
 
-def run(opts: RunOptions, monitor: Callable[[float], None] | None = None) -> RunResult:
+def run(opts: RunOptions, monitor: Callable[[float, Mapping[str, int]], None] | None = None) -> RunResult:
     """Run the experiment once and return the calibration's result (raises RuntimeError on failure).
 
     ``monitor``, if given, is called at every look of the runner (about ten times a second) with the machine time
-    the experiment has reached (s, the start of its latest phase; 0 before the first), e.g. to sample the nodes'
-    memory (`flexgantry_ros.bringup.soak`).
+    the experiment has reached (s, the start of its latest phase; 0 before the first) and the process id of every
+    node still running, by label (`ProcessGroup.pids`), e.g. to sample the nodes' memory
+    (`flexgantry_ros.bringup.soak`).
     """
     if opts.record is not None and opts.record.exists():
         raise FileExistsError(f"{opts.record} exists already; a recording never overwrites one")
@@ -398,7 +399,8 @@ def run(opts: RunOptions, monitor: Callable[[float], None] | None = None) -> Run
                 while watcher.result is None:
                     watcher.spin_once(0.1)
                     if monitor is not None:
-                        monitor(watcher.phase.start_ns / 1e9 if watcher.phase is not None else 0.0)
+                        monitor(watcher.phase.start_ns / 1e9 if watcher.phase is not None else 0.0,
+                                {**group.pids(), **recorder.pids()})
                     failed = {**group.failed(), **recorder.failed()}
                     if failed:
                         label, code = next(iter(failed.items()))

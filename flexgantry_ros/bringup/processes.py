@@ -442,6 +442,10 @@ class ProcessGroup:
             self._shm_noted = time.monotonic()
             _NOTED_SHM.note(p.pid for p in self.processes.values() if p.poll() is None)
 
+    def pids(self) -> dict[str, int]:
+        """The process id of every process of the group that is still running, by label."""
+        return {label: p.pid for label, p in self.processes.items() if p.poll() is None}
+
     def cpu_seconds(self) -> dict[str, float]:
         """CPU time (user + system, s) each live process has used so far, read from /proc (Linux)."""
         ticks = os.sysconf("SC_CLK_TCK")

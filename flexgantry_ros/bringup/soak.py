@@ -7,12 +7,13 @@ processes with the recorder on, each process's resident memory sampled (issue 13
 The experiment is the configuration's step profile with ``repetitions`` raised until it lasts at least ``--hours``
 of machine time (a design params file written beside the results, the only change). While the main job's runner
 (`flexgantry_ros.bringup.experiment.run`) runs it, every ``--period`` seconds of wall time the resident set size
-(``VmRSS`` of ``/proc/<pid>/status``) of each of the runner's child processes is written to ``memory.csv`` with the
-wall and the machine time. At the end: ``memory.png`` (each process's RSS over machine time), and per process the
-RSS after the first tenth of the run, at the end, and the growth per hour of machine time in between (a bounded
-history shows as a flat line after the start; a leak as a slope). Exit codes as the main job's: 0 a complete
-result, 3 a partial one (the memory figures are written all the same), 1 an error. ``--summarize`` prints the
-table and writes the figure of an earlier run's ``memory.csv`` (beside it), without running anything.
+(``VmRSS`` of ``/proc/<pid>/status``) of each of the runner's processes (the ids its process groups give it) is
+written to ``memory.csv`` with the wall and the machine time. At the end: ``memory.png`` (each process's RSS over
+machine time), and per process the RSS after the first tenth of the run, at the end, and the growth per hour of
+machine time in between (a bounded history shows as a flat line after the start; a leak as a slope). Exit codes
+as the main job's: 0 a complete result, 3 a partial one (the memory figures are written all the same), 1 an error.
+``--summarize`` prints the table and writes the figure of an earlier run's ``memory.csv`` (beside it), without
+running anything.
 """
 
 from __future__ import annotations
@@ -20,10 +21,9 @@ from __future__ import annotations
 import argparse
 import csv
 import math
-import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,7 +36,7 @@ from flexgantry_ros.core.paper import CONFIGURATIONS
 from flexgantry_ros.core.parameters import from_values
 from flexgantry_ros.core.protocols.generator import TrajectoryGenerator, TrajectoryGeneratorParams
 from flexgantry_ros.core.simulation.pivot_experiment import TRAJECTORY_NODE
-from flexgantry_ros.core.testbench import configuration_files
+from flexgantry_ros.core.testbench import NODES, RECORDER, SIM_CLOCK, configuration_files
 
 
 def repetitions_for(design: Path, seconds: float) -> tuple[int, float]:
@@ -65,30 +65,9 @@ def soak_design(design: Path, repetitions: int, out: Path) -> Path:
     return out
 
 
-def _children(pid: int) -> list[int]:
-    found = []
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                stat = Path(f"/proc/{entry}/stat").read_text()
-            except OSError:
-                continue
-            if int(stat[stat.rindex(")") + 2:].split()[1]) == pid:
-                found.append(int(entry))
-    return found
-
-
-def _label(pid: int) -> str | None:
-    """The node a process runs: its executable's name, with the namespace when it has one (``y1/drive_emulator``)."""
-    try:
-        argv = Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
-    except OSError:
-        return None
-    executable = next((Path(a).name for a in argv if "/lib/flexgantry_ros/" in a), None)
-    if executable is None:
-        return None
-    namespace = next((a.split(":=", 1)[1].strip("/") for a in argv if a.startswith("__ns:=")), "")
-    return f"{namespace}/{executable}" if namespace else executable
+#: The name each process gets in ``memory.csv``: the node it runs, with its namespace (``y1/drive_emulator``), by the
+#: runner's label.
+PROCESS_NAMES = {role.label: role.fqn.lstrip("/") for role in (*NODES, SIM_CLOCK, RECORDER)}
 
 
 def _rss_kib(pid: int) -> int | None:
@@ -111,15 +90,16 @@ class MemorySampler:
     rows: list[Sample] = field(default_factory=list)
     _next: float = 0.0
 
-    def __call__(self, machine_time: float) -> None:
+    def __call__(self, machine_time: float, pids: Mapping[str, int]) -> None:
+        """A sample of the processes ``pids`` (by the runner's label, `ProcessGroup.pids`), if ``period`` is up."""
         now = time.monotonic()
         if now < self._next:
             return
         self._next = now + self.period
-        for pid in _children(os.getpid()):
-            label, rss = _label(pid), _rss_kib(pid)
-            if label is not None and rss is not None:
-                self.rows.append((now - self.started, machine_time, label, rss))
+        for label, pid in pids.items():
+            rss = _rss_kib(pid)
+            if rss is not None:  # None: it ended since
+                self.rows.append((now - self.started, machine_time, PROCESS_NAMES.get(label, label), rss))
 
     def write(self) -> None:
         with self.path.open("w", newline="", encoding="utf-8") as f:
@@ -272,7 +252,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         sampler.write()
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    sampler(outcome.sim_time)
     sampler.write()
     if not sampler.rows:
         print(f"error: no process of the run was sampled ({sampler.path} holds no samples)", file=sys.stderr)

@@ -195,3 +195,34 @@ def test_the_bag_benchmark_names_the_values_the_offline_result_differs_in() -> N
     assert bag_benchmark.offline_disagreement(offline, online) is None
     assert bag_benchmark.offline_disagreement({**offline, "n_samples": 31394, "extra": 1}, online) == (
         "the offline calibration of the one-hour recording differs from the online result in extra, n_samples")
+
+
+def test_the_memory_sampler_samples_the_processes_the_runner_names(tmp_path: Path) -> None:
+    """The runner hands the sampler its process groups' ids by label (`ProcessGroup.pids`); each row names the
+    node with its namespace; a process that ended since is left out; a sample comes once per period."""
+    import os
+    import subprocess
+    import sys
+
+    ended = subprocess.Popen([sys.executable, "-c", "pass"])
+    ended.wait()
+    sampler = soak.MemorySampler(tmp_path / "memory.csv", period=3600.0)
+    sampler(12.5, {"y1": os.getpid(), "recorder": ended.pid})
+    sampler(13.0, {"y1": os.getpid()})  # within the period: no sample
+    ((_, machine, process, rss),) = sampler.rows
+    assert (machine, process) == (12.5, "y1/drive_emulator") and rss > 10_000  # this Python's KiB
+    assert soak.PROCESS_NAMES["sim_clock"] == "sim_clock" and soak.PROCESS_NAMES["x3"] == "x3/drive_emulator"
+
+
+def test_the_runner_gives_the_ids_of_its_running_processes(tmp_path: Path) -> None:
+    import os
+    import sys
+
+    from flexgantry_ros.bringup.processes import ProcessGroup
+
+    with ProcessGroup(dict(os.environ), tmp_path) as group:
+        sleeping = group.start("sleeping", [sys.executable, "-c", "import time; time.sleep(60)"])
+        done = group.start("done", [sys.executable, "-c", "pass"])
+        done.wait()
+        assert group.pids() == {"sleeping": sleeping.pid}
+    assert group.pids() == {}
