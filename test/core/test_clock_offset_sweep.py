@@ -55,19 +55,21 @@ def sweeps() -> Sweeps:
     return Sweeps()
 
 
-@pytest.mark.parametrize("configuration", list(P1))
-def test_the_offset_of_a_sweep_is_recovered_within_its_uncertainty(sweeps: Sweeps, configuration: str) -> None:
-    """The export with 2 ms rms of stamp jitter, the model chosen automatically."""
+@pytest.mark.parametrize(("configuration", "jitter_ns"), [("1a", JITTER_NS), ("2b", 2 * JITTER_NS)])
+def test_the_offset_of_a_sweep_is_recovered_within_its_uncertainty(sweeps: Sweeps, configuration: str,
+                                                                    jitter_ns: int) -> None:
+    """The export with 2 ms (1a) or 4 ms (2b) rms of stamp jitter, the model chosen automatically (one estimate takes
+    some 18 s: 2b's 2 ms and either's 3 ms were measured, not tested: README "Laser data from its own PC")."""
     run = sweeps[configuration]
     assert run.readings is not None
-    estimate = estimate_clock_offset(*laser_clock(run, jitter_ns=JITTER_NS), axes_of(run))
+    estimate = estimate_clock_offset(*laser_clock(run, jitter_ns=jitter_ns), axes_of(run))
     assert estimate.model == "sweep"  # auto: x_lin travels 650 mm, x_rel some 20 µm
     # Not used: the readings before the first motion and those between the encoder samples of the 12 reversals.
     assert len(run.readings.kept_ns) - 30 <= estimate.readings < len(run.readings.kept_ns) - 12
     assert estimate.overlap > 0.99
     error_ns = estimate.offset_ns - OFFSET_NS
-    # Within one sample period as the issue asks (in fact within a tenth of it: 6.3 ms for 1a, 3.3 ms for 2b), and
-    # within 3 stated uncertainties (0.30 and 0.15 of one measured, of 21 and 22 ms).
+    # Within one sample period as the issue asks (in fact within a tenth of it: 6.3 ms for 1a, 1.5 ms for 2b), and
+    # within 3 stated uncertainties (0.30 and 0.07 of one measured, of 21 and 22 ms).
     assert abs(error_ns) < PERIOD_NS / 10, (error_ns, estimate)
     assert abs(error_ns) <= 3.0 * estimate.uncertainty * 1e9, (error_ns, estimate)
     assert 0.0 < estimate.uncertainty <= 0.03
@@ -151,6 +153,9 @@ def test_a_sweep_that_does_not_determine_the_offset_is_refused(sweeps: Sweeps) -
     first = run.readings.kept_ns < next(e.start_ns for e in run.events if e.pass_index == 1)
     with pytest.raises(OffsetUndetermined, match="about as good at every offset searched.*both passes"):
         estimate_clock_offset(stamps[first], yaw[first], axes)
+    # The second pass only: the table flattened its yaw, which no curve of x_lin then follows well enough (79.2 %).
+    with pytest.raises(OffsetUndetermined, match=r"does not follow p1·x_rel \+ g_d\(x_lin\) .* explains 79\.\d% "):
+        estimate_clock_offset(stamps[~first], yaw[~first], axes)
     # Too short an overlap: two minutes of the sweep, a few targets, fit anywhere along it.
     short = (run.readings.kept_ns >= 500 * 10**9) & (run.readings.kept_ns < 620 * 10**9)
     with pytest.raises(OffsetUndetermined, match="about as good at every offset searched"):

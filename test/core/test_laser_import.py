@@ -255,7 +255,11 @@ def axes_of(run: Recorded) -> AxesRecord:
 
 def test_the_uncertainty_is_of_the_size_of_the_error(run: SimulationResult) -> None:
     """Laser PCs whose stamps jitter by 1 to 4 ms rms: the error is within 4 sigma of the stated uncertainty, and
-    beyond 2 sigma at most once in six."""
+    beyond 2 sigma at most once in six.
+
+    The bound is this draw's: seed 1 (2 ms) is at 3.67, the largest of some 280 measured with a scratch script
+    (README "Laser data from its own PC"); over 240 draws of 0.5 to 4 ms the rms of error / uncertainty was 0.61,
+    1.2 % beyond 2 and none beyond 3 (2.47 the largest), so the stated uncertainty is not too small."""
     ratios = []
     for seed in range(6):
         stamps, yaw = laser_clock(run, seed=seed, jitter_ns=JITTER_NS * (1 + seed % 4))

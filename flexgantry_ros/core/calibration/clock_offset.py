@@ -61,6 +61,9 @@ every offset: a sweep of one pass), another ``τ`` outside the
 best one's valley that leaves unexplained less than ``ambiguity_ratio`` times the best's fraction of the yaw's
 variance (several minima of equal depth, e.g. an export of one repetition of the profile, which fits the others as
 well), or an uncertainty above ``max_uncertainty``.
+
+An offset given instead of estimated is held to the same overlap (`check_offset`): at least ``min_overlap`` of the
+shorter record shared and `MIN_READINGS` readings on encoder data, or it is refused.
 """
 
 from __future__ import annotations
