@@ -421,7 +421,7 @@ def test_cli_reports_parallel_links_about_the_given_pivot(tmp_path: Path, capsys
         (
             "links:\n  - {n_sheets: 8, sheet_thickness: 0.2e-3, free_length: 0.01}\n"
             "  - {n_sheets: 8, sheet_thickness: -0.2e-3, free_length: 0.01, name: B}\n",
-            r"bad.yaml: link 1: link 'B': sheet_thickness must be a finite number > 0",
+            r"bad.yaml: link 1: link 'B': sheet_thickness = -0.0002 is invalid: expected a finite number > 0",
         ),
         ("links:\n  - {n_sheets: 8, sheet_thickness: 2.0e-4, free_length: 0.01, lenght: 1}\n", "unknown key.*lenght"),
         ("links:\n  - {n_sheets: 8, sheet_thickness: thin, free_length: 0.01}\n", "sheet_thickness must be a number"),

@@ -59,7 +59,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
-from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.errors import ConfigurationError, require
 from flexgantry_ros.core.machine.encoder import LinearEncoder
 
 # Relative tolerance for "integer multiple" checks of cycle times given as decimal fractions (62.5e-6, 0.05, ...).
@@ -82,10 +82,8 @@ _POSITION, _VELOCITY, _CURRENT, _PREVIOUS_POSITION, _VELOCITY_ESTIMATE = 0, 1, 2
 
 def _check_positive(name: str, value: float, unit: str, *, allow_zero: bool = False) -> None:
     """Raise a ConfigurationError naming ``name`` unless ``value`` is finite and > 0 (>= 0 with ``allow_zero``)."""
-    if not (math.isfinite(value) and (value >= 0.0 if allow_zero else value > 0.0)):
-        quantity = f"{value!r} {unit}".rstrip()
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ConfigurationError(f"{name} = {quantity} is invalid: allowed is a finite value {bound}")
+    require(math.isfinite(value) and (value >= 0.0 if allow_zero else value > 0.0), name, value,
+            f"a finite value {'>= 0' if allow_zero else '> 0'} {unit}".rstrip())
 
 
 def _integer_ratio(name: str, value: float, base_name: str, base: float) -> int:

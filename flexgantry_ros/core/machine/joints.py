@@ -40,7 +40,7 @@ import scipy.linalg
 import yaml
 from numpy.typing import ArrayLike, NDArray
 
-from flexgantry_ros.core.errors import JointModelError
+from flexgantry_ros.core.errors import JointModelError, require
 
 FloatArray: TypeAlias = NDArray[np.float64]
 
@@ -306,14 +306,13 @@ def _is_finite_number(value: object) -> TypeGuard[numbers.Real]:
 
 def _check_positive(owner: str, field: str, value: object, unit: str) -> None:
     """Raise unless ``value`` is a finite number > 0."""
-    if not _is_finite_number(value) or not float(value) > 0.0:
-        raise JointModelError(f"{owner}: {field} must be a finite number > 0 (in {unit}), got {value!r}")
+    require(_is_finite_number(value) and float(value) > 0.0, field, value, f"a finite number > 0 in {unit}",
+            owner=f"{owner}: ", error=JointModelError)
 
 
 def _check_finite(owner: str, field: str, value: object) -> None:
     """Raise unless ``value`` is a finite number."""
-    if not _is_finite_number(value):
-        raise JointModelError(f"{owner}: {field} must be a finite number, got {value!r}")
+    require(_is_finite_number(value), field, value, "a finite number", owner=f"{owner}: ", error=JointModelError)
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.errors import ConfigurationError, require
 from flexgantry_ros.core.interfaces import GANTRY_JOINTS
 from flexgantry_ros.core.machine.guideway import TRAVEL_MAX, TRAVEL_MIN
 from flexgantry_ros.core.machine.kinematics import drive_positions
@@ -65,14 +65,11 @@ def _whole_multiple(value: float, quantum: float, name: str, quantum_name: str) 
 
 
 def _require_finite(name: str, value: float, unit: str) -> None:
-    if not math.isfinite(value):
-        raise ConfigurationError(f"{name} must be a finite value in {unit}, got {value!r}")
+    require(math.isfinite(value), name, value, f"a finite value in {unit}")
 
 
 def _require_positive(name: str, value: float, unit: str) -> None:
-    _require_finite(name, value, unit)
-    if value <= 0.0:
-        raise ConfigurationError(f"{name} must be > 0 {unit}, got {value!r}")
+    require(math.isfinite(value) and value > 0.0, name, value, f"a finite value > 0 {unit}")
 
 
 def _grid_ns(grid: float, name: str) -> int:
