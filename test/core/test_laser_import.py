@@ -253,20 +253,23 @@ def axes_of(run: Recorded) -> AxesRecord:
                       (d["y1"].measured_position, d["y2"].measured_position))
 
 
-def test_the_uncertainty_is_of_the_size_of_the_error(run: SimulationResult) -> None:
-    """Laser PCs whose stamps jitter by 1 to 4 ms rms: the error is within 4 sigma of the stated uncertainty, and
-    beyond 2 sigma at most once in six.
+def test_the_uncertainty_is_of_the_size_of_the_error() -> None:
+    """Six runs, each with its own noise (seeds 1 to 6), exported by laser PCs whose stamps jitter by 1 to 4 ms rms:
+    the error is within 3 stated uncertainties, and beyond 2 at most once in six (here 2.43, seed 1's jitter).
 
-    The bound is this draw's: seed 1 (2 ms) is at 3.67, the largest of some 280 measured with a scratch script
-    (README "Laser data from its own PC"); over 240 draws of 0.5 to 4 ms the rms of error / uncertainty was 0.61,
-    1.2 % beyond 2 and none beyond 3 (2.47 the largest), so the stated uncertainty is not too small."""
+    Each draw is a run of its own: the error of the offset under jitter has a part from the run's noise, which draws
+    of the jitter alone over one run share (over seed 0's, 40 of them at 2 ms, the mean error was -0.13 ms and one
+    draw reached 3.67 uncertainties). Redrawing both, 117 draws of 0.5 to 4 ms measured with a scratch script: error
+    / uncertainty rms 0.56, none beyond 2.15; error / statistical term alone rms 0.92 to 0.94 (README "Laser data
+    from its own PC")."""
     ratios = []
-    for seed in range(6):
+    for seed in range(1, 7):
+        run = simulate_pivot_experiment(CONFIG / "1a.yaml", CONFIG / "1a_truth.yaml", seed=seed)
         stamps, yaw = laser_clock(run, seed=seed, jitter_ns=JITTER_NS * (1 + seed % 4))
         estimate = estimate_clock_offset(stamps, yaw, axes_of(run))
         ratios.append(abs(estimate.offset_ns - OFFSET_NS) / (estimate.uncertainty * 1e9))
         assert estimate.uncertainty < 2e-3
-    assert max(ratios) <= 4.0 and sum(r > 2.0 for r in ratios) <= 1, ratios
+    assert max(ratios) <= 3.0 and sum(r > 2.0 for r in ratios) <= 1, ratios
 
 
 def test_an_export_longer_than_the_axes_record_gives_the_same_offset(run: SimulationResult) -> None:
