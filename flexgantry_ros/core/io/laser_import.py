@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flexgantry_ros.core.calibration.clock_offset import AxesRecord
-from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.errors import ConfigurationError, require
 from flexgantry_ros.core.interfaces import ENCODER_TOPICS, Y_AXES, YAW_TOPIC
 from flexgantry_ros.core.io.bags import (
     BagError,
@@ -85,24 +85,19 @@ class LaserCsvFormat:
     yaw_unit: str = "rad"
 
     def __post_init__(self) -> None:
-        if len(self.delimiter) != 1 or self.delimiter in "\r\n\"":
-            raise ConfigurationError(f"delimiter = {self.delimiter!r} is invalid: expected one character")
-        if self.decimal not in (".", ","):
-            raise ConfigurationError(f"decimal = {self.decimal!r} is invalid: expected '.' or ','")
+        require(len(self.delimiter) == 1 and self.delimiter not in "\r\n\"", "delimiter", self.delimiter,
+                "one character")
+        require(self.decimal in (".", ","), "decimal", self.decimal, "'.' or ','")
         if self.decimal == self.delimiter:
             raise ConfigurationError(f"decimal = delimiter = {self.decimal!r}: the two must differ")
-        if self.header_rows < 0:
-            raise ConfigurationError(f"header_rows = {self.header_rows} is invalid: expected >= 0")
-        if self.time_format not in TIME_FORMATS:
-            raise ConfigurationError(f"time_format = {self.time_format!r} is invalid: expected one of "
-                                     f"{', '.join(TIME_FORMATS)}")
-        if self.yaw_unit not in YAW_UNITS:
-            raise ConfigurationError(f"yaw_unit = {self.yaw_unit!r} is invalid: expected one of "
-                                     f"{', '.join(YAW_UNITS)}")
+        require(self.header_rows >= 0, "header_rows", self.header_rows, ">= 0")
+        require(self.time_format in TIME_FORMATS, "time_format", self.time_format,
+                f"one of {', '.join(TIME_FORMATS)}")
+        require(self.yaw_unit in YAW_UNITS, "yaw_unit", self.yaw_unit, f"one of {', '.join(YAW_UNITS)}")
         for name in ("time_column", "yaw_column"):
             value = getattr(self, name)
-            if not value.strip() or (value.strip().isdecimal() and int(value) < 1):
-                raise ConfigurationError(f"{name} = {value!r} is invalid: expected a column number >= 1 or a name")
+            require(bool(value.strip()) and not (value.strip().isdecimal() and int(value) < 1), name, value,
+                    "a column number >= 1 or a name")
             if not value.strip().isdecimal() and self.header_rows == 0:
                 raise ConfigurationError(f"{name} = {value!r} is a name, but header_rows = 0: no line holds names")
 
@@ -225,10 +220,15 @@ def read_laser_csv(path: str | Path, fmt: LaserCsvFormat = LaserCsvFormat()) -> 
 def axes_record(bag: str | Path) -> AxesRecord:
     """The Y drives' encoder readings of a bag (header stamps, ns; the position of the joint named like the axis).
 
+    A reading recorded twice, the same stamp and position (a writer handing its history to a reader it matched
+    anew), is kept once and counted in `AxesRecord.duplicates`, as the calibration ignores it; the same stamp with
+    another position is a conflict the offset cannot be estimated through (which reading is the axis's?).
+
     Raises
     ------
     BagError
-        The bag cannot be read, or holds fewer than two readings of an axis.
+        The bag cannot be read, holds fewer than two readings of an axis, or two readings of an axis with one
+        stamp and different positions.
     """
     wanted = {topic: axis for axis, topic in ENCODER_TOPICS.items()}
     data: dict[str, list[tuple[int, float]]] = {axis: [] for axis in Y_AXES}
@@ -239,14 +239,21 @@ def axes_record(bag: str | Path) -> AxesRecord:
         if axis in names and len(msg.position) > names.index(axis):
             data[axis].append((stamp_to_ns(msg.header.stamp), float(msg.position[names.index(axis)])))
     stamps, positions = [], []
+    duplicates = 0
     for axis in Y_AXES:
-        samples = sorted(dict(data[axis]).items())  # one reading per stamp, in stamp order
+        samples = sorted(set(data[axis]))  # in stamp order, exact duplicates once
+        duplicates += len(data[axis]) - len(samples)
+        clash = next((i for i in range(1, len(samples)) if samples[i][0] == samples[i - 1][0]), None)
+        if clash is not None:
+            (t_ns, x), (_, other) = samples[clash - 1], samples[clash]
+            raise BagError(f"{bag}: two readings of joint {axis!r} on {ENCODER_TOPICS[axis]} stamped {t_ns} ns, at "
+                           f"{x!r} m and {other!r} m: one stamp, one reading expected")
         if len(samples) < 2:
             raise BagError(f"{bag}: {len(samples)} readings of joint {axis!r} on {ENCODER_TOPICS[axis]}; the clock "
                            "offset needs the encoders of both Y drives")
         stamps.append(np.array([s for s, _ in samples], dtype=np.int64))
         positions.append(np.array([x for _, x in samples], dtype=np.float64))
-    return AxesRecord((stamps[0], stamps[1]), (positions[0], positions[1]))
+    return AxesRecord((stamps[0], stamps[1]), (positions[0], positions[1]), duplicates)
 
 
 def merge_laser_into_bag(axes_bag: str | Path, laser: LaserExport, offset_ns: int, out: str | Path,
