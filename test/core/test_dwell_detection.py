@@ -320,6 +320,29 @@ def test_a_sweep_cut_off_before_its_pass_is_whole_gives_a_partial_result(tmp_pat
 
 
 @pytest.mark.fault("results")
+def test_a_sweep_cut_off_after_a_whole_pass_on_the_way_to_or_at_the_next_pass_gives_a_partial_result(
+        tmp_path: Path) -> None:
+    # Both passes of the short sweep (dwells.sweep_runs = 2, no dwells.expected): pass 0 ends in the overrun at
+    # -325 mm (to 105.9 s), pass 1 moves to its first target at -320 mm (arriving before 106.6 s, 4 s dwell).
+    data = waiting_first_pass(tmp_path)
+    encoders, yaw = data.corrected_pass()
+    joined = {axis: (np.concatenate([data.encoders[axis][0], t]), np.concatenate([data.encoders[axis][1], x]))
+              for axis, (t, x) in encoders.items()}
+    whole = Streams([], joined, (np.concatenate([data.yaw[0], yaw[0]]), np.concatenate([data.yaw[1], yaw[1]])))
+    outcomes = {cut_s: feed_all(data.params, cut(whole, round(cut_s * S)))[1] for cut_s in (105.4, 106.2, 108.2)}
+    assert feed_all(data.params, whole)[1].status == "complete"
+    # In the overrun the data may end (a PLC waiting there for the table: the first pass is the experiment) ...
+    assert outcomes[105.4].status == "complete", outcomes[105.4].document["missing"]
+    # ... but not on the way to the next pass's first target, nor at it: the experiment went on.
+    (moving,) = outcomes[106.2].document["missing"]
+    assert outcomes[106.2].status == "partial"
+    assert moving.startswith("the encoder data end while the Y drives move after pass 0 of the sweep was whole")
+    (at_target,) = outcomes[108.2].document["missing"]
+    assert outcomes[108.2].status == "partial"
+    assert at_target.startswith("the encoder data end with the Y drives at rest at target 0 (x_lin = -0.320000 m)")
+
+
+@pytest.mark.fault("results")
 def test_a_reset_forgets_the_gaps_of_the_experiment_before(step_run: Recording) -> None:
     positions = dataclasses.replace(step_run.params, dwell_source="positions")
     dwell = next(e for e in step_run.data.events if e.kind == "dwell" and e.dwell_index == 3)

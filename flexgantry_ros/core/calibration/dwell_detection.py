@@ -51,8 +51,10 @@ why the data end before the experiment does (the result is then partial and says
 target without both directions, or, with ``sweep_runs``, without that many runs in each; without it, runs of
 unequal number), another number of dwells than ``expected`` (``dwells.expected``, when the experiment's count is
 known: the one way to see data cut more than ``min_time`` into a step profile's dwell, which looks like the rest
-after the experiment), or, unless the count or a sweep's runs per pass show every dwell there, the drives still
-moving (they came to rest, within ``level_tolerance``, less than ``min_time`` before the end).
+after the experiment), or, unless the count shows every dwell there, the drives still moving (they came to rest,
+within ``level_tolerance``, less than ``min_time`` before the end). After a whole sweep pass (``sweep_runs``) the
+data may end as soon as the drives have arrived (an experiment ends in a short overrun), but not while they move
+or at rest at a target: the next pass had begun.
 """
 
 from __future__ import annotations
@@ -281,10 +283,15 @@ class DwellDetector:
         self._pair()
         self._announce(final=True)
         pattern, count = self._pass_incomplete(), self._count_mismatch()
-        # Where the experiment's dwells are known (their count, or a sweep's runs per pass) and all there, the data
-        # may end as soon as the machine has arrived (the generator's last phase: a sweep's 0.5 s overrun).
-        whole = (self.expected > 0 and not count) or (self.sweep_runs > 0 and bool(self._runs_at) and not pattern)
-        self.incomplete = ([] if whole else self._moving_at_end()) + pattern + count
+        if self.expected > 0 and not count:
+            ending: list[str] = []  # every dwell of the experiment is there: the machine may move on after it
+        elif self.sweep_runs > 0 and self._runs_at and not pattern:
+            # A whole pass: the data may end as soon as the machine has arrived (the generator's last phase, a
+            # sweep's 0.5 s overrun), but not on the way to, or at, the first target of the next pass.
+            ending = self._next_pass_begun()
+        else:
+            ending = self._moving_at_end()
+        self.incomplete = ending + pattern + count
         last = [a.last_ns for a in self._axes.values() if a.last_ns is not None]
         end = max(last) if last else 0
         first = [a.first_ns for a in self._axes.values() if a.first_ns is not None]
@@ -302,19 +309,41 @@ class DwellDetector:
             yield self._decided.popleft()
 
     # -- the end ----------------------------------------------------------------------------------------------
-    def _moving_at_end(self) -> list[str]:
-        """The drives move where the data end: they came to rest (within ``level_tolerance`` of where they end, the
-        least excursion that is a motion) less than ``min_time`` before the end (nothing said with data of one drive
-        only: no dwell either way)."""
+    def _still_at_end(self) -> tuple[int, float] | None:
+        """How long both drives have been at rest where the data end (within ``level_tolerance`` of where they end,
+        the least excursion that is a motion; <= 0: they move), ns, and their x_lin there, m; None with data of one
+        drive only (no dwell either way)."""
         rests = [a.rest() for a in self._axes.values()]
         if any(rest is None for rest in rests):
-            return []
+            return None
         still_ns = min(r[1] for r in rests if r is not None) - max(r[0] for r in rests if r is not None)
-        if still_ns >= self.min_time_ns:
+        return still_ns, sum(a.history[-1].mean for a in self._axes.values()) / len(self._axes)
+
+    def _moving_at_end(self) -> list[str]:
+        """The drives move where the data end: at rest for less than ``min_time`` (a standstill shorter is no dwell)
+        before the end."""
+        still = self._still_at_end()
+        if still is None or still[0] >= self.min_time_ns:
             return []
         return [f"the encoder data end while the Y drives move (at rest, within dwells.level_tolerance = "
-                f"{self.level_tolerance} m, for the last {max(still_ns, 0) / 1e9:.3f} s, less than dwells.min_time = "
+                f"{self.level_tolerance} m, for the last {max(still[0], 0) / 1e9:.3f} s, less than dwells.min_time = "
                 f"{self.min_time_ns / 1e9} s): the experiment was not over"]
+
+    def _next_pass_begun(self) -> list[str]:
+        """After a whole sweep pass the data end on the way to a target (the drives move) or at one: the next pass
+        had begun (an experiment ends in an overrun, beyond the targets)."""
+        still = self._still_at_end()
+        if still is None:
+            return []
+        whole = f"after pass {self._pass} of the sweep was whole"
+        if still[0] <= 0:
+            return [f"the encoder data end while the Y drives move {whole}: the next pass may have begun (set "
+                    "dwells.expected if the machine moves on after the experiment)"]
+        target = next((i for i, x in enumerate(self._clusters) if abs(still[1] - x) <= self.level_tolerance), None)
+        if target is None:
+            return []
+        return [f"the encoder data end with the Y drives at rest at target {target} (x_lin = "
+                f"{self._clusters[target]:.6f} m) {whole}: the next pass had begun"]
 
     def _pass_incomplete(self) -> list[str]:
         """The last pass of a sweep is not whole: a target without both directions, or runs missing."""
