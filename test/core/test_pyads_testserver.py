@@ -57,6 +57,9 @@ def test_an_array_is_bytes_that_a_shorter_write_replaces_whole(served: tuple[Adv
         connection.read_by_name("GVL.arr", pyads.PLCTYPE_LREAL * 8)
 
 
+# The test server's thread dies on the KeyError (that is why the client times out): pytest's warning of it is
+# what this test shows, not a fault of the suite.
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
 def test_an_unknown_name_is_a_timeout_not_symbol_not_found(served: tuple[AdvancedHandler, Any]) -> None:
     _, connection = served
     with pytest.raises(pyads.ADSError) as raised:
