@@ -192,6 +192,48 @@ def test_a_sweep_gives_its_table_once_the_first_pass_is_decided_then_its_result(
     assert result.reply.startswith("angular correction evaluated; result in ")
 
 
+def cut_at(data: Streams, end_ns: int) -> Streams:
+    """The inputs stamped up to ``end_ns``: a recording stopped there."""
+    return Streams([e for e in data.events if e.start_ns <= end_ns],
+                   {axis: (t[t <= end_ns], x[t <= end_ns]) for axis, (t, x) in data.encoders.items()},
+                   (data.yaw[0][data.yaw[0] <= end_ns], data.yaw[1][data.yaw[0] <= end_ns]))
+
+
+@pytest.mark.fault("results")
+def test_a_result_asked_for_during_the_first_pass_does_not_decide_the_sweeps_table() -> None:
+    # ~/fit while the first pass runs (phase events): the table must still come from the whole first pass (it used
+    # to be decided from the samples so far, or refused for a run missing, for the rest of the experiment).
+    data = sweep_streams()
+    second = next(e.start_ns for e in data.events if e.kind == "hold" and e.pass_index == 1)
+    (whole,) = [p.table for p in sweep_run(dataclasses.replace(PARAMS, p1=P1))[1] if p.table is not None]
+    run = CalibrationRun(dataclasses.replace(PARAMS, p1=P1))
+    inputs = in_stamp_order(data)
+    during = sum(1 for kind, item in inputs if (item.start_ns if kind == "phase" else item[0]) < second) * 3 // 4
+    later = []
+    for k, (kind, item) in enumerate(inputs):
+        if k == during:
+            assert run.fit().table is None
+        feed_one(run, kind, item)
+        later += [p.table] if (p := run.process(phases=True, encoders=True, yaw=True)).table is not None else []
+    assert len(later) == 1 and later[0].table is not None and whole is not None and whole.table is not None
+    assert later[0].table.y1.tolist() == whole.table.y1.tolist()
+
+
+@pytest.mark.fault("results")
+def test_data_that_end_during_the_first_pass_give_no_table() -> None:
+    data = sweep_streams()
+    second = next(e.start_ns for e in data.events if e.kind == "hold" and e.pass_index == 1)
+    last_run = max(e.start_ns for e in data.events if e.kind == "dwell" and e.start_ns < second)
+    run = CalibrationRun(dataclasses.replace(PARAMS, p1=P1))
+    progress = feed(run, cut_at(data, last_run - S), seed=None)
+    progress.append(run.end_of_input())
+    assert all(p.table is None for p in progress)
+    result = run.finish()
+    assert result.status != "complete" and result.table is None
+    assert "no correction table: the first pass may not be whole (the experiment has not finished" in str(
+        result.document.get("error"))
+
+
 @pytest.mark.parametrize("source", ["parameter", "file", "own fit", "none", "unusable file"])
 def test_p1_comes_from_the_parameter_else_the_result_file_else_the_own_fit(source: str, tmp_path: Path) -> None:
     """The parameter wins over the file, the file over the run's own Section 5.1 fit of the experiment before."""

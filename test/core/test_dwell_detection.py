@@ -340,6 +340,12 @@ def test_a_sweep_cut_off_after_a_whole_pass_on_the_way_to_or_at_the_next_pass_gi
     (at_target,) = outcomes[108.2].document["missing"]
     assert outcomes[108.2].status == "partial"
     assert at_target.startswith("the encoder data end with the Y drives at rest at target 0 (x_lin = -0.320000 m)")
+    # Without dwells.sweep_runs the four runs are one pass: whole, it ends in the overrun (complete); cut at the third
+    # run's first target, whole runs end at a target (partial).
+    one_pass = dataclasses.replace(data.params, dwell_sweep_runs=0)
+    assert feed_all(one_pass, whole)[1].status == "complete", feed_all(one_pass, whole)[1].document["missing"]
+    (run_begun,) = feed_all(one_pass, cut(whole, round(108.2 * S)))[1].document["missing"]
+    assert run_begun.endswith("after 2 whole runs of the sweep: the next run had begun")
 
 
 @pytest.mark.fault("results")
@@ -383,9 +389,12 @@ def test_calibrate_bag_of_a_recording_stopped_mid_experiment_exits_partial_with_
             assert code == 3, (cut_s, dwells, out, err)  # PARTIAL, as the main job's code
 
 
-def test_the_pass_after_a_reset_that_follows_a_sweeps_table_is_its_corrected_pass(tmp_path: Path) -> None:
+@pytest.mark.parametrize("between", ["", "reset", "fit, reset"])
+def test_the_pass_after_a_reset_that_follows_a_sweeps_table_is_its_corrected_pass(tmp_path: Path,
+                                                                                   between: str) -> None:
     # A PLC waits after the first pass; ~/fit gives the table, the operator writes it, ~/reset, the corrected pass
-    # runs: that pass is pass 1 of the sweep, measured with the table, and no (residual) table is built from it.
+    # runs: that pass is pass 1 of the sweep, measured with the table, and no (residual) table is built from it;
+    # also when the operator resets twice, or asks for a result before the machine moves.
     data = waiting_first_pass(tmp_path)
     run = CalibrationRun(data.params)
     feed(run, data.encoders, data.yaw)
@@ -393,6 +402,11 @@ def test_the_pass_after_a_reset_that_follows_a_sweeps_table_is_its_corrected_pas
     assert first.table is not None and first.table.table is not None
     assert first.result is not None and sorted(k for k in first.result.document if k.startswith("pass_")) == ["pass_0"]
     assert run.reset().startswith("samples discarded; the next experiment is pass 1 of the sweep")
+    for step in filter(None, between.split(", ")):
+        if step == "fit":
+            assert run.result_now().table is None
+        else:
+            assert run.reset().startswith("samples discarded; the next experiment is pass 1 of the sweep")
     progress = feed(run, *data.corrected_pass())
     concluded = run.result_now()
     assert progress.table is None and concluded.table is None  # no second table

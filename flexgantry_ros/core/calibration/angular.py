@@ -245,6 +245,11 @@ class SweepSession:
         return self._first_pass or 0
 
     @property
+    def measured(self) -> bool:
+        """Whether the experiment holds sweep dwells (a pass of its own)."""
+        return bool(self._calibration.passes)
+
+    @property
     def last_pass(self) -> int:
         """The last pass with sweep dwells (the first pass before any)."""
         return max(self._calibration.passes, default=self.first_pass)
@@ -266,7 +271,7 @@ class SweepSession:
             self._calibration.add_samples(samples.stamps_ns[new], samples.phi[new], samples.dwell_index[new])
             self._taken = len(samples.stamps_ns)
 
-    def update(self, selector: PivotSampleSelector, complete: bool) -> bool:
+    def update(self, selector: PivotSampleSelector, complete: bool, unfinished: Sequence[str] = ()) -> bool:
         """Build the table when the first pass is decided; True when this call built it (or found it cannot).
 
         Parameters
@@ -274,13 +279,19 @@ class SweepSession:
         selector : PivotSampleSelector
             The selector fed with the experiment's samples.
         complete : bool
-            The experiment is over (`PivotSampleSelector.complete`).
+            The experiment is over (`PivotSampleSelector.complete`, or the data end).
+        unfinished : sequence of str
+            Why the data show the experiment was not over where they end (no done event, data cut mid-pass): a
+            first pass that ends there may not be whole, and no table is built from it (the error says why).
         """
         if self.table is not None or self.error is not None or self.first_pass > 0:
             return False
         first_pass_done = self._second_pass_ns is not None and selector.processed_ns >= self._second_pass_ns
         if not (first_pass_done or complete):
             return False
+        if not first_pass_done and unfinished:
+            self.error = f"no correction table: the first pass may not be whole ({'; '.join(unfinished)})"
+            return True
         self._take_samples(selector)
         try:
             if self.p1 is None:
@@ -293,15 +304,18 @@ class SweepSession:
             self.error = str(exc)
         return True
 
-    def finish(self, selector: PivotSampleSelector,
-               problems: Sequence[str] = ()) -> tuple[dict[str, object], str | None]:
-        """Evaluate every pass; the result document and the error, if any (after `update` with complete=True).
+    def finish(self, selector: PivotSampleSelector, problems: Sequence[str] = (), *, over: bool = True,
+               unfinished: Sequence[str] = ()) -> tuple[dict[str, object], str | None]:
+        """Evaluate every pass; the result document and the error, if any.
 
         The document is marked complete, partial or error (`mark_status`) from the selector's account of the data
-        and further ``problems``.
+        and further ``problems``. When the experiment is ``over`` the table is decided first (`update` with
+        complete=True and ``unfinished``); a result asked for while it goes on decides nothing: the table comes
+        from the whole first pass.
         """
         self._take_samples(selector)
-        self.update(selector, complete=True)
+        if over:
+            self.update(selector, complete=True, unfinished=unfinished)
         passes: list[SweepPass] = []
         error = self.error
         exclude = _short(selector)

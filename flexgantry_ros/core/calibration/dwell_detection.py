@@ -52,9 +52,10 @@ target without both directions, or, with ``sweep_runs``, without that many runs 
 unequal number), another number of dwells than ``expected`` (``dwells.expected``, when the experiment's count is
 known: the one way to see data cut more than ``min_time`` into a step profile's dwell, which looks like the rest
 after the experiment), or, unless the count shows every dwell there, the drives still moving (they came to rest,
-within ``level_tolerance``, less than ``min_time`` before the end). After a whole sweep pass (``sweep_runs``) the
-data may end as soon as the drives have arrived (an experiment ends in a short overrun), but not while they move
-or at rest at a target: the next pass had begun.
+within ``level_tolerance``, less than ``min_time`` before the end). After a whole sweep pass (``sweep_runs``;
+without it, whole runs) the data may end as soon as the drives have arrived (an experiment ends in a short
+overrun), but not while they move or at rest at a target: the next pass (run) had begun. Without ``sweep_runs``
+or ``expected`` a cut in the overrun between two runs looks like the end: set one for data of another controller.
 """
 
 from __future__ import annotations
@@ -236,6 +237,8 @@ class DwellDetector:
         used."""
         self.incomplete: list[str] = []
         """Why the data end before the experiment does (set by `flush`; empty: nothing shows it)."""
+        self.pass_cut: list[str] = []
+        """Those of `incomplete` that put the pass the data end in in doubt (not after a whole sweep pass)."""
         self._pending: list[_Dwell] = []
         self._decided: collections.deque[PhaseEvent] = collections.deque()
         self._flushed = False
@@ -252,6 +255,7 @@ class DwellDetector:
             self._flushed = False
         self.excluded.clear()
         self.incomplete.clear()
+        self.pass_cut.clear()
         self._index = 0
         self._dwells = 0
         self._end_ns: int | None = None
@@ -285,12 +289,15 @@ class DwellDetector:
         pattern, count = self._pass_incomplete(), self._count_mismatch()
         if self.expected > 0 and not count:
             ending: list[str] = []  # every dwell of the experiment is there: the machine may move on after it
-        elif self.sweep_runs > 0 and self._runs_at and not pattern:
-            # A whole pass: the data may end as soon as the machine has arrived (the generator's last phase, a
-            # sweep's 0.5 s overrun), but not on the way to, or at, the first target of the next pass.
+            self.pass_cut = []
+        elif self.profile == "sweep" and self._runs_at and not pattern:
+            # A whole pass (or, without sweep_runs, whole runs): the data may end as soon as the machine has
+            # arrived (the generator's last phase, a sweep's 0.5 s overrun), but not on the way to, or at, a target.
             ending = self._next_pass_begun()
+            self.pass_cut = []
         else:
             ending = self._moving_at_end()
+            self.pass_cut = ending + pattern + count
         self.incomplete = ending + pattern + count
         last = [a.last_ns for a in self._axes.values() if a.last_ns is not None]
         end = max(last) if last else 0
@@ -335,15 +342,17 @@ class DwellDetector:
         still = self._still_at_end()
         if still is None:
             return []
-        whole = f"after pass {self._pass} of the sweep was whole"
+        whole = (f"after pass {self._pass} of the sweep was whole" if self.sweep_runs else
+                 f"after {max(self._runs_at.values())} whole runs of the sweep")
+        following = "pass" if self.sweep_runs else "run"
         if still[0] <= 0:
-            return [f"the encoder data end while the Y drives move {whole}: the next pass may have begun (set "
+            return [f"the encoder data end while the Y drives move {whole}: the next {following} may have begun (set "
                     "dwells.expected if the machine moves on after the experiment)"]
         target = next((i for i, x in enumerate(self._clusters) if abs(still[1] - x) <= self.level_tolerance), None)
         if target is None:
             return []
         return [f"the encoder data end with the Y drives at rest at target {target} (x_lin = "
-                f"{self._clusters[target]:.6f} m) {whole}: the next pass had begun"]
+                f"{self._clusters[target]:.6f} m) {whole}: the next {following} had begun"]
 
     def _pass_incomplete(self) -> list[str]:
         """The last pass of a sweep is not whole: a target without both directions, or runs missing."""

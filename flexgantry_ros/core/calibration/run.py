@@ -287,6 +287,8 @@ class CalibrationRun:
             params.dwell_level_tolerance, seconds_to_ns(params.max_encoder_gap), params.dwell_sweep_runs,
             params.dwell_expected))
         self._session: SweepSession | None = None
+        self._next_pass = 0
+        """The pass the next experiment detected from positions begins with (> 0: a sweep's corrected pass)."""
         self.reset()
 
     @property
@@ -304,7 +306,11 @@ class CalibrationRun:
         message = "samples discarded"
         if self._detector is not None:
             session = self._session
-            next_pass = 0 if session is None or session.table is None else session.last_pass + 1
+            if session is not None and session.measured:
+                # Only an experiment that measured sweep dwells says which pass comes next (a second reset, or a
+                # result asked for before the machine moved, keeps the number).
+                self._next_pass = session.last_pass + 1 if session.table is not None else 0
+            next_pass = self._next_pass
             self._detector.restart(next_pass)
             if next_pass:
                 message += (f"; the next experiment is pass {next_pass} of the sweep, measured with its correction "
@@ -478,7 +484,7 @@ class CalibrationRun:
                        f"{self.params.max_encoder_gap} s around them are not used ({missing} so far)")
         complete = self._selector.complete(yaw_live=yaw_live)
         table = None
-        if self._session is not None and self._session.update(self._selector, complete):
+        if self._session is not None and self._session.update(self._selector, complete, self._unfinished()):
             table = self._table_decision(self._session)
         return Progress(blocked, warning, table, self.finish() if complete else None)
 
@@ -493,7 +499,8 @@ class CalibrationRun:
         problems = self.source_problems() + self._detection_problems()
         dropped = dict(self._dropped())
         if self._session is not None:
-            document, error = self._session.finish(self._selector, problems)
+            document, error = self._session.finish(self._selector, problems, over=self._finished,
+                                                   unfinished=self._unfinished())
             result = CalibrationResult(ANGULAR_EXPERIMENT, {**document, "dropped_messages": dropped}, error,
                                        passes=tuple(self._session.evaluated.values()), table=self._session.table)
         else:
@@ -503,6 +510,13 @@ class CalibrationRun:
             result = CalibrationResult(PIVOT_EXPERIMENT, pivot.document, pivot.error, fit=pivot.fit)
         result = self._with_detection(result)
         return self._filed(result) if self._write_files else result
+
+    def _unfinished(self) -> list[str]:
+        """Why the data show the experiment was not over where they end, putting the pass they end in in doubt: no
+        done event, or (dwells from positions) the detector's account of the end (`DwellDetector.pass_cut`)."""
+        if self._detector is not None:
+            return list(self._detector.pass_cut)
+        return [] if self._selector.done is not None else ["the experiment has not finished (no done event)"]
 
     # -- dwells from positions -----------------------------------------------------------------------------------
     def _detection_problems(self) -> list[str]:

@@ -117,7 +117,7 @@ class _RunFromBag:
     not among the topics read (`CalibrationRun.reads_phases`): the run detects the dwells in the encoder
     positions. Subclasses say which of the run's results (`experiment`) they give and read the online results
     they compare with (`_on_online`).
-"""
+    """
 
     name: str
     experiment: str
