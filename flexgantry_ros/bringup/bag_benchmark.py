@@ -91,7 +91,7 @@ def recording_overhead(pairs: Sequence[tuple[RunResult, RunResult]]) -> Recordin
         statistics.median(plain), statistics.median(recorded),
         1 - statistics.median(recorded) / statistics.median(plain),
         tuple(1.0 - r / p for p, r in zip(plain, recorded, strict=True)),
-        all(p.result["pivot_distance_m"] == r.result["pivot_distance_m"] for p, r in pairs))
+        len({run.result["pivot_distance_m"] for pair in pairs for run in pair}) == 1)
 
 
 def offline_disagreement(offline: Mapping[str, object], online: Mapping[str, object]) -> str | None:

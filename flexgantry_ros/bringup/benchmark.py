@@ -215,7 +215,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"  identified d_G = {d_fast} m from {fast.result['n_samples']} samples")
     simulated, sim_cpu = simulation_speed(design, truth, a.seed, a.simulation_runs)
     sim_ratio = simulated.machine_time / sim_cpu
-    same_as_suite = "the same as" if simulated.fit.pivot_distance == float(d_fast) else "NOT"
+    same_as_suite = "NOT" if disagreements(fast.result, simulated.fit.pivot_distance, None) else "the same as"
     print(f"ROS-free simulation (simulate_pivot_experiment, one process): {simulated.machine_time:.1f} s of machine "
           f"time in {sim_cpu:.3f} s of CPU (mean of {a.simulation_runs} runs) = {sim_ratio:.0f}x; d_G = "
           f"{simulated.fit.pivot_distance!r} m ({same_as_suite} the suite's)")
@@ -232,9 +232,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     d_slow = slow.result["pivot_distance_m"]
     print(f"slow run at {a.slow_rate}x: {slow.sim_time:.1f} s in {slow.wall_time:.1f} s = "
           f"{slow.sim_time / slow.wall_time:.2f}x real time; d_G = {d_slow} m")
-    same = d_fast == d_slow and fast.result["n_samples"] == slow.result["n_samples"]
-    print(f"same result fast and slow: {'yes' if same else 'NO'}")
-    return exit_code(disagreements(fast.result, simulated.fit.pivot_distance, slow.result))
+    found = disagreements(fast.result, simulated.fit.pivot_distance, slow.result)
+    slow_differs = len(found) > len(disagreements(fast.result, simulated.fit.pivot_distance, None))
+    print(f"same result fast and slow: {'NO' if slow_differs else 'yes'}")
+    return exit_code(found)
 
 
 if __name__ == "__main__":

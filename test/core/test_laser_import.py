@@ -245,6 +245,11 @@ def test_encoder_readings_recorded_twice_are_kept_once_and_said_and_conflicting_
         axes_record(tmp_path / "conflict")
     code, out, err = run_command([str(tmp_path / "conflict"), str(csv_path), "--offset", "0"], capsys)
     assert code == command.EXIT_REFUSED and len(err.splitlines()) == 1 and "one stamp, one reading expected" in err
+    # A reading that is no position (NaN, recorded twice or not) is refused in one line, not a scipy traceback.
+    nan = dataclasses.replace(twice, encoders={**twice.encoders, "y2": (np.r_[t, t[-1] + S], np.r_[x, np.nan])})
+    write_bag(tmp_path / "nan", nan)
+    code, out, err = run_command([str(tmp_path / "nan"), str(csv_path), "--offset", "0"], capsys)
+    assert code == command.EXIT_REFUSED and len(err.splitlines()) == 1 and "reads nan m" in err, out + err
 
 
 def axes_of(run: Recorded) -> AxesRecord:

@@ -227,8 +227,8 @@ def axes_record(bag: str | Path) -> AxesRecord:
     Raises
     ------
     BagError
-        The bag cannot be read, holds fewer than two readings of an axis, or two readings of an axis with one
-        stamp and different positions.
+        The bag cannot be read, holds fewer than two readings of an axis, a non-finite position, or two readings
+        of an axis with one stamp and different positions.
     """
     wanted = {topic: axis for axis, topic in ENCODER_TOPICS.items()}
     data: dict[str, list[tuple[int, float]]] = {axis: [] for axis in Y_AXES}
@@ -237,7 +237,11 @@ def axes_record(bag: str | Path) -> AxesRecord:
         msg = message.message
         names = list(msg.name)
         if axis in names and len(msg.position) > names.index(axis):
-            data[axis].append((stamp_to_ns(msg.header.stamp), float(msg.position[names.index(axis)])))
+            stamp_ns, position = stamp_to_ns(msg.header.stamp), float(msg.position[names.index(axis)])
+            if not math.isfinite(position):
+                raise BagError(f"{bag}: joint {axis!r} on {ENCODER_TOPICS[axis]} stamped {stamp_ns} ns reads "
+                               f"{position!r} m: the clock offset needs finite encoder positions")
+            data[axis].append((stamp_ns, position))
     stamps, positions = [], []
     duplicates = 0
     for axis in Y_AXES:
