@@ -16,7 +16,9 @@ the sim clock of the fast runs (default: the runner's as fast as possible, `flex
 
 Exit code: 0 when every run gave the same result (the fast run's d_G the ROS-free simulation's, to the last digit,
 and the slow run's d_G and samples the fast run's); 1 when one did not, with one ``error:`` line on stderr saying
-which (a speed measured on runs that disagree measures a fault, not the speed); 2 bad arguments.
+which (a speed measured on runs that disagree measures a fault, not the speed); 2 bad arguments. The Section 5.2
+run of ``--sweep`` is measured for its speed only (a partial or failed result of it still ends the benchmark with
+its error).
 """
 
 from __future__ import annotations

@@ -18,8 +18,9 @@ it with its uncertainty and the model used, and writes a new bag (default: besid
 ``<name>_laser``): the axes' bag's messages as they are, plus ``/laser_interferometer/yaw`` stamped on the axes'
 clock, laser stamp + offset. ``--offset`` gives the offset instead of estimating it; it is refused when the records
 do not overlap at it over ``--min-overlap`` of the shorter one with at least 20 readings on encoder data (the message
-gives the overlap found and needed). Encoder readings recorded twice (the same stamp and position) are kept once
-and counted in the first line printed; two readings of an axis with one stamp and different positions are refused.
+gives the overlap found and needed). Encoder readings recorded twice (the same stamp and position) or late are left
+out, as the calibration leaves them out, and counted in the first line printed; two readings of an axis with one
+stamp and different positions, or a non-finite one, are refused.
 Calibrate the new bag with ``python -m flexgantry_ros.cli.calibrate_bag``.
 
 The offset is refused when the data do not determine it (the records do not overlap, the yaw does not follow the
@@ -151,7 +152,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         axes = axes_record(args.bag)
         print(f"{args.csv}: {len(laser.stamps_ns)} readings; {args.bag}: {len(axes.stamps_ns[0])} and "
               f"{len(axes.stamps_ns[1])} encoder readings of y1 and y2"
-              + (f" ({axes.duplicates} recorded twice, kept once)" if axes.duplicates else ""))
+              + (f" ({axes.duplicates} recorded twice or late, left out as the calibration does)"
+                 if axes.duplicates else ""))
         if args.offset is not None:
             offset_ns = int(round(args.offset * NS_PER_S))
             overlap, readings = check_offset(laser.stamps_ns, laser.yaw, axes, offset_ns, options)

@@ -190,6 +190,10 @@ class StampedSeries:
         """True when a sample at or after ``stamp_ns`` has arrived, so interpolation at it is possible."""
         return bool(self._stamps) and self._stamps[-1] >= stamp_ns
 
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Stamps (n,), ns, and values (n, width), read-only."""
+        return self._arrays()
+
     def _arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """Stamps (n,) and values (n, width), read-only."""
         if self._cache is None:

@@ -26,7 +26,7 @@ from flexgantry_ros.core.calibration.clock_offset import (
     estimate_clock_offset,
 )
 from flexgantry_ros.core.errors import ConfigurationError
-from flexgantry_ros.core.interfaces import YAW_TOPIC
+from flexgantry_ros.core.interfaces import ENCODER_TOPICS, YAW_TOPIC
 from flexgantry_ros.core.io import bags
 from flexgantry_ros.core.io.bag_calibration import BagResult, PivotDistanceFromBag, calibrate_bag
 from flexgantry_ros.core.io.laser_import import (
@@ -231,12 +231,26 @@ def test_encoder_readings_recorded_twice_are_kept_once_and_said_and_conflicting_
     for kept, expected in zip((*held.stamps_ns, *held.positions), (*clean.stamps_ns, *clean.positions),
                               strict=True):
         np.testing.assert_array_equal(kept, expected)
+    # A reading older than the newest before it in the bag (late) is left out too, as the calibration refuses it.
+    with bags.BagWriter(tmp_path / "late") as writer:
+        for topic in ENCODER_TOPICS.values():
+            writer.add_topic(topic, "sensor_msgs/msg/JointState")
+        received = [(T0 + int(t), ENCODER_TOPICS[axis], T0 + int(t), float(x))
+                    for axis, (ts, xs) in data.encoders.items() for t, x in zip(ts, xs, strict=True)]
+        t1, x1 = data.encoders["y1"]
+        received.append((T0 + int(t1[-1]) + 1, ENCODER_TOPICS["y1"], T0 + int(t1[5]) + 1, float(x1[5])))  # late
+        for log_ns, topic, stamp_ns, x in sorted(received):
+            axis = next(a for a, tp in ENCODER_TOPICS.items() if tp == topic)
+            writer.write(topic, log_ns, bags.serialize(bags.joint_state(stamp_ns, [axis], [x], [0.0], [0.0])))
+    held_late = axes_record(tmp_path / "late")
+    assert held_late.duplicates == 1
+    np.testing.assert_array_equal(held_late.stamps_ns[0], clean.stamps_ns[0])
     csv_path = tmp_path / "laser.csv"
     write_seconds_csv(csv_path, T0 + data.yaw[0], data.yaw[1])
     code, out, err = run_command([str(tmp_path / "twice"), str(csv_path), "--offset", "0", "--output",
                                   str(tmp_path / "merged")], capsys)
     assert code == command.EXIT_OK, out + err
-    assert "encoder readings of y1 and y2 (6 recorded twice, kept once)" in out
+    assert "encoder readings of y1 and y2 (6 recorded twice or late, left out as the calibration does)" in out
     # The same stamp with another position: which one is the axis's? Refused, naming the stamp and both values.
     t, x = data.encoders["y2"]
     conflict = dataclasses.replace(twice, encoders={**twice.encoders, "y2": (np.r_[t, t[7]], np.r_[x, x[7] + 1e-6])})

@@ -191,7 +191,8 @@ class AxesRecord:
     positions : tuple of two float arrays, shapes (n1,), (n2,)
         The readings, m.
     duplicates : int
-        Readings that were recorded twice (the same stamp and position) and are held once.
+        Readings left out as the calibration leaves them out: recorded twice (the same stamp and position: held
+        once) or late (older than a reading before them in the bag).
     """
 
     stamps_ns: tuple[NDArray[np.int64], NDArray[np.int64]]

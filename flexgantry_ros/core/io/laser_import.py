@@ -37,7 +37,7 @@ from flexgantry_ros.core.io.bags import (
     serialize,
     vector3_stamped,
 )
-from flexgantry_ros.core.timeseries import NS_PER_S, stamp_to_ns
+from flexgantry_ros.core.timeseries import ADDED, CONFLICT, NS_PER_S, StampedSeries, stamp_to_ns
 
 #: Time formats of the export's time column, with the ns per unit of the plain numbers.
 TIME_FORMATS = {"s": NS_PER_S, "ms": 1_000_000, "us": 1_000, "ns": 1, "iso": 0}
@@ -220,9 +220,11 @@ def read_laser_csv(path: str | Path, fmt: LaserCsvFormat = LaserCsvFormat()) -> 
 def axes_record(bag: str | Path) -> AxesRecord:
     """The Y drives' encoder readings of a bag (header stamps, ns; the position of the joint named like the axis).
 
-    A reading recorded twice, the same stamp and position (a writer handing its history to a reader it matched
-    anew), is kept once and counted in `AxesRecord.duplicates`, as the calibration ignores it; the same stamp with
-    another position is a conflict the offset cannot be estimated through (which reading is the axis's?).
+    The readings are those the calibration takes, by the same rule (`StampedSeries.append`, in the bag's order): a
+    reading recorded twice, the same stamp and position (a writer handing its history to a reader it matched anew),
+    is kept once and counted in `AxesRecord.duplicates`, as is one older than the newest (late: the calibration
+    refuses it too); the same stamp with another position is a conflict the offset cannot be estimated through
+    (which reading is the axis's?).
 
     Raises
     ------
@@ -231,33 +233,31 @@ def axes_record(bag: str | Path) -> AxesRecord:
         of an axis with one stamp and different positions.
     """
     wanted = {topic: axis for axis, topic in ENCODER_TOPICS.items()}
-    data: dict[str, list[tuple[int, float]]] = {axis: [] for axis in Y_AXES}
+    series = {axis: StampedSeries(1) for axis in Y_AXES}
+    dropped = 0
     for message in read_messages(bag, wanted):
         axis = wanted[message.topic]
         msg = message.message
         names = list(msg.name)
-        if axis in names and len(msg.position) > names.index(axis):
-            stamp_ns, position = stamp_to_ns(msg.header.stamp), float(msg.position[names.index(axis)])
-            if not math.isfinite(position):
-                raise BagError(f"{bag}: joint {axis!r} on {ENCODER_TOPICS[axis]} stamped {stamp_ns} ns reads "
-                               f"{position!r} m: the clock offset needs finite encoder positions")
-            data[axis].append((stamp_ns, position))
-    stamps, positions = [], []
-    duplicates = 0
+        if axis not in names or len(msg.position) <= names.index(axis):
+            continue
+        stamp_ns, position = stamp_to_ns(msg.header.stamp), float(msg.position[names.index(axis)])
+        if not math.isfinite(position):
+            raise BagError(f"{bag}: joint {axis!r} on {ENCODER_TOPICS[axis]} stamped {stamp_ns} ns reads "
+                           f"{position!r} m: the clock offset needs finite encoder positions")
+        outcome = series[axis].append(stamp_ns, (position,))
+        if outcome == CONFLICT:
+            stamps, values = series[axis].arrays()
+            kept = float(values[int(np.searchsorted(stamps, stamp_ns)), 0])
+            raise BagError(f"{bag}: two readings of joint {axis!r} on {ENCODER_TOPICS[axis]} stamped {stamp_ns} ns, "
+                           f"at {kept!r} m and {position!r} m: one stamp, one reading expected")
+        dropped += outcome != ADDED
     for axis in Y_AXES:
-        samples = sorted(set(data[axis]))  # in stamp order, exact duplicates once
-        duplicates += len(data[axis]) - len(samples)
-        clash = next((i for i in range(1, len(samples)) if samples[i][0] == samples[i - 1][0]), None)
-        if clash is not None:
-            (t_ns, x), (_, other) = samples[clash - 1], samples[clash]
-            raise BagError(f"{bag}: two readings of joint {axis!r} on {ENCODER_TOPICS[axis]} stamped {t_ns} ns, at "
-                           f"{x!r} m and {other!r} m: one stamp, one reading expected")
-        if len(samples) < 2:
-            raise BagError(f"{bag}: {len(samples)} readings of joint {axis!r} on {ENCODER_TOPICS[axis]}; the clock "
-                           "offset needs the encoders of both Y drives")
-        stamps.append(np.array([s for s, _ in samples], dtype=np.int64))
-        positions.append(np.array([x for _, x in samples], dtype=np.float64))
-    return AxesRecord((stamps[0], stamps[1]), (positions[0], positions[1]), duplicates)
+        if len(series[axis]) < 2:
+            raise BagError(f"{bag}: {len(series[axis])} readings of joint {axis!r} on {ENCODER_TOPICS[axis]}; the "
+                           "clock offset needs the encoders of both Y drives")
+    (t1, x1), (t2, x2) = (series[axis].arrays() for axis in Y_AXES)
+    return AxesRecord((t1.copy(), t2.copy()), (x1[:, 0].copy(), x2[:, 0].copy()), dropped)
 
 
 def merge_laser_into_bag(axes_bag: str | Path, laser: LaserExport, offset_ns: int, out: str | Path,
