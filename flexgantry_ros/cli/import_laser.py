@@ -152,8 +152,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         axes = axes_record(args.bag)
         print(f"{args.csv}: {len(laser.stamps_ns)} readings; {args.bag}: {len(axes.stamps_ns[0])} and "
               f"{len(axes.stamps_ns[1])} encoder readings of y1 and y2"
-              + (f" ({axes.duplicates} recorded twice or late, left out as the calibration does)"
-                 if axes.duplicates else ""))
+              + (f" ({axes.left_out} recorded twice or late, left out as the calibration does)"
+                 if axes.left_out else ""))
         if args.offset is not None:
             offset_ns = int(round(args.offset * NS_PER_S))
             overlap, readings = check_offset(laser.stamps_ns, laser.yaw, axes, offset_ns, options)

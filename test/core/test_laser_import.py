@@ -219,7 +219,7 @@ def test_encoder_readings_recorded_twice_are_kept_once_and_said_and_conflicting_
     data = small_streams(loss=0.0)
     write_bag(tmp_path / "clean", dataclasses.replace(data, yaw=(np.empty(0, np.int64), np.empty(0))))
     clean = axes_record(tmp_path / "clean")
-    assert clean.duplicates == 0
+    assert clean.left_out == 0
     # Readings 10 to 14 of y1 and 3 of y2 recorded again, the same stamp and position: held once, and counted.
     again = {"y1": np.r_[np.arange(len(data.encoders["y1"][0])), np.arange(10, 15)],
              "y2": np.r_[np.arange(len(data.encoders["y2"][0])), [3]]}
@@ -227,7 +227,7 @@ def test_encoder_readings_recorded_twice_are_kept_once_and_said_and_conflicting_
         axis: (t[again[axis]], x[again[axis]]) for axis, (t, x) in data.encoders.items()})
     write_bag(tmp_path / "twice", twice)
     held = axes_record(tmp_path / "twice")
-    assert held.duplicates == 6
+    assert held.left_out == 6
     for kept, expected in zip((*held.stamps_ns, *held.positions), (*clean.stamps_ns, *clean.positions),
                               strict=True):
         np.testing.assert_array_equal(kept, expected)
@@ -243,7 +243,7 @@ def test_encoder_readings_recorded_twice_are_kept_once_and_said_and_conflicting_
             axis = next(a for a, tp in ENCODER_TOPICS.items() if tp == topic)
             writer.write(topic, log_ns, bags.serialize(bags.joint_state(stamp_ns, [axis], [x], [0.0], [0.0])))
     held_late = axes_record(tmp_path / "late")
-    assert held_late.duplicates == 1
+    assert held_late.left_out == 1
     np.testing.assert_array_equal(held_late.stamps_ns[0], clean.stamps_ns[0])
     csv_path = tmp_path / "laser.csv"
     write_seconds_csv(csv_path, T0 + data.yaw[0], data.yaw[1])

@@ -190,14 +190,14 @@ class AxesRecord:
         Stamps of x1 (y1) and x2 (y2), ns, increasing.
     positions : tuple of two float arrays, shapes (n1,), (n2,)
         The readings, m.
-    duplicates : int
+    left_out : int
         Readings left out as the calibration leaves them out: recorded twice (the same stamp and position: held
         once) or late (older than a reading before them in the bag).
     """
 
     stamps_ns: tuple[NDArray[np.int64], NDArray[np.int64]]
     positions: tuple[NDArray[np.float64], NDArray[np.float64]]
-    duplicates: int = 0
+    left_out: int = 0
 
 
 @dataclass(frozen=True)

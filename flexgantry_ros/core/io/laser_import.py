@@ -222,7 +222,7 @@ def axes_record(bag: str | Path) -> AxesRecord:
 
     The readings are those the calibration takes, by the same rule (`StampedSeries.append`, in the bag's order): a
     reading recorded twice, the same stamp and position (a writer handing its history to a reader it matched anew),
-    is kept once and counted in `AxesRecord.duplicates`, as is one older than the newest (late: the calibration
+    is kept once and counted in `AxesRecord.left_out`, as is one older than the newest (late: the calibration
     refuses it too); the same stamp with another position is a conflict the offset cannot be estimated through
     (which reading is the axis's?).
 
