@@ -25,9 +25,9 @@ class SimClockParams:
     """The sim_clock's parameters."""
 
     rate: float = param(0.0, "real-time factor; 0 runs as fast as the slowest participant allows", "1", 0.0, 1.0e4)
-    clock_step: float = param(0.1, "clock step: the clock advances by whole steps", "s", 1.0e-4, 10.0)
+    clock_step: float = param(0.1, "clock step: the clock advances by whole steps", "s", 1.0e-4, 30.0)
     lag: float = param(0.5, "how far the clock may run ahead of the slowest participant's progress (>= clock_step; "
-                       "below the 15 s a stamp may lead a receiver's clock)", "s", 1.0e-4, 10.0)
+                       "below the 60 s a stamp may lead a receiver's clock)", "s", 1.0e-4, 50.0)
     participants: list[str] = param(list(PARTICIPANTS), "fully qualified names of the nodes to wait for before the "
                                     "first step and to hold back for (default: the testbench's nodes); [''] means "
                                     "every node that reports progress, the first one starting the clock")

@@ -114,11 +114,12 @@ PARTICIPANTS: tuple[str, ...] = tuple(role.fqn for role in NODES)
 RUNNER_SUBSCRIBES = (PHASE_TOPIC, RESULT_TOPIC, PROGRESS_TOPIC)
 
 
-#: The sim clock's step and lag (s) when they are not given, by pace. As fast as the machine allows: long steps and
-#: the longest lag the stamps allow (10 s), so that each node computes many frames per wake-up and the nodes of the
-#: pipeline (generator, drives, laser, calibration) work at the same time; 2.0 to 2.5x the speed of (0.5, 2.0) on two
-#: cores, with the same results to the last digit (README "Speed"). At a real-time rate: short steps, a smooth clock.
-FAST_PACING = (2.5, 10.0)
+#: The sim clock's step and lag (s) when they are not given, by pace. As fast as the machine allows: long steps, so
+#: that each node computes many frames per wake-up (rclpy rebuilds its wait set at every one), and a lag of two
+#: steps, so that the nodes of the pipeline (generator, drives, laser, calibration) work at the same time; the lag
+#: stays well below the 60 s a stamp may lead a receiver's clock (`MAX_STAMP_LEAD_NS`). The same results to the
+#: last digit at any pacing (README "Speed"). At a real-time rate: short steps, a smooth clock.
+FAST_PACING = (20.0, 40.0)
 PACED_PACING = (0.5, 2.0)
 
 
@@ -142,10 +143,15 @@ class ClockOptions:
     @classmethod
     def paced(cls, rate: float, clock_step: float | None = None, lag: float | None = None,
               autostart: bool = False) -> ClockOptions:
-        """The options at ``rate``, the step and the lag not given (None) being that rate's defaults."""
+        """The options at ``rate``, the step and the lag not given (None) being that rate's defaults; a lag given
+        alone shorter than the default step takes a step of the lag (the clock may always run one step ahead), a
+        step given alone longer than the default lag a lag of the step."""
         default_step, default_lag = FAST_PACING if rate == 0 else PACED_PACING
-        return cls(rate, default_step if clock_step is None else clock_step, default_lag if lag is None else lag,
-                   autostart)
+        if clock_step is None:
+            clock_step = default_step if lag is None else min(default_step, lag)
+        if lag is None:
+            lag = max(default_lag, clock_step)
+        return cls(rate, clock_step, lag, autostart)
 
 
 @dataclass(frozen=True)

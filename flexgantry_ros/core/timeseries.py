@@ -19,8 +19,10 @@ NS_PER_S = 1_000_000_000
 #: How far a message's stamp may lie ahead of the receiver's clock, ns. Under sim time a receiver's clock trails
 #: the sim_clock's by at most the clock's ``lag`` (every participant's progress is within ``lag`` of the clock,
 #: and progress never passes a node's own clock), so a stamp further ahead than this is no honest sample; on
-#: wall time the clocks are the same machine's. The sim_clock's ``lag`` is bounded below this.
-MAX_STAMP_LEAD_NS = 15 * NS_PER_S
+#: wall time the clocks are the same machine's. The sim_clock's ``lag`` is bounded below this (at most 50 s; as
+#: fast as possible the runner gives 40 s, `flexgantry_ros.core.testbench.FAST_PACING`): a unit or epoch error of a
+#: stamp (ms for s, another clock's epoch) is refused, a bad stamp within the minute blocks its stream no longer.
+MAX_STAMP_LEAD_NS = 60 * NS_PER_S
 
 
 class InvalidStamp(ValueError):

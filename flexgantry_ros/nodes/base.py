@@ -135,6 +135,7 @@ class GantryNode(Node):
         self._sim_time = bool(self.get_parameter("use_sim_time").value)
         self._progress_pub = self.create_publisher(Header, PROGRESS_TOPIC, qos.PROGRESS) if self._sim_time else None
         self._progress_ns = -1
+        self._taken_ns: int | None = None
         self._pending_progress_ns = -1
         self._jump_handles: list[Any] = []
         self._required: list[Any] = []
@@ -209,10 +210,14 @@ class GantryNode(Node):
         subscription: Any = None
 
         def drain(first: Any) -> None:
-            on_message(first)
-            # At most MAX_BATCH per wake-up: the rest wake the executor again, after run_node has seen a stop.
-            for message in take_queued(subscription, MAX_BATCH - 1):
-                on_message(message)
+            self._taken_ns = self.now_ns()
+            try:
+                on_message(first)
+                # At most MAX_BATCH per wake-up: the rest wake the executor again, after run_node has seen a stop.
+                for message in take_queued(subscription, MAX_BATCH - 1):
+                    on_message(message)
+            finally:
+                self._taken_ns = None
             if after_batch is not None:
                 after_batch()
 
@@ -225,6 +230,15 @@ class GantryNode(Node):
     def now_ns(self) -> int:
         """The node's clock (sim or wall time), integer ns."""
         return self.get_clock().now().nanoseconds
+
+    def received_ns(self) -> int:
+        """The node's clock when the burst of the message being handled was taken (`subscribe`), ns; outside a
+        burst, the clock now. What a stamp may lead by at most ``MAX_STAMP_LEAD_NS``.
+
+        Read once per burst, not per message (about 5 µs each with rclpy 7.1.6): under sim time the clock cannot
+        move while a burst is handed out (its /clock callback runs in the same executor); on wall time it is the
+        burst's start, earlier by the burst's duration (milliseconds)."""
+        return self.now_ns() if self._taken_ns is None else self._taken_ns
 
     def every(self, period: float, callback: Callable[[], None]) -> None:
         """Call ``callback`` as the node clock advances: every ``period`` s of wall time, or on every /clock step.
@@ -414,7 +428,7 @@ class JointStateInput:
         except InvalidStamp as exc:
             self.node.drop(self.topic, str(exc))
             return
-        now = self.node.now_ns()
+        now = self.node.received_ns()
         if stamp > now + MAX_STAMP_LEAD_NS:
             # Never the reference later samples are compared with: one such message would block the stream.
             self.node.drop(self.topic, f"stamp {stamp} ns lies {(stamp - now) / 1e9:.3f} s after this node's clock; "

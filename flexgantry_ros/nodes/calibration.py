@@ -95,14 +95,14 @@ class CalibrationNode(GantryNode):
         self._note_received(topic)
         try:
             self._run.add_joint_state(axis, stamp_to_ns(msg.header.stamp), msg.name, msg.position, msg.velocity,
-                                      msg.effort, received_ns=self.now_ns())
+                                      msg.effort, received_ns=self.received_ns())
         except (SampleRejected, InvalidStamp) as exc:
             self.drop(topic, str(exc))
 
     def _on_yaw(self, msg: Vector3Stamped) -> None:
         self._note_received(YAW_TOPIC)
         try:
-            self._run.add_yaw(stamp_to_ns(msg.header.stamp), msg.vector.z, received_ns=self.now_ns())
+            self._run.add_yaw(stamp_to_ns(msg.header.stamp), msg.vector.z, received_ns=self.received_ns())
         except (SampleRejected, InvalidStamp) as exc:
             self.drop(YAW_TOPIC, str(exc))
 
@@ -110,7 +110,7 @@ class CalibrationNode(GantryNode):
         self._note_received(PHASE_TOPIC)
         for status in msg.status:
             try:
-                news = self._run.add_phase_fields({kv.key: kv.value for kv in status.values}, received_ns=self.now_ns())
+                news = self._run.add_phase_fields({kv.key: kv.value for kv in status.values}, received_ns=self.received_ns())
             except SampleRejected as exc:
                 self.drop(PHASE_TOPIC, str(exc))
                 continue

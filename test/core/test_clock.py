@@ -7,8 +7,9 @@ import pytest
 
 from flexgantry_ros.core.clock import ClockPacer, SimClockParams
 from flexgantry_ros.core.errors import ConfigurationError
-from flexgantry_ros.core.parameters import from_values
-from flexgantry_ros.core.testbench import PARTICIPANTS
+from flexgantry_ros.core.parameters import from_values, specs
+from flexgantry_ros.core.testbench import FAST_PACING, PARTICIPANTS, ClockOptions
+from flexgantry_ros.core.timeseries import MAX_STAMP_LEAD_NS
 
 S = 1_000_000_000  # ns
 
@@ -72,3 +73,12 @@ def test_a_participant_that_holds_the_clock_without_progress_is_named() -> None:
 def test_a_lag_below_the_step_is_refused_naming_both() -> None:
     with pytest.raises(ConfigurationError, match=r"'lag' = 0.1 s must be >= 'clock_step' = 0.5 s"):
         from_values(SimClockParams, {"clock_step": 0.5, "lag": 0.1})
+
+
+def test_the_largest_lag_and_the_fast_pacing_stay_below_the_stamp_lead() -> None:
+    """A receiver's clock trails a sender's by at most the lag; a lag reaching MAX_STAMP_LEAD_NS would have honest
+    samples refused (README "Stamps")."""
+    lag = {spec.name: spec for spec in specs(SimClockParams)}["lag"]
+    assert lag.high is not None and lag.high * S < MAX_STAMP_LEAD_NS
+    assert FAST_PACING[1] * S < MAX_STAMP_LEAD_NS and FAST_PACING[1] >= FAST_PACING[0]
+    assert ClockOptions.paced(0.0).lag == FAST_PACING[1]

@@ -16,7 +16,7 @@ from flexgantry_ros.core.calibration.run import CalibrationRun
 from flexgantry_ros.core.interfaces import GANTRY_JOINTS
 from flexgantry_ros.core.parameters import from_values
 from flexgantry_ros.core.protocols.schedule import PhaseEvent
-from flexgantry_ros.core.timeseries import StampedSeries, seconds_to_ns
+from flexgantry_ros.core.timeseries import MAX_STAMP_LEAD_NS, StampedSeries, seconds_to_ns
 
 S = 1_000_000_000
 PARAMS = CalibrationParams(configuration="synthetic", settling_time=0.5, max_encoder_gap=0.1)
@@ -170,8 +170,8 @@ def test_the_opening_hold_of_a_new_experiment_restarts_the_selection() -> None:
     (lambda s: s.add_yaw(S, float("nan")), "non-finite yaw"),
     (lambda s: (s.add_yaw(S, 0.0), s.add_yaw(S, 1e-6)), "other values: two sources disagree"),
     (lambda s: (s.add_yaw(S, 0.0), s.add_yaw(S - 1, 0.0)), "older than the newest"),
-    (lambda s: s.add_yaw(S + 16 * S, 0.0, received_ns=S), "after the receiver's clock"),
-    (lambda s: s.add_encoder("y1", S + 16 * S, 0.0, received_ns=S), "after the receiver's clock"),
+    (lambda s: s.add_yaw(S + MAX_STAMP_LEAD_NS + 1, 0.0, received_ns=S), "after the receiver's clock"),
+    (lambda s: s.add_encoder("y1", S + MAX_STAMP_LEAD_NS + 1, 0.0, received_ns=S), "after the receiver's clock"),
     (lambda s: s.add_joint_state("y1", S, ["y1", "z9"], [0.0, 0.0], [], []), "unknown joint"),
     (lambda s: s.add_joint_state("y1", S, ["y1"], [0.0, 1.0], [], []), "1 names but 2 positions"),
     (lambda s: s.add_phase_fields({"kind": "dwell"}), "lacks field"),
@@ -187,6 +187,15 @@ def test_bad_inputs_are_rejected_with_the_reason(call: object, match: str) -> No
     selector = PivotSampleSelector(PARAMS, GANTRY_JOINTS)
     with pytest.raises(SampleRejected, match=match):
         call(selector)  # type: ignore[operator]
+
+
+def test_a_stamp_up_to_the_allowed_lead_is_taken() -> None:
+    """The boundary of the lead check: a stamp MAX_STAMP_LEAD_NS after the receiver's clock is taken, later refused."""
+    selector = PivotSampleSelector(PARAMS, GANTRY_JOINTS)
+    selector.add_yaw(S + MAX_STAMP_LEAD_NS, 0.0, received_ns=S)
+    selector.add_encoder("y1", S + MAX_STAMP_LEAD_NS, 0.0, received_ns=S)
+    with pytest.raises(SampleRejected, match="after the receiver's clock"):
+        selector.add_yaw(S + MAX_STAMP_LEAD_NS + 2, 0.0, received_ns=S + 1)
 
 
 def run_selector(data: Streams, skip: Callable[[str, object], bool] = lambda kind, item: False,

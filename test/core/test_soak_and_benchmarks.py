@@ -92,7 +92,7 @@ def test_the_memory_sampler_writes_what_it_read_back(tmp_path: Path) -> None:
     (benchmark, ["--slow-rate", "0"], "--slow-rate 0.0: expected a real-time factor > 0"),
     (benchmark, ["--simulation-runs", "0"], "--simulation-runs 0: expected at least 1"),
     (benchmark, ["--clock-step", "4", "--lag", "2"], "'lag' = 2.0 s must be >= 'clock_step' = 4.0 s"),
-    (benchmark, ["--lag", "12"], "lag"),
+    (benchmark, ["--lag", "55"], "lag"),
     (bag_benchmark, ["--config", "1c"], "invalid choice: '1c'"),
     (bag_benchmark, ["--pairs", "0"], "--pairs 0: expected at least 1 (or --skip-pairs)"),
 ])

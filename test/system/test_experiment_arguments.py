@@ -21,13 +21,13 @@ INVALID = {
     "nan p1": (["--section", "5.2", "--p1", "nan"], ["--p1 = nan"]),
     "negative rate": (["--rate", "-1"], ["--rate = -1.0", "[0, 10000]"]),
     "infinite rate": (["--rate", "inf"], ["--rate = inf"]),
-    "zero step": (["--clock-step", "0"], ["--clock-step = 0.0", "[0.0001, 10] s"]),
+    "zero step": (["--clock-step", "0"], ["--clock-step = 0.0", "[0.0001, 30] s"]),
     "nan step": (["--clock-step", "nan"], ["--clock-step = nan"]),
     "lag below step": (["--clock-step", "1.0", "--lag", "0.5"], ["--lag = 0.5 s", ">= --clock-step = 1.0 s"]),
     "zero timeout": (["--timeout", "0"], ["--timeout = 0.0", "> 0"]),
     "nan timeout": (["--timeout", "nan"], ["--timeout = nan"]),
     "negative stall timeout": (["--stall-timeout", "-5"], ["--stall-timeout = -5.0", "> 0"]),
-    "lag beyond the stamp lead": (["--lag", "12"], ["--lag = 12.0"]),
+    "lag beyond the stamp lead": (["--lag", "55"], ["--lag = 55.0", "[0.0001, 50] s"]),
 }
 
 
@@ -105,7 +105,10 @@ def test_truth_far_from_the_design_is_warned(tmp_path: Path, capsys: pytest.Capt
     (["--rate", "0"], FAST_PACING),
     (["--rate", "2"], PACED_PACING),
     (["--rate", "2", "--clock-step", "0.1"], (0.1, PACED_PACING[1])),
-    (["--lag", "3"], (FAST_PACING[0], 3.0)),
+    (["--lag", "3"], (3.0, 3.0)),  # a lag alone below the default step: the step follows it
+    (["--lag", "30"], (FAST_PACING[0], 30.0)),
+    (["--clock-step", "5"], (5.0, FAST_PACING[1])),
+    (["--rate", "2", "--clock-step", "5"], (5.0, 5.0)),  # a step alone beyond the default lag: the lag follows it
 ])
 def test_the_clock_step_and_lag_default_by_the_rate(argv: list[str], expected: tuple[float, float]) -> None:
     # As fast as possible: long steps and the longest lag (the speed); at a rate: a smooth clock. The sim_clock
