@@ -110,7 +110,8 @@ class CalibrationNode(GantryNode):
         self._note_received(PHASE_TOPIC)
         for status in msg.status:
             try:
-                news = self._run.add_phase_fields({kv.key: kv.value for kv in status.values}, received_ns=self.received_ns())
+                news = self._run.add_phase_fields({kv.key: kv.value for kv in status.values},
+                                                  received_ns=self.received_ns())
             except SampleRejected as exc:
                 self.drop(PHASE_TOPIC, str(exc))
                 continue
