@@ -7,15 +7,17 @@ how fast the ROS-free simulation of the same protocol runs (`simulate_pivot_expe
 process: its ratio of machine time to CPU time, the mean of ``--simulation-runs`` runs)::
 
     python -m flexgantry_ros.bringup.benchmark [--config 1a] [--seed 0] [--slow-rate 2] [--skip-slow] [--sweep]
-                                               [--simulation-runs 3] [--clock-step 2.5] [--lag 10]
+                                               [--fast-runs 1] [--simulation-runs 3] [--clock-step 20] [--lag 40]
 
+``--fast-runs N`` runs the fast Section 5.1 run (and the Section 5.2 run of ``--sweep``) N times, one line each and
+their median, minimum and maximum: on a shared machine one run's ratio varies by half from run to run.
 ``--sweep`` also runs the Section 5.2 experiment (``config/sweep.yaml``: two passes of the Y sweep, the table
 between them) as fast as the machine allows, with the p1 the fast run identified. ``--clock-step`` and ``--lag`` set
 the sim clock of the fast runs (default: the runner's as fast as possible, `flexgantry_ros.core.testbench.FAST_PACING`;
 ``--clock-step 0.5 --lag 2`` is the pacing of earlier versions); the slow run keeps the defaults of its rate.
 
-Exit code: 0 when every run gave the same result (the fast run's d_G the ROS-free simulation's, to the last digit,
-and the slow run's d_G and samples the fast run's); 1 when one did not, with one ``error:`` line on stderr saying
+Exit code: 0 when every run gave the same result (every fast run's d_G the ROS-free simulation's, to the last
+digit, and the slow run's d_G and samples the fast run's); 1 when one did not, with one ``error:`` line on stderr saying
 which (a speed measured on runs that disagree measures a fault, not the speed); 2 bad arguments. The Section 5.2
 run of ``--sweep`` is measured for its speed only (a partial or failed result of it still ends the benchmark with
 its error).
@@ -29,6 +31,7 @@ import math
 import os
 import platform
 import re
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -165,6 +168,12 @@ def _run(opts: RunOptions) -> tuple[RunResult, int, int]:
     return result, published, received
 
 
+def spread(ratios: Sequence[float]) -> str:
+    """``ratios`` (x real time) as their median, minimum and maximum, for the line after repeated runs."""
+    return (f"median {statistics.median(ratios):.1f}x real time, min {min(ratios):.1f}x, max {max(ratios):.1f}x "
+            f"over {len(ratios)} runs")
+
+
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     """The command line (exit code 2 and one error line for a bad one, before any process starts)."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -173,6 +182,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--slow-rate", type=float, default=2.0, help="real-time factor of the slow run (> 0)")
     parser.add_argument("--skip-slow", action="store_true", help="only the fast run")
     parser.add_argument("--sweep", action="store_true", help="also the Section 5.2 experiment, as fast as possible")
+    parser.add_argument("--fast-runs", type=int, default=1,
+                        help="how many times the fast run (and the Section 5.2 run of --sweep) is made (>= 1)")
     parser.add_argument("--simulation-runs", type=int, default=3,
                         help="runs of the ROS-free simulation whose CPU time is averaged (>= 1)")
     parser.add_argument("--output-dir", type=Path, default=Path("flexgantry_benchmark"))
@@ -189,6 +200,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         parser.error(f"--slow-rate {a.slow_rate}: expected a real-time factor > 0")
     if a.simulation_runs < 1:
         parser.error(f"--simulation-runs {a.simulation_runs}: expected at least 1")
+    if a.fast_runs < 1:
+        parser.error(f"--fast-runs {a.fast_runs}: expected at least 1")
     return a
 
 
@@ -204,40 +217,54 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"command: python -m flexgantry_ros.bringup.benchmark {' '.join(argv or sys.argv[1:])}".rstrip())
     pair = bare_pair_rate()
     print(f"bare rclpy publisher/subscriber pair: {pair:,.0f} messages/s")
-    fast, pub, rec = _run(RunOptions(**base, **fast_clock))
-    cpu = sum(fast.cpu_seconds.values())
-    print(f"fast run (clock step {a.clock_step:g} s, lag {a.lag:g} s): {fast.sim_time:.1f} s of machine time in "
-          f"{fast.wall_time:.2f} s of wall time = "
-          f"{fast.sim_time / fast.wall_time:.1f}x real time; CPU {cpu:.1f} s "
-          f"({', '.join(f'{k} {v:.1f}' for k, v in fast.cpu_seconds.items())})")
-    print(f"  messages: {pub:,} published, {rec:,} received = {rec / fast.wall_time:,.0f} received/s "
-          f"({rec / fast.wall_time / pair:.2f} of the bare pair's rate); CPU per received message "
-          f"{cpu / rec * 1e6:.0f} us (all processes)")
-    d_fast = fast.result["pivot_distance_m"]
-    print(f"  identified d_G = {d_fast} m from {fast.result['n_samples']} samples")
+    fasts = []
+    for k in range(a.fast_runs):
+        fast, pub, rec = _run(RunOptions(**base, **fast_clock))
+        fasts.append(fast)
+        cpu = sum(fast.cpu_seconds.values())
+        print(f"fast run{f' {k + 1}/{a.fast_runs}' if a.fast_runs > 1 else ''} (clock step {a.clock_step:g} s, lag "
+              f"{a.lag:g} s): {fast.sim_time:.1f} s of machine time in {fast.wall_time:.2f} s of wall time = "
+              f"{fast.sim_time / fast.wall_time:.1f}x real time (first step {fast.start_wait:.2f} s after the start); "
+              f"CPU {cpu:.1f} s ({', '.join(f'{k} {v:.1f}' for k, v in fast.cpu_seconds.items())})")
+        print(f"  messages: {pub:,} published, {rec:,} received = {rec / fast.wall_time:,.0f} received/s "
+              f"({rec / fast.wall_time / pair:.2f} of the bare pair's rate); CPU per received message "
+              f"{cpu / rec * 1e6:.0f} us (all processes)")
+        print(f"  identified d_G = {fast.result['pivot_distance_m']} m from {fast.result['n_samples']} samples")
+    if a.fast_runs > 1:
+        print(f"fast runs: {spread([f.sim_time / f.wall_time for f in fasts])}")
     simulated, sim_cpu = simulation_speed(design, truth, a.seed, a.simulation_runs)
     sim_ratio = simulated.machine_time / sim_cpu
-    same_as_suite = "NOT" if disagreements(fast.result, simulated.fit.pivot_distance, None) else "the same as"
+    # Every fast run against the simulation; the slow run (below) against the first.
+    fast_found = [f for run_ in fasts for f in disagreements(run_.result, simulated.fit.pivot_distance, None)]
+    same_as_suite = "NOT" if fast_found else "the same as"
     print(f"ROS-free simulation (simulate_pivot_experiment, one process): {simulated.machine_time:.1f} s of machine "
           f"time in {sim_cpu:.3f} s of CPU (mean of {a.simulation_runs} runs) = {sim_ratio:.0f}x; d_G = "
           f"{simulated.fit.pivot_distance!r} m ({same_as_suite} the suite's)")
-    print(f"  the suite runs at {fast.sim_time / fast.wall_time / sim_ratio:.1%} of the simulation's speed")
+    ratios = [f.sim_time / f.wall_time for f in fasts]
+    print(f"  the suite runs at {statistics.median(ratios) / sim_ratio:.1%} of the simulation's speed"
+          + (" (the median fast run)" if a.fast_runs > 1 else ""))
     if a.sweep:
-        sweep, _, received = _run(RunOptions(**base, **fast_clock, sweep_file=config / SWEEP_FILE,
-                                             p1=float(fast.result["p1_rad_per_m"])))
-        print(f"Section 5.2 run: {sweep.sim_time:.1f} s of machine time in {sweep.wall_time:.2f} s of wall time = "
-              f"{sweep.sim_time / sweep.wall_time:.1f}x real time; CPU {sum(sweep.cpu_seconds.values()):.1f} s; "
-              f"{received / sweep.wall_time:,.0f} received messages/s")
+        sweeps = []
+        for k in range(a.fast_runs):
+            sweep, _, received = _run(RunOptions(**base, **fast_clock, sweep_file=config / SWEEP_FILE,
+                                                 p1=float(fasts[0].result["p1_rad_per_m"])))
+            sweeps.append(sweep.sim_time / sweep.wall_time)
+            print(f"Section 5.2 run{f' {k + 1}/{a.fast_runs}' if a.fast_runs > 1 else ''}: {sweep.sim_time:.1f} s of "
+                  f"machine time in {sweep.wall_time:.2f} s of wall time = {sweeps[-1]:.1f}x real time (first step "
+                  f"{sweep.start_wait:.2f} s after the start); CPU {sum(sweep.cpu_seconds.values()):.1f} s; "
+                  f"{received / sweep.wall_time:,.0f} received messages/s")
+        if a.fast_runs > 1:
+            print(f"Section 5.2 runs: {spread(sweeps)}")
     if a.skip_slow:
-        return exit_code(disagreements(fast.result, simulated.fit.pivot_distance, None))
+        return exit_code(fast_found)
     slow, _, _ = _run(RunOptions(**base, rate=a.slow_rate))
     d_slow = slow.result["pivot_distance_m"]
     print(f"slow run at {a.slow_rate}x: {slow.sim_time:.1f} s in {slow.wall_time:.1f} s = "
           f"{slow.sim_time / slow.wall_time:.2f}x real time; d_G = {d_slow} m")
-    found = disagreements(fast.result, simulated.fit.pivot_distance, slow.result)
-    slow_differs = len(found) > len(disagreements(fast.result, simulated.fit.pivot_distance, None))
-    print(f"same result fast and slow: {'NO' if slow_differs else 'yes'}")
-    return exit_code(found)
+    slow_found = disagreements(fasts[0].result, simulated.fit.pivot_distance, slow.result)[
+        len(disagreements(fasts[0].result, simulated.fit.pivot_distance, None)):]
+    print(f"same result fast and slow: {'NO' if slow_found else 'yes'}")
+    return exit_code(fast_found + slow_found)
 
 
 if __name__ == "__main__":

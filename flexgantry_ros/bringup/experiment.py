@@ -114,11 +114,16 @@ class RunResult:
 
     result: dict[str, Any]
     wall_time: float
+    """Wall s from the clock's first step to the result."""
     sim_time: float
     log_dir: Path
     exit_codes: dict[str, int]
     cpu_seconds: dict[str, float]
     bag: Path | None = None
+    start_wait: float = 0.0
+    """Wall s from the sim_clock's ~/start to its first step (not in ``wall_time``): the clock waits until it has
+    heard from every node, and a node's first report reaches it only once their endpoints have matched, which
+    can take a second or two after the runner has seen the whole graph."""
 
 
 def ros_string(text: object) -> str:
@@ -178,6 +183,7 @@ class _Watcher:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
+        from rosgraph_msgs.msg import Clock as ClockMsg
         from std_msgs.msg import Header
 
         from flexgantry_ros.core.protocols.schedule import PhaseEvent
@@ -200,6 +206,9 @@ class _Watcher:
         self.node.create_subscription(DiagnosticArray, "/trajectory_generator/phase", self._on_phase, qos.EVENTS)
         self.node.create_subscription(DiagnosticArray, "/calibration/result", self._on_result, qos.LATCHED)
         self.node.create_subscription(Header, "/sim_progress", self._on_progress, qos.PROGRESS)
+        self.first_step_at: float | None = None
+        """When the first /clock after the start time came (monotonic s), None before."""
+        self.node.create_subscription(ClockMsg, "/clock", self._on_clock, qos.CLOCK)
 
     def publishers_of(self, topics: Sequence[str]) -> dict[str, list[str]]:
         """Nodes that publish on each of ``topics`` (fully qualified names; topics without any left out)."""
@@ -226,6 +235,10 @@ class _Watcher:
         found = self.publishers_of(topics)
         return {t: [n for n in names if n not in allowed] for t, names in found.items()
                 if any(n not in allowed for n in names)}
+
+    def _on_clock(self, msg: Any) -> None:
+        if self.first_step_at is None and (msg.clock.sec or msg.clock.nanosec):
+            self.first_step_at = time.monotonic()
 
     def _on_progress(self, msg: Any) -> None:
         try:
@@ -422,7 +435,10 @@ def run(opts: RunOptions, monitor: Callable[[float, Mapping[str, int]], None] | 
                         line = _progress_line(watcher.phase, now - clock_started)
                         print(("\r" + line) if tty else line, end="" if tty else "\n", flush=True)
                         last_print = now
-                wall_time = time.monotonic() - clock_started
+                # From the clock's first step: until then the sim_clock waits to hear from every node (start-up).
+                first_step = watcher.first_step_at if watcher.first_step_at is not None else clock_started
+                wall_time = time.monotonic() - first_step
+                start_wait = max(first_step - clock_started, 0.0)
                 # The result can arrive before the last phase events have been taken (another topic, another
                 # writer): the run's machine time is the stamp of the schedule's last event.
                 watcher.wait_for_last_phase(timeout=5.0)
@@ -447,7 +463,7 @@ def run(opts: RunOptions, monitor: Callable[[float, Mapping[str, int]], None] | 
     if opts.record is not None and not (opts.record / "metadata.yaml").is_file():
         raise RuntimeError(f"the recorder did not close the bag {opts.record} (exit code "
                            f"{exit_codes.get('recorder')}); see {log_dir / 'recorder.log'}")
-    outcome = RunResult(result, wall_time, sim_time, log_dir, exit_codes, cpu, opts.record)
+    outcome = RunResult(result, wall_time, sim_time, log_dir, exit_codes, cpu, opts.record, start_wait)
     if opts.record is not None and (failure := write_failure(opts.record)) is not None:
         raise PartialResultError(f"the recording stopped early ({failure}); the bag {opts.record} holds the run up to "
                                  f"then; the calibration's result is in {result.get('result_file')}", outcome)
@@ -685,7 +701,8 @@ def _p1_of(path: Path) -> float:
 def _report_run(outcome: RunResult, opts: RunOptions) -> None:
     ratio = outcome.sim_time / outcome.wall_time if outcome.wall_time > 0 else float("nan")
     print(f"{outcome.sim_time:.1f} s of machine time in {outcome.wall_time:.1f} s of wall time "
-          f"({ratio:.1f}x real time); result and logs in {opts.output_dir}")
+          f"({ratio:.1f}x real time; the clock's first step {outcome.start_wait:.1f} s after its start); result and "
+          f"logs in {opts.output_dir}")
     if outcome.bag is not None:
         print(f"recorded to {outcome.bag}")
 
