@@ -139,14 +139,18 @@ def simulation_speed(design: Path, truth: Path, seed: int, runs: int) -> tuple[S
     return result, sum(cpu) / len(cpu)
 
 
-def disagreements(fast: Mapping[str, object], simulated_d_g: float, slow: Mapping[str, object] | None) -> list[str]:
-    """What the runs' results disagree on, one sentence each (empty: they agree): the fast run's d_G (its result
-    document) against the ROS-free simulation's, and the slow run's d_G and samples (None: not run) against the fast
-    run's."""
+def disagreements(fasts: Sequence[Mapping[str, object]], simulated_d_g: float,
+                  slow: Mapping[str, object] | None) -> list[str]:
+    """What the runs' results disagree on, one sentence each (empty: they agree): every fast run's d_G (its result
+    document) against the ROS-free simulation's, and the slow run's d_G and samples (None: not run) against the
+    first fast run's."""
     found = []
-    if float(str(fast["pivot_distance_m"])) != simulated_d_g:
-        found.append(f"the fast run's d_G = {fast['pivot_distance_m']} m is not the ROS-free simulation's "
-                     f"{simulated_d_g!r} m")
+    for k, run_ in enumerate(fasts):
+        if float(str(run_["pivot_distance_m"])) != simulated_d_g:
+            name = "the fast run" if len(fasts) == 1 else f"fast run {k + 1}"
+            found.append(f"{name}'s d_G = {run_['pivot_distance_m']} m is not the ROS-free simulation's "
+                         f"{simulated_d_g!r} m")
+    fast = fasts[0]
     if slow is not None and (slow["pivot_distance_m"], slow["n_samples"]) != (fast["pivot_distance_m"],
                                                                                fast["n_samples"]):
         found.append(f"the slow run's d_G = {slow['pivot_distance_m']} m from {slow['n_samples']} samples is not the "
@@ -234,8 +238,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"fast runs: {spread([f.sim_time / f.wall_time for f in fasts])}")
     simulated, sim_cpu = simulation_speed(design, truth, a.seed, a.simulation_runs)
     sim_ratio = simulated.machine_time / sim_cpu
-    # Every fast run against the simulation; the slow run (below) against the first.
-    fast_found = [f for run_ in fasts for f in disagreements(run_.result, simulated.fit.pivot_distance, None)]
+    fast_found = disagreements([f.result for f in fasts], simulated.fit.pivot_distance, None)
     same_as_suite = "NOT" if fast_found else "the same as"
     print(f"ROS-free simulation (simulate_pivot_experiment, one process): {simulated.machine_time:.1f} s of machine "
           f"time in {sim_cpu:.3f} s of CPU (mean of {a.simulation_runs} runs) = {sim_ratio:.0f}x; d_G = "
@@ -261,10 +264,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     d_slow = slow.result["pivot_distance_m"]
     print(f"slow run at {a.slow_rate}x: {slow.sim_time:.1f} s in {slow.wall_time:.1f} s = "
           f"{slow.sim_time / slow.wall_time:.2f}x real time; d_G = {d_slow} m")
-    slow_found = disagreements(fasts[0].result, simulated.fit.pivot_distance, slow.result)[
-        len(disagreements(fasts[0].result, simulated.fit.pivot_distance, None)):]
-    print(f"same result fast and slow: {'NO' if slow_found else 'yes'}")
-    return exit_code(fast_found + slow_found)
+    found = disagreements([f.result for f in fasts], simulated.fit.pivot_distance, slow.result)
+    print(f"same result fast and slow: {'NO' if len(found) > len(fast_found) else 'yes'}")
+    return exit_code(found)
 
 
 if __name__ == "__main__":

@@ -91,6 +91,7 @@ def test_the_memory_sampler_writes_what_it_read_back(tmp_path: Path) -> None:
     (benchmark, ["--config", "3c"], "invalid choice: '3c'"),
     (benchmark, ["--slow-rate", "0"], "--slow-rate 0.0: expected a real-time factor > 0"),
     (benchmark, ["--simulation-runs", "0"], "--simulation-runs 0: expected at least 1"),
+    (benchmark, ["--fast-runs", "0"], "--fast-runs 0: expected at least 1"),
     (benchmark, ["--clock-step", "4", "--lag", "2"], "'lag' = 2.0 s must be >= 'clock_step' = 4.0 s"),
     (benchmark, ["--lag", "55"], "lag"),
     (bag_benchmark, ["--config", "1c"], "invalid choice: '1c'"),
@@ -167,12 +168,12 @@ def test_the_long_designs_repeat_the_profile_just_long_enough_and_change_nothing
 
 def test_the_benchmark_exits_1_with_one_line_when_the_results_disagree(capsys: pytest.CaptureFixture[str]) -> None:
     fast = {"pivot_distance_m": "0.7157770628342348", "n_samples": "3395"}
-    assert benchmark.disagreements(fast, 0.7157770628342348, None) == []
-    assert benchmark.disagreements(fast, 0.7157770628342348, dict(fast)) == []
+    assert benchmark.disagreements([fast], 0.7157770628342348, None) == []
+    assert benchmark.disagreements([fast], 0.7157770628342348, dict(fast)) == []
     assert benchmark.exit_code([]) == 0 and capsys.readouterr().err == ""
     # The ROS-free simulation's d_G one ulp away ("NOT the same as the suite's"), with and without the slow run.
     off = 0.7157770628342349
-    found = benchmark.disagreements(fast, off, None)
+    found = benchmark.disagreements([fast], off, None)
     assert found == ["the fast run's d_G = 0.7157770628342348 m is not the ROS-free simulation's "
                      "0.7157770628342349 m"]
     assert benchmark.exit_code(found) == 1
@@ -180,12 +181,18 @@ def test_the_benchmark_exits_1_with_one_line_when_the_results_disagree(capsys: p
     assert line.startswith("error: the results disagree: the fast run's d_G")
     # A slow run with one sample fewer, and both faults at once: still one line.
     slow = {**fast, "n_samples": "3394"}
-    assert benchmark.disagreements(fast, 0.7157770628342348, slow) == [
+    assert benchmark.disagreements([fast], 0.7157770628342348, slow) == [
         "the slow run's d_G = 0.7157770628342348 m from 3394 samples is not the fast run's 0.7157770628342348 m "
         "from 3395"]
-    assert benchmark.exit_code(benchmark.disagreements(fast, off, slow)) == 1
+    assert benchmark.exit_code(benchmark.disagreements([fast], off, slow)) == 1
     (line,) = capsys.readouterr().err.splitlines()
     assert "simulation's" in line and "slow run's" in line
+    # Repeated fast runs: each is compared with the simulation, the slow run with the first.
+    assert benchmark.disagreements([fast, fast], 0.7157770628342348, dict(fast)) == []
+    other = {**fast, "pivot_distance_m": "0.7157770628342349"}
+    assert benchmark.disagreements([fast, other, fast], 0.7157770628342348, dict(fast)) == [
+        "fast run 2's d_G = 0.7157770628342349 m is not the ROS-free simulation's 0.7157770628342348 m"]
+    assert benchmark.spread([100.0, 130.0, 90.0]) == "median 100.0x real time, min 90.0x, max 130.0x over 3 runs"
 
 
 def test_the_bag_benchmark_names_the_values_the_offline_result_differs_in() -> None:
