@@ -21,7 +21,7 @@ NS_PER_S = 1_000_000_000
 #: and progress never passes a node's own clock), so a stamp further ahead than this is no honest sample; on
 #: wall time the clocks are the same machine's. The sim_clock's ``lag`` is bounded below this (at most 50 s; as
 #: fast as possible the runner gives 40 s, `flexgantry_ros.core.testbench.FAST_PACING`): a unit or epoch error of a
-#: stamp (ms for s, another clock's epoch) is refused, a bad stamp within the minute blocks its stream no longer.
+#: stamp (ms for s, another clock's epoch) is refused; a bad stamp less ahead blocks its stream for at most that long.
 MAX_STAMP_LEAD_NS = 60 * NS_PER_S
 
 
