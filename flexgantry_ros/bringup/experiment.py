@@ -157,12 +157,17 @@ def ros_arguments(node: SuiteNode) -> list[str]:
 
 
 def suite_of(opts: RunOptions) -> Testbench:
-    """The testbench of a run (`flexgantry_ros.core.testbench`): the runner starts the clock itself (``~/start``)."""
-    return testbench(opts.design, opts.truth, opts.configuration, opts.seed, sweep_file=opts.sweep_file, p1=opts.p1,
-                     correction_mode=opts.correction_mode,
-                     machine_files=opts.machine_files, output_dir=opts.output_dir,
-                     clock=ClockOptions.paced(opts.rate, opts.clock_step, opts.lag),
-                     record=None if opts.record is None else Recording(opts.record, opts.record_storage))
+    """The testbench of a run (`flexgantry_ros.core.testbench`): the runner starts the clock itself (``~/start``),
+    and the clock stops a little after the experiment's end (`Testbench.end_time`): the run ends with the result."""
+
+    def suite(clock: ClockOptions) -> Testbench:
+        return testbench(opts.design, opts.truth, opts.configuration, opts.seed, sweep_file=opts.sweep_file,
+                         p1=opts.p1, correction_mode=opts.correction_mode, machine_files=opts.machine_files,
+                         output_dir=opts.output_dir, clock=clock,
+                         record=None if opts.record is None else Recording(opts.record, opts.record_storage))
+
+    clock = ClockOptions.paced(opts.rate, opts.clock_step, opts.lag)
+    return suite(clock.until(suite(clock).end_time()))
 
 
 def command_lines(bench: Testbench, env: dict[str, str]) -> dict[str, list[str]]:

@@ -15,6 +15,7 @@ README generator and the tests' fixtures all build the suite from it, so they ca
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections import Counter
 from collections.abc import Mapping, Sequence
@@ -38,7 +39,11 @@ from flexgantry_ros.core.interfaces import (
     Y_AXES,
     YAW_TOPIC,
 )
+from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
+from flexgantry_ros.core.parameters import from_values, specs
+from flexgantry_ros.core.protocols.generator import TrajectoryGenerator, TrajectoryGeneratorParams
 from flexgantry_ros.core.seeds import source_seeds
+from flexgantry_ros.core.timeseries import NS_PER_S, seconds_to_ns
 
 #: The experiments: Section 5.1 (the step profile, the pivot distance) and Section 5.2 (the Y sweep measured,
 #: corrected and measured again).
@@ -122,6 +127,11 @@ RUNNER_SUBSCRIBES = (PHASE_TOPIC, RESULT_TOPIC, PROGRESS_TOPIC)
 FAST_PACING = (20.0, 40.0)
 PACED_PACING = (0.5, 2.0)
 
+#: The sim clock's stop past the experiment's end (`Testbench.end_time`): this many of the longest sample period,
+#: and at least this many seconds.
+END_MARGIN_PERIODS = 10
+END_MARGIN_S = 1.0
+
 
 @dataclass(frozen=True)
 class ClockOptions:
@@ -139,6 +149,8 @@ class ClockOptions:
     """s, how far the clock may run ahead of the slowest participant."""
     autostart: bool = False
     """Start once every participant has reported; False: on ``~/start`` (the runner calls it once the graph is up)."""
+    end_time: float = 0.0
+    """s, where the clock stops (0: never); the runner gives `Testbench.end_time`, the launch file never."""
 
     @classmethod
     def paced(cls, rate: float, clock_step: float | None = None, lag: float | None = None,
@@ -152,6 +164,10 @@ class ClockOptions:
         if lag is None:
             lag = max(default_lag, clock_step)
         return cls(rate, clock_step, lag, autostart)
+
+    def until(self, end_time: float) -> ClockOptions:
+        """These options with the clock stopping at ``end_time`` s."""
+        return dataclasses.replace(self, end_time=end_time)
 
 
 @dataclass(frozen=True)
@@ -222,6 +238,29 @@ class Testbench:
     def topics(self) -> tuple[str, ...]:
         """The topics the suite publishes on, sorted: a node outside it that publishes there is a second testbench."""
         return tuple(sorted({t for node in self.nodes for t in node.publishes}))
+
+    def end_time(self) -> float:
+        """Where the sim clock may stop, s: the whole clock step at or after the experiment's end (the trajectory
+        generator's plan, both passes of a sweep) plus `END_MARGIN_PERIODS` of the longest sample period any node
+        is given (at least `END_MARGIN_S`): what the drives, the laser and the calibration need past the end to
+        bracket the last samples. A clock that runs on computes samples nobody uses: with a lag of 40 s, a tenth of
+        Section 5.1's work. Too short a margin would stall the run (never change its result): every node waits for
+        its inputs.
+        """
+        generator = self.node("trajectory_generator")
+        sections = load_params_files(generator.params_files)
+        values = {**node_parameters(sections, generator.fqn), **generator.overrides}
+        values = {k: v for k, v in values.items() if k in {spec.name for spec in specs(TrajectoryGeneratorParams)}}
+        plan = TrajectoryGenerator(from_values(TrajectoryGeneratorParams, values, generator.fqn), 0)
+        periods = [float(v) for node in self.nodes
+                   for k, v in {**node_parameters(load_params_files(node.params_files), node.fqn),
+                                **node.overrides}.items()
+                   if (k.endswith("_period") or k == "grid") and isinstance(v, int | float)]
+        margin_ns = seconds_to_ns(max(END_MARGIN_S, END_MARGIN_PERIODS * max(periods, default=0.0)))
+        step_ns = seconds_to_ns(float(self.node("sim_clock").overrides["clock_step"]))
+        # In ns: the clock's steps are whole multiples of step_ns, and an end a rounding below one would stop it
+        # a step short.
+        return -(-(plan.end_ns + margin_ns) // step_ns) * step_ns / NS_PER_S
 
     def graph(self, subscribes: Sequence[str] = (), without: Sequence[str] = ()) -> dict[str, tuple[int, int]]:
         """Publishers and subscribers of every topic once the suite is up, by topic.
@@ -306,6 +345,7 @@ def testbench(design: Path, truth: Path | None, configuration: str, seed: int = 
     participants = [n.fqn for n in nodes]
     clock = clock or ClockOptions()
     sim_clock = SuiteNode(SIM_CLOCK, (), {"rate": clock.rate, "clock_step": clock.clock_step, "lag": clock.lag,
-                                          "participants": participants, "autostart": clock.autostart},
+                                          "participants": participants, "autostart": clock.autostart,
+                                          **({"end_time": clock.end_time} if clock.end_time else {})},
                           SIM_CLOCK.subscribes, SIM_CLOCK.publishes)
     return Testbench("sweep" if sweep_file else "pivot", configuration, (sim_clock, *nodes))

@@ -3,13 +3,23 @@ by more than its lag, in whole steps, and not faster than its rate."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from flexgantry_ros.core.clock import ClockPacer, SimClockParams
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.parameters import from_values, specs
-from flexgantry_ros.core.testbench import FAST_PACING, PARTICIPANTS, ClockOptions
-from flexgantry_ros.core.timeseries import MAX_STAMP_LEAD_NS
+from flexgantry_ros.core.testbench import (
+    END_MARGIN_S,
+    FAST_PACING,
+    PARTICIPANTS,
+    SWEEP_FILE,
+    ClockOptions,
+    configuration_files,
+)
+from flexgantry_ros.core.testbench import testbench as build_testbench
+from flexgantry_ros.core.timeseries import MAX_STAMP_LEAD_NS, seconds_to_ns
 
 S = 1_000_000_000  # ns
 
@@ -82,3 +92,29 @@ def test_the_largest_lag_and_the_fast_pacing_stay_below_the_stamp_lead() -> None
     assert lag.high is not None and lag.high * S < MAX_STAMP_LEAD_NS
     assert FAST_PACING[1] * S < MAX_STAMP_LEAD_NS and FAST_PACING[1] >= FAST_PACING[0]
     assert ClockOptions.paced(0.0).lag == FAST_PACING[1]
+
+
+def test_the_runner_stops_the_clock_on_the_first_whole_step_after_the_experiment() -> None:
+    """`Testbench.end_time`: past the plan's end by at least the margin, on a whole step (a clock whose end lay a
+    rounding below a step would stop a step short and stall the run); the launch file's suite has no end."""
+    config = Path(__file__).resolve().parents[2] / "config"
+    design, truth = configuration_files(config, "1a")
+    cases = [(None, 0.0, None, 400.0), (None, 2.0, None, 400.0), (None, 0.0, 0.3, 399.6), (None, 0.0, 7.0, 406.0),
+             (config / SWEEP_FILE, 0.0, None, 2060.0), (config / SWEEP_FILE, 2.0, None, 2049.0)]
+    for sweep, rate, step, expected in cases:
+        clock = ClockOptions.paced(rate, step)
+        bench = build_testbench(design, truth, "1a", sweep_file=sweep, p1=1.4 if sweep else 0.0, clock=clock)
+        assert "end_time" not in bench.node("sim_clock").overrides
+        end = bench.end_time()
+        assert end == expected
+        plan_end = 2048.0 if sweep else 398.6
+        assert end >= plan_end + END_MARGIN_S and seconds_to_ns(end) % seconds_to_ns(clock.clock_step) == 0
+        until = build_testbench(design, truth, "1a", sweep_file=sweep, p1=1.4 if sweep else 0.0, clock=clock.until(end))
+        assert until.node("sim_clock").overrides["end_time"] == end
+        pacer = ClockPacer(from_values(SimClockParams, {k: v for k, v in until.node("sim_clock").overrides.items()
+                                                        if k != "participants"} | {"participants": ["/a"]}))
+        pacer.start()
+        pacer.report("/a", 10 * seconds_to_ns(end), wall=0.0)
+        for wall in (0.0, 1e9, 2e9):  # the start (at a rate, no sim time yet), then as far as it goes
+            pacer.advance(wall=wall)
+        assert pacer.now_ns == seconds_to_ns(end)  # the clock gets to the end, not a step short, and stays
