@@ -11,6 +11,7 @@ computed on ``/sim_progress``, and the ``sim_clock`` never runs further ahead of
 from __future__ import annotations
 
 import collections
+import contextlib
 import os
 import signal
 import sys
@@ -20,7 +21,7 @@ from typing import Any, NoReturn, TypeVar
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
-from rclpy._rclpy_pybind11 import RCLError
+from rclpy._rclpy_pybind11 import InvalidHandle, RCLError
 from rclpy.clock import Clock, ClockType, JumpThreshold
 from rclpy.duration import Duration
 from rclpy.exceptions import (
@@ -539,6 +540,7 @@ def run_node(factory: Callable[..., GantryNode], args: Sequence[str] | None = No
         print(f"error: invalid ROS arguments {argv[1:]}: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
     node = None
+    executor = None
     try:
         node = factory()
         executor = SingleThreadedExecutor()
@@ -552,9 +554,14 @@ def run_node(factory: Callable[..., GantryNode], args: Sequence[str] | None = No
         pass
     finally:
         parent.note()
+        if node is not None and rclpy.ok():
+            node.finish()
+        if executor is not None:
+            # Before the context goes: an executor collected after rclpy's shutdown destroys its SIGINT guard
+            # condition in __del__ and prints rclpy's InvalidHandle traceback (seen once in CI on SIGINT).
+            with contextlib.suppress(InvalidHandle, RCLError):
+                executor.shutdown()
         if node is not None:
-            if rclpy.ok():
-                node.finish()
             node.destroy_node()
         rclpy.try_shutdown()
         parent.tidy()

@@ -99,9 +99,12 @@ def test_the_launch_file_starts_the_nodes_the_runner_starts(launch_file: types.M
                                                                   for r in runner.values()]
     for node, (label, started) in zip(nodes, runner.items(), strict=True):
         if label == SIM_CLOCK.label:
-            # The one difference: the runner starts the clock through ~/start once it has seen every stream matched,
-            # a launched clock by itself once every node has reported.
+            # The two differences: the runner starts the clock through ~/start once it has seen every stream
+            # matched, a launched clock by itself once every node has reported; and the runner stops it after the
+            # experiment (its run ends with the result), a launched testbench runs on.
             assert started["parameters"].pop("autostart") is False and node["parameters"].pop("autostart") is True
+            assert started["parameters"].pop("end_time") == suite_of(opts).end_time() > 0
+            assert "end_time" not in node["parameters"]
         assert node == started, label
 
 
