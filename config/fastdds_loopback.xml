@@ -26,7 +26,8 @@
              (a 512 KiB segment per participant, 512 messages in a reader's port) the bursts of the drives and the
              laser overflowed the calibration's port now and then; the reliable writers resent the lost samples
              only after their next heartbeat, and the run stood still for 2.5 to 3.3 s (measured: 2 of 10 runs
-             with such a pause, none in 20 with these sizes). Costs 4.4 MiB of /dev/shm per participant. -->
+             with such a pause, none in 20 with these sizes, counted from a scratch timeline of the phase
+             events). Costs 4.4 MiB of /dev/shm per participant. -->
         <segment_size>4194304</segment_size>
         <port_queue_capacity>8192</port_queue_capacity>
       </transport_descriptor>
