@@ -36,8 +36,15 @@ _TESTS = Path(__file__).resolve().parent
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Mark every test with its layer, from the folder it is in."""
+    """Mark every test with its layer, from the folder it is in; a ``fault`` test must name a class of the
+    catalogue (a misspelt class would be counted nowhere)."""
+    from fault_catalogue import CLASSES
+
     for item in items:
+        for marker in item.iter_markers("fault"):
+            if len(marker.args) != 1 or marker.args[0] not in CLASSES:
+                raise pytest.UsageError(f"{item.nodeid}: fault{marker.args} names no class of "
+                                        f"test/fault_catalogue.py ({', '.join(CLASSES)})")
         try:
             layer = item.path.resolve().relative_to(_TESTS).parts[0]
         except ValueError:  # a test outside test/ (not collected by the suite's own configuration)

@@ -28,6 +28,9 @@ CLASSES = {
     "floods": "floods of bad messages",
     "warnings": "what is accepted only with a warning",
     "protections": "the gantry's protections: skew, following error, beam, stop",
+    "implausible": "numbers no machine could have: results, tables, units; results built on partial ones",
+    "unbounded": "reads without bound: links to devices, FIFOs, YAML aliases and deep nesting",
+    "stamps": "real stamps: a PLC's glitches, a PC clock's jitter",
 }
 
 
