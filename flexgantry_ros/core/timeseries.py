@@ -45,6 +45,19 @@ def stamp_from_parts(sec: int, nanosec: int) -> int:
     return sec * NS_PER_S + nanosec
 
 
+def stamp_lead_problem(stamp_ns: int, received_ns: int) -> str | None:
+    """Why ``stamp_ns`` is no honest sample's stamp, received when the receiver's clock read ``received_ns`` (both
+    ns), or None: it lies further ahead than `MAX_STAMP_LEAD_NS`.
+
+    The one lead check of every received stamp, from a topic or from a PLC (the TwinCAT bridge): such a sample, once
+    taken, would be the newest of its stream, and every honest sample after it older.
+    """
+    if stamp_ns > received_ns + MAX_STAMP_LEAD_NS:
+        return (f"stamp {stamp_ns} ns lies {(stamp_ns - received_ns) / 1e9:.3f} s after the receiver's clock "
+                f"({received_ns} ns); at most {MAX_STAMP_LEAD_NS / 1e9:g} s are allowed")
+    return None
+
+
 def stamp_to_ns(stamp: Any) -> int:
     """A builtin_interfaces/Time (anything with ``sec`` and ``nanosec``) as integer ns (see `stamp_from_parts`)."""
     return stamp_from_parts(stamp.sec, stamp.nanosec)

@@ -44,10 +44,10 @@ from flexgantry_ros.core.timeseries import (
     ADDED,
     CONFLICT,
     DUPLICATE,
-    MAX_STAMP_LEAD_NS,
     InvalidStamp,
     StampedSeries,
     set_stamp,
+    stamp_lead_problem,
     stamp_to_ns,
 )
 from flexgantry_ros.core.validation import joint_state_problem, params_file_problem
@@ -429,11 +429,10 @@ class JointStateInput:
         except InvalidStamp as exc:
             self.node.drop(self.topic, str(exc))
             return
-        now = self.node.received_ns()
-        if stamp > now + MAX_STAMP_LEAD_NS:
+        problem = stamp_lead_problem(stamp, self.node.received_ns())
+        if problem is not None:
             # Never the reference later samples are compared with: one such message would block the stream.
-            self.node.drop(self.topic, f"stamp {stamp} ns lies {(stamp - now) / 1e9:.3f} s after this node's clock; "
-                           f"at most {MAX_STAMP_LEAD_NS / 1e9:g} s are allowed")
+            self.node.drop(self.topic, problem)
             return
         for i, name in enumerate(msg.name):
             series = self.series.get(name)

@@ -36,9 +36,9 @@ from flexgantry_ros.core.timeseries import (
     ADDED,
     CONFLICT,
     DUPLICATE,
-    MAX_STAMP_LEAD_NS,
     StampedSeries,
     seconds_to_ns,
+    stamp_lead_problem,
 )
 from flexgantry_ros.core.validation import joint_state_problem
 
@@ -229,10 +229,9 @@ class PivotSampleSelector:
         return SampleRejected(message, kind)
 
     def _check_lead(self, stream: str, stamp_ns: int, received_ns: int | None) -> None:
-        if received_ns is not None and stamp_ns > received_ns + MAX_STAMP_LEAD_NS:
-            raise self._refuse(stream, f"stamp {stamp_ns} ns lies {(stamp_ns - received_ns) / 1e9:.3f} s after the "
-                               f"receiver's clock ({received_ns} ns); at most {MAX_STAMP_LEAD_NS / 1e9:g} s are "
-                               "allowed", "future")
+        problem = None if received_ns is None else stamp_lead_problem(stamp_ns, received_ns)
+        if problem is not None:
+            raise self._refuse(stream, problem, "future")
 
     def _append(self, stream: str, series: StampedSeries, stamp_ns: int, values: tuple[float, ...]) -> None:
         outcome = series.append(stamp_ns, values)
