@@ -10,7 +10,8 @@ and ``/x3/joint_states`` (sensor_msgs/JointState as the drive emulator's: one na
 effort N; velocity or effort empty when its symbol is not given), all three with the stamp of that PLC instant.
 ``~/write_correction`` (std_srvs/Trigger) writes the correction table (the last one on
 ``/calibration/correction_table``, or ``table_file``) into the PLC for Tc2_MC2 ``MC_TableBasedPositionCompensation``
-and reads it back. The link's state, its gaps and its errors are on ``/diagnostics`` (``hardware_id`` ``twincat``).
+and reads it back. The link's state, its gaps, the PLC timestamps it refused (a glitch: no sample from that read,
+the next good one published) and its errors are on ``/diagnostics`` (``hardware_id`` ``twincat``).
 
 What a cycle does is `flexgantry_ros.core.io.ads_bridge.AdsBridge` over
 `flexgantry_ros.core.io.pyads_client.PyadsClient`; this node converts and publishes.

@@ -338,3 +338,73 @@ def test_a_value_that_is_not_finite_gives_no_sample_and_is_counted(plc: Emulated
     _drive(plc, 2, 1.0, 0.0, 0.0)
     sample = _poll(bridge).sample
     assert sample is not None and sample.position["y1"] == 0.001
+
+
+def _redeclare(plc: EmulatedPlc, symbol: str, plc_type: str) -> None:
+    var = plc.handler.get_variable_by_name(symbol)
+    with plc.handler.lock:
+        del plc.handler._data[(var.index_group, var.index_offset)]
+    plc.handler.declare(symbol, plc_type)
+
+
+@pytest.mark.fault("stamps")
+@pytest.mark.parametrize(("plc_type", "glitch", "why"), [
+    ("ULINT", lambda ticks: ticks + 10**15, "after the receiver's clock"),  # one cycle 1e6 s ahead
+    ("ULINT", lambda ticks: 2**64 - 1, "after the receiver's clock"),  # all ones
+    ("LINT", lambda ticks: -1, "-1 ticks: the PLC's clock counts from zero"),  # all ones of a LINT
+    ("ULINT", lambda ticks: ticks - 10**9, "older than the last published"),  # one cycle 1 s back
+], ids=["ahead", "ulint_all_ones", "lint_all_ones", "back"])
+def test_a_timestamp_glitch_is_refused_counted_and_the_next_good_cycle_is_published(
+        plc_type: str, glitch: object, why: str) -> None:
+    """A glitch never becomes the stamp later ones are compared with: before, one 1e6 s ahead was published and
+    blocked the bridge until the PLC's clock reached it."""
+    assert callable(glitch)
+    with running_plc() as plc:
+        if plc_type == "LINT":
+            _redeclare(plc, f"{GVL}.nTimestamp", "LINT")
+        bridge = _bridge(plc.ip)
+        ticks = time.time_ns() - EPOCH_NS["dc"]  # a synchronised PLC's distributed-clock time
+        _drive(plc, ticks, 1.0, 0.0, 0.0)
+        first = _poll(bridge).sample
+        assert first is not None
+        _drive(plc, glitch(ticks + 1_000_000), 2.0, 0.0, 0.0)
+        refused = [_poll(bridge), _poll(bridge)]  # the glitch read twice: counted twice, said once
+        assert [r.sample for r in refused] == [None, None] and bridge.refused_stamps == 2
+        events = [e for r in refused for e in r.events]
+        assert [e.level for e in events] == ["warning"] and why in events[0].message, events
+        level, message, values = bridge.status()
+        assert level == "warn" and "refusing its timestamp" in message and why in values["last_refused_stamp"]
+        assert values["refused_stamps"] == "2"
+        _drive(plc, ticks + 2_000_000, 3.0, 0.0, 0.0)
+        good = _poll(bridge)
+        assert good.sample is not None and good.sample.stamp_ns == first.stamp_ns + 2_000_000
+        assert good.sample.position["y1"] == 0.003 and good.gap is None
+        assert [e.level for e in good.events] == ["info"] and "after 2 refused read(s)" in good.events[0].message
+        level, _, values = bridge.status()
+        assert level == "ok" and values["refused_stamps"] == "2"
+
+
+@pytest.mark.fault("stamps")
+@pytest.mark.parametrize("glitched", ["the epoch's read", "the read after it"])
+def test_with_first_sample_a_glitch_next_to_the_epochs_read_chooses_the_epoch_again(plc: EmulatedPlc,
+                                                                                     glitched: str) -> None:
+    """Before, a glitch at the first read set the epoch: every later stamp lay before the first, and none was
+    published."""
+    bridge = _bridge(plc.ip, **{"timestamp.epoch": "first_sample", "timestamp.unit": "us"})
+    ticks = [1_000, 1_010, 1_020, 1_030]
+    ticks[0 if glitched == "the epoch's read" else 1] = 2**64 - 1
+    stamps = []
+    for i, t in enumerate(ticks):
+        _drive(plc, t, float(i), 0.0, 0.0)
+        sample = bridge.poll(time.monotonic(), 50_000_000_000 + i * 10_000_000).sample
+        stamps.append(None if sample is None else sample.stamp_ns)
+    # The node's clock stamps the read the epoch is chosen at; the PLC's clock the reads after it. A glitch after
+    # the epoch's read is chosen as the epoch (either could be wrong), and the next good read chooses it again.
+    if glitched == "the epoch's read":
+        assert stamps == [50_000_000_000, 50_010_000_000, 50_010_010_000, 50_010_020_000]
+        assert bridge.refused_stamps == 1
+    else:
+        assert stamps == [50_000_000_000, 50_010_000_000, 50_020_000_000, 50_020_010_000]
+        assert bridge.refused_stamps == 2
+    assert bridge.status()[0] == "ok"
+

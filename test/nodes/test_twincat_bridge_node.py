@@ -8,6 +8,7 @@ symbol stops the node with one error; sim time is refused.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -27,7 +28,7 @@ from flexgantry_ros.core.interfaces import CORRECTION_TABLE_TOPIC, GANTRY_JOINTS
 from flexgantry_ros.core.timeseries import stamp_to_ns
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import StartupError
-from flexgantry_ros.nodes.diagnostics import ERROR, OK, level_of, status_values
+from flexgantry_ros.nodes.diagnostics import ERROR, OK, WARN, level_of, status_values
 from flexgantry_ros.nodes.twincat_bridge import TwinCatBridgeNode
 
 
@@ -195,3 +196,31 @@ def test_an_unreachable_plc_is_an_error_on_diagnostics_and_the_node_keeps_trying
     assert level_of(status) == ERROR and status_values(status)["connected"] == "false"
     assert "cannot reach" not in status.message and "Target port not found" in status_values(status)["last_error"]
     assert node.error is None and ros.context.ok()
+
+
+@pytest.mark.fault("stamps")
+def test_a_timestamp_glitch_is_refused_on_diagnostics_and_the_next_good_cycle_is_published(ros: Ros) -> None:
+    """One PLC cycle 1e6 s ahead: before, published, and then nothing until the PLC's clock reached it."""
+    with running_plc() as plc:
+        listener = Listener(ros)
+        _bridge(ros, plc)
+        ticks = time.time_ns() - DC_EPOCH_NS  # a synchronised PLC's distributed-clock time
+
+        def cycle(at_ticks: int, y1_mm: float) -> None:
+            plc.handler.set({f"{GVL}.nTimestamp": at_ticks, f"{GVL}.fY1Position": y1_mm})
+
+        cycle(ticks, 1.0)
+        ros.spin_until(lambda: len(listener.states["y1"]) == 1, what="the first sample")
+        cycle(ticks + 10**15, 2.0)
+        ros.spin_for(0.3)  # some 30 reads of the glitch
+        cycle(ticks + 2_000_000, 3.0)
+        good = DC_EPOCH_NS + ticks + 2_000_000
+        ros.spin_until(lambda: good in listener.stamps("y1"), what="the next good sample")
+        assert listener.stamps("y1") == [DC_EPOCH_NS + ticks, good]
+        assert [m.position[0] for m in listener.states["y1"]] == [0.001, 0.003]
+        refusing = [s for s in listener.diagnostics if level_of(s) == WARN]
+        assert refusing and "refusing its timestamp" in refusing[0].message
+        ros.spin_until(lambda: level_of(listener.diagnostics[-1]) == OK, what="an OK status again")
+        values = status_values(listener.diagnostics[-1])
+        assert int(values["refused_stamps"]) >= 1 and "after the receiver's clock" in values["last_refused_stamp"]
+

@@ -17,8 +17,15 @@ TCP at all (it calls the client's callback in-process), so they could not be tes
 ticks * unit + epoch + offset``; ``epoch`` is the PLC clock's zero in Unix time (``dc``: 2000-01-01, TwinCAT's
 distributed clocks; ``filetime``: 1601-01-01, Windows FILETIME; ``unix``) or, with ``first_sample``, chosen at the
 first sample of each connection so that it carries the node's clock then (a PLC clock that counts from its start).
-A read whose stamp is not later than the last published one (the PLC did not run a cycle since, it is stopped, its
-clock went back) gives no sample: no stamp is published twice, and no stale value is published as new.
+A read whose stamp equals the last published one (the PLC did not run a cycle since, or it is stopped) gives no
+sample: no stamp is published twice, and no stale value is published as new. A PLC's stamp passes the checks a
+subscriber applies to a stamp from a topic (`flexgantry_ros.core.timeseries`), so that what the bridge publishes
+is taken: at most ``MAX_STAMP_LEAD_NS`` after the node's clock (`stamp_lead_problem`), not before 1970
+(`stamp_from_parts`), later than the last published; and its ticks are not negative (an all-ones LINT reads -1). A
+read that fails them (a glitch: one cycle's timestamp far ahead, all ones, the clock gone back) gives no sample
+and is counted (``refused_stamps`` on ``/diagnostics``); it never becomes the stamp later ones are compared with,
+so the next good read is published. With ``first_sample`` a refusal right after the epoch was chosen chooses it
+again: of the two reads one glitched, and the node's clock stamps either.
 
 **The link.** A request that fails (timeout, refused connection, route removed, PLC not in RUN) closes the client;
 the bridge reopens it after a back-off that doubles from ``retry.initial`` to ``retry.max``. The samples missed
@@ -51,6 +58,7 @@ from flexgantry_ros.core.calibration.exports import (
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.interfaces import GANTRY_JOINTS, Y_AXES
 from flexgantry_ros.core.parameters import param
+from flexgantry_ros.core.timeseries import NS_PER_S, InvalidStamp, stamp_from_parts, stamp_lead_problem
 
 #: Nanoseconds per tick of each ``timestamp.unit``.
 TICK_NS: dict[str, int] = {"ns": 1, "100ns": 100, "us": 1000, "ms": 1_000_000}
@@ -328,6 +336,9 @@ class AdsBridge:
         self.samples = 0
         self.stale_reads = 0
         self.nonfinite_reads = 0
+        self.refused_stamps = 0
+        """Reads whose PLC timestamp was refused (module docstring)."""
+        self.last_refused_stamp = ""
         self.connections = 0
         self.gaps: list[Gap] = []
         self.last_stamp_ns: int | None = None
@@ -337,6 +348,9 @@ class AdsBridge:
         self._lost_since_sample = False
         self._last_new_s: float | None = None
         self._stale_reported = False
+        self._refused_since_sample = 0
+        # first_sample: the last sample published is the one the epoch was chosen at.
+        self._epoch_sample = False
         self._names = [params.timestamp_symbol] + [s for a in GANTRY_JOINTS for s in params.symbols(a).values()]
 
     # -- the link ---------------------------------------------------------------------------------------------
@@ -429,21 +443,55 @@ class AdsBridge:
             result.events.append(Event("error", f"PLC {self.where}: {exc}"))
         return result
 
+    def _stamp(self, ticks: int, ros_now_ns: int) -> tuple[int, str | None]:
+        """The stamp (ns) of a read whose PLC timestamp is ``ticks``, and why it is refused (None: taken)."""
+        if ticks < 0:
+            return 0, f"{ticks} ticks: the PLC's clock counts from zero (an all-ones LINT reads -1)"
+        if self._epoch_ns is None:
+            self._epoch_ns = ros_now_ns - ticks * self.mapping.tick_ns - self.mapping.offset_ns
+        stamp = self.mapping.stamp_ns(ticks, self._epoch_ns)
+        try:
+            stamp_from_parts(*divmod(stamp, NS_PER_S))  # as a subscriber reads the published stamp
+        except InvalidStamp as exc:
+            return stamp, str(exc)
+        problem = stamp_lead_problem(stamp, ros_now_ns)
+        if problem is None and self.last_stamp_ns is not None and stamp < self.last_stamp_ns:
+            problem = (f"stamp {stamp} ns is older than the last published ({self.last_stamp_ns} ns): the PLC's clock "
+                       "went back")
+        return stamp, problem
+
+    def _refuse(self, ticks: int, problem: str) -> str:
+        """Count a refused timestamp; return what was refused and why."""
+        self.refused_stamps += 1
+        self.last_refused_stamp = f"{self.params.timestamp_symbol} = {ticks}: {problem}"
+        return self.last_refused_stamp
+
     def _sample(self, values: Mapping[str, object], now_s: float, ros_now_ns: int, result: PollResult) -> None:
         p = self.params
         ticks = values[p.timestamp_symbol]
         if isinstance(ticks, bool) or not isinstance(ticks, int):
             raise PlcConfigurationError(f"PLC symbol {p.timestamp_symbol!r} gave {ticks!r}: expected an integer")
-        if self._epoch_ns is None:
-            self._epoch_ns = ros_now_ns - ticks * self.mapping.tick_ns - self.mapping.offset_ns
-        stamp = self.mapping.stamp_ns(ticks, self._epoch_ns)
-        if self.last_stamp_ns is not None and stamp <= self.last_stamp_ns:
+        choosing_epoch = self._epoch_ns is None
+        stamp, problem = self._stamp(ticks, ros_now_ns)
+        if problem is not None and self._epoch_sample:
+            result.events.append(Event("warning", f"refused the PLC timestamp {self._refuse(ticks, problem)}; it or "
+                                       "the one the epoch was chosen at glitched: the epoch is chosen again here"))
+            self._epoch_ns, choosing_epoch = None, True
+            stamp, problem = self._stamp(ticks, ros_now_ns)
+        if problem is not None:
+            refused = self._refuse(ticks, problem)
+            if not self._refused_since_sample:
+                result.events.append(Event("warning", f"refused the PLC timestamp {refused}; no sample until a read "
+                                           "with a good one"))
+            self._refused_since_sample += 1
+            return
+        if stamp == self.last_stamp_ns:
             self.stale_reads += 1
             since = now_s - (self._last_new_s if self._last_new_s is not None else now_s)
             if since >= p.stale_warning and not self._stale_reported:
                 self._stale_reported = True
                 result.events.append(Event("warning", f"the PLC timestamp {p.timestamp_symbol} has not advanced for "
-                                           f"{since:.1f} s (PLC stopped, or its clock went back): no samples"))
+                                           f"{since:.1f} s (PLC stopped?): no samples"))
             return
         scale = UNIT_SCALE[p.position_unit]
         position: dict[str, float] = {}
@@ -462,14 +510,20 @@ class AdsBridge:
             return
         if self.last_stamp_ns is not None:
             reason = ("link lost" if self._lost_since_sample else
-                      "reads stalled" if stamp - self.last_stamp_ns > p.gap_report * 1e9 else "")
+                      "" if stamp - self.last_stamp_ns <= p.gap_report * 1e9 else
+                      "stamps refused" if self._refused_since_sample else "reads stalled")
             if reason:
                 result.gap = Gap(self.last_stamp_ns, stamp, reason)
                 self.gaps.append(result.gap)
                 result.events.append(Event("warning", f"gap in the samples ({reason}): {result.gap.duration_s:.3f} s "
                                            f"without samples, from {self.last_stamp_ns} ns to {stamp} ns"))
+        if self._refused_since_sample:
+            result.events.append(Event("info", f"the PLC timestamp is good again, after {self._refused_since_sample} "
+                                       "refused read(s)"))
         self._lost_since_sample = False
         self._stale_reported = False
+        self._refused_since_sample = 0
+        self._epoch_sample = choosing_epoch
         self._last_new_s = now_s
         self.last_stamp_ns = stamp
         self.samples += 1
@@ -480,7 +534,8 @@ class AdsBridge:
         values = {"ams_net_id": self.params.ams_net_id, "port": str(self.params.port), "ip": self.params.ip,
                   "connected": str(self.connected).lower(), "connections": str(self.connections),
                   "samples": str(self.samples), "stale_reads": str(self.stale_reads),
-                  "nonfinite_reads": str(self.nonfinite_reads), "gaps": str(len(self.gaps)),
+                  "nonfinite_reads": str(self.nonfinite_reads), "refused_stamps": str(self.refused_stamps),
+                  "last_refused_stamp": self.last_refused_stamp, "gaps": str(len(self.gaps)),
                   "last_stamp_ns": str(self.last_stamp_ns if self.last_stamp_ns is not None else ""),
                   "last_error": self.last_error}
         if self.gaps:
@@ -491,6 +546,8 @@ class AdsBridge:
             return "error", f"configuration error: {self.failed}", values
         if not self.connected:
             return "error", f"no link to the PLC {self.where}: {self.last_error}", values
+        if self._refused_since_sample:
+            return "warn", f"connected to {self.where}, but refusing its timestamp {self.last_refused_stamp}", values
         if self._stale_reported:
             return "warn", f"connected to {self.where}, but the PLC timestamp does not advance", values
         return "ok", f"connected to {self.where}", values
