@@ -11,7 +11,8 @@ effort N; velocity or effort empty when its symbol is not given), all three with
 ``~/write_correction`` (std_srvs/Trigger) writes the correction table (the last one on
 ``/calibration/correction_table``, or ``table_file``) into the PLC for Tc2_MC2 ``MC_TableBasedPositionCompensation``
 and reads it back. The link's state, its gaps, the PLC timestamps it refused (a glitch: no sample from that read,
-the next good one published) and its errors are on ``/diagnostics`` (``hardware_id`` ``twincat``).
+the next good one published) and its errors are on ``/diagnostics`` (``hardware_id`` ``twincat``). A malformed
+parameter (an ``ams_net_id`` that is not six dot-separated integers 0-255) stops it at start-up with one line.
 
 What a cycle does is `flexgantry_ros.core.io.ads_bridge.AdsBridge` over
 `flexgantry_ros.core.io.pyads_client.PyadsClient`; this node converts and publishes.

@@ -408,3 +408,15 @@ def test_with_first_sample_a_glitch_next_to_the_epochs_read_chooses_the_epoch_ag
         assert bridge.refused_stamps == 2
     assert bridge.status()[0] == "ok"
 
+
+@pytest.mark.fault("arguments")
+@pytest.mark.parametrize("ams_net_id", ["5.80.201.232.1", "5.80.201.232.1.1.1", "5.80.201.256.1.1", "5.80..232.1.1",
+                                        "five.80.201.232.1.1", " 5.80.201.232.1.1", "5.80.201.232.1.-1", "",
+                                        "5.80.201.232.1.\u0661"])
+def test_a_malformed_ams_net_id_is_refused_in_one_line_saying_the_expected_form(ams_net_id: str) -> None:
+    with pytest.raises(ConfigurationError) as info:
+        from_values(TwinCatBridgeParams, {"ams_net_id": ams_net_id})
+    assert str(info.value) == (f"parameter 'ams_net_id' = {ams_net_id!r} is invalid: expected six dot-separated "
+                               "integers 0-255, like 5.80.201.232.1.1")
+    for good in ("5.80.201.232.1.1", "0.0.0.0.0.0", "255.255.255.255.255.255"):
+        assert from_values(TwinCatBridgeParams, {"ams_net_id": good}).ams_net_id == good

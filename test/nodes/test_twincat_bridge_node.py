@@ -224,3 +224,10 @@ def test_a_timestamp_glitch_is_refused_on_diagnostics_and_the_next_good_cycle_is
         values = status_values(listener.diagnostics[-1])
         assert int(values["refused_stamps"]) >= 1 and "after the receiver's clock" in values["last_refused_stamp"]
 
+
+@pytest.mark.fault("arguments")
+def test_a_malformed_ams_net_id_refuses_the_start_in_one_line(ros: Ros) -> None:
+    with pytest.raises(StartupError) as info:
+        TwinCatBridgeNode(context=ros.context, parameter_overrides=overrides(ams_net_id="5.80.201.232.1"))
+    assert str(info.value) == ("parameter 'ams_net_id' = '5.80.201.232.1' is invalid: expected six dot-separated "
+                               "integers 0-255, like 5.80.201.232.1.1")

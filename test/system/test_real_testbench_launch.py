@@ -214,3 +214,16 @@ def test_the_launched_bridge_and_calibration_identify_d_g_from_the_plcs_streams_
     for key in ("pivot_distance_m", "n_samples", "dwells_detected"):
         assert result[key] == direct["positions"][key], key
     assert written.success and "read it back equal: 13 points" in written.message, written.message
+
+
+@pytest.mark.fault("arguments")
+@pytest.mark.parametrize("ams_net_id", ["5.80.201.232.1", "5.80.201.232.1.256", "plc.local"])
+def test_a_malformed_ams_net_id_in_the_bridge_params_is_refused_in_one_line(
+        launch_file: types.ModuleType, tmp_path: Path, ams_net_id: str) -> None:
+    path = bridge_params(tmp_path / "bridge.yaml", ams_net_id=ams_net_id)
+    with pytest.raises(ValueError) as info:
+        launched(launch_file, bridge_params=str(path))
+    assert str(info.value) == (f"launch argument bridge_params:={str(path)!r}: parameter 'ams_net_id' = "
+                               f"{ams_net_id!r} is invalid: expected six dot-separated integers 0-255, like "
+                               "5.80.201.232.1.1")
+

@@ -114,3 +114,14 @@ def test_the_executable_with_an_unknown_symbol_exits_1_with_one_error_line(tmp_p
     errors = [line for line in done.stderr.splitlines() if line.startswith("error:")]
     assert done.returncode == 1, done.stderr
     assert len(errors) == 1 and "parameter 'y1.position'" in errors[0] and "symbol not found" in errors[0], done.stderr
+
+
+@pytest.mark.fault("arguments")
+def test_the_executable_with_a_malformed_ams_net_id_refuses_to_start_in_one_line() -> None:
+    """Before, pyads' ValueError ("no valid netid") as a traceback at the first cycle, exit 1."""
+    done = subprocess.run([str(package_executable("twincat_bridge", ament_environment())), "--ros-args", "-p",
+                           "ams_net_id:=5.80.201.232.1", "-p", "ip:=127.0.0.1:1"], env=ament_environment(),
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr
+    assert done.stderr.strip().splitlines() == ["error: parameter 'ams_net_id' = '5.80.201.232.1' is invalid: expected "
+                                                "six dot-separated integers 0-255, like 5.80.201.232.1.1"], done.stderr

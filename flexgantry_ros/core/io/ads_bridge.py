@@ -204,6 +204,10 @@ class TwinCatBridgeParams:
                                     1e-3, name="table.resolution")
 
     def __post_init__(self) -> None:
+        parts = self.ams_net_id.split(".")
+        if not (len(parts) == 6 and all(part.isascii() and part.isdigit() and int(part) <= 255 for part in parts)):
+            raise ConfigurationError(f"parameter 'ams_net_id' = {self.ams_net_id!r} is invalid: expected six "
+                                     "dot-separated integers 0-255, like 5.80.201.232.1.1")
         for axis in GANTRY_JOINTS:
             if not getattr(self, f"{axis}_position"):
                 raise ConfigurationError(f"parameter '{axis}.position' is empty: expected the PLC symbol of the "
