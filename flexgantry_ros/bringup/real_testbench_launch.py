@@ -3,8 +3,9 @@
 Free of rclpy and of ``launch`` itself, like `flexgantry_ros.bringup.testbench_launch`: the arguments are checked
 here, each refused with one line that names it, before a node starts; the bring-up is
 `flexgantry_ros.core.real_testbench`'s. The params files are read as the nodes will read them, and their values
-checked with the nodes' own parameter classes, so a wrong AMS Net ID type, an unknown parameter value or a
-design file that does not fit the dwells' detection is said here rather than by a node that stops after launch.
+checked with the nodes' own parameter classes, so a malformed AMS Net ID, an unknown parameter value, a bridge
+params file without a section of the bridge's own (a design file's ``/**`` is not one) or a design file that does
+not fit the dwells' detection is said here rather than by a node that stops or tries a PLC after launch.
 """
 
 from __future__ import annotations
@@ -74,10 +75,17 @@ def _bridge_file(text: str) -> Path:
     path = Path(text).expanduser()
     if not path.is_file():
         raise ValueError(f"launch argument bridge_params:={text!r}: no such file")
-    values = node_parameters(_read("bridge_params", path), TWINCAT_BRIDGE.fqn)
-    if not values:
-        raise ValueError(f"launch argument bridge_params:={text!r}: sets no parameter of {TWINCAT_BRIDGE.fqn} "
-                         f"(a section '{TWINCAT_BRIDGE.fqn}:' with 'ros__parameters:', as in {BRIDGE_EXAMPLE})")
+    sections = _read("bridge_params", path)
+    # The bridge's own sections, not wildcards: a design file's '/**' section would count as the bridge's parameters,
+    # and the bridge would try a PLC at its default address.
+    own = {name: values for name, values in sections.items() if name.rsplit("/", 1)[-1] == TWINCAT_BRIDGE.executable}
+    if not node_parameters(own, TWINCAT_BRIDGE.fqn):
+        design = f" (a design file? it has a {CALIBRATION_NODE} section)" if CALIBRATION_NODE in sections else ""
+        raise ValueError(f"launch argument bridge_params:={text!r}: sets no parameter of {TWINCAT_BRIDGE.fqn} in a "
+                         f"section of its own{design}; expected twincat_bridge's params file, a copy of "
+                         f"{package_share() / 'config' / BRIDGE_EXAMPLE} (a section '{TWINCAT_BRIDGE.fqn}:' with "
+                         "'ros__parameters:')")
+    values = node_parameters(sections, TWINCAT_BRIDGE.fqn)
     try:
         from_values(TwinCatBridgeParams, values, TWINCAT_BRIDGE.fqn)
     except ConfigurationError as exc:

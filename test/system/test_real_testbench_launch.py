@@ -227,3 +227,21 @@ def test_a_malformed_ams_net_id_in_the_bridge_params_is_refused_in_one_line(
                                f"{ams_net_id!r} is invalid: expected six dot-separated integers 0-255, like "
                                "5.80.201.232.1.1")
 
+
+@pytest.mark.fault("files")
+@pytest.mark.parametrize("kind", ["design", "wildcard"])
+def test_a_bridge_params_file_without_a_section_of_the_bridge_is_refused_naming_the_template(
+        launch_file: types.ModuleType, tmp_path: Path, kind: str) -> None:
+    """Before, a design file's ``/**`` section counted as the bridge's, which tried a PLC at its default address."""
+    if kind == "design":
+        path = package_share() / "config" / "1a.yaml"
+    else:
+        path = tmp_path / "everyone.yaml"
+        path.write_text("/**:\n  ros__parameters:\n    ams_net_id: '5.80.201.232.1.1'\n    ip: '192.168.0.10'\n")
+    with pytest.raises(ValueError) as info:
+        launched(launch_file, bridge_params=str(path))
+    message = str(info.value)
+    assert message.startswith(f"launch argument bridge_params:={str(path)!r}: sets no parameter of /twincat_bridge "
+                              "in a section of its own") and "\n" not in message, message
+    assert str(package_share() / "config" / "twincat_bridge.yaml") in message
+    assert ("a design file?" in message) == (kind == "design"), message
