@@ -170,14 +170,14 @@ TOPIC_FIELDS: dict[str, str] = {
                             "`status` among them) and `result_file`, the path written"),
     "/diagnostics": ("one `status` per node, on change and every second: `hardware_id` the axis (`y1`, `y2`, `x3`), "
                      "`laser`, `recorder` or `twincat`; `level` OK, WARN (the laser's beam interrupted, the PLC's "
-                     "timestamp not advancing) or ERROR (a drive tripped, a recording stopped, no link to the PLC); "
-                     "`message` for a person<br>`status.values` (strings): a drive's "
+                     "timestamp not advancing or refused) or ERROR (a drive tripped, a recording stopped, no link to "
+                     "the PLC); `message` for a person<br>`status.values` (strings): a drive's "
                      "limits (`following_error_limit_m`, `skew_limit_m`) and, once tripped, `tripped` (the kind: "
                      "`following_error`, `skew`, `partner`), `tripped_at_ns`, `tripped_axis`, `trip_reason`, "
                      "`trip_value_m`; the laser's `interrupted_readings`; the recorder's `bag`, `messages_in_bag`; "
                      "the bridge's `ams_net_id`, `port`, `ip`, `connected`, `connections`, `samples`, `stale_reads`, "
-                     "`nonfinite_reads`, `gaps`, `last_stamp_ns` and the last gap's "
-                     "`last_gap_start_ns`, `last_gap_end_ns`, `last_gap_s`, `last_gap_reason`, `last_error`"),
+                     "`nonfinite_reads`, `refused_stamps`, `last_refused_stamp`, `gaps`, `last_stamp_ns` and the last "
+                     "gap's `last_gap_start_ns`, `last_gap_end_ns`, `last_gap_s`, `last_gap_reason`, `last_error`"),
     "/calibration/correction_table": ("Section 5.2: `layout.dim`: (`position`, n, 3n), "
                                       "(`position,y1_correction,y2_correction`, 3, 3)<br>`data`: row-major, per "
                                       "row the position x_lin and the corrections added to the y1 and y2 "

@@ -139,7 +139,8 @@ def _axis_symbol(axis: str, what: str, default: str, description: str) -> str:
 class TwinCatBridgeParams:
     """Parameters of the ``twincat_bridge`` node (README "On the real testbench")."""
 
-    ams_net_id: str = param("127.0.0.1.1.1", "AMS Net ID of the PLC's TwinCAT runtime")
+    ams_net_id: str = param("127.0.0.1.1.1", "AMS Net ID of the PLC's TwinCAT runtime: six dot-separated integers "
+                            "0-255")
     ip: str = param("127.0.0.1", "IP address of the PLC (its ADS router listens on TCP 48898); host:port for "
                     "another TCP port")
     port: int = param(851, "AMS port of the PLC runtime (851: the first TwinCAT 3 PLC)", "", 1, 65535)
