@@ -385,6 +385,18 @@ def test_a_timestamp_glitch_is_refused_counted_and_the_next_good_cycle_is_publis
 
 
 @pytest.mark.fault("stamps")
+def test_samples_missing_for_refused_stamps_are_a_gap_saying_so(plc: EmulatedPlc) -> None:
+    bridge = _bridge(plc.ip)
+    ticks = time.time_ns() - EPOCH_NS["dc"]
+    _drive(plc, ticks, 0.0, 0.0, 0.0)
+    assert _poll(bridge).sample is not None
+    _drive(plc, 2**64 - 1, 0.0, 0.0, 0.0)
+    assert _poll(bridge).sample is None
+    _drive(plc, ticks + 200_000_000, 0.0, 0.0, 0.0)  # the PLC's stamps refused for longer than gap_report
+    gap = _poll(bridge).gap
+    assert gap is not None and gap.reason == "stamps refused" and gap.duration_s == 0.2
+
+@pytest.mark.fault("stamps")
 @pytest.mark.parametrize("glitched", ["the epoch's read", "the read after it"])
 def test_with_first_sample_a_glitch_next_to_the_epochs_read_chooses_the_epoch_again(plc: EmulatedPlc,
                                                                                      glitched: str) -> None:

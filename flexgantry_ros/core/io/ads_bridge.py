@@ -261,7 +261,7 @@ class Sample:
 
 @dataclass(frozen=True)
 class Gap:
-    """Samples missing between two published stamps (ns), because the link was lost or the reads stalled."""
+    """Samples missing between two published stamps (ns): the link was lost, the reads stalled, stamps were refused."""
 
     start_ns: int
     end_ns: int
