@@ -10,8 +10,6 @@ from numpy.testing import assert_allclose, assert_array_equal
 from flexgantry_ros.core.calibration.correction import (
     COLUMN_LABEL,
     DIRECTIONAL_COLUMN_LABEL,
-    FALLBACK_MAX_X_REL,
-    MAX_COMMON_CORRECTION,
     MAX_ROWS,
     ROW_LABEL,
     CorrectionTable,
@@ -20,7 +18,6 @@ from flexgantry_ros.core.calibration.correction import (
     apply_correction,
     apply_correction_rate,
     build_correction_table,
-    check_correction_bound,
     correction_csv_text,
     correction_document,
     correction_from_flat,
@@ -31,7 +28,6 @@ from flexgantry_ros.core.calibration.correction import (
 )
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.machine.guideway import GuidewayModel, guideway_params
-from flexgantry_ros.core.machine.joints import max_x_rel
 
 TARGETS = np.linspace(-0.32, 0.32, 33)
 D_TRUE = 0.7158  # effective pivot distance of the emulated machine, m
@@ -321,38 +317,3 @@ def test_table_of_too_many_rows_is_refused() -> None:
         CorrectionTable(np.linspace(-0.3, 0.3, n), np.zeros(n), np.zeros(n))
 
 
-# -- physical bound ------------------------------------------------------------------------------------------------
-@pytest.mark.fault("files")
-def test_huge_corrections_are_refused_with_the_fallback_bound() -> None:
-    """Issue 9: a table with +-1e6 m corrections was sent as setpoints."""
-    table = small_table(y1=[0.0, 1e6, 0.0], y2=[0.0, -1e6, 0.0])
-    with pytest.raises(ConfigurationError, match=rf"\|y1 - y2\| = 2000000.0 m at row 1 \(position 0.0 m\) is beyond "
-                                                 rf"the bound {FALLBACK_MAX_X_REL!r} m$"):
-        check_correction_bound(table)
-
-
-@pytest.mark.fault("protections")
-def test_relative_bound_is_the_joints_skew_limit() -> None:
-    limit = max_x_rel("1a")
-    half = 0.5 * limit
-    # Just within: accepted; just beyond: refused, naming the skew limit.
-    check_correction_bound(small_table(y1=[0.0, 0.999 * half, 0.0], y2=[0.0, -0.999 * half, 0.0]), limit)
-    with pytest.raises(ConfigurationError, match="beyond the bound .* m \\(the joints' skew limit\\)"):
-        check_correction_bound(small_table(y1=[0.0, 1.001 * half, 0.0], y2=[0.0, -1.001 * half, 0.0]), limit)
-    # The skew limit of 1a (5.6 mm) is above the fallback: the same table passes only with the configuration known.
-    table = small_table(y1=[0.0, 1e-3, 0.0], y2=[0.0, -1e-3, 0.0])
-    check_correction_bound(table, limit)
-    with pytest.raises(ConfigurationError):
-        check_correction_bound(table)
-
-
-@pytest.mark.fault("files")
-def test_common_correction_is_bounded() -> None:
-    table = small_table(y1=[0.0, 2e-3, 0.0], y2=[0.0, 2e-3, 0.0])
-    with pytest.raises(ConfigurationError, match=rf"\|y1 \+ y2\| / 2 = 0.002 m at row 1 .* {MAX_COMMON_CORRECTION!r}"):
-        check_correction_bound(table, 1.0)
-
-
-def test_calibration_tables_are_far_within_the_bound() -> None:
-    positions, phi = TARGETS, 20e-6 * np.sin(TARGETS * 10)
-    check_correction_bound(build_correction_table(positions, phi, P1))

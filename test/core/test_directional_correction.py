@@ -9,8 +9,8 @@ from flexgantry_ros.core.calibration.correction import (
     DirectionalCorrection,
     build_correction_table,
     build_directional_correction,
-    check_correction_bound,
 )
+from flexgantry_ros.core.calibration.table_check import check_correction
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.protocols.generator import DirectionBlend, SetpointGenerator
 from flexgantry_ros.core.protocols.sweep import SweepParams, plan_sweep
@@ -54,9 +54,10 @@ def test_the_bound_is_checked_for_either_table() -> None:
     one = build_correction_table(POSITIONS, MEAN, P1)
     huge = CorrectionTable(POSITIONS, one.y1 + np.array([0, 0, 1e-3, 0, 0]), one.y2 - np.array([0, 0, 1e-3, 0, 0]),
                            P1)
-    check_correction_bound(DirectionalCorrection(one, one))
-    with pytest.raises(ConfigurationError, match="beyond the bound"):
-        check_correction_bound(DirectionalCorrection(one, huge))
+    check_correction(DirectionalCorrection(one, one))
+    with pytest.raises(ConfigurationError, match=r"^correction table \(negative direction\) relative correction .* "
+                                                 r"at row 2 .* beyond the bound 0.001 m$"):
+        check_correction(DirectionalCorrection(one, huge))
 
 
 def test_the_table_of_the_approach_direction_holds_at_every_target_and_the_switch_lies_in_the_overrun_rest() -> None:

@@ -25,6 +25,9 @@ and offset of a ``std_msgs/Float64MultiArray`` (without importing ROS): rows are
 `write_correction_yaml` and `write_correction_csv` write new files next to earlier ones, never over them, one file per
 correction (``direction_mode`` bidirectional or directional in its header); `read_correction_yaml` and
 `read_correction_csv` read either back and validate it.
+
+A table is finite, with increasing positions, by construction; what a machine allows (its travel, the joints' skew
+limit) is checked where a table reaches one, by `flexgantry_ros.core.calibration.table_check.check_correction`.
 """
 
 from __future__ import annotations
@@ -86,19 +89,6 @@ MAX_ROWS = 100_000
 
 MAX_FILE_BYTES = 64 * 1024 * 1024
 """Largest table file read (a table of `MAX_ROWS` rows in CSV is about 6 MB)."""
-
-FALLBACK_MAX_X_REL = 1e-3
-"""Bound of a table's relative correction ``|y1 - y2|`` (m) when the machine's joints are not known.
-
-With known joints the bound is their skew limit (`flexgantry_ros.core.machine.joints.max_x_rel`: 1.8 mm to 5.6 mm for
-the sheet packages of Table 1). Without: 1 mm, above the paper's own largest skew (x_rel 0.8 mm, Section 5.1) and
-below the skew limit of every configuration of Table 1 with sheet packages. A Section 5.2 table corrects a yaw of
-microradians, a few micrometres (`build_correction_table`); a table beyond 1 mm is a wrong table.
-"""
-
-MAX_COMMON_CORRECTION = 1e-3
-"""Bound of a table's common correction ``|y1 + y2| / 2`` (m), a shift of both drives that the joints do not see;
-the calibration's tables have none (``y2 = -y1``), and 1 mm is as far beyond any error a precision axis corrects."""
 
 
 @dataclass(frozen=True)
@@ -487,45 +477,6 @@ def correction_from_flat(data: Sequence[float], dims: Sequence[Any], p1: float =
     if len(dims) == 2 and dims[1].label == DIRECTIONAL_COLUMN_LABEL:
         return DirectionalCorrection.from_flat(data, dims, p1, data_offset, travel_min, travel_max)
     return CorrectionTable.from_flat(data, dims, p1, data_offset, travel_min, travel_max)
-
-
-def check_correction_bound(table: Correction, max_x_rel: float | None = None) -> None:
-    """Refuse a table whose corrections go beyond what the machine allows.
-
-    Parameters
-    ----------
-    table : CorrectionTable or DirectionalCorrection
-        A directional correction is checked table by table.
-    max_x_rel : float, optional
-        Largest relative correction ``|y1 - y2|`` (m), the joints' skew limit
-        (`flexgantry_ros.core.machine.joints.max_x_rel`); default `FALLBACK_MAX_X_REL`. The common part
-        ``|y1 + y2| / 2`` is bounded by `MAX_COMMON_CORRECTION`. Interpolation between rows stays within the rows'
-        values, so checking the rows bounds every commanded correction.
-
-    Raises
-    ------
-    ConfigurationError
-        Naming the first row beyond a bound, its value and the bound.
-    """
-    if isinstance(table, DirectionalCorrection):
-        for one in table.tables():
-            check_correction_bound(one, max_x_rel)
-        return
-    limit = FALLBACK_MAX_X_REL if max_x_rel is None else float(max_x_rel)
-    if not (math.isfinite(limit) and limit > 0.0):
-        raise _problem("bound max_x_rel", max_x_rel, "a finite value > 0 m")
-    for label, values, bound in (
-        ("relative correction |y1 - y2|", np.abs(table.y1 - table.y2), limit),
-        ("common correction |y1 + y2| / 2", 0.5 * np.abs(table.y1 + table.y2), MAX_COMMON_CORRECTION),
-    ):
-        beyond = values > bound
-        if np.any(beyond):
-            row = int(np.argmax(beyond))
-            raise ConfigurationError(
-                f"correction table {label} = {float(values[row])!r} m at row {row} (position "
-                f"{float(table.positions[row])!r} m) is beyond the bound {bound!r} m"
-                + (" (the joints' skew limit)" if label.startswith("relative") and max_x_rel is not None else "")
-            )
 
 
 def apply_correction(table: CorrectionTable, y1: ArrayLike, y2: ArrayLike) -> tuple[FloatArray, FloatArray]:

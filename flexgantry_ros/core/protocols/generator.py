@@ -21,8 +21,8 @@ wait, so the table takes effect at the same stamp however long the calibration t
 deterministic. Without ``wait_for_table`` a pass without a table of its own keeps the previous pass's table.
 The correction is applied to the Y setpoints as the controllers take such tables: each drive's column linearly
 interpolated at the commanded x_lin, clamped outside the table
-(`~flexgantry_ros.core.calibration.correction.apply_correction`). A table beyond the machine's bound (``max_x_rel``, the
-joints' skew limit; `check_correction_bound`) is refused.
+(`~flexgantry_ros.core.calibration.correction.apply_correction`). A table the machine must not get (beyond the axis's
+travel, or the bound ``max_x_rel``, the joints' skew limit; `~flexgantry_ros.core.calibration.table_check`) is refused.
 
 Direction-dependent correction (beyond the paper). A pass may run with a
 `~flexgantry_ros.core.calibration.correction.DirectionalCorrection` instead: the positive table while the commanded
@@ -48,16 +48,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flexgantry_ros.core.calibration.correction import (
-    FALLBACK_MAX_X_REL,
     Correction,
     DirectionalCorrection,
     apply_correction,
     apply_correction_rate,
-    check_correction_bound,
     read_correction_file,
 )
-from flexgantry_ros.core.errors import ConfigurationError, JointModelError
-from flexgantry_ros.core.machine.joints import SPRING_STEEL_ALLOWABLE_STRESS, max_x_rel
+from flexgantry_ros.core.calibration.table_check import check_correction, joint_skew_limit
+from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.machine.joints import SPRING_STEEL_ALLOWABLE_STRESS
 from flexgantry_ros.core.parameters import param
 from flexgantry_ros.core.protocols.schedule import PROFILES, PhaseEvent, phase_events
 from flexgantry_ros.core.protocols.sweep import SweepParams, plan_sweep
@@ -134,14 +133,14 @@ class SetpointGenerator:
         Hold every pass after the first until a table for it has been accepted.
     max_x_rel : float, optional
         Largest relative correction ``|y1 - y2|`` a table may hold, m: the joints' skew limit
-        (`flexgantry_ros.core.machine.joints.max_x_rel`); default the fallback bound of `check_correction_bound`.
+        (`flexgantry_ros.core.machine.joints.max_x_rel`); default the fallback bound of `check_correction`.
 
     Raises
     ------
     ValueError
         ``passes`` < 1, or several passes of a plan that does not end where it starts.
     ConfigurationError
-        ``table`` is beyond the bound (a ValueError).
+        ``table`` is beyond the travel or the bound (`check_correction`; a ValueError).
     """
 
     def __init__(self, plan: Trajectory, t0_ns: int, profile: str = "step", passes: int = 1,
@@ -154,7 +153,7 @@ class SetpointGenerator:
             if not np.allclose(start, end, rtol=0.0, atol=1e-12):
                 raise ValueError(f"a plan run in {passes} passes must end where it starts: {start} m vs {end} m")
         if table is not None:
-            check_correction_bound(table, max_x_rel)
+            check_correction(table, max_x_rel)
         self.max_x_rel = max_x_rel
         self.plan = plan
         self.t0_ns = int(t0_ns)
@@ -243,9 +242,9 @@ class SetpointGenerator:
         Raises
         ------
         ConfigurationError
-            The table is beyond the bound (`check_correction_bound`); no pass takes it.
+            The table is beyond the travel or the bound (`check_correction`); no pass takes it.
         """
-        check_correction_bound(table, self.max_x_rel)
+        check_correction(table, self.max_x_rel)
         for k in range(1, self.passes):
             if self._tables[k] is None and self.boundaries_ns[k] <= self._published_ns:
                 self._tables[k] = table
@@ -380,22 +379,6 @@ class TrajectoryGeneratorParams:
         return self.x_rel_max if self.profile == "step" else abs(self.sweep_x_rel)
 
 
-def joint_skew_limit(configuration: str, allowable_stress: float) -> tuple[float | None, str]:
-    """The skew limit bounding the profile and the correction tables, m, and a sentence that says which.
-
-    None (the fallback bound of `check_correction_bound`) without a configuration (and no sentence) or for one
-    outside Table 1.
-    """
-    if not configuration:
-        return None, ""
-    try:
-        limit = max_x_rel(configuration, allowable_stress=allowable_stress)
-    except JointModelError as exc:
-        return None, f"correction tables bounded by |y1 - y2| <= {FALLBACK_MAX_X_REL} m: {exc}"
-    return limit, (f"correction tables bounded by the skew limit |y1 - y2| <= {limit * 1e3:.3f} mm of configuration "
-                   f"{configuration}")
-
-
 @dataclass(frozen=True)
 class SetpointBatch:
     """What one `TrajectoryGenerator.catch_up` gives to publish.
@@ -479,7 +462,7 @@ class TrajectoryGenerator:
         if params.correction_file:
             try:
                 table = read_correction_file(params.correction_file)
-                check_correction_bound(table, self.skew_limit)
+                check_correction(table, self.skew_limit)
             except (OSError, ValueError) as exc:
                 table = None
                 self.table_problem = f"parameter 'correction_file': {exc}"
