@@ -1,4 +1,5 @@
-"""A correction table for a motion controller: ``python -m flexgantry_ros.cli.export_table TABLE --format FMT``.
+"""A correction table for a motion controller: ``ros2 run flexgantry_ros export_table TABLE --format FMT`` (or
+``python -m flexgantry_ros.cli.export_table``).
 
 Reads a table file the calibration wrote (``.csv`` or ``.yaml``, paper Section 5.2; a direction-dependent correction's
 file gives each direction's tables, marked with their direction) and writes it, as new files
@@ -8,8 +9,14 @@ what is assumed): ``twincat-nc`` (Tc2_MC2 ``MC_TableBasedPositionCompensation`` 
 ``sinumerik-cec`` (``%_N_NC_CEC_INI``), ``isg`` (TwinCAT CNC ``kw.ssfk`` list). Prints the files written and by
 how much the exported (equidistant, rounded) table differs from the measured one at the measured positions.
 
-Exit codes: 0 written; 2 bad input (a file that is not a valid table, too many points, positions beyond the travel,
-an unknown axis name, a file that cannot be written), with one line ``error: ...`` on stderr and no file written.
+Before anything is written the table is checked as before it reaches any machine
+(`flexgantry_ros.core.calibration.table_check`): positions within the axis's travel, ``|y1 - y2|`` within the joints'
+skew limit of the configuration when it is one of Table 1 (else 1 mm), and the labels written into the file (the
+configuration, the source path) one line of what the format's syntax takes.
+
+Exit codes: 0 written; 2 bad input (a file that is not a valid table, a table no machine may get, too many points,
+an unknown axis name, a label the format cannot hold, a file that cannot be written), with one line ``error: ...`` on
+stderr and no file written.
 """
 
 from __future__ import annotations
@@ -58,8 +65,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--input-axis", default="AX1", help="SINUMERIK input axis (the Y position axis)")
     parser.add_argument("--y1-logical-axis", type=int, default=2, help="ISG logical axis number of the y1 drive")
     parser.add_argument("--y2-logical-axis", type=int, default=3, help="ISG logical axis number of the y2 drive")
-    parser.add_argument("--configuration", help="configuration label for the files' comment (default: from the "
-                        "table's file name)")
+    parser.add_argument("--configuration", help="configuration label for the files' comment, and whose joints' skew "
+                        "limit bounds the table (default: from the table's file name)")
     a = parser.parse_args(argv)
     try:
         suffix = a.table.suffix.lower()

@@ -11,8 +11,10 @@ default; more is refused, never silently thinned), equidistant positions: a tabl
 spacing) is resampled linearly, as the controllers interpolate linearly, onto an equidistant grid inside the
 measured range, and `ExportReport.max_difference` states by how much the exported curve differs from the measured one
 at the measured positions (also written in the file's comment). Every file states where it came from
-(configuration, p1, UTC time, source file). Bad input (too many points, positions beyond the travel, NaN, an unknown
-or empty axis name) raises `ConfigurationError` before any file is written; files are written with
+(configuration, p1, UTC time, source file). Bad input (too many points, a table a machine must not get: positions
+beyond the travel, corrections beyond the joints' skew limit, `flexgantry_ros.core.calibration.table_check`; an
+unknown or empty axis name; a label that is not one line a controller's file can hold) raises `ConfigurationError`
+before any file is written; files are written with
 `flexgantry_ros.core.io.results.write_new_text` (complete under a temporary name, then linked, never over a file).
 
 What was checked against which documentation (Beckhoff Information System, infosys.beckhoff.com, and the SINUMERIK
@@ -59,6 +61,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flexgantry_ros.core.calibration.correction import Correction, CorrectionTable, DirectionalCorrection, PathLike
+from flexgantry_ros.core.calibration.table_check import AXIS_TRAVEL, check_correction, check_label, joint_skew_limit
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.io.results import write_new_text
 
@@ -149,7 +152,12 @@ class ExportOptions:
     max_points : int or None
         Largest number of points per table; None: the format's default (`MAX_POINTS`).
     travel : tuple of float or None
-        The controller's travel (min, max), m; a table beyond it is refused. None: the table's own travel.
+        The controller's travel (min, max), m; a table beyond it is refused. None: the axis's travel
+        (`flexgantry_ros.core.calibration.table_check.AXIS_TRAVEL`).
+    max_x_rel : float or None
+        Largest relative correction ``|y1 - y2|`` of a table, m: the joints' skew limit. None: that of the
+        provenance's configuration when it is one of Table 1 (`joint_skew_limit`), else the bound without known
+        joints (`flexgantry_ros.core.calibration.table_check.FALLBACK_MAX_X_REL`).
     unit : str
         TwinCAT NC axis unit (`UNIT_SCALE`), default mm. SINUMERIK is written in mm, ISG in 0.1 um.
     axes : tuple of str
@@ -164,6 +172,7 @@ class ExportOptions:
     resolution: float = DEFAULT_RESOLUTION
     max_points: int | None = None
     travel: tuple[float, float] | None = None
+    max_x_rel: float | None = None
     unit: str = "mm"
     axes: tuple[str, str] = ("Y1", "Y2")
     input_axis: str = "AX1"
@@ -250,12 +259,6 @@ def _grid(fmt: str, tables: Sequence[DirectedTable], options: ExportOptions, lim
     low = max(float(t.table.positions[0]) for t in tables)
     high = min(float(t.table.positions[-1]) for t in tables)
     for t in tables:
-        travel = options.travel or (t.table.travel_min, t.table.travel_max)
-        if not all(math.isfinite(v) for v in travel):
-            raise _refuse(fmt, f"travel {travel!r} is invalid: expected finite ends in m")
-        if t.table.positions[0] < travel[0] or t.table.positions[-1] > travel[1]:
-            raise _refuse(fmt, f"table positions [{t.table.positions[0]!r}, {t.table.positions[-1]!r}] m go beyond "
-                               f"the travel [{travel[0]!r}, {travel[1]!r}] m")
         if t.table.count > limit:
             raise _refuse(fmt, f"the table has {t.table.count} points: the controller takes at most {limit} "
                                "(max_points)")
@@ -438,19 +441,34 @@ def render_export(fmt: str, tables: Sequence[DirectedTable], options: ExportOpti
     Raises
     ------
     ConfigurationError
-        An unknown format, too many points, positions beyond the travel, a bad resolution, unit, direction set or
-        axis name. (NaN cannot be in a `CorrectionTable`: its constructor refuses it.)
+        An unknown format, too many points, a table a machine must not get (`check_correction`: positions beyond
+        the travel, corrections beyond the skew limit), a bad resolution, unit, direction set or axis name, a
+        provenance label the format cannot hold (`check_label`). (NaN cannot be in a `CorrectionTable`: its
+        constructor refuses it.)
     """
     options = options or ExportOptions()
-    grid = _checked_grid(fmt, tables, options)
-    documents = _RENDER[fmt](fmt, tables, grid, options, provenance or Provenance())
+    provenance = provenance or Provenance()
+    bound = options.max_x_rel if options.max_x_rel is not None else joint_skew_limit(provenance.configuration)[0]
+    grid = _checked_grid(fmt, tables, options, bound)
+    try:
+        for what in ("configuration", "source", "created_utc"):
+            check_label(getattr(provenance, what), what, fmt)
+    except ConfigurationError as exc:
+        raise _refuse(fmt, str(exc)) from None
+    documents = _RENDER[fmt](fmt, tables, grid, options, provenance)
     return documents, _report(grid)
 
 
-def _checked_grid(fmt: str, tables: Sequence[DirectedTable], options: ExportOptions) -> _Grid:
+def _checked_grid(fmt: str, tables: Sequence[DirectedTable], options: ExportOptions,
+                  max_x_rel: float | None) -> _Grid:
     if fmt not in _RENDER:
         raise ConfigurationError(f"export format {fmt!r} is unknown: expected one of {', '.join(FORMATS)}")
     _check_tables(fmt, tables)
+    try:
+        for t in tables:
+            check_correction(t.table, max_x_rel, options.travel or AXIS_TRAVEL)
+    except ConfigurationError as exc:
+        raise _refuse(fmt, str(exc)) from None
     limit = MAX_POINTS[fmt] if options.max_points is None else int(options.max_points)
     if limit < 2:
         raise _refuse(fmt, f"max_points {options.max_points!r} is invalid: expected at least 2")
@@ -470,7 +488,8 @@ def controller_tables(fmt: str, tables: Sequence[DirectedTable], options: Export
     """The tables an export of ``fmt`` holds, as numbers in m (what a writer into a live controller sends).
 
     The same grid, rounding and checks as `render_export` (the file of that format holds these values in its
-    unit), one `ControllerTable` per direction and drive, y1 first.
+    unit; the skew limit is ``options.max_x_rel``, there is no provenance), one `ControllerTable` per direction and
+    drive, y1 first.
 
     Raises
     ------
@@ -478,7 +497,7 @@ def controller_tables(fmt: str, tables: Sequence[DirectedTable], options: Export
         As `render_export`.
     """
     options = options or ExportOptions()
-    grid = _checked_grid(fmt, tables, options)
+    grid = _checked_grid(fmt, tables, options, options.max_x_rel)
     out = [ControllerTable(drive, t.direction, grid.positions, grid.values[(t.direction, drive)])
            for t in tables for drive in _DRIVES]
     return out, _report(grid)
