@@ -11,6 +11,9 @@ it differs from a TwinCAT runtime in what the bridge relies on, `PlcHandler` ans
 - read state: RUN, or what the test sets (``state``);
 - every request under one lock, which the test's updates take too: a sum read sees one PLC cycle, as on a PLC.
 
+`FailingWrites` (`failing_plc`) is a PLC that fails chosen value writes, as one that leaves RUN in the middle of a
+table write.
+
 Limits of the test server kept in mind: it reads a request with one ``recv(4096)`` (a request larger than that,
 such as a table of more than about 250 elements, is cut), it calls notification callbacks in-process instead of
 sending them over TCP, and it keeps every request in ``request_history``.
@@ -210,3 +213,45 @@ class PlcTask(threading.Thread):
 
 #: The distributed clocks' zero, 2000-01-01 UTC, in Unix ns.
 DC_EPOCH_NS = 946_684_800 * 10**9
+
+
+#: ADS error 0x707, "device is not in a ready state": what a PLC that leaves RUN answers.
+DEVICE_NOT_READY = 0x707
+
+
+class FailingWrites(PlcHandler):
+    """A PLC that answers the value writes whose numbers (from 1, counted from `count_from_now`) are in ``fail``
+    with `DEVICE_NOT_READY`, writing nothing."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.writes = 0
+        self.fail: set[int] | range = set()
+
+    def count_from_now(self, fail: set[int] | range) -> None:
+        with self.lock:
+            self.writes, self.fail = 0, fail
+
+    def handle_request(self, request: AmsPacket) -> AmsResponseData:
+        command = struct.unpack("<H", request.ams_header.command_id)[0]
+        group = struct.unpack("<I", request.ams_header.data[:4])[0] if len(request.ams_header.data) >= 4 else None
+        if command == constants.ADSCOMMAND_WRITE and group == constants.ADSIGRP_SYM_VALBYHND:
+            with self.lock:
+                self.writes += 1
+                if self.writes in self.fail:
+                    flags = struct.pack("<H", struct.unpack("<H", request.ams_header.state_flags)[0] | 0x0001)
+                    return AmsResponseData(flags, request.ams_header.error_code, struct.pack("<I", DEVICE_NOT_READY))
+        return super().handle_request(request)
+
+
+@contextmanager
+def failing_plc() -> Iterator[tuple[EmulatedPlc, FailingWrites]]:
+    plc = EmulatedPlc()
+    handler = FailingWrites()
+    plc.handler = handler
+    declare_gantry(handler)
+    plc.start()
+    try:
+        yield plc, handler
+    finally:
+        plc.stop()

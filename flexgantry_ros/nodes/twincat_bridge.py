@@ -10,7 +10,9 @@ and ``/x3/joint_states`` (sensor_msgs/JointState as the drive emulator's: one na
 effort N; velocity or effort empty when its symbol is not given), all three with the stamp of that PLC instant.
 ``~/write_correction`` (std_srvs/Trigger) writes the correction table (the last one on
 ``/calibration/correction_table``, or ``table_file``) into the PLC for Tc2_MC2 ``MC_TableBasedPositionCompensation``
-and reads it back. The link's state, its gaps and its errors are on ``/diagnostics`` (``hardware_id`` ``twincat``).
+and reads it back, all or nothing: a table no machine may get is refused, and a write that fails halfway is undone
+(the response says whether the PLC holds what it held before, or an unknown state). The link's state, its gaps and
+its errors are on ``/diagnostics`` (``hardware_id`` ``twincat``).
 
 What a cycle does is `flexgantry_ros.core.io.ads_bridge.AdsBridge` over
 `flexgantry_ros.core.io.pyads_client.PyadsClient`; this node converts and publishes.
@@ -35,8 +37,8 @@ from flexgantry_ros.core.io.ads_bridge import (
     PlcConfigurationError,
     Sample,
     TwinCatBridgeParams,
+    WriteFailed,
     WriteRefused,
-    WriteVerificationError,
 )
 from flexgantry_ros.core.io.pyads_client import PyadsClient
 from flexgantry_ros.core.parameters import specs
@@ -137,10 +139,10 @@ class TwinCatBridgeNode(GantryNode):
             return response
         try:
             report = self._bridge.write_correction(table)
-        except (WriteRefused, WriteVerificationError, PlcConfigurationError) as exc:
-            response.message = str(exc)
+        except (WriteRefused, WriteFailed, PlcConfigurationError) as exc:
+            response.message = f"{source}: {exc}"
         except AdsLinkError as exc:
-            response.message = f"the PLC stopped answering while the table was written: {exc}"
+            response.message = f"{source}: not written, the PLC stopped answering before the first write: {exc}"
         else:
             response.success = True
             response.message = (

@@ -48,6 +48,7 @@ from flexgantry_ros.core.calibration.exports import (
     ExportReport,
     controller_tables,
 )
+from flexgantry_ros.core.calibration.table_check import check_correction
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.interfaces import GANTRY_JOINTS, Y_AXES
 from flexgantry_ros.core.parameters import param
@@ -86,11 +87,30 @@ class PlcConfigurationError(ConfigurationError):
 
 
 class WriteRefused(RuntimeError):
-    """The correction table is not written now: an axis is moving, the compensation is on, or the link is down."""
+    """The correction table is not written, nothing was: an axis is moving, the compensation is on, the link is down,
+    or the table is one no machine may get (`flexgantry_ros.core.calibration.table_check`)."""
 
 
 class WriteVerificationError(RuntimeError):
     """The table read back from the PLC differs from the table written."""
+
+
+class WriteFailed(RuntimeError):
+    """A write that failed once it had begun; the message says why and what the PLC holds now.
+
+    Attributes
+    ----------
+    restored : bool
+        True: what the PLC held before was written back and read back equal. False: restoring failed too, and the
+        tables' symbols are in an unknown state.
+    link_lost : bool
+        The failure was the link's (`AdsLinkError`).
+    """
+
+    def __init__(self, message: str, *, restored: bool, link_lost: bool) -> None:
+        super().__init__(message)
+        self.restored = restored
+        self.link_lost = link_lost
 
 
 @dataclass(frozen=True)
@@ -503,13 +523,14 @@ class AdsBridge:
                                + (f": {self.last_error}" if self.last_error else ""))
         try:
             return write_correction(self.client, self.params, table)
-        except AdsLinkError as exc:
-            # The cycle reconnects at its next poll; the samples missed meanwhile are a gap like any other.
-            self.client.close()
-            self.connected = False
-            self._next_try_s = -math.inf
-            self._lost_since_sample = True
-            self.last_error = str(exc)
+        except (AdsLinkError, WriteFailed) as exc:
+            if isinstance(exc, AdsLinkError) or exc.link_lost:
+                # The cycle reconnects at its next poll; the samples missed meanwhile are a gap like any other.
+                self.client.close()
+                self.connected = False
+                self._next_try_s = -math.inf
+                self._lost_since_sample = True
+                self.last_error = str(exc)
             raise
 
 
@@ -537,34 +558,83 @@ def _check_table_symbols(client: AdsClient, p: TwinCatBridgeParams, axis: str) -
     return capacity
 
 
-def write_correction(client: AdsClient, p: TwinCatBridgeParams, table: Correction) -> WriteReport:
-    """Write a correction table into the PLC for ``MC_TableBasedPositionCompensation`` and verify it.
+#: One value the write puts into the PLC: symbol, value (a list for an array), PLC type, count.
+_Item = tuple[str, object, str, int]
 
-    Refused (`WriteRefused`, nothing written) while a Y axis's ``moving`` or ``compensation_enabled`` symbol is TRUE,
-    and for a direction-dependent correction (the calibration's ``correction_mode: directional``): the bridge has one
-    table per axis, applied in both directions.
+
+def _as_written(value: object) -> list[object]:
+    return list(value) if isinstance(value, list | tuple) else [value]
+
+
+def _verify(client: AdsClient, items: Sequence[_Item], what: str) -> None:
+    """Read every item back; `WriteVerificationError` at the first value that differs."""
+    for symbol, value, plc_type, count in items:
+        got, expected = _as_written(client.read_by_name(symbol, plc_type, count)), _as_written(value)
+        if got != expected:
+            first = next((i for i, (g, e) in enumerate(zip(got, expected, strict=False)) if g != e),
+                         min(len(got), len(expected)))
+            raise WriteVerificationError(
+                f"{what}: {symbol} read back differs from what was written, at value {first} of {len(expected)}: "
+                f"{got[first] if first < len(got) else 'missing'!r} instead of "
+                f"{expected[first] if first < len(expected) else 'nothing'!r}")
+
+
+def _restore(client: AdsClient, before: Sequence[_Item], cause: Exception) -> WriteFailed:
+    """Write back what the PLC held (``before``) after ``cause`` stopped a write; the error saying what it holds."""
+    link_lost = isinstance(cause, AdsLinkError)
+    try:
+        for symbol, value, plc_type, count in before:
+            client.write_by_name(symbol, value, plc_type, count)
+        _verify(client, before, "restoring")
+    except (AdsLinkError, PlcConfigurationError, WriteVerificationError) as exc:
+        members = {f".{member}" for member, _ in PARAMETER_MEMBERS}
+        # The arrays and the parameter structures, by name (a member's name without the member).
+        symbols = ", ".join(dict.fromkeys(symbol[: symbol.rfind(".")] if symbol[symbol.rfind("."):] in members
+                                          else symbol for symbol, *_ in before))
+        return WriteFailed(f"the write failed halfway ({cause}) and restoring what the PLC held before failed too "
+                           f"({exc}): the PLC's tables ({symbols}) are in an unknown state; do not enable the "
+                           "compensation before a write succeeds", restored=False, link_lost=link_lost)
+    return WriteFailed(f"the write failed halfway ({cause}); the PLC holds what it held before: restored and read "
+                       "back equal", restored=True, link_lost=link_lost)
+
+
+def write_correction(client: AdsClient, p: TwinCatBridgeParams, table: Correction) -> WriteReport:
+    """Write a correction table into the PLC for ``MC_TableBasedPositionCompensation`` and verify it, all or nothing.
+
+    Refused (`WriteRefused`, nothing written) for a table no machine may get (`check_correction`: positions beyond
+    the axis's travel, ``|y1 - y2|`` beyond the bound without known joints, 1 mm), while a Y axis's ``moving`` or
+    ``compensation_enabled`` symbol is TRUE, and for a direction-dependent correction (the calibration's
+    ``correction_mode: directional``): the bridge has one table per axis, applied in both directions.
     The table goes onto the TwinCAT NC export's equidistant grid (`controller_tables`, format ``twincat-nc``, in
     ``position_unit``, rounded to ``table.resolution``; at most as many points as the PLC's array holds), the
     elements as ``Position``, ``Compensation`` pairs from index 1, the parameter structure member by member
     (``MinPosition``, ``MaxPosition``, ``NoOfTableElements``, ``Direction`` = WorkDirectionBoth, ``Modulo`` =
     FALSE); then everything is read back and compared value by value.
 
+    All or nothing: before the first write, everything the write will overwrite (both axes' elements and parameter
+    members) is read; if a write or the read-back fails, that is written back and read back, and `WriteFailed` says
+    whether the PLC holds what it held before or, restoring having failed too, is in an unknown state.
+
     Raises
     ------
     WriteRefused
-        An axis is moving or its compensation is enabled.
+        The table is refused, an axis is moving or its compensation is enabled; nothing written.
     PlcConfigurationError
-        A table symbol is missing or of the wrong type or size, or the table does not fit.
-    WriteVerificationError
-        A value read back differs from the one written.
+        A table symbol is missing or of the wrong type or size, or the table does not fit; nothing written.
     AdsLinkError
-        The PLC stopped answering.
+        The PLC stopped answering before the first write; nothing written.
+    WriteFailed
+        A write or the read-back failed once writing had begun (its message: why, and what the PLC holds).
     """
     if isinstance(table, DirectionalCorrection):
         raise WriteRefused("not written: a direction-dependent correction (a table per approach direction) needs two "
                            "compensation tables per axis, and the bridge writes one per axis for both directions; "
                            "export it with export_table --format twincat-nc (a table per axis and direction), or "
                            "calibrate with correction_mode bidirectional")
+    try:
+        check_correction(table)
+    except ConfigurationError as exc:
+        raise WriteRefused(f"not written: {exc}") from None
     flags = {f"{axis}.{what}": str(getattr(p, f"{axis}_{what}")) for axis in Y_AXES
              for what in ("moving", "compensation_enabled")}
     for params_name, symbol in flags.items():
@@ -584,28 +654,23 @@ def write_correction(client: AdsClient, p: TwinCatBridgeParams, table: Correctio
     except ConfigurationError as exc:
         raise PlcConfigurationError(f"{exc} (the PLC's table arrays hold {capacity} elements)") from exc
     scale = UNIT_SCALE[p.position_unit]
+    items: list[_Item] = []
     for drive in drives:
         elements = np.column_stack((drive.positions * scale, drive.corrections * scale)).ravel()
         n = len(drive.positions)
-        name = str(getattr(p, f"{drive.drive}_table"))
         parameter = str(getattr(p, f"{drive.drive}_table_parameter"))
-        written: list[tuple[str, object, str, int]] = [(name, elements.tolist(), "LREAL", 2 * n)]
-        written += [(f"{parameter}.{member}", value, plc_type, 1) for (member, plc_type), value in zip(
+        items.append((str(getattr(p, f"{drive.drive}_table")), elements.tolist(), "LREAL", 2 * n))
+        items += [(f"{parameter}.{member}", value, plc_type, 1) for (member, plc_type), value in zip(
             PARAMETER_MEMBERS, (float(elements[0]), float(elements[-2]), n,
                                 TWINCAT_WORK_DIRECTION[drive.direction], False), strict=True)]
-        for symbol, value, plc_type, count in written:
+    before: list[_Item] = [(symbol, client.read_by_name(symbol, plc_type, count), plc_type, count)
+                           for symbol, _, plc_type, count in items]
+    try:
+        for symbol, value, plc_type, count in items:
             client.write_by_name(symbol, value, plc_type, count)
-        for symbol, value, plc_type, count in written:
-            back = client.read_by_name(symbol, plc_type, count)
-            expected = value if isinstance(value, list) else [value]
-            got = list(back) if isinstance(back, list | tuple) else [back]
-            if got != expected:
-                first = next((i for i, (g, e) in enumerate(zip(got, expected, strict=False)) if g != e),
-                             min(len(got), len(expected)))
-                raise WriteVerificationError(
-                    f"{drive.drive}: {symbol} read back differs from what was written, at value {first} of "
-                    f"{len(expected)}: {got[first] if first < len(got) else 'missing'!r} instead of "
-                    f"{expected[first] if first < len(expected) else 'nothing'!r}")
+        _verify(client, items, "y1 and y2")
+    except (AdsLinkError, PlcConfigurationError, WriteVerificationError) as exc:
+        raise _restore(client, before, exc) from exc
     y1 = drives[0]
     return WriteReport(len(y1.positions), float(y1.positions[0] * scale), export.step * scale, p.position_unit,
                        export.max_difference, export)
