@@ -311,3 +311,57 @@ def test_export_formats_are_checked() -> None:
     assert CalibrationParams().exports == ()
     with pytest.raises(ConfigurationError, match="export_formats"):
         CalibrationParams(export_formats=("sinumerik",))
+
+
+def _alternating(amplitude: float) -> np.ndarray:
+    return amplitude * np.where(np.arange(TARGETS.size) % 2 == 0, 1.0, -1.0)
+
+
+@pytest.mark.fault("implausible")
+@pytest.mark.parametrize("fmt", FORMATS)
+@pytest.mark.parametrize("case", ["+-1e6 m", "+-3 mm beyond 1a's skew limit", "positions beyond the travel"])
+def test_the_command_refuses_a_table_no_machine_may_get_in_every_format(
+        fmt: str, case: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 25: a +-1e6 m table was exported to every format, exit 0. The file's own header may state any travel;
+    the bound is the skew limit of the configuration in the file's name (1a: 5.63 mm), the travel the axis's."""
+    table = {
+        "+-1e6 m": CorrectionTable(TARGETS, _alternating(1e6), -_alternating(1e6), P1),
+        "+-3 mm beyond 1a's skew limit": CorrectionTable(TARGETS, _alternating(3e-3), -_alternating(3e-3), P1),
+        "positions beyond the travel": CorrectionTable(TARGETS + 0.2, table_on(TARGETS).y1, table_on(TARGETS).y2, P1,
+                                                       -1.0, 1.0),
+    }[case]
+    source = write_correction_csv(tmp_path, "correction_table_1a", table)
+    out = tmp_path / "out"
+    assert export_main([str(source), "--format", fmt, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"error: export {fmt}: correction table "), err
+    expected = ("at row 24 is beyond the axis's travel: expected positions within [-0.35, 0.35] m"
+                if case.startswith("positions") else "(the joints' skew limit)")
+    assert expected in err, err
+    assert not out.exists() or not any(out.iterdir())
+
+
+@pytest.mark.fault("implausible")
+def test_the_command_bounds_a_table_by_the_skew_limit_of_its_configuration(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """+-2 mm (|y1 - y2| 4 mm) is within 1a's skew limit (5.63 mm), beyond 2b's (1.82 mm) and the 1 mm bound of an
+    unknown configuration."""
+    source = write_correction_csv(tmp_path, "table", CorrectionTable(TARGETS, _alternating(2e-3),
+                                                                       -_alternating(2e-3), P1))
+    for configuration, code in (("1a", 0), ("2b", 2), ("", 2)):
+        assert export_main([str(source), "--format", "isg", "--out", str(tmp_path / configuration),
+                            "--configuration", configuration]) == code, capsys.readouterr().err
+
+
+@pytest.mark.fault("files")
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_the_command_refuses_a_configuration_label_of_several_lines(
+        fmt: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 25: a label of three lines became three lines of a SINUMERIK program."""
+    source = write_correction_csv(tmp_path, "correction_table_1a", table_on(TARGETS))
+    out = tmp_path / "out"
+    assert export_main([str(source), "--format", fmt, "--out", str(out), "--configuration", "1a\nG0 X100\nM30"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: export {fmt}: configuration label '1a\\nG0 X100\\nM30' is invalid: character 2 "
+                          "('\\n') is not allowed") and err.count("\n") == 1, err
+    assert not out.exists() or not any(out.iterdir())
