@@ -9,11 +9,13 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
 from process_helpers import end_process
 
 from flexgantry_ros.bringup.processes import ament_environment, package_executable
+from flexgantry_ros.core.calibration.correction import build_correction_table, write_correction_csv
 
 PACKAGE = "flexgantry_ros"
 NODES = ("drive_emulator", "laser_interferometer", "trajectory_generator", "calibration", "sim_clock")
@@ -45,7 +47,7 @@ def test_ament_index_resolves_the_package(ament_prefix: Path) -> None:
         assert (share / launch_file).read_text() == (REPO / launch_file).read_text()
 
 
-@pytest.mark.parametrize("name", (*NODES, "experiment"))
+@pytest.mark.parametrize("name", (*NODES, "experiment", "export_table"))
 def test_executable_is_installed_where_ros2_run_looks(ament_prefix: Path, name: str) -> None:
     path = Path(get_package_prefix(PACKAGE)) / "lib" / PACKAGE / name
     assert path.is_file() and os.access(path, os.X_OK)
@@ -59,6 +61,24 @@ def test_experiment_executable_runs() -> None:
     assert proc.returncode == 0, proc.stderr
     assert "--seed" in proc.stdout and "--config" in proc.stdout
 
+
+
+def test_export_table_executable_exports_a_table_and_refuses_a_label_of_several_lines(tmp_path: Path) -> None:
+    """The command the docs name (``ros2 run flexgantry_ros export_table``), as installed."""
+    targets = np.linspace(-0.32, 0.32, 33)
+    source = write_correction_csv(tmp_path, "correction_table_1a",
+                                  build_correction_table(targets, 4e-6 * np.sin(9.0 * targets), 1.397))
+    env = ament_environment()
+    command = [str(package_executable("export_table", env)), str(source), "--format", "sinumerik-cec", "--out",
+               str(tmp_path / "out")]
+    done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
+    assert done.returncode == 0, done.stderr
+    (written,) = (tmp_path / "out").iterdir()
+    assert done.stdout.startswith(f"{written}\n") and "; configuration: 1a" in written.read_text()
+    refused = subprocess.run([*command, "--configuration", "1a\nM30"], env=env, capture_output=True, text=True,
+                             timeout=60, stdin=subprocess.DEVNULL)
+    assert refused.returncode == 2 and refused.stderr.startswith("error: export sinumerik-cec: configuration label")
+    assert refused.stderr.count("\n") == 1 and [p.name for p in (tmp_path / "out").iterdir()] == [written.name]
 
 
 STARTS = {
