@@ -365,3 +365,14 @@ def test_the_command_refuses_a_configuration_label_of_several_lines(
     assert err.startswith(f"error: export {fmt}: configuration label '1a\\nG0 X100\\nM30' is invalid: character 2 "
                           "('\\n') is not allowed") and err.count("\n") == 1, err
     assert not out.exists() or not any(out.iterdir())
+
+
+@pytest.mark.fault("implausible")
+def test_a_direction_dependent_correction_names_the_direction_beyond_the_bound(tmp_path: Path) -> None:
+    good = table_on(TARGETS)
+    huge = CorrectionTable(TARGETS, _alternating(1e-2), -_alternating(1e-2), P1)
+    for fmt in FORMATS:
+        with pytest.raises(ConfigurationError, match=f"^export {fmt}: the negative direction's correction table "
+                                                     r"relative correction \|y1 - y2\| = 0.02 m at row 0"):
+            exported(tmp_path, fmt, [DirectedTable(good, Direction.POSITIVE), DirectedTable(huge, Direction.NEGATIVE)])
+    assert list(tmp_path.iterdir()) == []

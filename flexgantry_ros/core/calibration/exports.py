@@ -464,11 +464,12 @@ def _checked_grid(fmt: str, tables: Sequence[DirectedTable], options: ExportOpti
     if fmt not in _RENDER:
         raise ConfigurationError(f"export format {fmt!r} is unknown: expected one of {', '.join(FORMATS)}")
     _check_tables(fmt, tables)
-    try:
-        for t in tables:
+    for t in tables:
+        try:
             check_correction(t.table, max_x_rel, options.travel or AXIS_TRAVEL)
-    except ConfigurationError as exc:
-        raise _refuse(fmt, str(exc)) from None
+        except ConfigurationError as exc:
+            where = "" if t.direction is Direction.BOTH else f"the {t.direction.value} direction's "
+            raise _refuse(fmt, f"{where}{exc}") from None
     limit = MAX_POINTS[fmt] if options.max_points is None else int(options.max_points)
     if limit < 2:
         raise _refuse(fmt, f"max_points {options.max_points!r} is invalid: expected at least 2")

@@ -591,11 +591,11 @@ def _restore(client: AdsClient, before: Sequence[_Item], cause: Exception) -> Wr
         # The arrays and the parameter structures, by name (a member's name without the member).
         symbols = ", ".join(dict.fromkeys(symbol[: symbol.rfind(".")] if symbol[symbol.rfind("."):] in members
                                           else symbol for symbol, *_ in before))
-        return WriteFailed(f"the write failed halfway ({cause}) and restoring what the PLC held before failed too "
-                           f"({exc}): the PLC's tables ({symbols}) are in an unknown state; do not enable the "
+        return WriteFailed(f"the table was not written whole ({cause}) and restoring what the PLC held before failed "
+                           f"too ({exc}): the PLC's tables ({symbols}) are in an unknown state; do not enable the "
                            "compensation before a write succeeds", restored=False, link_lost=link_lost)
-    return WriteFailed(f"the write failed halfway ({cause}); the PLC holds what it held before: restored and read "
-                       "back equal", restored=True, link_lost=link_lost)
+    return WriteFailed(f"the table was not written whole ({cause}); the PLC holds what it held before: restored and "
+                       "read back equal", restored=True, link_lost=link_lost)
 
 
 def write_correction(client: AdsClient, p: TwinCatBridgeParams, table: Correction) -> WriteReport:
