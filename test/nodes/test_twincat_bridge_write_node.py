@@ -19,6 +19,7 @@ from test_twincat_bridge_node import Listener, _bridge, _call, _table_msg
 
 from flexgantry_ros.core.calibration.correction import CorrectionTable, write_correction_csv
 from flexgantry_ros.core.interfaces import CORRECTION_TABLE_TOPIC
+from flexgantry_ros.core.protocols.generator import TrajectoryGenerator, TrajectoryGeneratorParams
 from flexgantry_ros.nodes import qos
 
 ARRAYS = (f"{GVL}.aY1Compensation", f"{GVL}.aY2Compensation")
@@ -59,6 +60,9 @@ def test_a_table_of_1e6_m_from_table_file_is_refused_and_the_plc_keeps_its_table
     assert response.message.startswith(f"{path}: not written: correction table relative correction |y1 - y2| = "
                                        "2000000.0 m at row 0"), response.message
     assert _held(plc) == held
+    # The one check: the trajectory generator refuses the same file with the same words.
+    refused = TrajectoryGenerator(TrajectoryGeneratorParams(correction_file=str(path)), 0).table_problem
+    assert refused == f"parameter 'correction_file': {response.message.removeprefix(f'{path}: not written: ')}"
 
 
 @pytest.mark.fault("implausible")

@@ -45,6 +45,10 @@ What was checked against which documentation (Beckhoff Information System, infos
   U, V, W, X, Y, Z or Q (P-CHAN-00006). One list per axis (the start-up list names one file per logical axis).
   The documented example computes a value as ``actual - programmed`` (the error the CNC removes), so the value
   written is the negated correction. Assumed: ``#`` starts a comment line (the ISG lists' examples use it).
+
+The labels in the comments (configuration, source, time) are one line each; in the ``twincat-nc`` declaration without
+``(*`` or ``*)``; in the SINUMERIK and ISG files printable ASCII (assumed: their documented examples are ASCII).
+See `flexgantry_ros.core.calibration.table_check.check_label`.
 """
 
 from __future__ import annotations
