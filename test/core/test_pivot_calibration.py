@@ -4,6 +4,7 @@ a one-pass selection over the whole record, and the parameters' checks."""
 from __future__ import annotations
 
 import bisect
+import dataclasses
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
@@ -11,7 +12,7 @@ import numpy as np
 import pytest
 
 from flexgantry_ros.core.calibration.params import CalibrationParams
-from flexgantry_ros.core.calibration.pivot import PivotSampleSelector, SampleRejected, pivot_result
+from flexgantry_ros.core.calibration.pivot import PivotSampleSelector, SampleRejected, pivot_result, readings_expected
 from flexgantry_ros.core.calibration.run import CalibrationRun
 from flexgantry_ros.core.interfaces import GANTRY_JOINTS
 from flexgantry_ros.core.parameters import from_values
@@ -199,9 +200,9 @@ def test_a_stamp_up_to_the_allowed_lead_is_taken() -> None:
 
 
 def run_selector(data: Streams, skip: Callable[[str, object], bool] = lambda kind, item: False,
-                 again: bool = False) -> PivotSampleSelector:
+                 again: bool = False, params: CalibrationParams = PARAMS) -> PivotSampleSelector:
     """A selector fed with ``data`` (items for which ``skip`` is true left out; with ``again``, every item twice)."""
-    selector = PivotSampleSelector(PARAMS, GANTRY_JOINTS)
+    selector = PivotSampleSelector(params, GANTRY_JOINTS)
     for kind, item in messages(data, np.random.default_rng(0)):
         if not skip(kind, item):
             for _ in range(2 if again else 1):
@@ -246,6 +247,57 @@ def test_lost_laser_samples_make_the_result_partial_and_say_where() -> None:
     assert any("1 of 6 dwells lack samples (10 of 60" in m for m in result.document["missing"])
 
 
+def test_a_window_holds_at_least_the_readings_expected_whatever_the_jitter_within_its_bound() -> None:
+    """Readings every T stamped within ±u of their instants, a window [0, W): at least floor((W − 2u) / T) of them
+    in it, for any W, u < T/2 and phase of the grid, and for some jitter exactly that many; u = 0: floor(W / T)."""
+    rng = np.random.default_rng(0)
+    period = 100_000_000
+    tight = 0
+    for _ in range(3000):
+        window, u = int(rng.integers(0, 40 * period)), int(rng.integers(0, period // 2))
+        phase = int(rng.integers(period))
+        instants = phase + np.arange(-2, window // period + 3) * period
+        expected = readings_expected(window, period, u)
+        assert readings_expected(window, period) == window // period
+        assert expected == max((window - 2 * u) // period, 0)
+        # Random jitter within the bound, and the worst: every reading pushed out of the window's nearer edge.
+        for jitter in (rng.integers(-u, u + 1, len(instants)), np.where(instants < window / 2, -u, u)):
+            stamps = instants + jitter
+            count = int(np.count_nonzero((stamps >= 0) & (stamps < window)))
+            assert count >= expected, (window, u, phase)
+            tight += count == expected
+    assert tight > 100
+
+
+@pytest.mark.fault("stamps")
+def test_jittered_stamps_keep_every_dwell_whole_and_a_dwell_that_lost_readings_short() -> None:
+    """Issue 25: yaw stamps jittered by up to ±5 ms move a reading across a window's edge, so a dwell of 10
+    readings (a 1 s window, the readings on its edges) holds 9, 10 or 11. With the jitter stated
+    (``yaw_stamp_uncertainty``) a dwell is whole with floor((1 s − 10 ms) / 0.1 s) = 9: the result is complete, where
+    without it (the rule for stamps on the axes' clock, main's for every stream) dwells that lost an edge reading
+    are dropped whole. A dwell that lost the first half of its window stays short, the result partial."""
+    data = streams(loss=0.0)
+    t, phi = data.yaw
+    jittered = dataclasses.replace(data, yaw=(t + np.random.default_rng(0).integers(-5_000_000, 5_000_001, len(t)),
+                                              phi))
+    stated = dataclasses.replace(PARAMS, yaw_stamp_uncertainty=0.005)
+    whole = pivot_result(run_selector(jittered, params=stated), {})
+    assert whole.status == "complete" and whole.document["missing"] == []
+    assert whole.document["samples_expected"] == 9 * 6
+    counts = np.bincount(run_selector(jittered, params=stated).samples.dwell_index)
+    assert set(counts.tolist()) == {9, 10, 11}
+    assert whole.document["samples_used"] == int(counts.sum()) == whole.document["n_samples"]
+    unstated = pivot_result(run_selector(jittered), {})
+    assert unstated.status == "partial" and unstated.document["dwells_short"] == {
+        int(k): [9, 10] for k in np.flatnonzero(counts == 9)}
+    dwell = next(e for e in data.events if e.kind == "dwell" and e.dwell_index == 2)
+    window = dwell.start_ns + S // 2
+    lost = lambda kind, item: kind == "yaw" and window <= int(item[0]) < window + S // 2  # type: ignore[index]  # noqa: E731
+    interrupted = pivot_result(run_selector(jittered, lost, params=stated), {})
+    assert interrupted.status == "partial" and list(interrupted.document["dwells_short"]) == [2]
+    assert interrupted.document["dwells_short"][2][0] < 9
+
+
 @pytest.mark.fault("results")
 def test_a_lost_phase_event_or_a_missing_done_makes_the_result_partial() -> None:
     data = streams(loss=0.0)
@@ -286,6 +338,8 @@ def test_the_result_document_of_too_few_samples_says_why() -> None:
     ({"p1": -1.0}, r"'p1' of /calibration = -1.0 is invalid: outside its allowed range \[0.0, 100.0\] rad/m"),
     ({"min_runs": 1}, r"'min_runs' of /calibration = 1 is invalid: outside its allowed range \[2, 1000\]"),
     ({"output_dir": " "}, r"^parameter 'output_dir' is empty: expected the directory of the result files"),
+    ({"yaw_stamp_uncertainty": 0.05}, r"^parameter 'yaw_stamp_uncertainty' = 0.05 s is invalid: expected less than "
+                                      r"half of yaw_period = 0.1 s"),
 ])
 def test_invalid_parameters_are_refused_with_the_reason(values: dict[str, object], match: str) -> None:
     with pytest.raises(ValueError, match=match):

@@ -49,8 +49,14 @@ class CalibrationParams:
     max_encoder_gap : float
         Encoder samples bracketing a laser sample may be at most this far apart, s.
     yaw_period : float
-        Interval of the laser's readings, s: a dwell's window of length W must give at least floor(W / period)
-        samples, or the result is partial. 0: unknown (only dwells without any sample count as missing).
+        Interval of the laser's readings, s: a dwell's window of length W must give at least
+        floor((W - 2 u) / period) samples (u: `yaw_stamp_uncertainty`), or the result is partial. 0: unknown (only
+        dwells without any sample count as missing).
+    yaw_stamp_uncertainty : float
+        How far a laser reading's stamp may lie from the instant it was taken (less one offset common to all), s:
+        0 for readings stamped on the axes' clock (the emulated laser, the sim clock); a laser PC's jittering clock
+        states it (`flexgantry_ros.cli.import_laser` writes its estimate into the merged bag). Less than half of
+        `yaw_period`: stamps further off could trade places.
     output_dir : str
         Directory of the result files (never overwritten); not empty.
     p1 : float
@@ -104,8 +110,12 @@ class CalibrationParams:
                                    "a laser sample without such samples is not used (and counted)", "s", 1.0e-6,
                                    10.0)
     yaw_period: float = param(0.1, "interval of the laser's readings: each dwell window of length W must give at "
-                              "least floor(W / yaw_period) samples, or the result is partial; 0: unknown (only "
-                              "dwells without any sample count as missing)", "s", 0.0, 10.0)
+                              "least floor((W - 2 yaw_stamp_uncertainty) / yaw_period) samples, or the result is "
+                              "partial; 0: unknown (only dwells without any sample count as missing)", "s", 0.0, 10.0)
+    yaw_stamp_uncertainty: float = param(0.0, "how far a laser reading's stamp may lie from the instant it was taken "
+                                         "(less an offset common to all): 0 on the axes' clock; a laser PC's "
+                                         "jitter (import_laser states it in the merged bag); less than half of "
+                                         "yaw_period", "s", 0.0, 1.0)
     output_dir: str = param("~/.ros/flexgantry_ros/results", "directory of the result files (never overwritten)")
     p1: float = param(0.0, "sweep: identified slope dphi/dx_rel that converts the yaw into the correction; 0: take "
                       "it from pivot_result_file or this node's own Section 5.1 fit", "rad/m", 0.0, 100.0)
@@ -148,6 +158,11 @@ class CalibrationParams:
                                      "invalid: expected more than dwells.position_tolerance = "
                                      f"{self.dwell_position_tolerance!r} m, else an overshoot within a standstill "
                                      "could turn a sweep dwell's approach")
+        if self.yaw_period > 0.0 and not self.yaw_stamp_uncertainty < self.yaw_period / 2:
+            raise ConfigurationError(f"parameter 'yaw_stamp_uncertainty' = {self.yaw_stamp_uncertainty!r} s is "
+                                     f"invalid: expected less than half of yaw_period = {self.yaw_period!r} s, else "
+                                     "two readings' stamps could trade places and a dwell's readings cannot be "
+                                     "counted")
         if not self.output_dir.strip():
             raise ConfigurationError("parameter 'output_dir' is empty: expected the directory of the result files")
         unknown = [name for name in self.export_formats if name and name not in FORMATS]

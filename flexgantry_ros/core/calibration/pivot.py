@@ -90,8 +90,9 @@ class Completeness:
     """What a calibration expected from the experiment's phase events against what it got.
 
     A result is complete when the experiment's ``done`` event arrived, every phase event of the schedule is in,
-    every dwell's window gave at least the samples its length and the laser's period imply, and no two sources
-    disagreed about a stamp (conflicts). Anything else makes it partial, and `problems` says what is missing.
+    every dwell's window gave at least the samples its length, the laser's period and its stamps' uncertainty imply
+    (`readings_expected`), and no two sources disagreed about a stamp (conflicts). Anything else makes it partial,
+    and `problems` says what is missing.
 
     Attributes
     ----------
@@ -102,8 +103,8 @@ class Completeness:
     dwells_expected : int
         Dwells announced.
     samples_expected, samples_used : int
-        Laser samples the dwells' windows must give (floor(window / yaw_period) each) and samples of whole dwells,
-        the ones a fit uses.
+        Laser samples the dwells' windows must give (`readings_expected` each: floor(window / yaw_period) for
+        stamps without uncertainty) and samples of whole dwells, the ones a fit uses.
     short_dwells : dict of int to (int, int)
         Dwells with fewer samples than expected, left out of the fit (a beam interruption or a gap in the
         encoder data may have spoilt the rest of the dwell too): dwell index -> (kept, expected).
@@ -173,6 +174,27 @@ class Completeness:
             "duplicate_samples": dict(self.duplicates),
             "missing": self.problems,
         }
+
+
+def readings_expected(window_ns: int, period_ns: int, uncertainty_ns: int = 0) -> int:
+    """The fewest readings a dwell's window must hold: ``floor((W - 2 u) / T)``, at least 0.
+
+    Readings taken every ``T`` and stamped within ``±u`` of their instants (less an offset common to all, which
+    moves every stamp alike) land in a half-open window ``[a, a + W)`` at least when taken in ``[a + u, a + W - u)``:
+    an interval of length ``W - 2 u`` holds at least ``floor((W - 2 u) / T)`` instants of the grid. Fewer readings
+    than that, and some were lost (a beam interruption, a dropped message). ``u = 0`` (stamps on the axes' clock):
+    ``floor(W / T)``. (It may hold up to ``ceil((W + 2 u) / T)``; more is no loss.)
+
+    Parameters
+    ----------
+    window_ns : int
+        The window's length W, ns.
+    period_ns : int
+        The readings' interval T, ns (> 0).
+    uncertainty_ns : int
+        How far a stamp may lie from its reading's instant, u, ns (>= 0).
+    """
+    return max((window_ns - 2 * uncertainty_ns) // period_ns, 0)
 
 
 def _abbreviate(values: Sequence[int], most: int = 12) -> str:
@@ -441,13 +463,14 @@ class PivotSampleSelector:
     def completeness(self) -> Completeness:
         """What the experiment's phase events promised and what the selection holds (see `Completeness`)."""
         settling, period = self._settling_ns, seconds_to_ns(self.params.yaw_period)
+        uncertainty = seconds_to_ns(self.params.yaw_stamp_uncertainty)
         used = collections.Counter(self._dwells)
         short: dict[int, tuple[int, int]] = {}
         expected_total = 0
         dwells = [e for e in self._phases if e.kind == "dwell" and e.dwell_index >= 0]
         for event in dwells:
             window = event.end_ns - event.start_ns - settling
-            expected = max(window // period, 0) if period > 0 else 1
+            expected = readings_expected(window, period, uncertainty) if period > 0 else 1
             expected_total += expected
             if used[event.dwell_index] < expected:
                 short[event.dwell_index] = (used[event.dwell_index], expected)
