@@ -30,6 +30,10 @@ automatically, and the output says so; ``--dwells`` chooses (``positions`` ignor
 ``--dwell-profile`` says which experiment the positions show (``step``, Section 5.1, or ``sweep``, 5.2; default:
 the params file's ``dwells.profile``).
 
+A bag merged by ``import_laser`` states how far its laser stamps may lie from the readings' instants (the laser
+PC's jitter); the calibration takes that for its ``yaw_stamp_uncertainty`` unless the params file sets it, and the
+output says so.
+
 A bag that cannot be read gives one line on stderr, ``error: <file>: <what is wrong>``, never a traceback; where
 part of a damaged MCAP bag can be recovered (a recorder killed, a file cut short) the command calibrates what can be
 read, warns, and marks the results as partial with its exit code.
@@ -70,6 +74,7 @@ from flexgantry_ros.core.io.bag_calibration import (
     has_phase_events,
 )
 from flexgantry_ros.core.io.bags import BagError
+from flexgantry_ros.core.io.laser_import import STAMP_UNCERTAINTY_KEY, stated_stamp_uncertainty
 from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
 from flexgantry_ros.core.io.results import write_new_yaml
 from flexgantry_ros.core.paper import CONFIGURATIONS
@@ -213,6 +218,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _calibrate(args: argparse.Namespace) -> int:
     design = args.params if args.params is not None else _default_config_dir() / f"{args.config}.yaml"
     notes: list[str] = []
+    stated = stated_stamp_uncertainty(args.bag)
     try:
         sections = load_params_files([design])
         if args.configuration is not None:
@@ -227,6 +233,10 @@ def _calibrate(args: argparse.Namespace) -> int:
         given = node_parameters(sections, CALIBRATION_NODE)
         if args.correction_mode is not None:
             calibration["correction_mode"] = args.correction_mode
+        if stated is not None and STAMP_UNCERTAINTY_KEY not in given:
+            calibration[STAMP_UNCERTAINTY_KEY] = stated
+            notes.append(f"{STAMP_UNCERTAINTY_KEY} {stated:.6f} s, as the bag states it (import_laser: the laser "
+                         "PC's stamps)")
         if args.dwells is not None:
             calibration["dwells.source"] = args.dwells
         elif has_phase_events(args.bag) is False and given.get("dwells.source", _DEFAULTS.dwell_source) == "phases":

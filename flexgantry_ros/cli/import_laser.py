@@ -4,7 +4,7 @@ Usage::
 
     python -m flexgantry_ros.cli.import_laser AXES_BAG LASER_CSV [--output BAG]
         [--time-column C] [--yaw-column C] [--delimiter D] [--decimal {.,,}] [--header-rows N]
-        [--time-format {s,ms,us,ns,iso}] [--yaw-unit UNIT] [--min-overlap F]
+        [--time-format {s,ms,us,ns,iso}] [--yaw-unit UNIT] [--min-overlap F] [--stamp-uncertainty S]
         [--offset S | [--offset-range LOW HIGH] [--max-uncertainty S] [--model {auto,step,sweep}] [--knot-spacing M]]
 
 On the real machine the laser interferometer is read by its own PC, whose clock differs from the axes'. The command
@@ -21,6 +21,10 @@ do not overlap at it over ``--min-overlap`` of the shorter one with at least 20 
 gives the overlap found and needed). Encoder readings recorded twice (the same stamp and position) or late are left
 out, as the calibration leaves them out, and counted in the first line printed; two readings of an axis with one
 stamp and different positions, or a non-finite one, are refused.
+The laser PC's stamps jitter: how far they lie from the readings' instants is estimated from the export's
+intervals (`flexgantry_ros.core.calibration.clock_offset.estimate_stamp_uncertainty`; ``--stamp-uncertainty``
+states it instead), printed, and written into the new bag's ``metadata.yaml``, where the calibration takes it for
+its ``yaw_stamp_uncertainty``: a dwell whose window lost a reading at an edge to the jitter stays whole.
 Calibrate the new bag with ``python -m flexgantry_ros.cli.calibrate_bag``.
 
 The offset is refused when the data do not determine it (the records do not overlap, the yaw does not follow the
@@ -47,6 +51,7 @@ from flexgantry_ros.core.calibration.clock_offset import (
     OffsetUndetermined,
     check_offset,
     estimate_clock_offset,
+    estimate_stamp_uncertainty,
 )
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.io.bags import BagError, new_bag_path
@@ -101,7 +106,13 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--knot-spacing", type=float, default=options.knot_spacing, metavar="M",
                         help="the sweep model's curves: cubic B-spline knots every M m of x_lin (default "
                              "%(default)s)")
+    parser.add_argument("--stamp-uncertainty", type=float, metavar="S",
+                        help="how far the export's stamps may lie from the readings' instants, s, stated in the new "
+                             "bag for the calibration (default: estimated from the export's intervals)")
     args = parser.parse_args(argv)
+    if args.stamp_uncertainty is not None and not (math.isfinite(args.stamp_uncertainty)
+                                                   and args.stamp_uncertainty >= 0.0):
+        parser.error(f"--stamp-uncertainty = {args.stamp_uncertainty}: expected a number of s >= 0")
     if args.offset is not None and not math.isfinite(args.offset):
         parser.error(f"--offset = {args.offset}: expected a finite number of s")
     if args.offset is not None and args.offset_range is not None:
@@ -163,8 +174,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             estimate = estimate_clock_offset(laser.stamps_ns, laser.yaw, axes, options)
             offset_ns = estimate.offset_ns
             print(describe(estimate))
+        if args.stamp_uncertainty is not None:
+            uncertainty = args.stamp_uncertainty
+            how = "as given"
+        else:
+            uncertainty = estimate_stamp_uncertainty(laser.stamps_ns)
+            how = "the largest deviation of an interval between readings from a whole number of their median one"
+        print(f"stamp uncertainty: ± {uncertainty:.6f} s ({how}); stated in the new bag for the calibration "
+              "(yaw_stamp_uncertainty)")
         out = args.output if args.output is not None else new_bag_path(args.bag.parent, f"{args.bag.name}_laser")
-        written = merge_laser_into_bag(args.bag, laser, offset_ns, out)
+        written = merge_laser_into_bag(args.bag, laser, offset_ns, out, stamp_uncertainty=uncertainty)
     except (ConfigurationError, OffsetUndetermined, BagError, FileExistsError, OSError) as exc:
         print(_error(exc), file=sys.stderr)
         return EXIT_REFUSED

@@ -13,10 +13,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from test_bag_calibration import T0, write_bag
 from test_pivot_calibration import S, Streams
 from test_pivot_calibration import streams as small_streams
 
+from flexgantry_ros.cli import calibrate_bag as calibrate_command
 from flexgantry_ros.cli import import_laser as command
 from flexgantry_ros.core.calibration.clock_offset import (
     AxesRecord,
@@ -24,6 +26,7 @@ from flexgantry_ros.core.calibration.clock_offset import (
     OffsetUndetermined,
     check_offset,
     estimate_clock_offset,
+    estimate_stamp_uncertainty,
 )
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.interfaces import ENCODER_TOPICS, YAW_TOPIC
@@ -36,6 +39,7 @@ from flexgantry_ros.core.io.laser_import import (
     axes_record,
     merge_laser_into_bag,
     read_laser_csv,
+    stated_stamp_uncertainty,
 )
 from flexgantry_ros.core.io.params_files import load_params_files
 from flexgantry_ros.core.simulation.pivot_experiment import SimulationResult, simulate_pivot_experiment
@@ -444,3 +448,113 @@ def test_the_default_output_is_a_new_bag_beside_the_axes_one(run: SimulationResu
     # The readings are received at their stamps.
     assert all(m.t_ns == stamp_to_ns(m.message.header.stamp)
                for m in bags.read_messages(recorded["tmp"] / "default_laser", [YAW_TOPIC]))
+
+
+def calibrated(bag: Path, results: Path, capsys: pytest.CaptureFixture[str],
+               params: Path = CONFIG / "1a.yaml") -> tuple[int, str, dict[str, object]]:
+    """``calibrate_bag`` of a merged bag: exit code, output, the Section 5.1 result file's content ({} for none)."""
+    code = calibrate_command.main([str(bag), "--params", str(params), "--output-dir", str(results)])
+    out, err = capsys.readouterr()
+    paths = sorted(results.glob("pivot_distance_*.yaml"))
+    return code, out + err, yaml.safe_load(paths[0].read_text()) if paths else {}
+
+
+def stated_in(out: str) -> float:
+    """The stamp uncertainty import_laser printed, s."""
+    return float(out.split("stamp uncertainty: ± ")[1].split(" s")[0])
+
+
+@pytest.mark.fault("stamps")
+def test_an_export_whose_stamps_jitter_by_2_ms_gives_a_complete_and_unbiased_result(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 25: the laser PC's stamps jitter by 2 ms rms, so in a dwell whose window's edges fall on readings (35
+    intervals) the reading at one edge leaves the window or the one past the other comes in: 34 to 36 readings. The
+    calibration held every dwell to 35 and dropped those with 34 whole (main: exit 3, partial every time, here 16 to
+    32 of 97 dwells, 17 to 33 % of the samples). import_laser now states how far the stamps may lie from the
+    readings' instants (9.9 to 12.1 ms here) in the merged bag; calibrate_bag takes it, a dwell is whole with
+    floor((3.5 s − 2u) / 0.1 s) = 34 readings, and the result is complete. Five runs (seeds 1 to 5), each with its
+    own jitter: the jitter moves d_G by at most 0.34 standard errors from the run's own, each d_G's confidence
+    interval holds the truth, and the mean error (+4.8 µm) lies within 0.5 standard errors of the mean of 0: the
+    result is unbiased."""
+    truth = yaml.safe_load((CONFIG / "1a_truth.yaml").read_text())["/**"]["ros__parameters"]["truth"][
+        "pivot_distance"]
+    errors, variances = [], []
+    for seed in range(1, 6):
+        run = simulate_pivot_experiment(CONFIG / "1a.yaml", CONFIG / "1a_truth.yaml", seed=seed)
+        axes, export, merged = tmp_path / f"axes_{seed}", tmp_path / f"laser_{seed}.csv", tmp_path / f"merged_{seed}"
+        write_bag(axes, streams(run, laser=False))
+        write_seconds_csv(export, *laser_clock(run, seed=seed, jitter_ns=2 * JITTER_NS))
+        code, out, err = run_command([str(axes), str(export), "--output", str(merged)], capsys)
+        assert code == command.EXIT_OK, out + err
+        stated = stated_in(out)
+        assert 4 * JITTER_NS / 1e9 < stated < PERIOD_NS / 2e9, out
+        assert stated_stamp_uncertainty(merged) == pytest.approx(stated, abs=1e-6)
+        code, out, document = calibrated(merged, tmp_path / f"results_{seed}", capsys)
+        assert code == calibrate_command.EXIT_OK, out
+        assert f"note: yaw_stamp_uncertainty {stated:.6f} s, as the bag states it" in out
+        assert document["status"] == "complete" and document["missing"] == [] and document["dwells_short"] == {}
+        assert document["n_dwells"] == sum(e.kind == "dwell" for e in run.events)
+        d_g, se = float(document["pivot_distance_m"]), float(document["pivot_distance_stderr_m"])  # type: ignore[arg-type]
+        assert abs(d_g - run.fit.pivot_distance) < 0.5 * se, (seed, d_g, run.fit.pivot_distance, se)
+        assert document["pivot_distance_ci_low_m"] < truth < document["pivot_distance_ci_high_m"], (seed, document)  # type: ignore[operator]
+        errors.append(d_g - truth)
+        variances.append(se**2)
+    assert abs(float(np.mean(errors))) < 2.0 * math.sqrt(sum(variances)) / len(errors), errors
+
+
+@pytest.mark.fault("stamps")
+def test_the_stamp_uncertainty_given_wins_and_a_beam_interruption_stays_partial(
+        run: SimulationResult, recorded: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The stamp uncertainty is the user's where given (``--stamp-uncertainty``, or the params file's
+    ``yaw_stamp_uncertainty`` over the bag's); readings lost to a beam interruption are no jitter: their dwell stays
+    short and the result partial; a bag stating something that is no uncertainty is refused in one line."""
+    stamps, yaw = laser_clock(run, jitter_ns=2 * JITTER_NS)
+    export, given = tmp_path / "laser.csv", tmp_path / "given"
+    write_seconds_csv(export, stamps, yaw)
+    offset = ["--offset", f"{OFFSET_NS / 1e9}"]  # the estimate is tested above; given here, as it is cheaper
+    code, out, err = run_command([str(recorded["axes"]), str(export), "--output", str(given), *offset,
+                                  "--stamp-uncertainty", "0.004"], capsys)
+    assert code == command.EXIT_OK and "stamp uncertainty: ± 0.004000 s (as given)" in out, out + err
+    assert stated_stamp_uncertainty(given) == 0.004
+    code, out, document = calibrated(given, tmp_path / "results_given", capsys)
+    assert code == calibrate_command.EXIT_OK and document["status"] == "complete", out
+    # The params file's 0 (stamps on the axes' clock) over the bag's 4 ms: the dwells that lost an edge reading are
+    # short again, as on main.
+    design = yaml.safe_load((CONFIG / "1a.yaml").read_text())
+    design["/calibration"]["ros__parameters"]["yaw_stamp_uncertainty"] = 0.0
+    (tmp_path / "zero.yaml").write_text(yaml.safe_dump(design))
+    code, out, document = calibrated(given, tmp_path / "results_zero", capsys, tmp_path / "zero.yaml")
+    assert code == calibrate_command.EXIT_PARTIAL and document["status"] == "partial", out
+    assert document["dwells_short"] and all(e == 35 for _, e in document["dwells_short"].values())  # type: ignore[attr-defined]
+    assert "note: yaw_stamp_uncertainty" not in out
+
+    # The beam blocked over the first half of dwell 10's window: its readings are missing from the export.
+    dwell = 10
+    window = run.samples.stamps_ns[run.samples.dwell_index == dwell]
+    blocked = (run.readings.kept_ns >= window[0] - S // 20) & (run.readings.kept_ns < window[len(window) // 2])  # type: ignore[union-attr]
+    write_seconds_csv(tmp_path / "interrupted.csv", stamps[~blocked], yaw[~blocked])
+    code, out, err = run_command([str(recorded["axes"]), str(tmp_path / "interrupted.csv"), "--output",
+                                  str(tmp_path / "interrupted"), *offset], capsys)
+    assert code == command.EXIT_OK, out + err
+    # The gap is a whole number of intervals, no deviation (it would be half of one): the estimate is the jitter's,
+    # within 0.1 ms of the one without the gap (11.1 ms).
+    assert abs(stated_in(out) - estimate_stamp_uncertainty(stamps)) < 1e-4, out
+    code, out, document = calibrated(tmp_path / "interrupted", tmp_path / "results_interrupted", capsys)
+    assert code == calibrate_command.EXIT_PARTIAL and document["status"] == "partial", out
+    assert list(document["dwells_short"]) == [dwell]  # type: ignore[call-overload]
+    kept, expected = document["dwells_short"][dwell]  # type: ignore[index]
+    assert expected == 34 and kept < 20
+
+    # A stamp uncertainty in the bag that is no number of s >= 0: refused in one line, exit 1.
+    for text in ("abc", "-0.001", "nan"):
+        spoilt = tmp_path / f"spoilt_{text}"
+        shutil.copytree(given, spoilt)
+        meta = spoilt / "metadata.yaml"
+        meta.write_text(meta.read_text().replace("yaw_stamp_uncertainty: '0.004'", f"yaw_stamp_uncertainty: '{text}'"))
+        code, out, document = calibrated(spoilt, tmp_path / f"results_{text}", capsys)
+        assert code == calibrate_command.EXIT_FAILED and document == {}, out
+        (line,) = [line for line in out.splitlines() if line.startswith("error:")]
+        assert f"metadata.yaml states yaw_stamp_uncertainty = '{text}': expected a number of s >= 0" in line
+    with pytest.raises(SystemExit) as usage:
+        command.main([str(recorded["axes"]), str(export), "--stamp-uncertainty", "-1"])
+    assert usage.value.code == command.EXIT_REFUSED and "--stamp-uncertainty = -1.0" in capsys.readouterr().err

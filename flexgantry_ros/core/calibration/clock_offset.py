@@ -64,6 +64,10 @@ well), or an uncertainty above ``max_uncertainty``.
 
 An offset given instead of estimated is held to the same overlap (`check_offset`): at least ``min_overlap`` of the
 shorter record shared and `MIN_READINGS` readings on encoder data, or it is refused.
+
+The PC's clock also jitters: `estimate_stamp_uncertainty` says from the export's intervals how far its stamps lie
+from the readings' instants, the calibration's ``yaw_stamp_uncertainty`` (a dwell's window then holds a reading
+fewer, or more, than on one clock; `flexgantry_ros.core.calibration.pivot.readings_expected`).
 """
 
 from __future__ import annotations
@@ -751,3 +755,31 @@ def estimate_clock_offset(laser_ns: ArrayLike, yaw: ArrayLike, axes: AxesRecord,
         residual_rms=math.sqrt(float(residual @ residual) / n),
         explained=explained, readings=n, overlap=problem.overlap(delta), sample_period=period,
         searched=searched_range, runner_up=runner_up, runner_up_ratio=runner_up_ratio, model=model.name)
+
+
+def estimate_stamp_uncertainty(laser_ns: ArrayLike) -> float:
+    """How far the laser PC's stamps lie from the instants of its readings, from the export's own stamps, s.
+
+    The readings are taken every T (the median interval); the PC's clock stamps them with jitter e_k, so the
+    interval between readings k and k + 1 is ``m·T + e_{k+1} − e_k`` (m = 1, or more where readings are missing).
+    The estimate is the largest deviation of an interval from its whole number of T: a single stamp off by e
+    shows as e, and Gaussian jitter over some 4,000 readings gives 5 to 6 times its rms, where the largest |e_k|
+    is 3.5 to 4 times it. It is the calibration's ``yaw_stamp_uncertainty``
+    (`flexgantry_ros.core.calibration.pivot.readings_expected`): stamped on one clock with the axes, readings on an
+    exact grid give 0. An offset common to all stamps (the clocks' offset, or its estimate's error) is no part of
+    it: it moves every reading alike, and a window's count with them.
+
+    Parameters
+    ----------
+    laser_ns : array_like of int, shape (n,)
+        The export's stamps, ns, increasing.
+    """
+    stamps = np.asarray(laser_ns, dtype=np.int64)
+    if len(stamps) < 2:
+        return 0.0
+    intervals = np.diff(stamps)
+    period = int(np.median(intervals))
+    if period <= 0:
+        return 0.0
+    whole = np.maximum(np.rint(intervals / period), 1).astype(np.int64) * period
+    return float(np.max(np.abs(intervals - whole))) / NS_PER_S

@@ -426,6 +426,10 @@ class BagWriter:
         self._writer.set_custom_data(WRITE_FAILURE_KEY, self.failure)
         return BagWriteError(self.failure)
 
+    def set_custom_data(self, key: str, value: str) -> None:
+        """Store ``key: value`` in ``metadata.yaml``'s ``custom_data`` (rosbag2's map of strings, `custom_data`)."""
+        self._writer.set_custom_data(key, value)
+
     @property
     def message_count(self) -> int:
         """Messages in the bag so far (after a `BagWriteError`: those of its complete chunks)."""
@@ -601,14 +605,21 @@ def bag_topics(path: str | Path) -> list[BagTopic]:
         raise _damaged(_describe(path), err) from err
 
 
-def write_failure(path: str | Path) -> str | None:
-    """Why writing the bag stopped early, as its writer recorded in ``metadata.yaml`` (`WRITE_FAILURE_KEY`), or None:
-    a complete recording, or no readable ``metadata.yaml`` (which reading the bag reports)."""
+def custom_data(path: str | Path) -> dict[str, Any]:
+    """``metadata.yaml``'s ``custom_data``: what the bag's writer stated about it; empty when it states nothing or
+    has no readable ``metadata.yaml`` (which reading the bag reports)."""
     try:
         info = _YAML.load((Path(path) / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-        reason = (info.get("custom_data") or {}).get(WRITE_FAILURE_KEY)
+        data = info.get("custom_data") or {}
     except Exception:  # unreadable, not YAML, not a mapping: no statement about the recording
-        return None
+        return {}
+    return dict(data) if isinstance(data, dict) else {}
+
+
+def write_failure(path: str | Path) -> str | None:
+    """Why writing the bag stopped early, as its writer recorded in ``metadata.yaml`` (`WRITE_FAILURE_KEY`), or None:
+    a complete recording, or no readable ``metadata.yaml``."""
+    reason = custom_data(path).get(WRITE_FAILURE_KEY)
     return reason if isinstance(reason, str) else None
 
 

@@ -7,7 +7,10 @@ line that does not parse raises one `LaserExportError` naming the file, the line
 `flexgantry_ros.core.calibration.clock_offset.estimate_clock_offset` estimates the offset between the two clocks, and
 `merge_laser_into_bag` writes a new bag: every message of the axes' bag as it was, plus the readings on
 ``/laser_interferometer/yaw`` (geometry_msgs/Vector3Stamped, yaw in ``vector.z``, x and y NaN, as the
-laser_interferometer node publishes them), stamped and received at laser stamp + offset.
+laser_interferometer node publishes them), stamped and received at laser stamp + offset. Its ``metadata.yaml``
+states how far the readings' stamps may lie from their instants (``custom_data``, `STAMP_UNCERTAINTY_KEY`: the
+laser PC's jitter, `flexgantry_ros.core.calibration.clock_offset.estimate_stamp_uncertainty`), which the offline
+calibration takes for its ``yaw_stamp_uncertainty`` (`stated_stamp_uncertainty`).
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from flexgantry_ros.core.io.bags import (
     BagError,
     BagWriter,
     bag_topics,
+    custom_data,
     offered_qos,
     read_messages,
     serialize,
@@ -46,6 +50,8 @@ YAW_UNITS = {"rad": 1.0, "mrad": 1e-3, "urad": 1e-6, "µrad": 1e-6, "arcsec": ma
              "mm/m": 1e-3, "um/m": 1e-6, "µm/m": 1e-6}
 #: frame_id of the imported readings (the laser_interferometer node's default).
 LASER_FRAME_ID = "laser"
+#: Key of the merged bag's ``custom_data`` stating the readings' stamp uncertainty, s: the calibration's parameter.
+STAMP_UNCERTAINTY_KEY = "yaw_stamp_uncertainty"
 
 _EPOCH = _dt.datetime(1970, 1, 1, tzinfo=_dt.timezone.utc)
 _FRACTION = re.compile(r"(?<=\d\d:\d\d:\d\d)[.,](\d+)")
@@ -261,9 +267,10 @@ def axes_record(bag: str | Path) -> AxesRecord:
 
 
 def merge_laser_into_bag(axes_bag: str | Path, laser: LaserExport, offset_ns: int, out: str | Path,
-                         frame_id: str = LASER_FRAME_ID) -> int:
+                         frame_id: str = LASER_FRAME_ID, stamp_uncertainty: float = 0.0) -> int:
     """Write a new bag ``out``: the messages of ``axes_bag`` as they are, plus the readings on `YAW_TOPIC`, stamped
-    and received at laser stamp + ``offset_ns``; returns the readings written.
+    and received at laser stamp + ``offset_ns``, and ``stamp_uncertainty`` (s) stated in its ``custom_data``;
+    returns the readings written.
 
     Raises
     ------
@@ -272,6 +279,8 @@ def merge_laser_into_bag(axes_bag: str | Path, laser: LaserExport, offset_ns: in
     FileExistsError
         ``out`` exists.
     """
+    require(math.isfinite(stamp_uncertainty) and stamp_uncertainty >= 0.0, "stamp_uncertainty", stamp_uncertainty,
+            "a number of s >= 0")
     topics = bag_topics(axes_bag)
     held = sum(t.message_count for t in topics if t.topic == YAW_TOPIC)
     if held:
@@ -286,6 +295,7 @@ def merge_laser_into_bag(axes_bag: str | Path, laser: LaserExport, offset_ns: in
 
     recorded = ((m.t_ns, m.topic, m.message) for m in read_messages(axes_bag, serialized=True))
     with BagWriter(out, storage=storage) as writer:  # type: ignore[arg-type]
+        writer.set_custom_data(STAMP_UNCERTAINTY_KEY, repr(float(stamp_uncertainty)))
         for topic in topics:
             writer.add_topic(topic.topic, topic.msgtype, qos_profiles=topic.qos_profiles)
         if not any(t.topic == YAW_TOPIC for t in topics):  # else recorded with no message: its QoS is kept
@@ -295,3 +305,24 @@ def merge_laser_into_bag(axes_bag: str | Path, laser: LaserExport, offset_ns: in
         for t_ns, name, data in heapq.merge(recorded, readings(), key=lambda m: m[0]):
             writer.write(name, t_ns, data)
     return len(stamps)
+
+
+def stated_stamp_uncertainty(bag: str | Path) -> float | None:
+    """The readings' stamp uncertainty (s) a merged bag states (`STAMP_UNCERTAINTY_KEY`), None when it states none.
+
+    Raises
+    ------
+    BagError
+        The bag states something that is not a number of s >= 0.
+    """
+    text = custom_data(bag).get(STAMP_UNCERTAINTY_KEY)
+    if text is None:
+        return None
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0.0):
+        raise BagError(f"{bag}: metadata.yaml states {STAMP_UNCERTAINTY_KEY} = {text!r}: expected a number of s >= 0, "
+                       "as import_laser writes it")
+    return value
