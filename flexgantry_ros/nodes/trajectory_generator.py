@@ -41,6 +41,7 @@ from std_srvs.srv import Trigger
 from flexgantry_ros.core.calibration.correction import DirectionalCorrection, correction_from_flat
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.interfaces import CORRECTION_TABLE_TOPIC, DIAGNOSTICS_TOPIC, GANTRY_JOINTS, SETPOINT_TOPIC
+from flexgantry_ros.core.machine.protection import Trip
 from flexgantry_ros.core.parameters import specs
 from flexgantry_ros.core.protocols.generator import TrajectoryGenerator, TrajectoryGeneratorParams
 from flexgantry_ros.core.protocols.schedule import PhaseEvent
@@ -115,8 +116,9 @@ class TrajectoryGeneratorNode(GantryNode):
         for status in msg.status:
             values = status_values(status)
             if status.hardware_id in GANTRY_JOINTS and level_of(status) == ERROR and "tripped_at_ns" in values:
-                self._stop(int(values["tripped_at_ns"]), f"{status.hardware_id} tripped: "
-                                                        f"{values.get('trip_reason', 'no reason given')}")
+                trip = Trip(status.hardware_id, int(values["tripped_at_ns"]), values.get("tripped", ""),
+                            values.get("trip_reason", ""))
+                self._stop(trip.stamp_ns, trip.stop_reason)
 
     def _announce(self, event: PhaseEvent) -> None:
         status = DiagnosticStatus(level=DiagnosticStatus.OK, name=self.get_fully_qualified_name(),

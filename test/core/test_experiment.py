@@ -87,6 +87,24 @@ def test_monolithic_2b_links_trip_the_skew_protection_as_the_node_suite_does() -
         assert np.ptp(held) < 1e-6, axis
 
 
+@pytest.mark.fault("protections")
+def test_a_trip_stops_the_simulation_which_reports_the_dwells_before_it_as_partial() -> None:
+    """Monolithic 1b joints: both Y drives trip on the skew at 33.8 s (issue 25: the simulation ran on and reported
+    a complete result from 3395 samples, 89 of its dwells after the trip at a frozen x_rel). Now the generator
+    stops there, as in the suite: a partial result of the 8 dwells before the trip that says why."""
+    result = simulate_pivot_experiment(CONFIG / "1b.yaml", CONFIG / "1b_truth.yaml", 0, [CONFIG / "monolithic.yaml"])
+    assert result.fit.n_samples == 280 and result.fit.n_levels == 8
+    assert result.result.status == "partial" and not result.completeness.complete
+    assert result.stop is not None and result.stop.stamp_ns == 33_800_000_000 and result.stop.kind == "skew"
+    assert "the testbench stopped at 33.800 s: y1 tripped: skew x1 - x2 = 0.399 mm" in result.result.summary
+    assert result.events[-1].kind == "stopped" and result.events[-1].start_ns == result.stop.stamp_ns
+    assert result.samples.stamps_ns.max() < result.stop.stamp_ns
+    for record in result.drives.values():
+        # The setpoints hold from the trip on: the joints pull no harder than at the trip.
+        before = np.abs(record.joint_force[record.frame_ends_ns <= result.stop.stamp_ns]).max()
+        assert np.abs(record.joint_force).max() <= before
+
+
 def test_the_same_seed_gives_the_same_run_and_another_seed_another() -> None:
     first = run("1a", 0)
     again = simulate_pivot_experiment(CONFIG / "1a.yaml", CONFIG / "1a_truth.yaml", 0)

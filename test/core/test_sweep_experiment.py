@@ -5,8 +5,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from flexgantry_ros.core.calibration.correction import DirectionalCorrection
+from flexgantry_ros.core.errors import CalibrationError
 from flexgantry_ros.core.paper import CONFIGURATIONS
 from flexgantry_ros.core.simulation.pivot_experiment import simulate_pivot_experiment
 from flexgantry_ros.core.simulation.sweep_experiment import SweepSimulationResult, simulate_sweep_experiment
@@ -104,3 +106,25 @@ def test_the_report_compares_before_bidirectional_and_direction_dependent() -> N
     both = directional.passes[1].statistics
     assert f"{before.axis_reversal * 1e6:.2f} / {after.axis_reversal * 1e6:.2f} / {both.axis_reversal * 1e6:.2f}" in row
     assert f"{before.accuracy * 1e6:.2f} / {after.accuracy * 1e6:.2f} / {both.accuracy * 1e6:.2f}" in row
+
+
+SHORT_SWEEP = {
+    "/trajectory_generator": {"ros__parameters": {
+        "profile": "sweep", "dwell": 1.0, "repetitions": 2, "start_delay": 1.0, "max_velocity": 0.05,
+        "max_acceleration": 0.2, "sweep": {"start": -0.2, "interval": 0.1, "count": 5, "overrun": 0.005,
+                                           "overrun_dwell": 0.5, "passes": 2}}},
+    "/y1/drive_emulator": {"ros__parameters": {"initial_position": -0.205}},
+    "/y2/drive_emulator": {"ros__parameters": {"initial_position": -0.205}},
+}
+
+
+@pytest.mark.fault("protections")
+def test_a_trip_in_the_first_pass_ends_the_sweep_without_a_table(tmp_path: Path) -> None:
+    """y1's following-error limit below what the first move needs: it trips at 1.1 s and the sweep stops there, as
+    in the suite; the simulation used to run on, the drives frozen, and compute a table and a corrected pass."""
+    sweep, limit = tmp_path / "sweep.yaml", tmp_path / "limit.yaml"
+    sweep.write_text(yaml.safe_dump(SHORT_SWEEP))
+    limit.write_text(yaml.safe_dump({"/y1/drive_emulator": {"ros__parameters": {"following_error_limit": 2.0e-7}}}))
+    with pytest.raises(CalibrationError, match="pass 0 has no sweep dwells"):
+        simulate_sweep_experiment(CONFIG / "2b.yaml", sweep, CONFIG / "2b_truth.yaml", 1.807, seed=3,
+                                  emulator_files=[limit])

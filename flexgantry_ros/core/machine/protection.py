@@ -71,6 +71,11 @@ class Trip:
     reason: str
     value: float = float("nan")
 
+    @property
+    def stop_reason(self) -> str:
+        """Why the testbench stops when this trip reaches it, for a person: ``<axis> tripped: <reason>``."""
+        return f"{self.axis} tripped: {self.reason or 'no reason given'}"
+
     def to_fields(self) -> dict[str, str]:
         """The trip as key/value strings (for diagnostic_msgs/KeyValue)."""
         return {"tripped": self.kind, "tripped_axis": self.axis, "tripped_at_ns": str(self.stamp_ns),
@@ -134,7 +139,7 @@ class DriveProtection:
         if self.tripped is not None:
             return None
         kind = "stop" if other.kind == "stop" else "partner"
-        reason = other.reason if kind == "stop" else f"{other.axis} tripped: {other.reason}"
+        reason = other.reason if kind == "stop" else other.stop_reason
         return self._trip(Trip(self.axis, stamp_ns, kind, reason))
 
     def _trip(self, trip: Trip) -> Trip:

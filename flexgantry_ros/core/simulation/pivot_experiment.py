@@ -21,6 +21,14 @@ depend on message timing and can be reproduced offline). What each node does, an
   events, the encoder readings and the laser samples (`calibrate`), with the parameters of the design file only, as
   the node (`CalibrationParams`).
 
+A protection trip (`~flexgantry_ros.core.machine.protection`) stops the run as it stops the suite (`publish`,
+`first_trip`): the drives' first own trip, at its frame's end T, reaches the other Y drive and the trajectory
+generator at once (the nodes learn of it from ``/diagnostics``); the other drive trips with it at its next frame,
+the generator stops the experiment at T (a ``stopped`` phase with the reason, the setpoints held from T on) and the
+calibration ends with the partial result of the dwells before T that says why. The run is computed once as
+planned, to find the trip, then again with the stop: up to T the two are the same. Of trips in the same frame the
+first of `Y_AXES` is the one named (the suite names whichever reaches the generator first).
+
 Every node's parameters are its own dataclass (`TrajectoryGeneratorParams`, `DriveEmulatorParams`,
 `LaserInterferometerParams`, `CalibrationParams`), built from the files with
 `~flexgantry_ros.core.parameters.from_values` as the node declares them, defaults included: one schema, nothing kept
@@ -32,7 +40,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
@@ -43,7 +51,7 @@ from numpy.typing import NDArray
 from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CalibrationParams
 from flexgantry_ros.core.calibration.pivot import Completeness, PivotSamples
 from flexgantry_ros.core.calibration.pivot_fit import PivotFit
-from flexgantry_ros.core.calibration.run import CalibrationRun, Progress
+from flexgantry_ros.core.calibration.run import CalibrationResult, CalibrationRun, Progress
 from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
 from flexgantry_ros.core.interfaces import Y_AXES
 from flexgantry_ros.core.io.params_files import PathLike, load_params_files, node_parameters
@@ -52,7 +60,7 @@ from flexgantry_ros.core.machine.laser import LaserEmulator, LaserInterferometer
 from flexgantry_ros.core.machine.protection import Trip
 from flexgantry_ros.core.paper import TABLE2, TABLE2_HALF_UNIT
 from flexgantry_ros.core.parameters import from_values
-from flexgantry_ros.core.protocols.generator import TrajectoryGenerator, TrajectoryGeneratorParams
+from flexgantry_ros.core.protocols.generator import SetpointBatch, TrajectoryGenerator, TrajectoryGeneratorParams
 from flexgantry_ros.core.protocols.schedule import PhaseEvent
 from flexgantry_ros.core.seeds import source_seeds
 from flexgantry_ros.core.timeseries import StampedSeries, seconds_to_ns
@@ -92,8 +100,7 @@ class DriveRecord:
         and the other drive's setpoint ``x_anchor``, N (zeros without joints).
     trips : tuple of Trip
         The drive's trips (`flexgantry_ros.core.machine.protection`; empty for an undisturbed run). After a trip
-        the drive holds where it stopped; the stop of the experiment that follows in the node suite (the
-        trajectory generator's ``stopped`` phase) is not part of the drive.
+        the drive holds where it stopped.
     """
 
     frame_ends_ns: NDArray[np.int64]
@@ -124,8 +131,8 @@ def setpoint_margin_ns(drives: Mapping[str, DriveEmulatorParams]) -> int:
     return max(seconds_to_ns(p.ground_truth_period) + 2 * seconds_to_ns(p.publish_period) for p in drives.values())
 
 
-def simulate_y_drive(params: DriveEmulatorParams, setpoints: Mapping[str, StampedSeries], until_ns: int
-                     ) -> DriveRecord:
+def simulate_y_drive(params: DriveEmulatorParams, setpoints: Mapping[str, StampedSeries], until_ns: int,
+                     partner_trips: Sequence[Trip] = ()) -> DriveRecord:
     """Run one Y drive_emulator from stamp 0 until the first ground-truth stamp at or after ``until_ns``.
 
     Parameters
@@ -138,17 +145,119 @@ def simulate_y_drive(params: DriveEmulatorParams, setpoints: Mapping[str, Stampe
         the joints' coupling spring and the skew's reference). Only read.
     until_ns : int
         Stamp up to which the drive's outputs are needed, ns.
+    partner_trips : sequence of Trip
+        The other Y drive's own trips, in stamp order: the drive learns of each once it has computed the frame
+        that ends at the trip's stamp (as the node from ``/diagnostics``, without delay), and trips at its next.
     """
     emulator = DriveEmulator(params, 0, setpoints)
     truth_ns = seconds_to_ns(params.publish_period) * params.ground_truth_every
-    frames = emulator.advance(-(-until_ns // truth_ns) * truth_ns)
-    joint_force = np.zeros(len(frames.stamps_ns))
+    pieces = []
+    for trip in partner_trips:
+        pieces.append(emulator.advance(trip.stamp_ns))
+        emulator.add_partner_trip(trip)
+    pieces.append(emulator.advance(-(-until_ns // truth_ns) * truth_ns))
+    stamps, measured, position, force = (np.concatenate([getattr(f, name) for f in pieces]) for name in
+                                         ("stamps_ns", "measured_position", "position", "force"))
+    truth = np.concatenate([f.ground_truth for f in pieces])
+    joint_force = np.zeros(len(stamps))
     if emulator.coupling_stiffness > 0.0 and params.partner_axis is not None:
-        anchor = setpoints[params.partner_axis].hermite_position(frames.stamps_ns)
-        joint_force = -emulator.coupling_stiffness * (frames.position - anchor)
-    truth = frames.ground_truth
-    return DriveRecord(frames.stamps_ns, frames.measured_position, frames.stamps_ns[truth], frames.position[truth],
-                       int(frames.saturated.sum()), frames.force, joint_force, frames.trips)
+        anchor = setpoints[params.partner_axis].hermite_position(stamps)
+        joint_force = -emulator.coupling_stiffness * (position - anchor)
+    return DriveRecord(stamps, measured, stamps[truth], position[truth],
+                       sum(int(f.saturated.sum()) for f in pieces), force, joint_force,
+                       tuple(trip for f in pieces for trip in f.trips))
+
+
+def first_trip(records: Mapping[str, DriveRecord]) -> Trip | None:
+    """The trip that stops the experiment: the Y drives' earliest own trip (not one taken over from the other
+    drive, nor a stop), of trips in the same frame the first of `Y_AXES`; None when no drive tripped."""
+    own = [trip for axis in Y_AXES for trip in records[axis].trips if trip.kind not in ("partner", "stop")]
+    return min(own, key=lambda trip: trip.stamp_ns, default=None)
+
+
+def publish(generator: TrajectoryGenerator, until_ns: int, stop: Trip | None = None) -> list[SetpointBatch]:
+    """What the trajectory generator publishes from where it is up to ``until_ns`` (ns), in order.
+
+    With ``stop``, the generator learns of that trip once it has published the setpoint at the trip's stamp (a
+    drive computes a frame once the setpoints reach its end) and stops the experiment there, as the node does
+    (`TrajectoryGenerator.stop` with `Trip.stop_reason`): a ``stopped`` phase, the setpoints held from then on.
+    """
+    batches = []
+    if stop is not None and generator.setpoints.stopped is None and stop.stamp_ns <= until_ns:
+        batches.append(generator.catch_up(stop.stamp_ns))
+        stopped = generator.stop(stop.stamp_ns, stop.stop_reason)
+        if stopped is not None and stopped.announce_now:
+            batches.append(SetpointBatch(np.empty(0, dtype=np.int64), np.empty((3, 0)), np.empty((3, 0)),
+                                         (stopped.event,), (0,)))
+    batches.append(generator.catch_up(until_ns))
+    return batches
+
+
+def setpoint_series(batches: Sequence[SetpointBatch]) -> dict[str, StampedSeries]:
+    """The setpoints the Y drives read (their own, the other's, the X slide's), by joint, from what the
+    generator published."""
+    stamps = np.concatenate([batch.stamps_ns for batch in batches])
+    positions = np.concatenate([batch.positions for batch in batches], axis=1)
+    velocities = np.concatenate([batch.velocities for batch in batches], axis=1)
+    efforts = np.zeros(len(stamps))
+    return {joint: _series(stamps, positions[i], velocities[i], efforts)
+            for i, joint in enumerate((*Y_DRIVE_NODES, "x3"))}
+
+
+#: Publishes a run from a fresh trajectory generator, stopped by the trip given (None: as planned): the generator and
+#: what it published, in order.
+Publisher = Callable[[Trip | None], tuple[TrajectoryGenerator, list[SetpointBatch]]]
+
+
+@dataclass(frozen=True)
+class GantryRun:
+    """What the trajectory generator and the Y drives published (`simulate_gantry`).
+
+    Attributes
+    ----------
+    generator : TrajectoryGenerator
+        The generator, where it stopped publishing.
+    batches : list of SetpointBatch
+        What it published, in order (setpoints and phase events).
+    records : mapping of str to DriveRecord
+        What the Y drives published, by axis.
+    stop : Trip or None
+        The trip that stopped the experiment (`first_trip`), None when it ran as planned.
+    """
+
+    generator: TrajectoryGenerator
+    batches: list[SetpointBatch]
+    records: Mapping[str, DriveRecord]
+    stop: Trip | None
+
+    @property
+    def events(self) -> list[PhaseEvent]:
+        """The phase events published, in order."""
+        return [event for batch in self.batches for event in batch.events]
+
+
+def simulate_gantry(publisher: Publisher, drives: Mapping[str, DriveEmulatorParams], until_ns: int) -> GantryRun:
+    """The trajectory generator and the Y drives as the suite runs them up to ``until_ns`` (ns), a trip included.
+
+    The run is published as planned and the drives run on it (`simulate_y_drive`); when one trips
+    (`first_trip`), it is published again stopped by that trip (``publisher(trip)``, `publish`) and the drives run
+    again, each learning of the other's own trips up to the stop: up to the trip's stamp the two runs are the same.
+    """
+    generator, batches = publisher(None)
+    setpoints = setpoint_series(batches)
+    records = {axis: simulate_y_drive(params, setpoints, until_ns) for axis, params in drives.items()}
+    stop = first_trip(records)
+    if stop is None:
+        return GantryRun(generator, batches, records, None)
+    generator, batches = publisher(stop)
+    setpoints = setpoint_series(batches)
+    stopped = {}
+    for axis, params in drives.items():
+        partner = records.get(params.partner_axis or "")
+        learnt = [trip for trip in (partner.trips if partner is not None else ())
+                  if trip.kind not in ("partner", "stop") and trip.stamp_ns <= stop.stamp_ns]
+        stopped[axis] = simulate_y_drive(params, setpoints, until_ns, learnt)
+    return GantryRun(generator, batches, stopped, stop)
 
 
 def laser_parameters(sections: Mapping[str, Any], seed: int) -> LaserInterferometerParams:
@@ -229,11 +338,16 @@ class SimulationResult:
         What the Y drives published ("y1", "y2"), with their motor and joint forces.
     completeness : Completeness
         What the phase events promised against what the calibration kept (complete for an undisturbed run).
+    result : CalibrationResult
+        The calibration's result as the node publishes it: its ``status`` (complete or partial), its ``summary``
+        (the message of ``/calibration/result``) and its ``document`` (the key/values).
     events : tuple of PhaseEvent
         The phase events the trajectory generator published.
     readings : LaserOutput
         What the laser published: ``kept_ns`` and ``yaw`` (with the drives' records, everything a recording of the
         run holds).
+    stop : Trip or None
+        The trip that stopped the experiment (see the module docstring), None when it ran as planned.
     """
 
     fit: PivotFit
@@ -248,8 +362,10 @@ class SimulationResult:
     machine_time: float
     drives: Mapping[str, DriveRecord]
     completeness: Completeness
+    result: CalibrationResult
     events: tuple[PhaseEvent, ...] = ()
     readings: LaserOutput | None = None
+    stop: Trip | None = None
 
 
 def simulate_pivot_experiment(
@@ -290,26 +406,26 @@ def simulate_pivot_experiment(
     trajectory = from_values(TrajectoryGeneratorParams, node_parameters(design, TRAJECTORY_NODE), TRAJECTORY_NODE)
     if trajectory.profile != "step":
         raise ConfigurationError(f"{design_file}: {TRAJECTORY_NODE} profile = {trajectory.profile!r}, expected 'step'")
-    generator = TrajectoryGenerator(trajectory, 0)
-    end_ns = generator.end_ns
+    end_ns = TrajectoryGenerator(trajectory, 0).end_ns
 
     drives = y_drive_parameters(emulated, seeds)
     # Setpoints past the last frame any drive computes, so every position tick lies between two samples.
     margin_ns = setpoint_margin_ns(drives)
-    published = generator.catch_up(end_ns + margin_ns + generator.grid_ns)
-    stamps, positions, velocities = published.stamps_ns, published.positions, published.velocities
-    efforts = np.zeros(len(stamps))
-    x3_setpoints = _series(stamps, positions[2], velocities[2], efforts)
-    setpoints = {axis: _series(stamps, positions[i], velocities[i], efforts) for i, axis in enumerate(Y_DRIVE_NODES)}
-    records = {axis: simulate_y_drive(drives[axis], {**setpoints, "x3": x3_setpoints}, end_ns) for axis in drives}
+
+    def publisher(stop: Trip | None) -> tuple[TrajectoryGenerator, list[SetpointBatch]]:
+        generator = TrajectoryGenerator(trajectory, 0)
+        return generator, publish(generator, end_ns + margin_ns + generator.grid_ns, stop)
+
+    gantry = simulate_gantry(publisher, drives, end_ns)
+    records = gantry.records
 
     laser = LaserEmulator(laser_parameters(emulated, seeds["laser"]), 0, ground_truth(records))
     readings = laser.catch_up(end_ns)
 
     params = from_values(CalibrationParams, node_parameters(design, CALIBRATION_NODE), CALIBRATION_NODE)
     # The calibration node's own run, fed with everything the run published; its result: whole dwells only, marked
-    # complete or partial.
-    run, progress = calibrate(params, published.events, records, readings.kept_ns, readings.yaw)
+    # complete or partial (a stopped experiment: partial, saying where and why it stopped).
+    run, progress = calibrate(params, gantry.events, records, readings.kept_ns, readings.yaw)
     result = progress.result if progress.result is not None else run.finish()
     if result.fit is None:
         raise CalibrationError(str(result.error))
@@ -326,8 +442,10 @@ def simulate_pivot_experiment(
         machine_time=end_ns / 1e9,
         drives=MappingProxyType(records),
         completeness=run.completeness(),
-        events=tuple(published.events),
+        result=result,
+        events=tuple(gantry.events),
         readings=readings,
+        stop=gantry.stop,
     )
 
 

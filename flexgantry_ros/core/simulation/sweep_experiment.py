@@ -14,6 +14,10 @@
   parameter): after the first pass the table from its statistics and the identified p1, at the end the statistics
   of both.
 
+A protection trip stops the sweep as in Section 5.1 (`~flexgantry_ros.core.simulation.pivot_experiment`):
+in the first pass no table and no second pass follow, and the simulation raises the calibration's message; in the
+second, the result is partial and says where and why the testbench stopped.
+
 With ``directional=True`` (beyond the paper) the calibration runs with ``correction_mode: directional``: it builds the
 direction-dependent correction of the first pass (`flexgantry_ros.core.calibration.angular.directional_correction`)
 and the second pass runs with it; the first pass is the same as without.
@@ -34,24 +38,25 @@ from flexgantry_ros.core.calibration.angular import SweepCalibration, SweepPass
 from flexgantry_ros.core.calibration.correction import Correction
 from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CalibrationParams
 from flexgantry_ros.core.calibration.pivot import PivotSampleSelector
-from flexgantry_ros.core.calibration.run import Progress
+from flexgantry_ros.core.calibration.run import CalibrationResult, Progress
 from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
 from flexgantry_ros.core.io.params_files import PathLike, load_params_files, node_parameters
 from flexgantry_ros.core.machine.laser import LaserEmulator, LaserOutput, laser_from_parameters
+from flexgantry_ros.core.machine.protection import Trip
 from flexgantry_ros.core.parameters import from_values
 from flexgantry_ros.core.protocols.generator import SetpointBatch, TrajectoryGenerator, TrajectoryGeneratorParams
 from flexgantry_ros.core.protocols.schedule import PhaseEvent
 from flexgantry_ros.core.seeds import source_seeds
 from flexgantry_ros.core.simulation.pivot_experiment import (
     TRAJECTORY_NODE,
-    Y_DRIVE_NODES,
     DriveRecord,
-    _series,
+    GantryRun,
     calibrate,
     ground_truth,
     laser_parameters,
+    publish,
     setpoint_margin_ns,
-    simulate_y_drive,
+    simulate_gantry,
     y_drive_parameters,
 )
 
@@ -85,6 +90,9 @@ class SweepSimulationResult:
         The phase events the trajectory generator published, both passes.
     readings : LaserOutput or None
         The laser's readings over the whole run.
+    result : CalibrationResult or None
+        The calibration's result as the node publishes it (``status``, ``summary``, ``document``): partial when a
+        trip stopped the second pass (`flexgantry_ros.core.simulation.pivot_experiment`).
     """
 
     passes: tuple[SweepPass, ...]
@@ -98,6 +106,7 @@ class SweepSimulationResult:
     wall_time: float = 0.0
     events: tuple[PhaseEvent, ...] = field(default=(), repr=False)
     readings: LaserOutput | None = field(default=None, repr=False)
+    result: CalibrationResult | None = field(default=None, repr=False)
 
 
 def simulate_sweep_experiment(
@@ -154,53 +163,62 @@ def simulate_sweep_experiment(
         from_values(CalibrationParams, node_parameters(design, CALIBRATION_NODE), CALIBRATION_NODE), p1=p1,
         correction_mode="directional" if directional else "bidirectional")
     margin_ns = setpoint_margin_ns(drives)
-    published: list[SetpointBatch] = []
+    # What the generator was asked to publish so far: up to a stamp, after taking a table (the second pass's).
+    steps: list[tuple[int, Correction | None]] = []
 
-    def run(until_ns: int, setpoint_end_ns: int) -> tuple[dict[str, DriveRecord], Progress, PivotSampleSelector,
-                                                           Mapping[int, float], LaserOutput]:
-        """Drives, laser and selection from the start up to ``until_ns``; setpoints published up to the other."""
-        published.append(generator.catch_up(setpoint_end_ns + generator.grid_ns))
-        stamps = np.concatenate([batch.stamps_ns for batch in published])
-        positions = np.concatenate([batch.positions for batch in published], axis=1)
-        velocities = np.concatenate([batch.velocities for batch in published], axis=1)
-        efforts = np.zeros(len(stamps))
-        series = {axis: _series(stamps, positions[i], velocities[i], efforts) for i, axis in enumerate(Y_DRIVE_NODES)}
-        x3 = _series(stamps, positions[2], velocities[2], efforts)
-        records = {axis: simulate_y_drive(drives[axis], {**series, "x3": x3}, until_ns) for axis in drives}
-        readings = LaserEmulator(laser_p, 0, ground_truth(records)).catch_up(until_ns)
+    def publisher(stop: Trip | None) -> tuple[TrajectoryGenerator, list[SetpointBatch]]:
+        replayed = TrajectoryGenerator(trajectory, 0)
+        batches: list[SetpointBatch] = []
+        for until_ns, table in steps:
+            if table is not None:
+                replayed.accept_table(table)
+            batches += publish(replayed, until_ns, stop)
+        return replayed, batches
+
+    def run(until_ns: int, setpoint_end_ns: int, table: Correction | None = None
+            ) -> tuple[GantryRun, Progress, PivotSampleSelector, Mapping[int, float], LaserOutput]:
+        """Generator, drives, laser and selection from the start up to ``until_ns``; setpoints published up to the
+        other, after taking ``table``."""
+        steps.append((setpoint_end_ns + generator.grid_ns, table))
+        gantry = simulate_gantry(publisher, drives, until_ns)
+        readings = LaserEmulator(laser_p, 0, ground_truth(gantry.records)).catch_up(until_ns)
         clean = laser_from_parameters(quiet_p).measure(*readings.true_positions) - laser_p.mounting_offset
-        events = [event for batch in published for event in batch.events]
-        calibration, progress = calibrate(params, events, records, readings.kept_ns, readings.yaw)
-        return records, progress, calibration.selector, dict(zip(readings.stamps_ns.tolist(), clean.tolist(),
-                                                                 strict=True)), readings
+        calibration, progress = calibrate(params, gantry.events, gantry.records, readings.kept_ns, readings.yaw)
+        return gantry, progress, calibration.selector, dict(zip(readings.stamps_ns.tolist(), clean.tolist(),
+                                                                strict=True)), readings
 
-    def evaluate(selector: PivotSampleSelector, phi: ArrayLike, pass_index: int,
+    def evaluate(selector: PivotSampleSelector, events: Sequence[PhaseEvent], phi: ArrayLike, pass_index: int,
                  exclude: Collection[int] = ()) -> SweepPass:
-        """A pass evaluated from the calibration's kept samples with the yaw ``phi`` (one per sample, rad), without
-        the dwells ``exclude``."""
+        """A pass of the experiment of ``events`` evaluated from the calibration's kept samples with the yaw ``phi``
+        (one per sample, rad), without the dwells ``exclude``."""
         samples = selector.samples
         calibration = SweepCalibration(params.min_runs)
-        calibration.add_events(generator.events)
+        calibration.add_events(events)
         calibration.add_samples(samples.stamps_ns, phi, samples.dwell_index)
         return calibration.evaluate(pass_index, exclude)
 
-    def true_means(selector: PivotSampleSelector, clean: Mapping[int, float], pass_index: int) -> NDArray[np.float64]:
-        return evaluate(selector, [clean[s] for s in selector.samples.stamps_ns.tolist()], pass_index).statistics.mean
+    def true_means(gantry: GantryRun, selector: PivotSampleSelector, clean: Mapping[int, float], pass_index: int
+                   ) -> NDArray[np.float64]:
+        phi = [clean[s] for s in selector.samples.stamps_ns.tolist()]
+        return evaluate(selector, gantry.generator.events, phi, pass_index).statistics.mean
 
     first_end = generator.setpoints.boundaries_ns[1] if passes > 1 else generator.end_ns
-    records, progress, selector, clean, readings = run(first_end,
-                                                       first_end if passes > 1 else generator.end_ns + margin_ns)
+    gantry, progress, selector, clean, readings = run(first_end,
+                                                      first_end if passes > 1 else generator.end_ns + margin_ns)
+    if gantry.stop is not None:
+        # Stopped in the first pass: no corrected pass follows; the calibration's result says why.
+        stopped = progress.result
+        raise CalibrationError(stopped.summary if stopped is not None else gantry.stop.stop_reason)
     # The node builds the table once the first pass is decided (or, with one pass, at the end).
     if progress.table is None or progress.table.table is None:
         raise CalibrationError(progress.table.message if progress.table is not None else
                                "no correction table: the first pass was not decided")
     table = progress.table.table
-    true_curve = true_means(selector, clean, 0)
+    true_curve = true_means(gantry, selector, clean, 0)
     true_corrected = np.full(len(true_curve), np.nan)
     if passes > 1:
-        generator.accept_table(table)
-        records, progress, selector, clean, readings = run(generator.end_ns, generator.end_ns + margin_ns)
-        true_corrected = true_means(selector, clean, passes - 1)
+        gantry, progress, selector, clean, readings = run(generator.end_ns, generator.end_ns + margin_ns, table)
+        true_corrected = true_means(gantry, selector, clean, passes - 1)
     result = progress.result
     if result is None or result.error is not None:
         raise CalibrationError(result.error if result is not None else "the sweep did not reach its end")
@@ -212,8 +230,9 @@ def simulate_sweep_experiment(
         p1=p1,
         configuration=params.configuration,
         seed=seed,
-        drives=MappingProxyType(records),
+        drives=MappingProxyType(gantry.records),
         wall_time=time.perf_counter() - started,
-        events=tuple(generator.events),
+        events=tuple(gantry.events),
         readings=readings,
+        result=result,
     )
