@@ -4,17 +4,24 @@ trips, ground-truth decimation, and that how a run is split into calls does not 
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
+from flexgantry_ros.core import testbench as suite_graph
 from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.interfaces import GANTRY_JOINTS
+from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
 from flexgantry_ros.core.machine.drive_emulator import DriveEmulator, DriveEmulatorParams, DriveFrames
 from flexgantry_ros.core.machine.joints import bridge_yaw_stiffness, max_x_rel
+from flexgantry_ros.core.machine.laser import LaserInterferometerParams
 from flexgantry_ros.core.machine.protection import Trip
 from flexgantry_ros.core.parameters import from_values, specs
 from flexgantry_ros.core.timeseries import StampedSeries
+
+CONFIG = Path(__file__).resolve().parents[2] / "config"
 
 FRAME_NS = 50_000_000  # the default publish_period, 0.05 s
 Y1 = from_values(DriveEmulatorParams, {"axis": "y1", "truth.encoder_accuracy": 0.0})
@@ -161,3 +168,17 @@ def test_a_drive_needs_the_setpoint_series_of_every_joint_it_reads() -> None:
         DriveEmulator(Y1, 0, setpoints(("y1", "x3")))
     with pytest.raises(ConfigurationError, match="frame_period"):
         DriveEmulator(dataclasses.replace(Y1, position_period=0.03), 0, setpoints())
+
+
+@pytest.mark.fault("results")
+@pytest.mark.parametrize("run_seed", [0, 5])
+def test_a_node_given_no_seed_draws_the_noise_the_runner_gives_it_for_its_testbench_seed(run_seed: int) -> None:
+    """Issue 25: by hand, without the per-node seeds the runner passes, the nodes drew other noise (seed 0 each)."""
+    bench = suite_graph.testbench(CONFIG / "1a.yaml", CONFIG / "1a_truth.yaml", "1a", run_seed)
+    for label, schema in [*((axis, DriveEmulatorParams) for axis in GANTRY_JOINTS),
+                          ("laser_interferometer", LaserInterferometerParams)]:
+        node = bench.node(label)
+        values = node_parameters(load_params_files(node.params_files), node.fqn)
+        by_hand = from_values(schema, {**values, **({"testbench_seed": run_seed} if run_seed else {})}, node.fqn)
+        seed = by_hand.encoder_seed if isinstance(by_hand, DriveEmulatorParams) else by_hand.noise_seed
+        assert seed == node.overrides["seed"], label

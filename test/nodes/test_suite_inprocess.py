@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -24,10 +25,15 @@ CLOCK = ClockOptions(clock_step=0.1, lag=0.5, autostart=True)
 
 def run_suite(ros: Ros, output_dir: Path, seeds: dict[str, int], timeout: float = 30.0,
               profile: dict[str, Any] = SHORT_PROFILE, drives: dict[str, dict[str, Any]] | None = None,
-              level: int = 0) -> dict[str, str]:
+              level: int = 0, by_hand: bool = False) -> dict[str, str]:
     """Build every node of the 1a testbench in ``ros``'s context, start the clock once all streams are matched,
-    return the result (whose level must be ``level``); ``drives`` gives further parameters of drives by axis."""
+    return the result (whose level must be ``level``); ``drives`` gives further parameters of drives by axis;
+    ``by_hand``: without the seeds the runner gives (each node with its params files, as ``ros2 run`` starts it)."""
     bench = config_testbench("1a", output_dir=output_dir, clock=CLOCK)
+    if by_hand:
+        bench = dataclasses.replace(bench, nodes=tuple(
+            dataclasses.replace(node, overrides={k: v for k, v in node.overrides.items() if k != "seed"})
+            for node in bench.nodes))
     extra = {label: {"seed": seed, **(drives or {}).get(label, {})} for label, seed in seeds.items()}
     extra["trajectory_generator"] = profile
     calibration = start_suite(ros, bench, extra)["calibration"]
@@ -59,10 +65,10 @@ def test_short_experiment_identifies_d_g_near_the_truth(ros: Ros, tmp_path: Path
     assert list((tmp_path / "results").glob("*.yaml"))
 
 
-def _run_fresh(tmp_path: Path, seeds: dict[str, int]) -> str:
+def _run_fresh(tmp_path: Path, seeds: dict[str, int], by_hand: bool = False) -> str:
     harness = Ros()
     try:
-        return run_suite(harness, tmp_path, seeds)["pivot_distance_m"]
+        return run_suite(harness, tmp_path, seeds, by_hand=by_hand)["pivot_distance_m"]
     finally:
         harness.close()
 
@@ -73,6 +79,15 @@ def test_same_seeds_give_the_same_d_g(tmp_path: Path) -> None:
     assert first == second  # as printed by repr: bit for bit
     # The seeds do reach the noise sources: another laser seed gives another d_G.
     assert float(_run_fresh(tmp_path / "c", {**SEEDS, "laser_interferometer": 15})) != float(first)
+
+
+@pytest.mark.fault("results")
+def test_nodes_started_by_hand_without_seeds_give_the_runners_result_of_seed_0(tmp_path: Path) -> None:
+    """Issue 25: started by hand (each node with its params files, no seed) the nodes drew their noise with seed 0
+    each, and the result was not the main job's. Now a node's ``seed`` defaults to its source's seed of
+    ``testbench_seed`` 0, which the runner gives for its default run seed 0."""
+    runner = _run_fresh(tmp_path / "runner", {})
+    assert _run_fresh(tmp_path / "by_hand", {}, by_hand=True) == runner  # bit for bit
 
 
 @pytest.mark.fault("protections")

@@ -43,6 +43,7 @@ from flexgantry_ros.core.machine.encoder import EncoderParams, LinearEncoder
 from flexgantry_ros.core.machine.joints import SPRING_STEEL_ALLOWABLE_STRESS, bridge_yaw_stiffness, max_x_rel
 from flexgantry_ros.core.machine.protection import DriveProtection, ProtectionParams, Trip
 from flexgantry_ros.core.parameters import param
+from flexgantry_ros.core.seeds import FROM_TESTBENCH, node_seed
 from flexgantry_ros.core.timeseries import StampedSeries, grid_points_ns, seconds_to_ns
 
 #: Granularity of the X-slide position used for the Y drives' mass share (m): each value is one discretisation.
@@ -76,7 +77,10 @@ class DriveEmulatorParams:
     ground_truth_period: float = param(0.1, "period of ground_truth, a whole multiple of publish_period", "s",
                                        1.0e-3, 10.0)
     initial_position: float = param(0.0, "true position at start", "m", -2.0, 2.0)
-    seed: int = param(0, "seed of the encoder's error curve", "", 0, 2**31 - 1)
+    seed: int = param(FROM_TESTBENCH, "seed of the encoder's error curve; -1: the axis's seed of testbench_seed, "
+                                      "as flexgantry-experiment gives it", "", FROM_TESTBENCH, 2**31 - 1)
+    testbench_seed: int = param(0, "run seed (flexgantry-experiment --seed) that a seed of -1 is derived from", "",
+                                0, 2**31 - 1)
     mass: float = param(10.0, "the axis's own moving mass (Y: carriage and motor; X: slide)", "kg", 0.01, 1000.0)
     bridge_mass: float = param(0.0, "Y axes: mass of the bridge plate, half carried by each Y drive", "kg", 0.0,
                                1000.0)
@@ -212,6 +216,11 @@ class DriveEmulatorParams:
         except (JointModelError, OSError) as exc:
             raise ConfigurationError(f"the joints' skew limit cannot be computed: {exc}") from exc
 
+    @property
+    def encoder_seed(self) -> int:
+        """The seed of the encoder's error curve (`flexgantry_ros.core.seeds.node_seed` of ``seed``)."""
+        return node_seed(self.seed, self.testbench_seed, self.axis)
+
     def encoder_params(self) -> EncoderParams:
         """The axis's scale (`EncoderParams`; raises its ConfigurationError)."""
         return EncoderParams(resolution=self.encoder_resolution, accuracy=self.encoder_accuracy,
@@ -304,7 +313,7 @@ class DriveEmulator:
             raise ValueError(f"drive {params.axis} reads the setpoints of {list(params.setpoint_joints)}; "
                              f"missing: {missing}")
         self.params = params
-        encoder = LinearEncoder(params.encoder_params(), np.random.default_rng(params.seed))
+        encoder = LinearEncoder(params.encoder_params(), np.random.default_rng(params.encoder_seed))
         drive = params.drive_params()
         self._model = DriveModel(drive, encoder, params.publish_period, params.initial_position)
         self._protection = DriveProtection(params.axis, params.protection_params())

@@ -24,6 +24,7 @@ from flexgantry_ros.core.errors import ConfigurationError, require
 from flexgantry_ros.core.interfaces import Y_AXES
 from flexgantry_ros.core.machine.guideway import TRAVEL_MAX, TRAVEL_MIN, GuidewayEmulator, GuidewayParams
 from flexgantry_ros.core.parameters import param
+from flexgantry_ros.core.seeds import FROM_TESTBENCH, node_seed
 from flexgantry_ros.core.timeseries import StampedSeries, grid_points_ns, seconds_to_ns
 
 
@@ -277,7 +278,10 @@ class LaserInterferometerParams:
     noise_std: float = param(LaserParams.noise_std, "short-term noise of one reading", "rad", 0.0, 1.0e-3)
     resolution: float = param(LaserParams.resolution, "angular resolution", "rad", 1.0e-12, 1.0e-3)
     frame_id: str = param("laser", "frame_id of the published readings")
-    seed: int = param(0, "seed of the noise", "", 0, 2**31 - 1)
+    seed: int = param(FROM_TESTBENCH, "seed of the noise; -1: the laser's seed of testbench_seed, as "
+                                      "flexgantry-experiment gives it", "", FROM_TESTBENCH, 2**31 - 1)
+    testbench_seed: int = param(0, "run seed (flexgantry-experiment --seed) that a seed of -1 is derived from", "",
+                                0, 2**31 - 1)
     pivot_distance: float = param(0.7096, _TRUTH + "effective pivot distance d_G", "m", 0.01, 10.0,
                                   name="truth.pivot_distance")
     yaw_jitter_std: float = param(BridgeTruth.yaw_jitter_std, _TRUTH + "structural yaw fluctuation the encoders do "
@@ -313,6 +317,11 @@ class LaserInterferometerParams:
     beam_seed: int = param(BeamInterruptions.seed, _TRUTH + "seed of the random beam interruptions", "", 0,
                            2**31 - 1, name="truth.beam.seed")
 
+    @property
+    def noise_seed(self) -> int:
+        """The seed of the noise (`flexgantry_ros.core.seeds.node_seed` of ``seed``)."""
+        return node_seed(self.seed, self.testbench_seed, "laser")
+
     def __post_init__(self) -> None:
         require(bool(np.isfinite(self.sample_period) and self.sample_period > 0), "sample_period",
                  self.sample_period, "an interval > 0 s")
@@ -341,9 +350,9 @@ class LaserInterferometerParams:
 
 
 def laser_from_parameters(params: LaserInterferometerParams) -> LaserInterferometer:
-    """The laser_interferometer node's measurement model: noise from ``params.seed``, the rails' shape from
+    """The laser_interferometer node's measurement model: noise from ``params.noise_seed``, the rails' shape from
     ``params.guideway_seed``."""
-    return LaserInterferometer(params.instrument(), params.truth(), np.random.default_rng(params.seed),
+    return LaserInterferometer(params.instrument(), params.truth(), np.random.default_rng(params.noise_seed),
                                params.guideway(), np.random.default_rng(params.guideway_seed), params.beam())
 
 
