@@ -2,7 +2,7 @@
 
 Usage::
 
-    python -m flexgantry_ros.cli.import_laser AXES_BAG LASER_CSV [--output BAG]
+    python -m flexgantry_ros.cli.import_laser AXES_BAG LASER_CSV [--output BAG] [--config 1a | --params design.yaml]
         [--time-column C] [--yaw-column C] [--delimiter D] [--decimal {.,,}] [--header-rows N]
         [--time-format {s,ms,us,ns,iso}] [--yaw-unit UNIT] [--min-overlap F]
         [--offset S | [--offset-range LOW HIGH] [--max-uncertainty S] [--model {auto,step,sweep}] [--knot-spacing M]]
@@ -23,12 +23,17 @@ out, as the calibration leaves them out, and counted in the first line printed; 
 stamp and different positions, or a non-finite one, are refused.
 Calibrate the new bag with ``python -m flexgantry_ros.cli.calibrate_bag``.
 
+The yaw read and the x_rel it is paired with must imply a d_G a machine of the design can have (the design file's
+``design.pivot_distance`` and ``plausibility.max_deviation``, of ``--config`` or ``--params`` as for calibrate_bag):
+a step experiment's export read in the wrong unit (µrad read as rad gives 1e-6 times the design) is refused, and
+the message names the ``--yaw-unit`` that fits.
+
 The offset is refused when the data do not determine it (the records do not overlap, the yaw does not follow the
 model, several offsets fit about equally well, or every offset searched about as well, as for a sweep of one pass,
 the uncertainty is above ``--max-uncertainty``); the message says why and what would help.
 
 Exit code: 0 the bag is written; 2 bad arguments, an export or bag that cannot be read (one ``error:`` line naming
-the file and, for the export, the line), or an offset refused.
+the file and, for the export, the line), an offset refused, or a yaw that implies no plausible d_G.
 """
 
 from __future__ import annotations
@@ -39,6 +44,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+import yaml
+
 from flexgantry_ros.core.calibration.clock_offset import (
     MODEL_FORMULAS,
     MODELS,
@@ -48,6 +55,7 @@ from flexgantry_ros.core.calibration.clock_offset import (
     check_offset,
     estimate_clock_offset,
 )
+from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CalibrationParams
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.io.bags import BagError, new_bag_path
 from flexgantry_ros.core.io.laser_import import (
@@ -57,7 +65,11 @@ from flexgantry_ros.core.io.laser_import import (
     axes_record,
     merge_laser_into_bag,
     read_laser_csv,
+    yaw_unit_problem,
 )
+from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
+from flexgantry_ros.core.paper import CONFIGURATIONS
+from flexgantry_ros.core.parameters import from_values
 from flexgantry_ros.core.timeseries import NS_PER_S
 
 #: Exit codes (module docstring).
@@ -70,6 +82,11 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("bag", type=Path, help="the bag of the axes (/y1/joint_states, /y2/joint_states, ...)")
     parser.add_argument("csv", type=Path, help="the laser's export")
     parser.add_argument("--output", type=Path, help="the new bag (must not exist; default <bag>_laser beside it)")
+    design = parser.add_mutually_exclusive_group()
+    design.add_argument("--config", choices=CONFIGURATIONS, default="1a",
+                        help="paper configuration whose installed design params file gives the d_G the data must "
+                             "imply (default 1a)")
+    design.add_argument("--params", type=Path, help="your own design params file (the calibration node's)")
     default = LaserCsvFormat()
     parser.add_argument("--time-column", default=default.time_column,
                         help="column of the time: a 1-based number or a header name (default 1)")
@@ -108,7 +125,24 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         parser.error("--offset gives the offset, --offset-range searches for it: give one of them")
     if args.delimiter == "tab":
         args.delimiter = "\t"
+    if args.params is not None and not args.params.is_file():
+        parser.error(f"--params: no such file {args.params}")
     return args
+
+
+def design_params(args: argparse.Namespace) -> CalibrationParams:
+    """The calibration's parameters of the design file (``--params``, else ``--config``'s installed one)."""
+    if args.params is not None:
+        path = args.params
+    else:
+        from flexgantry_ros.bringup.processes import package_share
+
+        path = package_share() / "config" / f"{args.config}.yaml"
+    try:
+        sections = load_params_files([path])
+    except (OSError, ValueError, yaml.YAMLError) as exc:  # unreadable, not UTF-8, not YAML
+        raise ConfigurationError(f"cannot use the params file {path}: {exc}") from exc
+    return from_values(CalibrationParams, node_parameters(sections, CALIBRATION_NODE), CALIBRATION_NODE)
 
 
 def _error(exc: BaseException) -> str:
@@ -148,6 +182,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             min_overlap=args.min_overlap, max_uncertainty=args.max_uncertainty, model=args.model,
             knot_spacing=args.knot_spacing,
             offset_range=None if args.offset_range is None else (args.offset_range[0], args.offset_range[1]))
+        design = design_params(args)
         laser = read_laser_csv(args.csv, fmt)
         axes = axes_record(args.bag)
         print(f"{args.csv}: {len(laser.stamps_ns)} readings; {args.bag}: {len(axes.stamps_ns[0])} and "
@@ -163,6 +198,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             estimate = estimate_clock_offset(laser.stamps_ns, laser.yaw, axes, options)
             offset_ns = estimate.offset_ns
             print(describe(estimate))
+        problem = yaw_unit_problem(laser, axes, offset_ns, fmt.yaw_unit, design)
+        if problem is not None:
+            raise ConfigurationError(problem)
         out = args.output if args.output is not None else new_bag_path(args.bag.parent, f"{args.bag.name}_laser")
         written = merge_laser_into_bag(args.bag, laser, offset_ns, out)
     except (ConfigurationError, OffsetUndetermined, BagError, FileExistsError, OSError) as exc:

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from test_bag_calibration import T0, write_bag
 from test_pivot_calibration import S, Streams
 from test_pivot_calibration import streams as small_streams
@@ -444,3 +445,50 @@ def test_the_default_output_is_a_new_bag_beside_the_axes_one(run: SimulationResu
     # The readings are received at their stamps.
     assert all(m.t_ns == stamp_to_ns(m.message.header.stamp)
                for m in bags.read_messages(recorded["tmp"] / "default_laser", [YAW_TOPIC]))
+
+
+@pytest.mark.fault("implausible")
+def test_an_export_in_urad_read_as_rad_is_refused_naming_the_unit_option(
+        run: SimulationResult, recorded: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 25: the export in µrad with --yaw-unit left at rad was merged (exit 0), and calibrate_bag then gave d_G
+    = 7.16e-07 m, complete. Now refused before the bag is written: one line with the d_G implied and the unit that
+    fits."""
+    csv_path = recorded["tmp"] / "urad.csv"
+    fmt = write_iso_csv(csv_path, *laser_clock(run, jitter_ns=0))
+    merged = recorded["tmp"] / "merged_urad_as_rad"
+    code, out, err = run_command([str(recorded["axes"]), str(csv_path), "--output", str(merged),
+                                  *format_args(dataclasses.replace(fmt, yaw_unit="rad"))], capsys)
+    assert code == command.EXIT_REFUSED and not merged.exists(), out + err
+    (line,) = err.splitlines()
+    assert line.startswith(f"error: {csv_path}: the yaw read in rad (--yaw-unit rad) and the axes' x_rel imply an "
+                           "implausible d_G: identified d_G = 7.1"), line
+    assert "from the design 0.7096 m: expected within 25% of it (plausibility.max_deviation)" in line
+    assert "is --yaw-unit the export's unit; with --yaw-unit urad it gives d_G = 0.7157" in line
+    assert line.endswith(" m?")
+    # Read in its unit it is merged (the test above), also with a design file given.
+    code, out, err = run_command([str(recorded["axes"]), str(csv_path), "--output", str(merged), "--params",
+                                  str(CONFIG / "1a.yaml"), *format_args(fmt)], capsys)
+    assert code == 0 and merged.exists(), out + err
+
+
+@pytest.mark.fault("implausible")
+def test_a_bag_whose_yaw_is_in_urad_gives_an_error_not_a_complete_d_g(
+        run: SimulationResult, recorded: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 25: such a bag (merged before the import checked the unit) gave exit 0, status complete, d_G =
+    7.16e-07 m. The calibration's plausibility gate makes it an error that says what was expected."""
+    from flexgantry_ros.cli import calibrate_bag
+
+    assert run.readings is not None
+    bag = recorded["tmp"] / "urad_as_rad"
+    write_bag(bag, dataclasses.replace(streams(run), yaw=(run.readings.kept_ns, run.readings.yaw * 1e6)))
+    out_dir = recorded["tmp"] / "urad_results"
+    code = calibrate_bag.main([str(bag), "--output-dir", str(out_dir)])
+    out, _ = capsys.readouterr()
+    assert code == calibrate_bag.EXIT_FAILED, out
+    (file,) = out_dir.glob("pivot_distance_1a_*.yaml")
+    document = yaml.safe_load(file.read_text(encoding="utf-8"))
+    assert document["status"] == "error"
+    assert document["pivot_distance_m"] == pytest.approx(run.fit.pivot_distance * 1e-6, rel=1e-9)
+    assert document["error"].startswith(f"identified d_G = {document['pivot_distance_m']:.6g} m is -100.0% from the "
+                                        "design 0.7096 m: expected within 25% of it (plausibility.max_deviation)")
+    assert "calibration failed: identified d_G" in out

@@ -16,6 +16,7 @@ from flexgantry_ros.core.calibration.pivot_fit import (
     DEFAULT_MIN_DISTINCT,
 )
 from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.machine.laser import LaserParams
 from flexgantry_ros.core.parameters import param
 from flexgantry_ros.core.protocols.schedule import PROFILES
 
@@ -51,6 +52,14 @@ class CalibrationParams:
     yaw_period : float
         Interval of the laser's readings, s: a dwell's window of length W must give at least floor(W / period)
         samples, or the result is partial. 0: unknown (only dwells without any sample count as missing).
+    yaw_noise : float
+        The laser's stated short-term noise of one reading (its data sheet, the design file's
+        ``/laser_interferometer noise_std``), rad; 0: unknown (the residuals are not checked).
+    max_deviation : float
+        A d_G further than this fraction from `design_pivot_distance` is an error, not a result
+        (`flexgantry_ros.core.calibration.plausibility`).
+    max_residual_ratio : float
+        A fit whose mean absolute residual exceeds this many times `yaw_noise` is an error, not a result.
     output_dir : str
         Directory of the result files (never overwritten); not empty.
     p1 : float
@@ -58,6 +67,9 @@ class CalibrationParams:
         from `pivot_result_file`, else from the calibration's own Section 5.1 fit.
     pivot_result_file : str
         Section 5.2: a Section 5.1 result file of the calibration to take p1 from ("" for none).
+    allow_partial_pivot_result : bool
+        Section 5.2: take p1 from a partial Section 5.1 result (`pivot_result_file`, or the calibration's own fit);
+        the Section 5.2 result is then partial and says why. Without it only a complete one is taken.
     min_runs : int
         Section 5.2: fewest runs per target and direction (ISO 230-2 asks for 5).
     correction_mode : str
@@ -106,10 +118,28 @@ class CalibrationParams:
     yaw_period: float = param(0.1, "interval of the laser's readings: each dwell window of length W must give at "
                               "least floor(W / yaw_period) samples, or the result is partial; 0: unknown (only "
                               "dwells without any sample count as missing)", "s", 0.0, 10.0)
+    yaw_noise: float = param(LaserParams.noise_std, "the laser's stated short-term noise of one reading (its data "
+                             "sheet): a fit's mean absolute residual may be at most plausibility.max_residual_ratio "
+                             "times it; 0: unknown (not checked)", "rad", 0.0, 1.0e-3)
+    # Table 2's identified d_G lie within 1 % of the design, and the emulator warns of a truth more than 10 % from
+    # it as mistyped (PIVOT_DISTANCE_WARN_FRACTION). The bound is wider, 25 %: a machine the emulator runs without a
+    # truth file (0.7096 m) under design 1b (0.6004 m, 18 % off) still gives its d_G, while a yaw read in another
+    # unit (factors of 1e3 to 1e6) does not.
+    max_deviation: float = param(0.25, "a d_G further than this fraction from design.pivot_distance is an error, not "
+                                 "a result", "1", 1.0e-3, 10.0, name="plausibility.max_deviation")
+    # Table 2's mean errors are 1.9 to 3.3 times the design files' 0.25 urad noise (the structural yaw the
+    # encoders do not see adds to it); a yaw in the wrong unit or readings off their encoder samples give far more.
+    max_residual_ratio: float = param(20.0, "a fit whose mean absolute residual exceeds this many times yaw_noise is "
+                                      "an error, not a result", "1", 1.0, 1.0e6,
+                                      name="plausibility.max_residual_ratio")
     output_dir: str = param("~/.ros/flexgantry_ros/results", "directory of the result files (never overwritten)")
     p1: float = param(0.0, "sweep: identified slope dphi/dx_rel that converts the yaw into the correction; 0: take "
                       "it from pivot_result_file or this node's own Section 5.1 fit", "rad/m", 0.0, 100.0)
-    pivot_result_file: str = param("", "sweep: a Section 5.1 result file of this node to take p1 from")
+    pivot_result_file: str = param("", "sweep: a Section 5.1 result file of this node to take p1 from (its status must "
+                                   "be complete, or partial with allow_partial_pivot_result)")
+    allow_partial_pivot_result: bool = param(False, "sweep: take p1 from a partial Section 5.1 result (the file or "
+                                             "this node's own fit); the Section 5.2 result is then partial and says "
+                                             "why")
     min_runs: int = param(2, "sweep: fewest runs per target and direction (ISO 230-2 asks for 5)", "", 2, 1000)
     correction_mode: str = param("bidirectional", "sweep: bidirectional (the paper's one table for both directions) "
                                  "or directional (a table per approach direction, beyond the paper)",

@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 
 from flexgantry_ros.core.calibration.params import CalibrationParams
 from flexgantry_ros.core.calibration.pivot_fit import PivotFit, fit_pivot_distance
+from flexgantry_ros.core.calibration.plausibility import pivot_fit_problem
 from flexgantry_ros.core.errors import CalibrationError
 from flexgantry_ros.core.interfaces import ENCODER_TOPICS
 from flexgantry_ros.core.protocols.schedule import PhaseEvent
@@ -551,7 +552,8 @@ class PivotResult:
 
 def pivot_result(selector: PivotSampleSelector, dropped: Mapping[str, int],
                  problems: Sequence[str] = ()) -> PivotResult:
-    """Fit the selector's samples and build the result document, marked complete, partial or error.
+    """Fit the selector's samples and build the result document, marked complete, partial or error (also when
+    the fit gives a d_G no machine of the design can have: `pivot_fit_problem`).
 
     Parameters
     ----------
@@ -579,5 +581,12 @@ def pivot_result(selector: PivotSampleSelector, dropped: Mapping[str, int],
         mark_status(document, completeness, str(exc), problems)
         return PivotResult(document, None, str(exc))
     document.update(fit.to_dict())
+    # A d_G no machine of the design can have is an error whatever the data's completeness: its numbers stay in
+    # the document for a person to see, but no fit is handed on (no d_G published, no p1 for a sweep).
+    implausible = pivot_fit_problem(fit, params)
+    if implausible is not None:
+        document["error"] = implausible
+        mark_status(document, completeness, implausible, problems)
+        return PivotResult(document, None, implausible)
     mark_status(document, completeness, None, problems)
     return PivotResult(document, fit, None)

@@ -7,7 +7,10 @@ line that does not parse raises one `LaserExportError` naming the file, the line
 `flexgantry_ros.core.calibration.clock_offset.estimate_clock_offset` estimates the offset between the two clocks, and
 `merge_laser_into_bag` writes a new bag: every message of the axes' bag as it was, plus the readings on
 ``/laser_interferometer/yaw`` (geometry_msgs/Vector3Stamped, yaw in ``vector.z``, x and y NaN, as the
-laser_interferometer node publishes them), stamped and received at laser stamp + offset.
+laser_interferometer node publishes them), stamped and received at laser stamp + offset. Before that,
+`yaw_unit_problem` checks that the yaw and the x_rel it is paired with imply a d_G a machine of the design can have
+(`flexgantry_ros.core.calibration.plausibility`), so that a yaw read in the wrong unit is refused with the unit
+that fits.
 """
 
 from __future__ import annotations
@@ -25,7 +28,9 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from flexgantry_ros.core.calibration.clock_offset import AxesRecord
+from flexgantry_ros.core.calibration.clock_offset import AUTO_SWEEP_RATIO, AxesRecord
+from flexgantry_ros.core.calibration.params import CalibrationParams
+from flexgantry_ros.core.calibration.plausibility import pivot_distance_problem
 from flexgantry_ros.core.errors import ConfigurationError, require
 from flexgantry_ros.core.interfaces import ENCODER_TOPICS, Y_AXES, YAW_TOPIC
 from flexgantry_ros.core.io.bags import (
@@ -258,6 +263,52 @@ def axes_record(bag: str | Path) -> AxesRecord:
                            "clock offset needs the encoders of both Y drives")
     (t1, x1), (t2, x2) = (series[axis].arrays() for axis in Y_AXES)
     return AxesRecord((t1.copy(), t2.copy()), (x1[:, 0].copy(), x2[:, 0].copy()), dropped)
+
+
+def implied_pivot_distance(laser: LaserExport, axes: AxesRecord, offset_ns: int) -> float | None:
+    """The d_G (m) a step experiment's readings imply at a clock offset (ns): 1 / the slope of the yaw over
+    x_rel = x1 − x2 of the encoders, interpolated linearly at laser stamp + offset (Eq. 16-17).
+
+    None when the readings cannot say (fewer than three in the axes' record, or a record whose x_lin range exceeds
+    `AUTO_SWEEP_RATIO` times its x_rel range: a sweep, whose yaw follows x_lin, not x_rel).
+    """
+    (t1, t2), (x1, x2) = axes.stamps_ns, axes.positions
+    at = laser.stamps_ns + np.int64(offset_ns)
+    inside = (at >= max(t1[0], t2[0])) & (at <= min(t1[-1], t2[-1]))
+    if np.count_nonzero(inside) < 3:
+        return None
+    a = np.interp(at[inside], t1, x1)
+    b = np.interp(at[inside], t2, x2)
+    x_rel, x_lin = a - b, 0.5 * (a + b)
+    if not np.ptp(x_rel) > 0.0 or np.ptp(x_lin) > AUTO_SWEEP_RATIO * np.ptp(x_rel):
+        return None
+    slope = float(np.polyfit(x_rel, laser.yaw[inside], 1)[0])
+    return 1.0 / slope if slope != 0.0 else math.inf
+
+
+def yaw_unit_problem(laser: LaserExport, axes: AxesRecord, offset_ns: int, yaw_unit: str,
+                     params: CalibrationParams) -> str | None:
+    """Why the readings, read in ``yaw_unit`` (a key of `YAW_UNITS`) and paired with the axes' x_rel at
+    ``offset_ns``, cannot be a step experiment of the design ``params`` describe, or None.
+
+    The message gives the d_G implied (`implied_pivot_distance`), why it is implausible (`pivot_distance_problem`)
+    and the unit, if one does, with which the export gives a plausible d_G.
+    """
+    implied = implied_pivot_distance(laser, axes, offset_ns)
+    if implied is None:
+        return None
+    problem = pivot_distance_problem(implied, params) if implied > 0.0 else (
+        f"identified d_G = {implied:.6g} m is not > 0 (the yaw falls as x_rel grows)")
+    if problem is None:
+        return None
+    # The export's numbers in unit u are a yaw YAW_UNITS[u] / YAW_UNITS[yaw_unit] times the one read: d_G scales
+    # by the inverse.
+    fitting = [(unit, implied * YAW_UNITS[yaw_unit] / factor) for unit, factor in YAW_UNITS.items()
+               if implied > 0.0 and unit != yaw_unit and pivot_distance_problem(
+                   implied * YAW_UNITS[yaw_unit] / factor, params) is None]
+    hint = (f"; with --yaw-unit {fitting[0][0]} it gives d_G = {fitting[0][1]:.6g} m" if fitting else "")
+    return (f"{laser.path}: the yaw read in {yaw_unit} (--yaw-unit {yaw_unit}) and the axes' x_rel imply an "
+            f"implausible d_G: {problem}; is --yaw-unit the export's unit{hint}?")
 
 
 def merge_laser_into_bag(axes_bag: str | Path, laser: LaserExport, offset_ns: int, out: str | Path,
