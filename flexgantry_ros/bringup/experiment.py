@@ -37,7 +37,7 @@ from flexgantry_ros.bringup.processes import (
     raise_on_stop_signals,
     suite_environment,
 )
-from flexgantry_ros.core.calibration.angular import read_p1
+from flexgantry_ros.core.calibration.angular import read_pivot_result
 from flexgantry_ros.core.calibration.iso230 import Iso230Result
 from flexgantry_ros.core.clock import SimClockParams
 from flexgantry_ros.core.errors import CalibrationError
@@ -100,7 +100,11 @@ class RunOptions:
     sweep_file: Path | None = None
     """The Section 5.2 sweep's params file: set, the run is the sweep instead of the step profile."""
     p1: float = 0.0
-    """Section 5.2: the slope the calibration converts the yaw with, rad/m."""
+    """Section 5.2: the slope the calibration converts the yaw with, rad/m (0: from ``pivot_result``)."""
+    pivot_result: Path | None = None
+    """Section 5.2 alone: the Section 5.1 result file the calibration takes p1 from (its pivot_result_file)."""
+    allow_partial_pivot_result: bool = False
+    """Section 5.2: the calibration may take p1 from a partial Section 5.1 result (the 5.2 result is then partial)."""
     correction_mode: str = "bidirectional"
     """Section 5.2: the calibration's correction_mode (bidirectional: the paper's table; directional: one per
     approach direction)."""
@@ -163,6 +167,8 @@ def suite_of(opts: RunOptions) -> Testbench:
     def suite(clock: ClockOptions) -> Testbench:
         return testbench(opts.design, opts.truth, opts.configuration, opts.seed, sweep_file=opts.sweep_file,
                          p1=opts.p1, correction_mode=opts.correction_mode, machine_files=opts.machine_files,
+                         pivot_result_file="" if opts.pivot_result is None else str(opts.pivot_result),
+                         allow_partial_pivot_result=opts.allow_partial_pivot_result,
                          output_dir=opts.output_dir, clock=clock,
                          record=None if opts.record is None else Recording(opts.record, opts.record_storage))
 
@@ -653,7 +659,11 @@ def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path,
                              "(default)")
     p1 = parser.add_mutually_exclusive_group()
     p1.add_argument("--p1", type=float, help="Section 5.2 alone: the identified slope dphi/dx_rel, rad/m")
-    p1.add_argument("--pivot-result", type=Path, help="Section 5.2 alone: a Section 5.1 result file to take p1 from")
+    p1.add_argument("--pivot-result", type=Path, help="Section 5.2 alone: a Section 5.1 result file to take p1 from "
+                                                      "(complete, or partial with --allow-partial-pivot-result)")
+    parser.add_argument("--allow-partial-pivot-result", action="store_true",
+                        help="Section 5.2: take p1 from a partial Section 5.1 result (the --pivot-result file's); "
+                             "the Section 5.2 result is then partial and says why")
     a = parser.parse_args(argv)
     if a.section == "5.2" and a.p1 is None and a.pivot_result is None:
         parser.error("--section 5.2 needs p1: give --p1 or --pivot-result (or run both sections)")
@@ -671,6 +681,12 @@ def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path,
         problem = None if path is None or option == "--pivot-result" else params_file_problem(path)
         if problem is not None:
             parser.error(f"{option} {path}: {problem}")
+    p1_value = a.p1
+    if a.pivot_result is not None:
+        try:
+            p1_value = read_pivot_result(a.pivot_result, a.allow_partial_pivot_result).p1
+        except CalibrationError as exc:
+            parser.error(f"--pivot-result: {exc}")
     config_dir = package_share() / "config"
     design, installed_truth = configuration_files(config_dir, a.config)
     design = a.params or design
@@ -689,18 +705,13 @@ def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path,
                       clock_step=a.clock_step, lag=a.lag, output_dir=a.output_dir, timeout=a.timeout,
                       stall_timeout=a.stall_timeout, domain_id=a.domain_id,
                       progress=not a.no_progress, record=record, record_storage=a.record_storage,
-                      machine_files=tuple(a.machine))
+                      machine_files=tuple(a.machine),
+                      # The calibration reads the file itself, so that its result says what the file lacks.
+                      pivot_result=a.pivot_result.resolve() if a.section == "5.2" and a.pivot_result else None,
+                      allow_partial_pivot_result=a.allow_partial_pivot_result)
     sections = ["5.1", "5.2"] if a.section == "both" else [a.section]
     sweep_file = a.sweep or config_dir / SWEEP_FILE
-    return opts, sections, sweep_file, a.p1, a.pivot_result, CORRECTIONS[a.correction]
-
-
-def _p1_of(path: Path) -> float:
-    """p1 from a Section 5.1 result file (RuntimeError when it holds none)."""
-    try:
-        return read_p1(path)
-    except CalibrationError as exc:
-        raise RuntimeError(f"--pivot-result: {exc}") from None
+    return opts, sections, sweep_file, p1_value, a.pivot_result, CORRECTIONS[a.correction]
 
 
 def _report_run(outcome: RunResult, opts: RunOptions) -> None:
@@ -717,7 +728,8 @@ def run_sweep(opts: RunOptions, p1: float, sweep_file: Path, correction_mode: st
     from its file)."""
     suffix = "_sweep" + ("_directional" if correction_mode == "directional" else "")
     record = None if opts.record is None else opts.record.with_name(opts.record.name + suffix)
-    sweep_opts = dataclasses.replace(opts, sweep_file=sweep_file, p1=p1, record=record,
+    sweep_opts = dataclasses.replace(opts, sweep_file=sweep_file, p1=p1 if opts.pivot_result is None else 0.0,
+                                     record=record,
                                      correction_mode=correction_mode)
     outcome = run(sweep_opts)
     return outcome, yaml.safe_load(Path(outcome.result["result_file"]).read_text(encoding="utf-8"))
@@ -749,7 +761,7 @@ def sweep_figure(opts: RunOptions, runs: Mapping[str, tuple[RunResult, dict[str,
 def main(argv: Sequence[str] | None = None) -> int:
     raise_on_stop_signals()
     try:
-        opts, sections, sweep_file, p1, pivot_result, corrections = parse_args(argv)
+        opts, sections, sweep_file, p1, _, corrections = parse_args(argv)
         if "5.1" in sections:
             print(f"Section 5.1 experiment, configuration {opts.configuration}, seed {opts.seed}: "
                   f"{opts.design}" + (f" + {opts.truth}" if opts.truth else ""))
@@ -758,9 +770,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             _report_run(outcome, opts)
             p1 = float(outcome.result["p1_rad_per_m"])
         if "5.2" in sections:
-            if p1 is None:
-                assert pivot_result is not None  # parse_args requires one of them
-                p1 = _p1_of(pivot_result)
+            assert p1 is not None  # parse_args requires --p1 or --pivot-result, else 5.1 gave it
             runs: dict[str, tuple[RunResult, dict[str, Any]]] = {}
             for mode in corrections:
                 print(f"\nSection 5.2 experiment, configuration {opts.configuration}, seed {opts.seed}, "

@@ -3,7 +3,7 @@
 Usage::
 
     python -m flexgantry_ros.cli.calibrate_bag BAG [--config 1a | --params design.yaml] [--configuration LABEL]
-        [--p1 P1 | --pivot-result FILE] [--correction-mode bidirectional|directional]
+        [--p1 P1 | --pivot-result FILE] [--allow-partial-pivot-result] [--correction-mode bidirectional|directional]
         [--calibration pivot_distance] [--calibration angular_correction] [--dwells phases|positions]
         [--dwell-profile step|sweep] [--output-dir DIR] [--no-files]
 
@@ -19,7 +19,10 @@ result (``/calibration/result``), the command compares the two. Each result goes
 table of the first pass, written as CSV and YAML beside the result and compared with the table the node published
 (``/calibration/correction_table``). The table needs p1: ``--p1`` or ``--pivot-result`` (the node's ``p1`` and
 ``pivot_result_file`` parameters), else the params file's, else the bag's own Section 5.1 experiment before the
-sweep. ``--correction-mode directional`` (the node's ``correction_mode``) builds a table per approach direction, as
+sweep; a Section 5.1 result (the file's, or the bag's own) is taken only when complete, or partial with
+``--allow-partial-pivot-result`` (the node's ``allow_partial_pivot_result``: the Section 5.2 result is then partial
+and says why); a ``--pivot-result`` that cannot be read or is not complete is a bad argument. ``--correction-mode
+directional`` (the node's ``correction_mode``) builds a table per approach direction, as
 an online calibration with that mode did. A bag holding experiments of one kind gives the other calibration no
 result.
 
@@ -39,7 +42,8 @@ Exit code:
 - 0: every calibration succeeded on a complete bag;
 - 1: a calibration failed, or the bag cannot be read or holds none of the data needed (one ``error:`` line), or a
   result file cannot be written;
-- 2: bad arguments, or a params file that cannot be used;
+- 2: bad arguments (a ``--pivot-result`` that cannot be read or is not complete among them), or a params file that
+  cannot be used;
 - 3: every calibration gave a result, but a partial one (the warnings and the result say why): from what could be
   salvaged of a damaged bag, from a bag whose recorder stopped writing early (a full disk), or a result that
   marks itself partial (``status: partial``: dwells without their samples, an experiment stopped, or, with the
@@ -56,11 +60,12 @@ from pathlib import Path
 
 import yaml
 
+from flexgantry_ros.core.calibration.angular import read_pivot_result
 from flexgantry_ros.core.calibration.correction import Correction, DirectionalCorrection, write_correction_files
 from flexgantry_ros.core.calibration.dwell_detection import DWELL_SOURCES
 from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CORRECTION_MODES, CalibrationParams
 from flexgantry_ros.core.calibration.run import ANGULAR_EXPERIMENT, PIVOT_EXPERIMENT, correction_table_stem
-from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
 from flexgantry_ros.core.interfaces import PHASE_TOPIC
 from flexgantry_ros.core.io.bag_calibration import (
     CALIBRATIONS,
@@ -165,6 +170,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                     "yaw into the correction, rad/m (the node's p1 parameter)")
     p1.add_argument("--pivot-result", type=Path, metavar="FILE", help="angular_correction: a Section 5.1 result "
                     "file to take p1 from (the node's pivot_result_file parameter)")
+    parser.add_argument("--allow-partial-pivot-result", action="store_true",
+                        help="angular_correction: take p1 from a partial Section 5.1 result (the --pivot-result file's "
+                             "or the bag's own); the Section 5.2 result is then partial (the node's "
+                             "allow_partial_pivot_result)")
     parser.add_argument("--correction-mode", choices=CORRECTION_MODES,
                         help="angular_correction: bidirectional (the paper's table) or directional (a table per "
                              "approach direction); default: the params file's (the node's correction_mode)")
@@ -183,8 +192,13 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         parser.error(f"--params: no such file {args.params}")
     if args.p1 is not None and not (math.isfinite(args.p1) and args.p1 > 0.0):
         parser.error(f"--p1 = {args.p1}: expected a slope > 0 rad/m")
-    if args.pivot_result is not None and not args.pivot_result.is_file():
-        parser.error(f"--pivot-result: no such file {args.pivot_result}")
+    if args.pivot_result is not None:
+        if not args.pivot_result.is_file():
+            parser.error(f"--pivot-result: no such file {args.pivot_result}")
+        try:
+            read_pivot_result(args.pivot_result, args.allow_partial_pivot_result)
+        except CalibrationError as exc:
+            parser.error(f"--pivot-result: {exc}")
     return args
 
 
@@ -225,6 +239,8 @@ def _calibrate(args: argparse.Namespace) -> int:
                                           "pivot_result_file": str(args.pivot_result)}
         calibration = sections.setdefault(CALIBRATION_NODE, {})
         given = node_parameters(sections, CALIBRATION_NODE)
+        if args.allow_partial_pivot_result:
+            calibration["allow_partial_pivot_result"] = True
         if args.correction_mode is not None:
             calibration["correction_mode"] = args.correction_mode
         if args.dwells is not None:

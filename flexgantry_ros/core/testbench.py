@@ -286,6 +286,7 @@ def configuration_files(config_dir: str | os.PathLike[str], configuration: str) 
 
 def testbench(design: Path, truth: Path | None, configuration: str, seed: int = 0, *,
               sweep_file: Path | None = None, p1: float = 0.0, correction_mode: str = "bidirectional",
+              pivot_result_file: str = "", allow_partial_pivot_result: bool = False,
               machine_files: Sequence[Path] = (),
               output_dir: Path = DEFAULT_OUTPUT_DIR, clock: ClockOptions | None = None,
               record: Recording | None = None) -> Testbench:
@@ -303,7 +304,12 @@ def testbench(design: Path, truth: Path | None, configuration: str, seed: int = 
     sweep_file : Path, optional
         Section 5.2: the sweep's params file, read after the design file by every node; the run is the sweep.
     p1 : float
-        Section 5.2: the slope dphi/dx_rel (rad/m) the calibration converts the yaw with.
+        Section 5.2: the slope dphi/dx_rel (rad/m) the calibration converts the yaw with (0: from
+        ``pivot_result_file``).
+    pivot_result_file : str
+        Section 5.2: the Section 5.1 result file the calibration takes p1 from ("" for none).
+    allow_partial_pivot_result : bool
+        Section 5.2: the calibration may take p1 from a partial Section 5.1 result (its result is then partial).
     correction_mode : str
         Section 5.2: the calibration's ``correction_mode``, ``bidirectional`` (the paper's table) or
         ``directional`` (a table per approach direction).
@@ -323,7 +329,10 @@ def testbench(design: Path, truth: Path | None, configuration: str, seed: int = 
     seeds = source_seeds(seed)
     own: dict[str, dict[str, Any]] = {
         "calibration": {"output_dir": str(output_dir / "results"), "configuration": configuration,
-                        **({"p1": p1, "correction_mode": correction_mode} if sweep_file else {})},
+                        **({"p1": p1, "correction_mode": correction_mode} if sweep_file else {}),
+                        **({"pivot_result_file": pivot_result_file} if sweep_file and pivot_result_file else {}),
+                        **({"allow_partial_pivot_result": True} if sweep_file and allow_partial_pivot_result
+                           else {})},
     }
     if record is not None:
         own["recorder"] = {"output_dir": str(record.path.parent), "name": record.path.name,

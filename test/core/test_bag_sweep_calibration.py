@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from numpy.testing import assert_allclose
 from test_bag_calibration import run_command, write_bag
 from test_pivot_calibration import PARAMS, S, Streams, streams
@@ -78,7 +79,7 @@ def test_a_sweep_bag_gives_the_statistics_and_the_table_and_no_pivot_result(tmp_
 
 
 def test_the_bag_s_own_section_5_1_experiment_gives_p1_to_the_sweep_after_it(tmp_path: Path) -> None:
-    step = streams()
+    step = streams(loss=0.0)  # a complete Section 5.1 result: a partial one is built on only when allowed
     offset = step.events[-1].start_ns + 2 * S
     sweep = sweep_streams(offset)
     data = Streams(step.events + sweep.events,
@@ -122,7 +123,7 @@ def test_without_p1_the_result_says_how_to_give_it(tmp_path: Path, capsys: pytes
     assert not list((tmp_path / "results").glob("correction_table_*"))
     # Given a Section 5.1 result file, the command writes the table beside the result.
     pivot_file = tmp_path / "pivot.yaml"
-    pivot_file.write_text(f"p1_rad_per_m: {P1}\n")
+    pivot_file.write_text(f"status: complete\np1_rad_per_m: {P1}\n")
     code, out, err = run_command([str(tmp_path / "bag"), "--params", str(design), "--pivot-result", str(pivot_file),
                                   "--output-dir", str(tmp_path / "results")], capsys)
     assert code == 0, out + err
@@ -137,7 +138,9 @@ def test_an_unusable_pivot_result_file_is_named_in_the_result(tmp_path: Path) ->
     failed.write_text("error: too few levels\n")
     (result,) = calibrate_bag(tmp_path / "bag", [lambda: angular(0.0, str(failed))]).results
     assert result.table is None and result.error is not None
-    assert result.document["p1_source"].startswith(f"file {failed} (unusable: {failed}: no identified p1")
+    assert result.document["p1_source"].startswith(f"file {failed} (unusable: {failed}: a Section 5.1 result "
+                                                     "with status None: expected a complete one; its error: too few "
+                                                     "levels")
     assert any("parameter 'pivot_result_file'" in w and "too few levels" in w for w in result.warnings)
 
 
@@ -154,3 +157,31 @@ def test_invalid_sweep_parameters_are_refused_with_the_reason(values: dict[str, 
     with pytest.raises(ConfigurationError, match=match):
         AngularCorrectionFromBag.from_sections({"/calibration": values})
 
+
+
+@pytest.mark.fault("implausible")
+@pytest.mark.parametrize("content", ["partial", "error", "not yaml: [", "p1_rad_per_m: 1.4\n"])
+def test_a_pivot_result_that_is_not_complete_or_unreadable_is_a_bad_argument(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], content: str) -> None:
+    """Issue 25: a partial --pivot-result was built on (exit 0, complete); an unreadable one exited 1."""
+    write_bag(tmp_path / "bag", sweep_streams())
+    pivot_file = tmp_path / "pivot.yaml"
+    pivot_file.write_text(f"status: {content}\nmissing: [a dwell lacks samples]\np1_rad_per_m: {P1}\n"
+                          if content in ("partial", "error") else content)
+    design = tmp_path / "design.yaml"
+    design.write_text('/calibration:\n  ros__parameters:\n    configuration: "synthetic"\n')
+    argv = [str(tmp_path / "bag"), "--params", str(design), "--pivot-result", str(pivot_file), "--output-dir",
+            str(tmp_path / "results")]
+    with pytest.raises(SystemExit) as info:
+        run_command(argv, capsys)
+    assert info.value.code == 2
+    (line,) = capsys.readouterr().err.splitlines()[-1:]
+    assert line.startswith(f"calibrate_bag: error: --pivot-result: {pivot_file}: "), line
+    if content == "partial":
+        assert "the Section 5.1 result is partial (a dwell lacks samples): expected a complete one" in line
+        code, out, err = run_command([*argv, "--allow-partial-pivot-result"], capsys)
+        assert code == 3, out + err
+        (file,) = (tmp_path / "results").glob("angular_correction_synthetic_*.yaml")
+        document = yaml.safe_load(file.read_text(encoding="utf-8"))
+        assert document["status"] == "partial" and document["missing"] == [
+            f"p1 from a partial Section 5.1 result ({pivot_file}): a dwell lacks samples"]

@@ -238,7 +238,8 @@ def test_data_that_end_during_the_first_pass_give_no_table() -> None:
 def test_p1_comes_from_the_parameter_else_the_result_file_else_the_own_fit(source: str, tmp_path: Path) -> None:
     """The parameter wins over the file, the file over the run's own Section 5.1 fit of the experiment before."""
     result_file = tmp_path / "pivot.yaml"
-    result_file.write_text("p1_rad_per_m: 1.25\n" if source != "unusable file" else "error: too few levels\n")
+    result_file.write_text("status: complete\np1_rad_per_m: 1.25\n" if source != "unusable file"
+                           else "error: too few levels\n")
     params = dataclasses.replace(PARAMS, p1=P1 if source == "parameter" else 0.0,
                                  pivot_result_file="" if source in ("own fit", "none") else str(result_file))
     run = CalibrationRun(params)
@@ -326,3 +327,50 @@ def test_a_result_that_cannot_be_filed_is_an_error_and_gives_no_d_g(tmp_path: Pa
     assert result.path is None and result.document["result_file"] == ""
     assert result.error is not None and "result file not written" in result.error
     assert result.document["result_file_error"] in result.error
+
+
+def _pivot_file(path: Path, status: str) -> Path:
+    """A Section 5.1 result file of the calibration's layout with ``status``."""
+    missing = ["3 of 95 dwells lack samples"] if status == "partial" else []
+    path.write_text(yaml.safe_dump({"configuration": "synthetic", "status": status, "missing": missing,
+                                    "p1_rad_per_m": 1.25}), encoding="utf-8")
+    return path
+
+
+@pytest.mark.fault("implausible")
+def test_a_partial_pivot_result_file_gives_no_table_unless_allowed_and_then_a_partial_result(tmp_path: Path) -> None:
+    """Issue 25: a Section 5.2 table was built on a partial Section 5.1 result and reported complete."""
+    result_file = _pivot_file(tmp_path / "pivot.yaml", "partial")
+    params = dataclasses.replace(PARAMS, p1=0.0, pivot_result_file=str(result_file))
+    run = CalibrationRun(params)
+    news = run.add_phase_fields(sweep_streams().events[0].to_fields())
+    assert news.p1_problem == (f"parameter 'pivot_result_file': {result_file}: the Section 5.1 result is partial (3 "
+                               "of 95 dwells lack samples): expected a complete one, or allow a partial one by name "
+                               "(parameter allow_partial_pivot_result, option --allow-partial-pivot-result)")
+    (sweep,) = results(feed(CalibrationRun(params), sweep_streams(), seed=None))
+    assert sweep.status == "error" and sweep.table is None
+    allowed = CalibrationRun(dataclasses.replace(params, allow_partial_pivot_result=True))
+    (sweep,) = results(feed(allowed, sweep_streams(), seed=None))
+    assert sweep.status == "partial" and sweep.table is not None and sweep.table.p1 == 1.25
+    assert sweep.document["missing"] == [f"p1 from a partial Section 5.1 result ({result_file}): 3 of 95 dwells lack "
+                                         "samples"]
+
+
+@pytest.mark.fault("implausible")
+def test_a_partial_own_fit_gives_the_sweep_no_p1_unless_allowed() -> None:
+    """The run's own Section 5.1 fit is built on by the same rule as a result file."""
+    step = streams()  # lost encoder samples: a partial result
+    sweep = sweep_streams(step.events[-1].start_ns + 2 * S)
+    data = Streams(step.events + sweep.events,
+                   {a: tuple(np.concatenate([p, q]) for p, q in zip(step.encoders[a], sweep.encoders[a], strict=True))
+                    for a in step.encoders},  # type: ignore[misc]
+                   tuple(np.concatenate([p, q]) for p, q in zip(step.yaw, sweep.yaw, strict=True)))  # type: ignore[arg-type]
+    first, second = results(feed(CalibrationRun(PARAMS), data, seed=None))
+    assert first.status == "partial" and second.table is None
+    assert second.document["p1_source"].startswith("this node's Section 5.1 fit (unusable: this node's Section 5.1 "
+                                                   "fit: the Section 5.1 result is partial (")
+    first, second = results(feed(CalibrationRun(dataclasses.replace(PARAMS, allow_partial_pivot_result=True)), data,
+                                 seed=None))
+    assert second.table is not None and second.table.p1 == first.fit.p1  # type: ignore[union-attr]
+    assert second.status == "partial" and second.document["missing"][0].startswith(
+        "p1 from a partial Section 5.1 result (this node's Section 5.1 fit): ")

@@ -17,6 +17,7 @@ builds a table per approach direction from the same pass's mean unidirectional d
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -143,20 +144,62 @@ def directional_correction(result: SweepPass, p1: float, travel_min: float = TRA
     return build_directional_correction(stats.positions, stats.mean_up, stats.mean_down, p1, travel_min, travel_max)
 
 
-def p1_from_result(document: Mapping[str, object], source: str) -> float:
-    """p1 (rad/m) from a Section 5.1 result document (the calibration node's YAML file).
+@dataclass(frozen=True)
+class PivotReference:
+    """The p1 a Section 5.2 table is computed with, taken from a Section 5.1 result (`pivot_reference`).
+
+    Attributes
+    ----------
+    p1 : float
+        rad/m, finite and > 0.
+    source : str
+        Where it came from (a file, this calibration's own fit).
+    problems : tuple of str
+        Why the Section 5.1 result is not whole, when a partial one was allowed (its ``missing``): a Section 5.2
+        result built on it is partial and says so. Empty for a complete result.
+    """
+
+    p1: float
+    source: str
+    problems: tuple[str, ...] = ()
+
+
+#: How a user allows a partial Section 5.1 result to be built on, named in the refusal.
+ALLOW_PARTIAL = "parameter allow_partial_pivot_result, option --allow-partial-pivot-result"
+
+
+def pivot_reference(document: Mapping[str, object], source: str, allow_partial: bool = False) -> PivotReference:
+    """The p1 (rad/m) of a Section 5.1 result document (the calibration's YAML file, or its own result), which must
+    be complete, or partial when ``allow_partial``.
 
     Raises
     ------
     CalibrationError
-        The document holds no finite positive ``p1_rad_per_m`` (a failed fit, or not a pivot result).
+        The document is not a Section 5.1 result, holds no finite positive ``p1_rad_per_m`` (a failed fit), or its
+        ``status`` is not complete (partial without ``allow_partial``, error, or none): the message says which.
     """
+    if document.get("experiment", "pivot_distance") != "pivot_distance":
+        raise CalibrationError(f"{source}: a result of experiment {document.get('experiment')!r}, expected a Section "
+                               "5.1 (pivot_distance) result")
+    status = document.get("status")
+    error = document.get("error")
+    if status == "error" or error:
+        raise CalibrationError(f"{source}: a Section 5.1 result with status {status!r}: expected a complete one"
+                               + (f"; its error: {error}" if error else ""))
     value = document.get("p1_rad_per_m")
     if not isinstance(value, int | float) or isinstance(value, bool) or not np.isfinite(value) or value <= 0:
-        error = document.get("error")
-        raise CalibrationError(f"{source}: no identified p1 (key p1_rad_per_m = {value!r})"
-                               + (f"; the fit failed: {error}" if error else ""))
-    return float(value)
+        raise CalibrationError(f"{source}: no identified p1 (key p1_rad_per_m = {value!r})")
+    missing = document.get("missing")
+    lacks = tuple(str(m) for m in missing) if isinstance(missing, list) and missing else ("its status says partial",)
+    if status == "partial" and allow_partial:
+        return PivotReference(float(value), source, tuple(f"p1 from a partial Section 5.1 result ({source}): {m}"
+                                                          for m in lacks))
+    if status == "partial":
+        raise CalibrationError(f"{source}: the Section 5.1 result is partial ({'; '.join(lacks)}): expected a "
+                               f"complete one, or allow a partial one by name ({ALLOW_PARTIAL})")
+    if status != "complete":
+        raise CalibrationError(f"{source}: status {status!r}: expected a Section 5.1 result with status complete")
+    return PivotReference(float(value), source)
 
 
 def sweep_document(configuration: str, passes: list[SweepPass], table: Correction | None, p1_source: str,
@@ -214,6 +257,8 @@ class SweepSession:
         session reports why).
     p1_source : str
         Where p1 came from, for the result.
+    p1_problems : sequence of str
+        Why the Section 5.1 result p1 came from is not whole (`PivotReference.problems`): the result is partial.
     configuration : str
         Configuration label, for the result.
     min_runs : int
@@ -223,8 +268,9 @@ class SweepSession:
     """
 
     def __init__(self, p1: float | None, p1_source: str, configuration: str = "", min_runs: int = 2,
-                 directional: bool = False) -> None:
+                 directional: bool = False, p1_problems: Sequence[str] = ()) -> None:
         self.p1 = p1
+        self.p1_problems = tuple(p1_problems)
         self.directional = directional
         self.p1_source = p1_source
         self.configuration = configuration
@@ -295,8 +341,10 @@ class SweepSession:
         self._take_samples(selector)
         try:
             if self.p1 is None:
-                raise CalibrationError("no p1 to convert the yaw into a correction: give the calibration the p1 "
-                                       "parameter or a pivot_result_file, or run the Section 5.1 experiment first")
+                refused = f" ({self.p1_source})" if self.p1_source != "none" else ""
+                raise CalibrationError(f"no p1 to convert the yaw into a correction{refused}: give the calibration "
+                                       "the p1 parameter or a pivot_result_file, or run the Section 5.1 experiment "
+                                       "first")
             first = self._calibration.evaluate(0, _short(selector))
             build = directional_correction if self.directional else correction_table
             self.table = build(first, self.p1)
@@ -326,7 +374,7 @@ class SweepSession:
                 error = error or f"pass {k}: {exc}"
         self.evaluated = {p.pass_index: p for p in passes}
         document = sweep_document(self.configuration, passes, self.table, self.p1_source, error)
-        mark_status(document, selector.completeness(), error, problems)
+        mark_status(document, selector.completeness(), error, [*self.p1_problems, *problems])
         return document, error
 
 
@@ -335,20 +383,21 @@ def _short(selector: PivotSampleSelector) -> set[int]:
     return set(selector.completeness().short_dwells)
 
 
-def read_p1(path: str | os.PathLike[str]) -> float:
-    """p1 (rad/m) from a Section 5.1 result file of the calibration (`p1_from_result` of its YAML document).
+def read_pivot_result(path: str | os.PathLike[str], allow_partial: bool = False) -> PivotReference:
+    """The p1 of a Section 5.1 result file of the calibration (`pivot_reference` of its YAML document).
 
     Raises
     ------
     CalibrationError
-        The file cannot be read, is not a result document, or holds no identified p1 (the message says which).
+        The file cannot be read, is not a result document, holds no identified p1, or is not complete (partial
+        without ``allow_partial``): the message says which.
     """
     source = os.fspath(path)
     try:
         with open(os.path.expanduser(source), encoding="utf-8") as stream:
             document = yaml.safe_load(stream)
-    except (OSError, yaml.YAMLError) as exc:
-        raise CalibrationError(f"{source}: cannot be read as a result file: {exc}") from None
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise CalibrationError(f"{source}: cannot be read as a result file: {' '.join(str(exc).split())}") from None
     if not isinstance(document, dict):
         raise CalibrationError(f"{source}: not a result document")
-    return p1_from_result(document, source)
+    return dataclasses.replace(pivot_reference(document, source, allow_partial), source=f"file {source}")

@@ -26,9 +26,10 @@ dwells) give a partial result that says so. After a sweep whose table was decide
 continues its pass numbering: it is the pass measured with that table, and no table is built from it.
 
 p1 for the table is chosen when a sweep starts: the ``p1`` parameter when > 0, else the Section 5.1 result file
-``pivot_result_file``, else the run's own last Section 5.1 fit. With ``write_files``, results and tables are
-written to ``output_dir`` (new files, never over old ones) before they are handed out, so whoever reacts to a
-published result finds its file complete.
+``pivot_result_file``, else the run's own last Section 5.1 fit; a result file or fit is taken only when complete,
+or partial with ``allow_partial_pivot_result`` (the Section 5.2 result is then partial and says why). With
+``write_files``, results and tables are written to ``output_dir`` (new files, never over old ones) before they are
+handed out, so whoever reacts to a published result finds its file complete.
 
 The calibration node (`flexgantry_ros.nodes.calibration`) feeds one from its subscriptions, the bag calibration
 (`flexgantry_ros.core.io.bag_calibration`) from a bag's messages, the ROS-free simulations
@@ -44,7 +45,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from flexgantry_ros.core.calibration.angular import SweepPass, SweepSession, read_p1
+from flexgantry_ros.core.calibration.angular import (
+    PivotReference,
+    SweepPass,
+    SweepSession,
+    pivot_reference,
+    read_pivot_result,
+)
 from flexgantry_ros.core.calibration.correction import Correction, DirectionalCorrection, write_correction_files
 from flexgantry_ros.core.calibration.dwell_detection import DwellDetector
 from flexgantry_ros.core.calibration.exports import Provenance, directed_tables, export_table
@@ -279,7 +286,8 @@ class CalibrationRun:
         self._dropped = dropped
         self._publishers = publishers
         self._selector = PivotSampleSelector(params, GANTRY_JOINTS)
-        self._own_p1: float | None = None
+        self._own_pivot: dict[str, Any] | None = None
+        """The document of the run's last Section 5.1 result with a fit (a later sweep's p1, if complete)."""
         self._delivered: set[str] = set()
         self._sources: dict[str, set[str]] = {}
         self._detector = (None if params.dwell_source != "positions" else DwellDetector(
@@ -506,7 +514,7 @@ class CalibrationRun:
         else:
             pivot = pivot_result(self._selector, dropped, problems)
             if pivot.fit is not None:
-                self._own_p1 = pivot.fit.p1
+                self._own_pivot = pivot.document
             result = CalibrationResult(PIVOT_EXPERIMENT, pivot.document, pivot.error, fit=pivot.fit)
         result = self._with_detection(result)
         return self._filed(result) if self._write_files else result
@@ -553,20 +561,26 @@ class CalibrationRun:
         could not be used, if it could not (the session then has no p1 and says so)."""
         p = self.params
         problem = None
-        p1: float | None
-        if p.p1 > 0.0:
-            p1, source = p.p1, "parameter p1"
-        elif p.pivot_result_file:
-            try:
-                p1, source = read_p1(p.pivot_result_file), f"file {p.pivot_result_file}"
-            except CalibrationError as exc:
-                p1, source = None, f"file {p.pivot_result_file} (unusable: {exc})"
+        reference: PivotReference | None = None
+        source = "none"
+        try:
+            if p.p1 > 0.0:
+                reference = PivotReference(p.p1, "parameter p1")
+            elif p.pivot_result_file:
+                source = f"file {p.pivot_result_file}"
+                reference = read_pivot_result(p.pivot_result_file, p.allow_partial_pivot_result)
+            elif self._own_pivot is not None:
+                source = "this node's Section 5.1 fit"
+                reference = pivot_reference(self._own_pivot, source, p.allow_partial_pivot_result)
+        except CalibrationError as exc:
+            source = f"{source} (unusable: {exc})"
+            if p.pivot_result_file:
                 problem = f"parameter 'pivot_result_file': {exc}"
-        elif self._own_p1 is not None:
-            p1, source = self._own_p1, "this node's Section 5.1 fit"
-        else:
-            p1, source = None, "none"
-        return SweepSession(p1, source, p.configuration, p.min_runs, p.correction_mode == "directional"), problem
+        session = SweepSession(None if reference is None else reference.p1,
+                               source if reference is None else reference.source, p.configuration, p.min_runs,
+                               p.correction_mode == "directional",
+                               () if reference is None else reference.problems)
+        return session, problem
 
     def _table_decision(self, session: SweepSession) -> TableDecision:
         decision = TableDecision(session.table, session.error, session.p1_source)
