@@ -29,7 +29,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from flexgantry_ros.core.calibration.params import CALIBRATION_NODE
+from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, calibration_params
 from flexgantry_ros.core.interfaces import (
     CORRECTION_TABLE_TOPIC,
     DIAGNOSTICS_TOPIC,
@@ -100,9 +100,15 @@ def real_testbench(bridge_params: Path, design: Path, *, dwell_source: str = "po
     nodes = [bridge]
     if laser == "topic":
         role = _calibration(dwell_source)
-        nodes.append(SuiteNode(role, (design,), {
-            "use_sim_time": False, "output_dir": str(output_dir / "results"), "dwells.source": dwell_source,
-            "dwells.profile": dwell_profile, **(calibration or {})}, role.subscribes, role.publishes))
+        overrides = {"use_sim_time": False, "output_dir": str(output_dir / "results"), "dwells.source": dwell_source,
+                     "dwells.profile": dwell_profile, **(calibration or {})}
+        # The node reads its own section only: the dwells the design file's protocol has are handed to it.
+        sections = load_params_files([design])
+        sections[CALIBRATION_NODE] = {**sections.get(CALIBRATION_NODE, {}), **overrides}
+        expected = calibration_params(sections).dwell_expected
+        if expected and "dwells.expected" not in node_parameters(sections, CALIBRATION_NODE):
+            overrides["dwells.expected"] = expected
+        nodes.append(SuiteNode(role, (design,), overrides, role.subscribes, role.publishes))
     if record or laser == "export":
         # The recorder subscribes to every topic that has a publisher.
         published = sorted({t for n in nodes for t in n.publishes})

@@ -10,12 +10,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from sweep_data import short_sweep_files, waiting_first_pass
 from test_bag_calibration import run_command, write_bag
 from test_pivot_calibration import PARAMS, S, Streams, streams
 
-from flexgantry_ros.core.calibration.dwell_detection import DwellDetector
-from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CalibrationParams
+from flexgantry_ros.core.calibration.dwell_detection import DwellDetector, protocol_dwells
+from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CalibrationParams, calibration_params
 from flexgantry_ros.core.calibration.pivot import fit_samples
 from flexgantry_ros.core.calibration.run import CalibrationResult, CalibrationRun, Progress
 from flexgantry_ros.core.errors import ConfigurationError
@@ -23,6 +24,7 @@ from flexgantry_ros.core.io.bag_calibration import PivotDistanceFromBag, calibra
 from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
 from flexgantry_ros.core.parameters import from_values
 from flexgantry_ros.core.protocols.schedule import PhaseEvent
+from flexgantry_ros.core.real_testbench import real_testbench
 from flexgantry_ros.core.simulation import pivot_experiment as sim
 from flexgantry_ros.core.simulation.pivot_experiment import simulate_pivot_experiment
 from flexgantry_ros.core.simulation.sweep_experiment import simulate_sweep_experiment
@@ -434,3 +436,38 @@ def feed(run: CalibrationRun, encoders: dict[str, tuple[np.ndarray, np.ndarray]]
     for stamp, value in zip(*(a.tolist() for a in yaw), strict=True):
         run.add_yaw(stamp, value)
     return run.process(phases=False, encoders=True, yaw=True)
+
+
+@pytest.mark.fault("results")
+def test_data_cut_inside_a_step_dwell_are_partial_with_the_count_from_the_design_files_protocol(
+        tmp_path: Path, step_run: Recording, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 25: with dwells from positions, data cut more than dwells.min_time into a dwell (or ~/fit called early)
+    were complete (90 of 95 dwells) unless the user set dwells.expected. The design file describes the protocol:
+    the calibration counts the dwells its step profile has (95 for 1a) and says what is missing."""
+    sections = load_params_files([CONFIG / "1a.yaml"])
+    assert protocol_dwells(sections) == STEP_DWELLS
+    bag = tmp_path / "cut"
+    data = cut(step_run.data, round(171.1 * S))  # 1.6 s into a dwell: the data end in a standstill
+    write_bag(bag, Streams([], data.encoders, data.yaw))
+    code, out, err = run_command([str(bag), "--config", "1a", "--output-dir", str(tmp_path / "results"),
+                                  "--calibration", "pivot_distance"], capsys)
+    assert code == 3, out + err
+    (file,) = (tmp_path / "results").glob("pivot_distance_1a_*.yaml")
+    document = yaml.safe_load(file.read_text(encoding="utf-8"))
+    assert document["status"] == "partial" and document["dwells_detected"] < STEP_DWELLS
+    assert f"{document['dwells_detected']} dwells found (and 0 standstills left out at gaps) where dwells.expected = " \
+           f"{STEP_DWELLS}: the data end before the experiment's last dwell" in document["missing"]
+    # The whole run is complete with the count; a file that sets dwells.expected (0: not known) is taken at its word.
+    whole = calibration_params({**sections, CALIBRATION_NODE: {**sections[CALIBRATION_NODE],
+                                                               "dwells.source": "positions"}})
+    assert whole.dwell_expected == STEP_DWELLS
+    _, result = feed_all(whole, Streams([], step_run.data.encoders, step_run.data.yaw))
+    assert result.status == "complete" and result.document["dwells_detected"] == STEP_DWELLS
+    unknown = calibration_params({**sections, CALIBRATION_NODE: {**sections[CALIBRATION_NODE],
+                                                                 "dwells.source": "positions", "dwells.expected": 0}})
+    assert unknown.dwell_expected == 0
+    # On the real testbench the node reads its own section only: the bring-up hands it the count (~/fit early is
+    # then partial, as the cut bag).
+    bench = real_testbench(CONFIG / "twincat_bridge.yaml", CONFIG / "1a.yaml")
+    (calibration,) = [n for n in bench.nodes if n.label == "calibration"]
+    assert calibration.overrides["dwells.expected"] == STEP_DWELLS

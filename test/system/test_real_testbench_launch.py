@@ -83,7 +83,7 @@ def test_the_launch_file_starts_the_bridge_with_the_users_file_and_the_calibrati
         {"executable": "twincat_bridge", "namespace": "", "files": [bridge], "parameters": {"use_sim_time": False}},
         {"executable": "calibration", "namespace": "", "files": [str(config / "1a.yaml")], "parameters": {
             "use_sim_time": False, "output_dir": "flexgantry_output/results", "dwells.source": "positions",
-            "dwells.profile": "step"}}]
+            "dwells.profile": "step", "dwells.expected": 95}}]  # the dwells of the design file's step profile
     # A sweep after a Section 5.1 result, dwells from phase events, recorded, a table file for the bridge.
     result, table = tmp_path / "pivot_distance_2b.yaml", _table(tmp_path)
     result.write_text("p1_rad_per_m: 1.8\n")

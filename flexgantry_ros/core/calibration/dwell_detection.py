@@ -61,14 +61,58 @@ or ``expected`` a cut in the overrun between two runs looks like the end: set on
 from __future__ import annotations
 
 import collections
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 from flexgantry_ros.core.interfaces import ENCODER_TOPICS
-from flexgantry_ros.core.protocols.schedule import PROFILES, PhaseEvent
+from flexgantry_ros.core.io.params_files import node_parameters
+from flexgantry_ros.core.parameters import from_values
+from flexgantry_ros.core.protocols.generator import TrajectoryGeneratorParams
+from flexgantry_ros.core.protocols.schedule import PROFILES, PhaseEvent, phase_events
 
 #: Where the calibration takes its dwells from: the trajectory generator's phase events, or the measured positions.
 DWELL_SOURCES = ("phases", "positions")
+
+#: Fully qualified name of the trajectory generator, whose params-file section describes the protocol.
+TRAJECTORY_GENERATOR_NODE = "/trajectory_generator"
+
+
+def detectable_dwells(events: Sequence[PhaseEvent]) -> int:
+    """How many dwells a `DwellDetector` finds in the positions of an experiment with these phase events.
+
+    Dwells with no move between them are one standstill, so one dwell; the standstill before the first move (the
+    opening hold with any dwell at its position) and the one after the last move (the machine at rest after the
+    experiment) are none (module docstring).
+    """
+    moves = [i for i, event in enumerate(events) if event.kind == "move"]
+    if not moves:
+        return 0
+    found, standing = 0, False
+    for event in events[moves[0]:moves[-1]]:
+        if event.kind == "dwell" and event.dwell_index >= 0 and not standing:
+            found += 1
+        standing = event.kind == "dwell" if event.kind in ("dwell", "move") else standing
+    return found
+
+
+def protocol_dwells(sections: Mapping[str, Mapping[str, Any]]) -> int:
+    """Dwells the step profile of a design file's protocol has, as detected from positions (`detectable_dwells` of
+    the plan its trajectory generator section gives); 0 when the file describes no step profile (no such section,
+    or a sweep).
+
+    Raises
+    ------
+    ConfigurationError
+        The trajectory generator's section is invalid, or its step profile cannot be planned.
+    """
+    values = node_parameters(sections, TRAJECTORY_GENERATOR_NODE)
+    if not any(name in values for name in ("x_rel_step", "x_rel_max", "dwell", "repetitions")):
+        return 0  # the file does not describe the protocol: the trajectory generator's defaults are not the machine's
+    params = from_values(TrajectoryGeneratorParams, values, TRAJECTORY_GENERATOR_NODE)
+    if params.profile != "step":
+        return 0
+    return detectable_dwells(phase_events(params.plan(), 0, "step"))
 
 #: Still runs of a drive kept to look back for the approach of a new one, and waiting for their departure (runs
 #: beyond this many, all within ``level_tolerance``, have none: a dwell among them is taken for an overrun).

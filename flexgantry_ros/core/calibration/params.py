@@ -6,9 +6,12 @@ The calibration sees only design values and measurements: none of these is a tru
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
-from flexgantry_ros.core.calibration.dwell_detection import DWELL_SOURCES
+from flexgantry_ros.core.calibration.dwell_detection import DWELL_SOURCES, protocol_dwells
 from flexgantry_ros.core.calibration.exports import FORMATS
 from flexgantry_ros.core.calibration.pivot_fit import (
     DEFAULT_CONFIDENCE,
@@ -16,8 +19,9 @@ from flexgantry_ros.core.calibration.pivot_fit import (
     DEFAULT_MIN_DISTINCT,
 )
 from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.io.params_files import node_parameters
 from flexgantry_ros.core.machine.laser import LaserParams
-from flexgantry_ros.core.parameters import param
+from flexgantry_ros.core.parameters import from_values, param
 from flexgantry_ros.core.protocols.schedule import PROFILES
 
 #: The Section 5.2 corrections the calibration can build (`CalibrationParams.correction_mode`).
@@ -97,7 +101,8 @@ class CalibrationParams:
         Runs per pass of a sweep (0: the data hold one pass).
     dwell_expected : int
         Dwells an experiment has, as detected (without the standstills the data begin and end in; a sweep's target
-        dwells), when known: another number found makes the result partial; 0: not known.
+        dwells), when known: another number found makes the result partial; 0: not known. `calibration_params`
+        derives it from the design file's step profile when the file does not set it.
     """
 
     configuration: str = param("", "label of the machine configuration (e.g. 1a), used in the result")
@@ -189,3 +194,22 @@ class CalibrationParams:
     def exports(self) -> tuple[str, ...]:
         """The export formats asked for (`export_formats` without the empty placeholder)."""
         return tuple(name for name in self.export_formats if name)
+
+
+def calibration_params(sections: Mapping[str, Mapping[str, Any]]) -> CalibrationParams:
+    """The calibration's parameters from params-file sections (`load_params_files`): its own section's, and, with
+    dwells from the positions of a step profile and ``dwells.expected`` not set, the dwells the design file's
+    protocol has as detected (`protocol_dwells`: 95 for the paper's step profile), so that data cut inside a dwell,
+    or a result asked for early, are partial.
+
+    Raises
+    ------
+    ConfigurationError
+        A parameter is invalid, or the protocol cannot be planned.
+    """
+    values = node_parameters(sections, CALIBRATION_NODE)
+    params = from_values(CalibrationParams, values, CALIBRATION_NODE)
+    if params.dwell_source != "positions" or params.dwell_profile != "step" or "dwells.expected" in values:
+        return params
+    expected = protocol_dwells(sections)
+    return dataclasses.replace(params, dwell_expected=expected) if expected else params

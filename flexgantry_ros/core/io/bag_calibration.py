@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 from flexgantry_ros.core.calibration.correction import Correction, correction_from_flat
-from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CalibrationParams
+from flexgantry_ros.core.calibration.params import CalibrationParams, calibration_params
 from flexgantry_ros.core.calibration.pivot import SampleRejected
 from flexgantry_ros.core.calibration.run import (
     ANGULAR_EXPERIMENT,
@@ -48,8 +48,6 @@ from flexgantry_ros.core.interfaces import (
     YAW_TOPIC,
 )
 from flexgantry_ros.core.io.bags import BagError, BagMessage, bag_topics, read_messages, write_failure
-from flexgantry_ros.core.io.params_files import node_parameters
-from flexgantry_ros.core.parameters import from_values
 from flexgantry_ros.core.timeseries import NS_PER_S, InvalidStamp, stamp_to_ns
 
 
@@ -140,8 +138,9 @@ class _RunFromBag:
 
     @classmethod
     def from_sections(cls: type[_Run], sections: Mapping[str, Mapping[str, Any]]) -> _Run:
-        """Built from params-file sections (`load_params_files`), reading the calibration node's."""
-        return cls(from_values(CalibrationParams, node_parameters(sections, CALIBRATION_NODE), CALIBRATION_NODE))
+        """Built from params-file sections (`load_params_files`), reading the calibration node's (and the dwells
+        the design file's protocol has: `calibration_params`)."""
+        return cls(calibration_params(sections))
 
     def feed(self, message: BagMessage) -> None:
         topic, msg = message.topic, message.message
