@@ -6,9 +6,12 @@ The calibration sees only design values and measurements: none of these is a tru
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
-from flexgantry_ros.core.calibration.dwell_detection import DWELL_SOURCES
+from flexgantry_ros.core.calibration.dwell_detection import DWELL_SOURCES, protocol_dwells
 from flexgantry_ros.core.calibration.exports import FORMATS
 from flexgantry_ros.core.calibration.pivot_fit import (
     DEFAULT_CONFIDENCE,
@@ -16,7 +19,9 @@ from flexgantry_ros.core.calibration.pivot_fit import (
     DEFAULT_MIN_DISTINCT,
 )
 from flexgantry_ros.core.errors import ConfigurationError
-from flexgantry_ros.core.parameters import param
+from flexgantry_ros.core.io.params_files import node_parameters
+from flexgantry_ros.core.machine.laser import LaserParams
+from flexgantry_ros.core.parameters import from_values, param
 from flexgantry_ros.core.protocols.schedule import PROFILES
 
 #: The Section 5.2 corrections the calibration can build (`CalibrationParams.correction_mode`).
@@ -57,6 +62,14 @@ class CalibrationParams:
         0 for readings stamped on the axes' clock (the emulated laser, the sim clock); a laser PC's jittering clock
         states it (`flexgantry_ros.cli.import_laser` writes its estimate into the merged bag). Less than half of
         `yaw_period`: stamps further off could trade places.
+    yaw_noise : float
+        The laser's stated short-term noise of one reading (its data sheet, the design file's
+        ``/laser_interferometer noise_std``), rad; 0: unknown (the residuals are not checked).
+    max_deviation : float
+        A d_G further than this fraction from `design_pivot_distance` is an error, not a result
+        (`flexgantry_ros.core.calibration.plausibility`).
+    max_residual_ratio : float
+        A fit whose mean absolute residual exceeds this many times `yaw_noise` is an error, not a result.
     output_dir : str
         Directory of the result files (never overwritten); not empty.
     p1 : float
@@ -64,6 +77,9 @@ class CalibrationParams:
         from `pivot_result_file`, else from the calibration's own Section 5.1 fit.
     pivot_result_file : str
         Section 5.2: a Section 5.1 result file of the calibration to take p1 from ("" for none).
+    allow_partial_pivot_result : bool
+        Section 5.2: take p1 from a partial Section 5.1 result (`pivot_result_file`, or the calibration's own fit);
+        the Section 5.2 result is then partial and says why. Without it only a complete one is taken.
     min_runs : int
         Section 5.2: fewest runs per target and direction (ISO 230-2 asks for 5).
     correction_mode : str
@@ -91,7 +107,8 @@ class CalibrationParams:
         Runs per pass of a sweep (0: the data hold one pass).
     dwell_expected : int
         Dwells an experiment has, as detected (without the standstills the data begin and end in; a sweep's target
-        dwells), when known: another number found makes the result partial; 0: not known.
+        dwells), when known: another number found makes the result partial; 0: not known. `calibration_params`
+        derives it from the design file's step profile when the file does not set it.
     """
 
     configuration: str = param("", "label of the machine configuration (e.g. 1a), used in the result")
@@ -116,10 +133,28 @@ class CalibrationParams:
                                          "(less an offset common to all): 0 on the axes' clock; a laser PC's "
                                          "jitter (import_laser states it in the merged bag); less than half of "
                                          "yaw_period", "s", 0.0, 1.0)
+    yaw_noise: float = param(LaserParams.noise_std, "the laser's stated short-term noise of one reading (its data "
+                             "sheet): a fit's mean absolute residual may be at most plausibility.max_residual_ratio "
+                             "times it; 0: unknown (not checked)", "rad", 0.0, 1.0e-3)
+    # Table 2's identified d_G lie within 1 % of the design, and the emulator warns of a truth more than 10 % from
+    # it as mistyped (PIVOT_DISTANCE_WARN_FRACTION). The bound is wider, 25 %: a machine the emulator runs without a
+    # truth file (0.7096 m) under design 1b (0.6004 m, 18 % off) still gives its d_G, while a yaw read in another
+    # unit (factors of 1e3 to 1e6) does not.
+    max_deviation: float = param(0.25, "a d_G further than this fraction from design.pivot_distance is an error, not "
+                                 "a result", "1", 1.0e-3, 10.0, name="plausibility.max_deviation")
+    # Table 2's mean errors are 1.9 to 3.3 times the design files' 0.25 urad noise (the structural yaw the
+    # encoders do not see adds to it); a yaw in the wrong unit or readings off their encoder samples give far more.
+    max_residual_ratio: float = param(20.0, "a fit whose mean absolute residual exceeds this many times yaw_noise is "
+                                      "an error, not a result", "1", 1.0, 1.0e6,
+                                      name="plausibility.max_residual_ratio")
     output_dir: str = param("~/.ros/flexgantry_ros/results", "directory of the result files (never overwritten)")
     p1: float = param(0.0, "sweep: identified slope dphi/dx_rel that converts the yaw into the correction; 0: take "
                       "it from pivot_result_file or this node's own Section 5.1 fit", "rad/m", 0.0, 100.0)
-    pivot_result_file: str = param("", "sweep: a Section 5.1 result file of this node to take p1 from")
+    pivot_result_file: str = param("", "sweep: a Section 5.1 result file of this node to take p1 from (its status must "
+                                   "be complete, or partial with allow_partial_pivot_result)")
+    allow_partial_pivot_result: bool = param(False, "sweep: take p1 from a partial Section 5.1 result (the file or "
+                                             "this node's own fit); the Section 5.2 result is then partial and says "
+                                             "why")
     min_runs: int = param(2, "sweep: fewest runs per target and direction (ISO 230-2 asks for 5)", "", 2, 1000)
     correction_mode: str = param("bidirectional", "sweep: bidirectional (the paper's one table for both directions) "
                                  "or directional (a table per approach direction, beyond the paper)",
@@ -174,3 +209,22 @@ class CalibrationParams:
     def exports(self) -> tuple[str, ...]:
         """The export formats asked for (`export_formats` without the empty placeholder)."""
         return tuple(name for name in self.export_formats if name)
+
+
+def calibration_params(sections: Mapping[str, Mapping[str, Any]]) -> CalibrationParams:
+    """The calibration's parameters from params-file sections (`load_params_files`): its own section's, and, with
+    dwells from the positions of a step profile and ``dwells.expected`` not set, the dwells the design file's
+    protocol has as detected (`protocol_dwells`: 95 for the paper's step profile), so that data cut inside a dwell,
+    or a result asked for early, are partial.
+
+    Raises
+    ------
+    ConfigurationError
+        A parameter is invalid, or the protocol cannot be planned.
+    """
+    values = node_parameters(sections, CALIBRATION_NODE)
+    params = from_values(CalibrationParams, values, CALIBRATION_NODE)
+    if params.dwell_source != "positions" or params.dwell_profile != "step" or "dwells.expected" in values:
+        return params
+    expected = protocol_dwells(sections)
+    return dataclasses.replace(params, dwell_expected=expected) if expected else params
