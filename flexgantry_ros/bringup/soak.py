@@ -31,6 +31,7 @@ import yaml
 
 from flexgantry_ros.bringup.experiment import EXIT_PARTIAL, PartialResultError, RunOptions, run
 from flexgantry_ros.bringup.processes import package_share, raise_on_stop_signals
+from flexgantry_ros.core.io.files import MAX_PARAMS_FILE_BYTES, load_yaml_bounded
 from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
 from flexgantry_ros.core.paper import CONFIGURATIONS
 from flexgantry_ros.core.parameters import from_values
@@ -58,7 +59,7 @@ def repetitions_for(design: Path, seconds: float) -> tuple[int, float]:
 
 def soak_design(design: Path, repetitions: int, out: Path) -> Path:
     """The design params file with the trajectory generator's ``repetitions`` replaced, written to ``out``."""
-    sections = yaml.safe_load(design.read_text(encoding="utf-8"))
+    sections = load_yaml_bounded(design, MAX_PARAMS_FILE_BYTES, "params file")
     node = sections.setdefault(TRAJECTORY_NODE, {}).setdefault("ros__parameters", {})
     node["repetitions"] = repetitions
     out.write_text(yaml.safe_dump(sections, sort_keys=False), encoding="utf-8")

@@ -74,6 +74,7 @@ from flexgantry_ros.core.io.params_files import load_params_files, node_paramete
 from flexgantry_ros.core.io.results import write_new_yaml
 from flexgantry_ros.core.paper import CONFIGURATIONS
 from flexgantry_ros.core.protocols.schedule import PROFILES
+from flexgantry_ros.core.validation import params_file_problem
 
 #: The calibration's parameter defaults (where a bag's params file does not set a value).
 _DEFAULTS = CalibrationParams()
@@ -179,8 +180,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         help="where the result files go (default ./flexgantry_output/results)")
     parser.add_argument("--no-files", action="store_true", help="print the results only")
     args = parser.parse_args(argv)
-    if args.params is not None and not args.params.is_file():
-        parser.error(f"--params: no such file {args.params}")
+    # The main job's and the nodes' check: a FIFO, a device, aliases or too deep a nesting are refused in one line.
+    problem = None if args.params is None else params_file_problem(args.params)
+    if problem is not None:
+        parser.error(f"--params {args.params}: {problem}")
     if args.p1 is not None and not (math.isfinite(args.p1) and args.p1 > 0.0):
         parser.error(f"--p1 = {args.p1}: expected a slope > 0 rad/m")
     if args.pivot_result is not None and not args.pivot_result.is_file():

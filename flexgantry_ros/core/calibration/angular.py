@@ -35,6 +35,7 @@ from flexgantry_ros.core.calibration.correction import (
 from flexgantry_ros.core.calibration.iso230 import Iso230Result, evaluate_iso230
 from flexgantry_ros.core.calibration.pivot import PivotSampleSelector, mark_status
 from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
+from flexgantry_ros.core.io.files import MAX_RESULT_FILE_BYTES, load_yaml_bounded
 from flexgantry_ros.core.machine.guideway import TRAVEL_MAX, TRAVEL_MIN
 from flexgantry_ros.core.protocols.schedule import PhaseEvent
 
@@ -345,9 +346,8 @@ def read_p1(path: str | os.PathLike[str]) -> float:
     """
     source = os.fspath(path)
     try:
-        with open(os.path.expanduser(source), encoding="utf-8") as stream:
-            document = yaml.safe_load(stream)
-    except (OSError, yaml.YAMLError) as exc:
+        document = load_yaml_bounded(os.path.expanduser(source), MAX_RESULT_FILE_BYTES, "result file")
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
         raise CalibrationError(f"{source}: cannot be read as a result file: {exc}") from None
     if not isinstance(document, dict):
         raise CalibrationError(f"{source}: not a result document")

@@ -44,6 +44,7 @@ import yaml
 from numpy.typing import ArrayLike, NDArray
 
 from flexgantry_ros.core.errors import ConfigurationError, invalid
+from flexgantry_ros.core.io.files import MAX_TABLE_FILE_BYTES, load_yaml_text, read_text_bounded
 from flexgantry_ros.core.io.results import write_new_text, write_new_yaml
 from flexgantry_ros.core.machine.guideway import TRAVEL_MAX, TRAVEL_MIN
 
@@ -84,8 +85,8 @@ _UNIFORM_RTOL = 1e-9
 MAX_ROWS = 100_000
 """Most positions of a table (the paper's has 33; a sweep has at most 10,000 targets)."""
 
-MAX_FILE_BYTES = 64 * 1024 * 1024
-"""Largest table file read (a table of `MAX_ROWS` rows in CSV is about 6 MB)."""
+MAX_FILE_BYTES = MAX_TABLE_FILE_BYTES
+"""Largest table file read (`flexgantry_ros.core.io.files.MAX_TABLE_FILE_BYTES`)."""
 
 FALLBACK_MAX_X_REL = 1e-3
 """Bound of a table's relative correction ``|y1 - y2|`` (m) when the machine's joints are not known.
@@ -670,12 +671,10 @@ def _numbers(values: object, name: str, source: str) -> FloatArray:
 
 
 def _read_text(path: PathLike) -> str:
-    """A table file's text; ConfigurationError for a file too large or not UTF-8, OSError if it cannot be read."""
-    size = os.stat(path).st_size
-    if size > MAX_FILE_BYTES:
-        raise ConfigurationError(f"{path}: {size} bytes is too large for a correction table (at most {MAX_FILE_BYTES})")
+    """A table file's text; ConfigurationError for a file not UTF-8, OSError if it cannot be read
+    (`flexgantry_ros.core.io.files.FileRefusedError`: not a regular file, or larger than `MAX_FILE_BYTES`)."""
     try:
-        return Path(path).read_text(encoding="utf-8")
+        return read_text_bounded(path, MAX_FILE_BYTES, "correction table")
     except UnicodeDecodeError as err:
         raise ConfigurationError(f"{path}: not a UTF-8 text file ({err.reason} at byte {err.start})") from None
 
@@ -737,14 +736,14 @@ def read_correction_yaml(path: PathLike) -> Correction:
     Raises
     ------
     ConfigurationError
-        For a file that is not UTF-8 YAML (or larger than `MAX_FILE_BYTES`), a document without
+        For a file that is not UTF-8 YAML (or has anchors, aliases or too deep a nesting), a document without
         ``correction_table``, a missing or wrong header entry, a column or header value that is not a number, a
         header that does not match the columns, or a table that fails `CorrectionTable`'s checks.
     OSError
-        The file cannot be read.
+        The file cannot be read, is not a regular file or is larger than `MAX_FILE_BYTES`.
     """
     try:
-        document = yaml.safe_load(_read_text(path))
+        document = load_yaml_text(_read_text(path), name=str(path))
     except yaml.YAMLError as err:
         raise ConfigurationError(f"{path}: not valid YAML: {' '.join(str(err).split())}") from None
     if not isinstance(document, dict) or not isinstance(document.get("correction_table"), dict):

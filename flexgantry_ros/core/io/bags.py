@@ -72,6 +72,13 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 from ruamel.yaml import YAML
 
+from flexgantry_ros.core.io.files import (
+    MAX_BAG_METADATA_BYTES,
+    MAX_SALVAGED_BAG_FILE_BYTES,
+    read_bytes_bounded,
+    read_text_bounded,
+)
+
 __all__ = [
     "BagError",
     "BagWriteError",
@@ -605,7 +612,8 @@ def write_failure(path: str | Path) -> str | None:
     """Why writing the bag stopped early, as its writer recorded in ``metadata.yaml`` (`WRITE_FAILURE_KEY`), or None:
     a complete recording, or no readable ``metadata.yaml`` (which reading the bag reports)."""
     try:
-        info = _YAML.load((Path(path) / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        text = read_text_bounded(Path(path) / "metadata.yaml", MAX_BAG_METADATA_BYTES, "bag's metadata.yaml")
+        info = _YAML.load(text)["rosbag2_bagfile_information"]
         reason = (info.get("custom_data") or {}).get(WRITE_FAILURE_KEY)
     except Exception:  # unreadable, not YAML, not a mapping: no statement about the recording
         return None
@@ -668,7 +676,7 @@ def _salvage(path: Path, wanted: set[str] | None, serialized: bool) -> Iterator[
 
 def _salvage_file(file: Path, wanted: set[str] | None, serialized: bool) -> Iterator[BagMessage]:
     try:
-        data = file.read_bytes()
+        data = read_bytes_bounded(file, MAX_SALVAGED_BAG_FILE_BYTES, "bag file")
     except OSError as err:
         raise _damaged(str(file), err) from err
     if not data.startswith(_MCAP_MAGIC):

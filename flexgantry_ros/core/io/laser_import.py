@@ -37,6 +37,7 @@ from flexgantry_ros.core.io.bags import (
     serialize,
     vector3_stamped,
 )
+from flexgantry_ros.core.io.files import MAX_LASER_EXPORT_BYTES, read_text_bounded
 from flexgantry_ros.core.timeseries import ADDED, CONFLICT, NS_PER_S, StampedSeries, stamp_to_ns
 
 #: Time formats of the export's time column, with the ns per unit of the plain numbers.
@@ -165,7 +166,7 @@ def read_laser_csv(path: str | Path, fmt: LaserCsvFormat = LaserCsvFormat()) -> 
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8-sig")
+        text = read_text_bounded(path, MAX_LASER_EXPORT_BYTES, "laser export", "utf-8-sig")
     except (OSError, UnicodeDecodeError) as err:
         raise LaserExportError(f"{path}: cannot be read as a UTF-8 text file ({err})") from err
     rows = csv.reader(text.splitlines(), delimiter=fmt.delimiter, strict=True)

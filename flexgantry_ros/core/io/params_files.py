@@ -15,12 +15,14 @@ from typing import Any
 import yaml
 
 from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.io.files import MAX_PARAMS_FILE_BYTES, BoundedLoader, load_yaml_bounded
 
 PathLike = str | os.PathLike[str]
 
 
-class _ParamsLoader(yaml.SafeLoader):  # type: ignore[misc]  # PyYAML ships no type information
-    """YAML as rcl reads a params file: ``1e-9`` (no decimal point) is a double, not the string YAML 1.1 makes it."""
+class _ParamsLoader(BoundedLoader):
+    """YAML as rcl reads a params file: ``1e-9`` (no decimal point) is a double, not the string YAML 1.1 makes it;
+    no aliases (rcl refuses them), a bounded nesting (`flexgantry_ros.core.io.files.BoundedLoader`)."""
 
 
 # Copy the resolver lists before adding to them: PyYAML's add_implicit_resolver would append to SafeLoader's own.
@@ -80,11 +82,16 @@ def load_params_files(paths: Sequence[PathLike]) -> dict[str, dict[str, Any]]:
     ------
     ConfigurationError
         A file is not a mapping of node names to ``ros__parameters`` mappings.
+    OSError
+        A file cannot be read; `flexgantry_ros.core.io.files.FileRefusedError` for one that is not a regular file
+        or is larger than `flexgantry_ros.core.io.files.MAX_PARAMS_FILE_BYTES`.
+    UnicodeDecodeError, yaml.YAMLError
+        A file is not UTF-8 YAML, or has anchors, aliases or too deep a nesting
+        (`flexgantry_ros.core.io.files.YAMLRefusedError`).
     """
     merged: dict[str, dict[str, Any]] = {}
     for path in paths:
-        with open(path, encoding="utf-8") as handle:
-            document = yaml.load(handle, Loader=_ParamsLoader)
+        document = load_yaml_bounded(path, MAX_PARAMS_FILE_BYTES, "params file", _ParamsLoader)
         if document is None:
             continue
         if not isinstance(document, Mapping):

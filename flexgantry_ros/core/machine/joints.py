@@ -41,6 +41,7 @@ import yaml
 from numpy.typing import ArrayLike, NDArray
 
 from flexgantry_ros.core.errors import JointModelError, require
+from flexgantry_ros.core.io.files import MAX_JOINT_FILE_BYTES, load_yaml_bounded
 
 FloatArray: TypeAlias = NDArray[np.float64]
 
@@ -681,8 +682,7 @@ def load_joint(path: str | os.PathLike[str]) -> tuple[Joint, Point | None]:
     path = Path(path)
     where = str(path)
     try:
-        with path.open(encoding="utf-8") as stream:
-            document = yaml.safe_load(stream)
+        document = load_yaml_bounded(path, MAX_JOINT_FILE_BYTES, "joint file")
     except UnicodeDecodeError as error:
         raise JointModelError(f"{where}: not a UTF-8 text file ({error.reason} at byte {error.start})") from None
     except yaml.YAMLError as error:

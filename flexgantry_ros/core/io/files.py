@@ -1,0 +1,192 @@
+"""Reading a file a user names: a regular file of bounded size, read so that nothing blocks and nothing expands.
+
+Every file the suite reads (params files, truth files, correction tables, laser exports, result files, joint files,
+bag metadata) goes through `read_text_bounded`, YAML through `load_yaml_bounded`. The file is opened with
+``O_NONBLOCK``, so that a FIFO never blocks the open (nor a signal that waits for it), and checked with ``fstat`` on
+the open descriptor, so that what is checked is what is read: anything but a regular file (a FIFO, a link to
+``/dev/zero``, a directory) is refused, and so is a file larger than the bound its kind states (the ``MAX_*``
+constants below). The read itself is bounded too, for a file that grows while it is read. YAML is loaded with
+`BoundedLoader`: no anchors or aliases (they expand without bound, and rcl refuses aliases in a params file), at
+most `MAX_YAML_DEPTH` nested collections (deeper ones exhaust the recursion of PyYAML's composer).
+"""
+
+from __future__ import annotations
+
+import os
+import stat
+from typing import Any
+
+import yaml
+
+PathLike = str | os.PathLike[str]
+
+MAX_PARAMS_FILE_BYTES = 4 * 1024 * 1024
+"""ROS 2 params files (design, truth, sweep, machine, bridge): the installed ones are about 3 kB; 4 MiB leaves room
+for long lists (10,000 sweep targets are about 200 kB)."""
+
+MAX_TABLE_FILE_BYTES = 64 * 1024 * 1024
+"""Correction tables (CSV, YAML): a table of `flexgantry_ros.core.calibration.correction.MAX_ROWS` rows in CSV is
+about 6 MB."""
+
+MAX_LASER_EXPORT_BYTES = 256 * 1024 * 1024
+"""A laser's export (CSV): an hour at 1 kHz of 40-byte lines is 144 MB."""
+
+MAX_RESULT_FILE_BYTES = 16 * 1024 * 1024
+"""Result files read back (``--pivot-result``, ``pivot_result_file``, a sweep's result): a Section 5.2 result of
+10,000 targets is about 2 MB."""
+
+MAX_JOINT_FILE_BYTES = 1024 * 1024
+"""Joint description files: a joint of a few links is about 1 kB."""
+
+MAX_BAG_METADATA_BYTES = 16 * 1024 * 1024
+"""A bag's ``metadata.yaml``: about 5 kB for a run of the suite, a few kB more per file and topic."""
+
+MAX_SALVAGED_BAG_FILE_BYTES = 4 * 1024 * 1024 * 1024
+"""A bag's storage file read whole to salvage what it holds (a bag that was not closed): 4 GiB, what a machine
+with a few GiB of memory can hold; the suite's recordings of a run are tens of MB."""
+
+MAX_YAML_DEPTH = 32
+"""Most nested collections (mappings, sequences) of a YAML document: the suite's deepest (a params file's
+namespaces, node, ``ros__parameters`` and a nested parameter) have fewer than 8."""
+
+
+class FileRefusedError(OSError):
+    """A file that is not read: not a regular file, or larger than its kind's bound.
+
+    ``path`` and ``reason`` say which and why; the message is ``<path>: <reason>``, one line.
+    """
+
+    def __init__(self, path: PathLike, reason: str) -> None:
+        super().__init__(f"{os.fspath(path)}: {reason}")
+        self.path = os.fspath(path)
+        self.reason = reason
+
+
+class YAMLRefusedError(yaml.MarkedYAMLError):  # type: ignore[misc]  # PyYAML ships no type information
+    """A YAML document with anchors or aliases, or nested deeper than `MAX_YAML_DEPTH` (a ``yaml.YAMLError``, so a
+    caller that reports YAML errors reports it too): the message is one line with the line and column."""
+
+    def __init__(self, problem: str, mark: Any) -> None:
+        super().__init__(problem=problem, problem_mark=mark)
+
+    def __str__(self) -> str:
+        return f"{self.problem} (line {self.problem_mark.line + 1}, column {self.problem_mark.column + 1})"
+
+
+def _kind(mode: int) -> str:
+    if stat.S_ISDIR(mode):
+        return "a directory"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
+
+
+def read_bytes_bounded(path: PathLike, max_bytes: int, what: str) -> bytes:
+    """The bytes of the regular file ``path``, at most ``max_bytes`` of them.
+
+    Parameters
+    ----------
+    path : path-like
+        The file; a link is followed.
+    max_bytes : int
+        The largest file read (one of this module's ``MAX_*`` constants).
+    what : str
+        What the file is, for the message (``"params file"``, ``"correction table"`` …).
+
+    Raises
+    ------
+    FileRefusedError
+        ``path`` is not a regular file (a FIFO, a device, a directory), or is larger than ``max_bytes``.
+    OSError
+        It cannot be opened or read (no such file, no permission).
+    """
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    with os.fdopen(fd, "rb", buffering=0) as handle:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise FileRefusedError(path, f"is {_kind(info.st_mode)}, not a regular file; expected a {what}")
+        if info.st_size > max_bytes:
+            raise FileRefusedError(path, f"{info.st_size} bytes is too large for a {what} (at most {max_bytes})")
+        chunks, size = [], 0
+        while size <= max_bytes:
+            chunk = handle.read(max_bytes + 1 - size)
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+        if size > max_bytes:
+            raise FileRefusedError(path, f"grew beyond {max_bytes} bytes while read: too large for a {what}")
+        return b"".join(chunks)
+
+
+def read_text_bounded(path: PathLike, max_bytes: int, what: str, encoding: str = "utf-8") -> str:
+    """The text of the regular file ``path``, at most ``max_bytes`` bytes (`read_bytes_bounded`).
+
+    Raises
+    ------
+    FileRefusedError, OSError
+        As `read_bytes_bounded`.
+    UnicodeDecodeError
+        The file is not text in ``encoding``.
+    """
+    return read_bytes_bounded(path, max_bytes, what).decode(encoding)
+
+
+class BoundedLoader(yaml.SafeLoader):  # type: ignore[misc]  # PyYAML ships no type information
+    """``yaml.SafeLoader`` that refuses anchors, aliases and more than `MAX_YAML_DEPTH` nested collections
+    (`YAMLRefusedError`, naming the line), before it builds anything."""
+
+    def __init__(self, stream: Any) -> None:
+        super().__init__(stream)
+        self._depth = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        event = self.peek_event()
+        if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
+            raise YAMLRefusedError("anchors and aliases (&name, *name) are not accepted: they can expand without "
+                                   "bound, and rcl does not read aliases", event.start_mark)
+        if isinstance(event, yaml.CollectionStartEvent):
+            if self._depth >= MAX_YAML_DEPTH:
+                raise YAMLRefusedError(f"nested deeper than {MAX_YAML_DEPTH} mappings and lists: not accepted",
+                                       event.start_mark)
+            self._depth += 1
+            try:
+                return super().compose_node(parent, index)
+            finally:
+                self._depth -= 1
+        return super().compose_node(parent, index)
+
+
+def load_yaml_text(text: str, loader: type[BoundedLoader] = BoundedLoader, name: str = "") -> Any:
+    """The YAML document ``text`` loaded with ``loader`` (a `BoundedLoader`), its errors naming ``name`` (the file).
+
+    Raises
+    ------
+    yaml.YAMLError
+        Not YAML; `YAMLRefusedError` for anchors, aliases or a nesting deeper than `MAX_YAML_DEPTH`.
+    """
+    instance = loader(text)
+    if name:
+        instance.name = name  # the marks of its errors: the file, not "<unicode string>"
+    try:
+        return instance.get_single_data()
+    finally:
+        instance.dispose()
+
+
+def load_yaml_bounded(path: PathLike, max_bytes: int, what: str, loader: type[BoundedLoader] = BoundedLoader) -> Any:
+    """The YAML document of the regular file ``path`` (`read_text_bounded`, UTF-8), loaded with ``loader``
+    (`load_yaml_text`).
+
+    Raises
+    ------
+    FileRefusedError, OSError, UnicodeDecodeError
+        As `read_text_bounded`.
+    yaml.YAMLError
+        As `load_yaml_text`.
+    """
+    return load_yaml_text(read_text_bounded(path, max_bytes, what), loader, os.fspath(path))
