@@ -43,3 +43,14 @@ def mounted_small_disk(mount: Path, size: str = "600k") -> Iterator[Path]:
         yield mount
     finally:
         subprocess.run(["umount", str(mount)], check=True)
+
+
+@contextmanager
+def mounted_read_only_disk(mount: Path, folders: tuple[str, ...] = ()) -> Iterator[Path]:
+    """A read-only tmpfs mounted on ``mount`` (created) for the block, holding the empty ``folders``: mounted
+    writable, the folders made, then remounted read-only. The test is skipped where mounting fails."""
+    with mounted_small_disk(mount, "100k"):
+        for folder in folders:
+            (mount / folder).mkdir(parents=True)
+        subprocess.run(["mount", "-o", "remount,ro", str(mount)], check=True)
+        yield mount

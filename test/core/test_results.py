@@ -9,9 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from disk_faults import mounted_read_only_disk
 
 from flexgantry_ros.core.calibration.correction import CorrectionTable, write_correction_csv, write_correction_yaml
-from flexgantry_ros.core.io.results import ResultFileError, write_new_text, write_new_yaml
+from flexgantry_ros.core.io.files import MAX_RESULT_FILE_BYTES, load_yaml_bounded
+from flexgantry_ros.core.io.results import ResultFileError, directory_problem, write_new_text, write_new_yaml
 
 
 def test_written_in_full_and_never_over_an_earlier_file(tmp_path: Path) -> None:
@@ -100,3 +102,39 @@ def test_correction_table_writers_raise_the_same(tmp_path: Path) -> None:
 
 def test_is_an_oserror() -> None:
     assert issubclass(ResultFileError, OSError)
+
+
+@pytest.mark.fault("files")
+def test_a_directory_on_a_read_only_file_system(tmp_path: Path) -> None:
+    """Issue 25: removing the temporary file that was never made failed with EROFS, which replaced the
+    ResultFileError and killed the calibration node (a real read-only tmpfs, not a mock)."""
+    with mounted_read_only_disk(tmp_path / "disk", ("results",)) as disk:
+        with pytest.raises(ResultFileError, match=rf"^cannot write {disk}/results/r_\d{{8}}T\d{{6}}Z\.yaml: "
+                                                  "Read-only file system$") as info:
+            write_new_yaml(disk / "results", "r", {"a": 1})
+        assert info.value.errno == errno.EROFS
+        assert os.listdir(disk / "results") == []
+
+
+@pytest.mark.fault("files")
+def test_a_directory_that_cannot_take_a_file_is_said_before_a_run(tmp_path: Path) -> None:
+    """`directory_problem` (the main job's --output-dir check) creates nothing and says why."""
+    (tmp_path / "file").write_text("")
+    assert directory_problem(tmp_path / "file") == f"cannot write {tmp_path / 'file'}: exists and is not a directory"
+    assert directory_problem(tmp_path / "file" / "out") == (f"cannot write {tmp_path / 'file' / 'out'}: "
+                                                            f"{tmp_path / 'file'} is not a directory")
+    assert directory_problem(tmp_path / "new" / "out") is None
+    assert not (tmp_path / "new").exists()
+    with mounted_read_only_disk(tmp_path / "disk") as disk:
+        assert directory_problem(disk) == f"cannot write {disk}: Read-only file system"
+        assert directory_problem(disk / "out") == (f"cannot write {disk / 'out'}: cannot create the directory in "
+                                                   f"{disk}: Read-only file system")
+
+
+def test_a_value_written_twice_is_not_an_alias(tmp_path: Path) -> None:
+    """The suite's readers refuse anchors and aliases (`flexgantry_ros.core.io.files`): a result that holds one
+    list twice is written as two lists, and reads back."""
+    shared = [1.0, 2.0]
+    path = write_new_yaml(tmp_path, "r", {"a": shared, "b": shared})
+    assert "&" not in path.read_text() and "*" not in path.read_text()
+    assert load_yaml_bounded(path, MAX_RESULT_FILE_BYTES, "result file") == {"a": shared, "b": shared}

@@ -7,6 +7,7 @@ import os
 from pathlib import Path
 
 import pytest
+from disk_faults import mounted_read_only_disk
 from ros_harness import Ros, level_of, overrides
 from std_srvs.srv import Trigger
 from test_calibration_node import _schedule, _values, started
@@ -44,6 +45,26 @@ def test_output_dir_that_is_a_file_still_publishes_the_result(ros: Ros, tmp_path
     response = future.result()
     assert response is not None and not response.success
     assert f"result file not written: cannot write {target}: exists and is not a directory" in response.message
+
+
+def test_output_dir_on_a_read_only_file_system_still_publishes_the_result(ros: Ros, tmp_path: Path) -> None:
+    """Issue 25: on a read-only file system (a real one) the node died of EROFS and never published the result."""
+    with mounted_read_only_disk(tmp_path / "disk", ("results",)) as disk:
+        target = disk / "results"
+        events = _schedule([0.0, 5e-5, 1e-4, 1.5e-4])
+        _, inputs = started(ros, target, events)
+        inputs.publish_measurements(events)
+        ros.spin_until(lambda: bool(inputs.results), what="the calibration result")
+
+        status = inputs.results[0].status[0]
+        assert level_of(status) == 2  # ERROR: the result was not filed
+        assert status.message.startswith(f"result file not written: cannot write {target}/"), status.message
+        assert status.message.endswith(".yaml: Read-only file system"), status.message
+        values = _values(inputs.results[0])
+        assert float(values["pivot_distance_m"]) == pytest.approx(0.7158, rel=2e-3)
+        assert values["result_file"] == "" and values["status"] == "error"
+        assert inputs.d == []
+        assert os.listdir(target) == []
 
 
 @pytest.mark.parametrize("node_class", [CalibrationNode, RecorderNode])

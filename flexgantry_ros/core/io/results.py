@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import errno as _errno
 import os
 import re
+import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -31,9 +33,42 @@ def _reason(error: OSError) -> str:
     return error.strerror or str(error)
 
 
+class _Dumper(yaml.SafeDumper):  # type: ignore[misc]  # PyYAML ships no type information
+    """A value that appears twice is written twice, not as an anchor and an alias: the suite's readers refuse
+    those (`flexgantry_ros.core.io.files.BoundedLoader`)."""
+
+    def ignore_aliases(self, data: Any) -> bool:
+        return True
+
+
 def write_new_yaml(directory: str | os.PathLike[str], stem: str, document: Mapping[str, Any]) -> Path:
     """Write ``document`` to a new file ``<stem>_<UTC time>[_<n>].yaml`` in ``directory`` (see `write_new_text`)."""
-    return write_new_text(directory, stem, yaml.safe_dump(dict(document), sort_keys=False), ".yaml")
+    return write_new_text(directory, stem, yaml.dump(dict(document), Dumper=_Dumper, sort_keys=False), ".yaml")
+
+
+def directory_problem(directory: str | os.PathLike[str]) -> str | None:
+    """Why `write_new_text` could not write into ``directory`` (one line, `ResultFileError`'s message), or None.
+
+    Nothing is created: the directory, or the nearest of its parents that exists (where `write_new_text` would
+    create it), must be a directory in which an unnamed temporary file can be made (removed at once), so a
+    read-only file system or a directory without write permission is found before a run, not at its end.
+    """
+    if not os.fspath(directory).strip():
+        return str(ResultFileError("''", "the result directory is empty"))
+    folder = Path(directory).expanduser()
+    existing = folder
+    while not os.path.lexists(existing) and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        where = "exists and is not a directory" if existing == folder else f"{existing} is not a directory"
+        return str(ResultFileError(folder, where))
+    try:
+        with tempfile.TemporaryFile(dir=existing):
+            pass
+    except OSError as error:
+        where = "" if existing == folder else f"cannot create the directory in {existing}: "
+        return str(ResultFileError(folder, where + _reason(error)))
+    return None
 
 
 def write_new_text(directory: str | os.PathLike[str], stem: str, text: str, suffix: str) -> Path:
@@ -67,9 +102,11 @@ def write_new_text(directory: str | os.PathLike[str], stem: str, text: str, suff
     # Written in full under a temporary name, then hard-linked to the final one: a reader never sees a partial
     # file, and link() fails rather than replace an existing result.
     tmp = folder / f".{base}.{os.getpid()}.tmp"
+    made = False
     try:
         try:
             with open(tmp, "x", encoding="utf-8") as handle:
+                made = True
                 handle.write(text)
                 handle.flush()
                 # A full disk may only show when the data goes out: before the file is given its name.
@@ -86,9 +123,9 @@ def write_new_text(directory: str | os.PathLike[str], stem: str, text: str, suff
                 raise ResultFileError(path, _reason(error), error.errno) from None
             return path
     finally:
-        # FileNotFoundError: the temporary file was never created (e.g. a read-only directory).
-        try:
-            tmp.unlink()
-        except FileNotFoundError:
-            pass
+        # Only the file this call made: on a read-only file system, unlinking one that was never made fails with
+        # EROFS. A failure to remove it must not replace the error said above, nor hide a result written in full.
+        if made:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
     raise ResultFileError(folder / f"{base}{suffix}", "no free file name", _errno.EEXIST)
