@@ -26,8 +26,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from flexgantry_ros.bringup.processes import (
     PROFILES_ENV,
     ProcessGroup,
@@ -39,10 +37,13 @@ from flexgantry_ros.bringup.processes import (
 )
 from flexgantry_ros.core.calibration.angular import read_p1
 from flexgantry_ros.core.calibration.iso230 import Iso230Result
+from flexgantry_ros.core.calibration.params import CalibrationParams
 from flexgantry_ros.core.clock import SimClockParams
-from flexgantry_ros.core.errors import CalibrationError
+from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
 from flexgantry_ros.core.io.bags import new_bag_path, write_failure
+from flexgantry_ros.core.io.files import MAX_RESULT_FILE_BYTES, load_yaml_bounded
 from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
+from flexgantry_ros.core.io.results import directory_problem
 from flexgantry_ros.core.paper import CONFIGURATIONS, TABLE2
 from flexgantry_ros.core.parameters import specs
 from flexgantry_ros.core.testbench import (
@@ -657,8 +658,9 @@ def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path,
     a = parser.parse_args(argv)
     if a.section == "5.2" and a.p1 is None and a.pivot_result is None:
         parser.error("--section 5.2 needs p1: give --p1 or --pivot-result (or run both sections)")
-    if a.p1 is not None and not (math.isfinite(a.p1) and a.p1 > 0):
-        parser.error(f"--p1 = {a.p1}: expected a finite slope > 0 rad/m")
+    p1_high = next(spec.high for spec in specs(CalibrationParams) if spec.name == "p1")
+    if a.p1 is not None and not (math.isfinite(a.p1) and 0 < a.p1 <= p1_high):
+        parser.error(f"--p1 = {a.p1}: expected a finite slope in (0, {p1_high:g}] rad/m (the calibration's p1)")
     pacing = ClockOptions.paced(a.rate, a.clock_step, a.lag)
     a.clock_step, a.lag = pacing.clock_step, pacing.lag
     problem = _numeric_problem(a)
@@ -666,11 +668,15 @@ def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path,
         parser.error(problem)
     for option, path in (("--params", a.params), ("--truth", a.truth), ("--sweep", a.sweep),
                          ("--pivot-result", a.pivot_result), *(("--machine", m) for m in a.machine)):
-        if path is not None and not path.is_file():
+        if option == "--pivot-result" and path is not None and not path.is_file():
             parser.error(f"{option}: no such file {path}")
+        # A FIFO or a link to a device is refused here, never waited for or read (params_file_problem).
         problem = None if path is None or option == "--pivot-result" else params_file_problem(path)
         if problem is not None:
             parser.error(f"{option} {path}: {problem}")
+    problem = directory_problem(a.output_dir)
+    if problem is not None:
+        parser.error(f"--output-dir: {problem}")
     config_dir = package_share() / "config"
     design, installed_truth = configuration_files(config_dir, a.config)
     design = a.params or design
@@ -692,6 +698,15 @@ def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, list[str], Path,
                       machine_files=tuple(a.machine))
     sections = ["5.1", "5.2"] if a.section == "both" else [a.section]
     sweep_file = a.sweep or config_dir / SWEEP_FILE
+    # Each section's suite is built now, and with it the trajectory generator's plan, which checks the design's
+    # profile (a NaN dwell, an x_lin beyond the travel): a bad value is a bad argument, not a run that fails.
+    for section in sections:
+        sweep = dataclasses.replace(opts, sweep_file=sweep_file, p1=a.p1 or 0.0) if section == "5.2" else opts
+        try:
+            suite_of(sweep)
+        except ConfigurationError as exc:
+            files = " + ".join(str(f) for f in (design, *((sweep_file,) if section == "5.2" else ())))
+            parser.error(f"{files}: {' '.join(str(exc).split())}")
     return opts, sections, sweep_file, a.p1, a.pivot_result, CORRECTIONS[a.correction]
 
 
@@ -720,7 +735,7 @@ def run_sweep(opts: RunOptions, p1: float, sweep_file: Path, correction_mode: st
     sweep_opts = dataclasses.replace(opts, sweep_file=sweep_file, p1=p1, record=record,
                                      correction_mode=correction_mode)
     outcome = run(sweep_opts)
-    return outcome, yaml.safe_load(Path(outcome.result["result_file"]).read_text(encoding="utf-8"))
+    return outcome, load_yaml_bounded(outcome.result["result_file"], MAX_RESULT_FILE_BYTES, "result file")
 
 
 #: Panel titles of the figure, by correction mode.
@@ -776,6 +791,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_PARTIAL
     except (RuntimeError, FileNotFoundError, FileExistsError) as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:
+        # The output directory failing after parse_args checked it (a file system made read-only, a full disk).
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 1
     except KeyboardInterrupt as exc:
         return interrupted(exc)

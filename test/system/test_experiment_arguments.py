@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import errno
+import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from disk_faults import mounted_read_only_disk
 
+from flexgantry_ros.bringup import experiment
 from flexgantry_ros.bringup.experiment import command_lines, parse_args, suite_of
-from flexgantry_ros.bringup.processes import suite_environment
+from flexgantry_ros.bringup.processes import package_share, suite_environment
 from flexgantry_ros.core.testbench import FAST_PACING, PACED_PACING
 
 # (arguments, words of the parser's error)
@@ -28,6 +32,8 @@ INVALID = {
     "nan timeout": (["--timeout", "nan"], ["--timeout = nan"]),
     "negative stall timeout": (["--stall-timeout", "-5"], ["--stall-timeout = -5.0", "> 0"]),
     "lag beyond the stamp lead": (["--lag", "55"], ["--lag = 55.0", "[0.0001, 50] s"]),
+    # Issue 25: the calibration node refused it at its start, and the main job exited 1.
+    "p1 beyond any machine": (["--section", "5.2", "--p1", "1e300"], ["--p1 = 1e+300", "(0, 100] rad/m"]),
 }
 
 
@@ -118,3 +124,89 @@ def test_the_clock_step_and_lag_default_by_the_rate(argv: list[str], expected: t
     sim_clock = command_lines(suite_of(opts), suite_environment(7))["sim_clock"]
     assert f"clock_step:={expected[0]!r}" in sim_clock and f"lag:={expected[1]!r}" in sim_clock, sim_clock
     assert FAST_PACING != PACED_PACING
+
+
+def _design(tmp_path: Path, name: str, old: str, new: str) -> Path:
+    """The installed 1a design file with the line ``old`` replaced by ``new``."""
+    text = (package_share() / "config" / "1a.yaml").read_text(encoding="utf-8")
+    lines = [new if line.split("#")[0].strip() == old else line for line in text.splitlines()]
+    assert lines != text.splitlines(), old
+    path = tmp_path / name
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def _parser_error(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
+    """The one error line of parse_args on ``argv`` (exit 2)."""
+    with pytest.raises(SystemExit) as info:
+        parse_args(argv)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    (line,) = [line for line in err.splitlines() if "error:" in line]
+    return line
+
+
+@pytest.mark.fault("arguments")
+@pytest.mark.parametrize(("old", "new", "words"), [
+    ("dwell: 4.0", "    dwell: .nan", ["parameter 'dwell' of /trajectory_generator = nan is invalid"]),
+    ("x_lin: 0.0", "    x_lin: 0.5", ["x_lin = 0.5 m is invalid", "beyond the travel"]),
+], ids=["nan dwell", "x_lin beyond the travel"])
+def test_a_profile_the_plan_refuses_is_a_parser_error(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                      old: str, new: str, words: list[str]) -> None:
+    """Issue 25: the plan was built only when the run started: a traceback and exit 1."""
+    design = _design(tmp_path, "design.yaml", old, new)
+    line = _parser_error(["--params", str(design), "--output-dir", str(tmp_path / "out")], capsys)
+    assert line.startswith(f"flexgantry-experiment: error: {design}: "), line
+    for word in words:
+        assert word in line, line
+
+
+@pytest.mark.fault("arguments")
+def test_a_sweep_the_plan_refuses_is_a_parser_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    sweep = tmp_path / "sweep.yaml"
+    sweep.write_text("/trajectory_generator:\n  ros__parameters:\n    profile: sweep\n    dwell: .nan\n",
+                     encoding="utf-8")
+    line = _parser_error(["--section", "5.2", "--p1", "1.4", "--sweep", str(sweep), "--output-dir",
+                          str(tmp_path / "out")], capsys)
+    assert f" + {sweep}: parameter 'dwell' of /trajectory_generator = nan is invalid" in line, line
+
+
+@pytest.mark.fault("unbounded")
+def test_a_params_file_with_aliases_is_a_parser_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 25: the aliases expanded until memory ran out (here: a few, refused as rcl refuses them)."""
+    design = tmp_path / "design.yaml"
+    design.write_text("/**:\n  ros__parameters:\n    a: &x {b: 1}\n    c: *x\n", encoding="utf-8")
+    line = _parser_error(["--params", str(design)], capsys)
+    assert line.startswith(f"flexgantry-experiment: error: --params {design}: anchors and aliases"), line
+
+
+@pytest.mark.fault("arguments")
+def test_an_output_dir_that_is_a_file_is_a_parser_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 25: exit 1 with a traceback from mkdir, once the run started."""
+    target = tmp_path / "out"
+    target.write_text("")
+    line = _parser_error(["--output-dir", str(target)], capsys)
+    assert line == f"flexgantry-experiment: error: --output-dir: cannot write {target}: exists and is not a directory"
+
+
+@pytest.mark.fault("arguments")
+def test_an_output_dir_on_a_read_only_file_system_is_a_parser_error(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 25: an uncaught OSError from mkdtemp (a real read-only tmpfs)."""
+    with mounted_read_only_disk(tmp_path / "disk") as disk:
+        line = _parser_error(["--output-dir", str(disk / "out")], capsys)
+    assert line == (f"flexgantry-experiment: error: --output-dir: cannot write {disk / 'out'}: cannot create the "
+                    f"directory in {disk}: Read-only file system")
+
+
+@pytest.mark.fault("arguments")
+def test_an_output_dir_that_fails_during_the_run_is_one_error_line(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A directory that fails after the check (made read-only, a full disk): exit 1 and one line, no traceback."""
+    def run(opts: object) -> None:
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(tmp_path / "out" / "run_x"))
+
+    monkeypatch.setattr(experiment, "run", run)
+    assert experiment.main(["--section", "5.1", "--output-dir", str(tmp_path / "out"), "--no-progress"]) == 1
+    assert capsys.readouterr().err == f"error: [Errno 30] Read-only file system: '{tmp_path / 'out' / 'run_x'}'\n"
