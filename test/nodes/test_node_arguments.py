@@ -3,6 +3,8 @@ line and exit 2 (no rcl stack, no traceback). Run as ``ros2 run`` starts them, f
 
 from __future__ import annotations
 
+import os
+import select
 import signal
 import subprocess
 from pathlib import Path
@@ -65,10 +67,27 @@ BAD_FILES = {
     "wrong layout": (b"laser_interferometer:\n  seed: 3\n", ["ros__parameters"]),
 }
 
+# Issue 25: aliases expanded until memory ran out, deep nesting was a RecursionError (a traceback).
+UNBOUNDED_FILES = {
+    "aliases": (b"/**:\n  ros__parameters:\n    a: &x {b: 1}\n    c: *x\n", ["anchors and aliases", "line 3"]),
+    "deep nesting": (b"/**:\n  ros__parameters:\n    a: " + b"[" * 3000 + b"]" * 3000 + b"\n",
+                     ["nested deeper than 32", "line 3"]),
+}
+
 
 @pytest.mark.fault("files")
 @pytest.mark.parametrize("case", BAD_FILES.values(), ids=BAD_FILES.keys())
 def test_bad_params_file_is_one_line(case: tuple[bytes | None, list[str]], tmp_path: Path) -> None:
+    _is_one_line(case, tmp_path)
+
+
+@pytest.mark.fault("unbounded")
+@pytest.mark.parametrize("case", UNBOUNDED_FILES.values(), ids=UNBOUNDED_FILES.keys())
+def test_params_file_with_aliases_or_deep_nesting_is_one_line(case: tuple[bytes, list[str]], tmp_path: Path) -> None:
+    _is_one_line(case, tmp_path)
+
+
+def _is_one_line(case: tuple[bytes | None, list[str]], tmp_path: Path) -> None:
     text, words = case
     path = tmp_path / "params.yaml"
     if text is None:
@@ -112,3 +131,30 @@ def test_quoted_label_is_a_string(label: str) -> None:
     # A string label is taken as a configuration name (and is unknown): not refused for its type.
     assert done.returncode == 2, done.stderr
     assert f"unknown joint configuration {label!r}" in done.stderr, done.stderr
+
+
+@pytest.mark.fault("unbounded")
+def test_a_fifo_as_correction_file_holds_neither_the_generator_nor_its_signals(tmp_path: Path) -> None:
+    """Issue 25: the generator waited in open() for a writer of the FIFO, and SIGINT and SIGTERM waited with it.
+    Now it refuses the table at once, runs uncorrected and stops on SIGTERM."""
+    fifo = tmp_path / "table.csv"
+    os.mkfifo(fifo)
+    env = ament_environment()
+    proc = subprocess.Popen([str(package_executable("trajectory_generator", env)), "--ros-args", "-p",
+                             f"correction_file:={fifo}"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            stdin=subprocess.DEVNULL, text=True)
+    try:
+        assert proc.stderr is not None
+        # The node's first line: the refusal (nothing comes from a node blocked in open()).
+        ready, _, _ = select.select([proc.stderr], [], [], 15.0)
+        line = proc.stderr.readline() if ready else ""
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=15)
+    except subprocess.TimeoutExpired:
+        os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))  # let the reader out of its open()
+        proc.kill()
+        proc.communicate()
+        pytest.fail("the trajectory generator did not stop on SIGTERM while its correction_file is a FIFO")
+    assert proc.returncode == 0, line + err
+    assert (f"correction table refused, running uncorrected: parameter 'correction_file': {fifo}: is a FIFO, not a "
+            "regular file; expected a correction table") in line, line + err
