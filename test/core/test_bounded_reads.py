@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from test_bags import _mcap_file, _recording, _write
 
 from flexgantry_ros.cli import calibrate_bag
 from flexgantry_ros.core.calibration.angular import read_p1
@@ -189,6 +190,21 @@ def test_a_bag_whose_metadata_is_a_fifo_is_not_waited_for(tmp_path: Path) -> Non
     bag.mkdir()
     fifo = _fifo(bag / "metadata.yaml")
     assert _finishes(lambda: bags.write_failure(bag), fifo) is None
+
+
+@pytest.mark.parametrize(("make", "kind"), [(_fifo, "a FIFO"), (_zero, "a device")], ids=["FIFO", "/dev/zero"])
+def test_a_bag_whose_storage_file_is_no_file_is_one_error(tmp_path: Path, make: Callable[[Path], Path],
+                                                          kind: str) -> None:
+    """rosbags opens a bag's files itself: a FIFO as its storage file blocked bag_topics and read_messages."""
+    bag = tmp_path / "bag"
+    _write(bag, _recording(20))
+    file = _mcap_file(bag)
+    file.unlink()
+    make(file)
+    for read in (lambda: bags.bag_topics(bag), lambda: list(bags.read_messages(bag))):
+        error = _finishes(read, file)
+        assert isinstance(error, bags.BagError), error
+        assert str(error) == f"{file}: is {kind}, not a regular file; expected a bag file"
 
 
 def test_salvaging_a_bag_file_that_links_to_dev_zero_is_one_error(tmp_path: Path) -> None:

@@ -73,8 +73,11 @@ from rosbags.typesys.store import Typestore
 from ruamel.yaml import YAML
 
 from flexgantry_ros.core.io.files import (
+    MAX_BAG_FILE_BYTES,
     MAX_BAG_METADATA_BYTES,
     MAX_SALVAGED_BAG_FILE_BYTES,
+    FileRefusedError,
+    check_regular_file,
     read_bytes_bounded,
     read_text_bounded,
 )
@@ -600,6 +603,7 @@ def bag_topics(path: str | Path) -> list[BagTopic]:
     if not (path / "metadata.yaml").is_file():
         raise BagError(f"{path}: has no metadata.yaml, so the recorder did not close it; "
                        "read what was saved with salvage=True")
+    _check_files(path)
     try:
         with AnyReader([path], default_typestore=JAZZY) as reader:
             return [BagTopic(c.topic, c.msgtype, tuple(getattr(c.ext, "offered_qos_profiles", ())), c.msgcount)
@@ -625,6 +629,7 @@ def _read(path: Path, wanted: set[str] | None, serialized: bool) -> Iterator[Bag
     if not (path / "metadata.yaml").is_file():
         raise BagError(f"{path}: has no metadata.yaml, so the recorder did not close it; "
                        "read what was saved with salvage=True")
+    _check_files(path)
     try:
         with AnyReader([path], default_typestore=JAZZY) as reader:
             connections = [c for c in reader.connections if wanted is None or c.topic in wanted]
@@ -642,6 +647,19 @@ def _read(path: Path, wanted: set[str] | None, serialized: bool) -> Iterator[Bag
     if count != listed:
         raise BagError(f"{where}: holds {count} messages on the topics read but metadata.yaml lists {listed}; "
                        "the bag is truncated or corrupt")
+
+
+def _check_files(path: Path) -> None:
+    """BagError unless the bag's files are regular files of bounded size (`flexgantry_ros.core.io.files`): rosbags
+    opens them itself, and would wait for a FIFO's writer or read a link to a device."""
+    try:
+        check_regular_file(path / "metadata.yaml", MAX_BAG_METADATA_BYTES, "bag's metadata.yaml")
+        for file in sorted(path.glob("*.mcap")) + sorted(path.glob("*.db3")):
+            check_regular_file(file, MAX_BAG_FILE_BYTES, "bag file")
+    except FileRefusedError as err:
+        raise BagError(str(err)) from None
+    except OSError as err:  # a broken link
+        raise _damaged(str(path), err) from err
 
 
 def _describe(path: Path) -> str:

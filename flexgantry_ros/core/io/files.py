@@ -45,6 +45,10 @@ MAX_SALVAGED_BAG_FILE_BYTES = 4 * 1024 * 1024 * 1024
 """A bag's storage file read whole to salvage what it holds (a bag that was not closed): 4 GiB, what a machine
 with a few GiB of memory can hold; the suite's recordings of a run are tens of MB."""
 
+MAX_BAG_FILE_BYTES = 1024**4
+"""A bag's storage file read by rosbags (through its index, a chunk at a time, so its size needs no tight bound):
+1 TiB, checked so that a FIFO or a device is refused rather than opened."""
+
 MAX_YAML_DEPTH = 32
 """Most nested collections (mappings, sequences) of a YAML document: the suite's deepest (a params file's
 namespaces, node, ``ros__parameters`` and a nested parameter) have fewer than 8."""
@@ -85,6 +89,25 @@ def _kind(mode: int) -> str:
     return "not a regular file"
 
 
+def _check(path: PathLike, info: os.stat_result, max_bytes: int, what: str) -> None:
+    if not stat.S_ISREG(info.st_mode):
+        raise FileRefusedError(path, f"is {_kind(info.st_mode)}, not a regular file; expected a {what}")
+    if info.st_size > max_bytes:
+        raise FileRefusedError(path, f"{info.st_size} bytes is too large for a {what} (at most {max_bytes})")
+
+
+def check_regular_file(path: PathLike, max_bytes: int, what: str) -> None:
+    """Refuse ``path`` unless it is a regular file of at most ``max_bytes`` (a link is followed), without opening
+    it: for a file a library opens and reads itself (a bag's storage files, read by rosbags).
+
+    Raises
+    ------
+    FileRefusedError, OSError
+        As `read_bytes_bounded`.
+    """
+    _check(path, os.stat(path), max_bytes, what)
+
+
 def read_bytes_bounded(path: PathLike, max_bytes: int, what: str) -> bytes:
     """The bytes of the regular file ``path``, at most ``max_bytes`` of them.
 
@@ -106,11 +129,7 @@ def read_bytes_bounded(path: PathLike, max_bytes: int, what: str) -> bytes:
     """
     fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
     with os.fdopen(fd, "rb", buffering=0) as handle:
-        info = os.fstat(fd)
-        if not stat.S_ISREG(info.st_mode):
-            raise FileRefusedError(path, f"is {_kind(info.st_mode)}, not a regular file; expected a {what}")
-        if info.st_size > max_bytes:
-            raise FileRefusedError(path, f"{info.st_size} bytes is too large for a {what} (at most {max_bytes})")
+        _check(path, os.fstat(fd), max_bytes, what)
         chunks, size = [], 0
         while size <= max_bytes:
             chunk = handle.read(max_bytes + 1 - size)
