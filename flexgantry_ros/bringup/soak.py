@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import math
 import sys
 import time
@@ -31,7 +32,7 @@ import yaml
 
 from flexgantry_ros.bringup.experiment import EXIT_PARTIAL, PartialResultError, RunOptions, run
 from flexgantry_ros.bringup.processes import package_share, raise_on_stop_signals
-from flexgantry_ros.core.io.files import MAX_PARAMS_FILE_BYTES, load_yaml_bounded
+from flexgantry_ros.core.io.files import MAX_PARAMS_FILE_BYTES, MAX_SOAK_LOG_BYTES, load_yaml_bounded, read_text_bounded
 from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
 from flexgantry_ros.core.paper import CONFIGURATIONS
 from flexgantry_ros.core.parameters import from_values
@@ -118,7 +119,7 @@ COLUMNS = ("wall_s", "machine_s", "process", "rss_kib")
 
 def read_samples(path: Path) -> list[Sample]:
     """The samples of a ``memory.csv`` as `MemorySampler` writes it (ValueError naming the line if one is not)."""
-    with path.open(newline="", encoding="utf-8") as f:
+    with io.StringIO(read_text_bounded(path, MAX_SOAK_LOG_BYTES, "memory.csv"), newline="") as f:
         reader = csv.reader(f)
         if tuple(next(reader, ())) != COLUMNS:
             raise ValueError(f"{path}: expected the header {','.join(COLUMNS)}")

@@ -17,6 +17,7 @@ from typing import Any
 import pytest
 from test_bags import _mcap_file, _recording, _write
 
+from flexgantry_ros.bringup.soak import read_samples
 from flexgantry_ros.cli import calibrate_bag
 from flexgantry_ros.core.calibration.angular import read_p1
 from flexgantry_ros.core.calibration.correction import read_correction_file
@@ -213,3 +214,10 @@ def test_salvaging_a_bag_file_that_links_to_dev_zero_is_one_error(tmp_path: Path
     _zero(bag / "bag.mcap")
     with pytest.raises(bags.BagError, match="is a device, not a regular file; expected a bag file"):
         list(bags.read_messages(bag, salvage=True))
+
+
+def test_a_soak_log_that_is_a_fifo_is_refused(tmp_path: Path) -> None:
+    fifo = _fifo(tmp_path / "memory.csv")
+    error = _finishes(lambda: read_samples(fifo), fifo)
+    assert isinstance(error, FileRefusedError), error
+    assert error.reason == "is a FIFO, not a regular file; expected a memory.csv"

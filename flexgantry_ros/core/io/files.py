@@ -49,6 +49,10 @@ MAX_BAG_FILE_BYTES = 1024**4
 """A bag's storage file read by rosbags (through its index, a chunk at a time, so its size needs no tight bound):
 1 TiB, checked so that a FIFO or a device is refused rather than opened."""
 
+MAX_SOAK_LOG_BYTES = 256 * 1024 * 1024
+"""A soak's ``memory.csv`` read back (``flexgantry_ros.bringup.soak --summarize``): a day at one sample a second of
+eight processes is about 30 MB."""
+
 MAX_YAML_DEPTH = 32
 """Most nested collections (mappings, sequences) of a YAML document: the suite's deepest (a params file's
 namespaces, node, ``ros__parameters`` and a nested parameter) have fewer than 8."""
