@@ -21,8 +21,8 @@ import yaml
 PathLike = str | os.PathLike[str]
 
 MAX_PARAMS_FILE_BYTES = 4 * 1024 * 1024
-"""ROS 2 params files (design, truth, sweep, machine, bridge): the installed ones are about 3 kB; 4 MiB leaves room
-for long lists (10,000 sweep targets are about 200 kB)."""
+"""ROS 2 params files (design, truth, sweep, machine, bridge): the installed ones are at most 3 kB; 4 MiB is more than
+a thousand times that."""
 
 MAX_TABLE_FILE_BYTES = 64 * 1024 * 1024
 """Correction tables (CSV, YAML): a table of `flexgantry_ros.core.calibration.correction.MAX_ROWS` rows in CSV is
@@ -32,8 +32,8 @@ MAX_LASER_EXPORT_BYTES = 256 * 1024 * 1024
 """A laser's export (CSV): an hour at 1 kHz of 40-byte lines is 144 MB."""
 
 MAX_RESULT_FILE_BYTES = 16 * 1024 * 1024
-"""Result files read back (``--pivot-result``, ``pivot_result_file``, a sweep's result): a Section 5.2 result of
-10,000 targets is about 2 MB."""
+"""Result files read back (``--pivot-result``, ``pivot_result_file``, a sweep's result): a Section 5.1 result is
+about 1 kB, a Section 5.2 result 20 kB for the paper's 33 targets (about 6 MB for the most a sweep has, 10,000)."""
 
 MAX_JOINT_FILE_BYTES = 1024 * 1024
 """Joint description files: a joint of a few links is about 1 kB."""
