@@ -72,6 +72,16 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 from ruamel.yaml import YAML
 
+from flexgantry_ros.core.io.files import (
+    MAX_BAG_FILE_BYTES,
+    MAX_BAG_METADATA_BYTES,
+    MAX_SALVAGED_BAG_FILE_BYTES,
+    FileRefusedError,
+    check_regular_file,
+    read_bytes_bounded,
+    read_text_bounded,
+)
+
 __all__ = [
     "BagError",
     "BagWriteError",
@@ -597,6 +607,7 @@ def bag_topics(path: str | Path) -> list[BagTopic]:
     if not (path / "metadata.yaml").is_file():
         raise BagError(f"{path}: has no metadata.yaml, so the recorder did not close it; "
                        "read what was saved with salvage=True")
+    _check_files(path)
     try:
         with AnyReader([path], default_typestore=JAZZY) as reader:
             return [BagTopic(c.topic, c.msgtype, tuple(getattr(c.ext, "offered_qos_profiles", ())), c.msgcount)
@@ -609,7 +620,8 @@ def custom_data(path: str | Path) -> dict[str, Any]:
     """``metadata.yaml``'s ``custom_data``: what the bag's writer stated about it; empty when it states nothing or
     has no readable ``metadata.yaml`` (which reading the bag reports)."""
     try:
-        info = _YAML.load((Path(path) / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        text = read_text_bounded(Path(path) / "metadata.yaml", MAX_BAG_METADATA_BYTES, "bag's metadata.yaml")
+        info = _YAML.load(text)["rosbag2_bagfile_information"]
         data = info.get("custom_data") or {}
     except Exception:  # unreadable, not YAML, not a mapping: no statement about the recording
         return {}
@@ -628,6 +640,7 @@ def _read(path: Path, wanted: set[str] | None, serialized: bool) -> Iterator[Bag
     if not (path / "metadata.yaml").is_file():
         raise BagError(f"{path}: has no metadata.yaml, so the recorder did not close it; "
                        "read what was saved with salvage=True")
+    _check_files(path)
     try:
         with AnyReader([path], default_typestore=JAZZY) as reader:
             connections = [c for c in reader.connections if wanted is None or c.topic in wanted]
@@ -645,6 +658,19 @@ def _read(path: Path, wanted: set[str] | None, serialized: bool) -> Iterator[Bag
     if count != listed:
         raise BagError(f"{where}: holds {count} messages on the topics read but metadata.yaml lists {listed}; "
                        "the bag is truncated or corrupt")
+
+
+def _check_files(path: Path) -> None:
+    """BagError unless the bag's files are regular files of bounded size (`flexgantry_ros.core.io.files`): rosbags
+    opens them itself, and would wait for a FIFO's writer or read a link to a device."""
+    try:
+        check_regular_file(path / "metadata.yaml", MAX_BAG_METADATA_BYTES, "bag's metadata.yaml")
+        for file in sorted(path.glob("*.mcap")) + sorted(path.glob("*.db3")):
+            check_regular_file(file, MAX_BAG_FILE_BYTES, "bag file")
+    except FileRefusedError as err:
+        raise BagError(str(err)) from None
+    except OSError as err:  # a broken link
+        raise _damaged(str(path), err) from err
 
 
 def _describe(path: Path) -> str:
@@ -679,7 +705,7 @@ def _salvage(path: Path, wanted: set[str] | None, serialized: bool) -> Iterator[
 
 def _salvage_file(file: Path, wanted: set[str] | None, serialized: bool) -> Iterator[BagMessage]:
     try:
-        data = file.read_bytes()
+        data = read_bytes_bounded(file, MAX_SALVAGED_BAG_FILE_BYTES, "bag file")
     except OSError as err:
         raise _damaged(str(file), err) from err
     if not data.startswith(_MCAP_MAGIC):
