@@ -18,10 +18,11 @@ import yaml
 
 from flexgantry_ros.bringup.processes import package_share
 from flexgantry_ros.bringup.testbench_launch import LaunchArgument, check_choices, number, params_file
+from flexgantry_ros.core.calibration.angular import read_pivot_result
 from flexgantry_ros.core.calibration.correction import read_correction_file
 from flexgantry_ros.core.calibration.dwell_detection import DWELL_SOURCES
 from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CalibrationParams
-from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
 from flexgantry_ros.core.io.ads_bridge import TwinCatBridgeParams
 from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
 from flexgantry_ros.core.parameters import from_values
@@ -45,7 +46,9 @@ ARGUMENTS = (
     LaunchArgument("p1", "", "sweep: the slope dphi/dx_rel (rad/m) the yaw is converted with (the p1 of a Section "
                    "5.1 result)"),
     LaunchArgument("pivot_result", "", "sweep: a Section 5.1 result file of the calibration to take p1 from, "
-                   "instead of p1"),
+                   "instead of p1 (its status complete, or partial with allow_partial_pivot_result:=true)"),
+    LaunchArgument("allow_partial_pivot_result", "false", "sweep: true takes p1 from a partial pivot_result; the "
+                   "Section 5.2 result is then partial and says why", ("false", "true")),
     LaunchArgument("laser", "topic", "topic: a ROS driver publishes the yaw on /laser_interferometer/yaw and the "
                    "calibration runs online; export: the laser PC exports its readings, the bridge's streams are "
                    "recorded to a bag for import_laser and calibrate_bag (no online calibration)", LASER_SOURCES),
@@ -106,7 +109,12 @@ def _p1(values: Mapping[str, str]) -> dict[str, Any]:
         path = Path(values["pivot_result"]).expanduser()
         if not path.is_file():
             raise ValueError(f"launch argument pivot_result:={values['pivot_result']!r}: no such file")
-        return {"pivot_result_file": str(path)}
+        allow = values["allow_partial_pivot_result"] == "true"
+        try:
+            read_pivot_result(path, allow)
+        except CalibrationError as exc:
+            raise ValueError(f"launch argument pivot_result:={values['pivot_result']!r}: {exc}") from None
+        return {"pivot_result_file": str(path), **({"allow_partial_pivot_result": True} if allow else {})}
     return {}
 
 

@@ -86,7 +86,7 @@ def test_the_launch_file_starts_the_bridge_with_the_users_file_and_the_calibrati
             "dwells.profile": "step", "dwells.expected": 95}}]  # the dwells of the design file's step profile
     # A sweep after a Section 5.1 result, dwells from phase events, recorded, a table file for the bridge.
     result, table = tmp_path / "pivot_distance_2b.yaml", _table(tmp_path)
-    result.write_text("p1_rad_per_m: 1.8\n")
+    result.write_text("p1_rad_per_m: 1.8\nstatus: complete\n")
     bridge_node, calibration, recorder = [from_launch(n) for n in launched(
         launch_file, bridge_params=bridge, design="2b.yaml", profile="sweep", dwells="phases",
         pivot_result=str(result), record="true", table_file=str(table), output_dir=str(tmp_path / "out"))]
@@ -94,6 +94,14 @@ def test_the_launch_file_starts_the_bridge_with_the_users_file_and_the_calibrati
     assert calibration["files"] == [str(config / "2b.yaml")] and calibration["parameters"] == {
         "use_sim_time": False, "output_dir": str(tmp_path / "out" / "results"), "dwells.source": "phases",
         "dwells.profile": "sweep", "pivot_result_file": str(result)}
+    # A partial Section 5.1 result only when asked for by name: the calibration is told so.
+    partial = tmp_path / "pivot_distance_partial.yaml"
+    partial.write_text("p1_rad_per_m: 1.8\nstatus: partial\nmissing: [dwell 7 short]\n")
+    _, allowed, _ = [from_launch(n) for n in launched(
+        launch_file, bridge_params=bridge, profile="sweep", pivot_result=str(partial), record="true",
+        allow_partial_pivot_result="true")]
+    assert allowed["parameters"]["pivot_result_file"] == str(partial)
+    assert allowed["parameters"]["allow_partial_pivot_result"] is True
     assert recorder == {"executable": "recorder", "namespace": "", "files": [], "parameters": {
         "use_sim_time": False, "output_dir": str(tmp_path / "out" / "bags")}}
     # The laser's export: the bridge's streams recorded for import_laser, no calibration online.
@@ -108,6 +116,7 @@ def test_the_launch_arguments_are_checked_with_one_line_each(launch_file: types.
     (tmp_path / "other.yaml").write_text("/calibration:\n  ros__parameters:\n    settling_time: 0.5\n")
     (tmp_path / "short_dwells.yaml").write_text("/calibration:\n  ros__parameters:\n    dwells:\n      min_time: 0.4\n")
     (tmp_path / "bad_table.csv").write_text("position,y1_correction,y2_correction\n0.0,nan,0.0\n")
+    (tmp_path / "partial.yaml").write_text("p1_rad_per_m: 1.8\nstatus: partial\nmissing: [dwell 7 short]\n")
     for arguments, words in (
             ({}, "bridge_params is required: twincat_bridge's params file (copy "),
             ({"bridge_params": str(tmp_path / "missing.yaml")}, "missing.yaml': no such file"),
@@ -129,6 +138,11 @@ def test_the_launch_arguments_are_checked_with_one_line_each(launch_file: types.
             ({"bridge_params": bridge, "p1": "steep"}, "p1:='steep': expected a number"),
             ({"bridge_params": bridge, "p1": "1.4", "pivot_result": bridge}, "give one of them, not both"),
             ({"bridge_params": bridge, "pivot_result": str(tmp_path / "none.yaml")}, "none.yaml': no such file"),
+            ({"bridge_params": bridge, "pivot_result": str(tmp_path / "partial.yaml")},
+             "the Section 5.1 result is partial (dwell 7 short): expected a complete one"),
+            ({"bridge_params": bridge, "pivot_result": str(tmp_path / "partial.yaml"),
+              "allow_partial_pivot_result": "maybe"},
+             "allow_partial_pivot_result:='maybe': expected one of false, true"),
             ({"bridge_params": bridge, "table_file": str(tmp_path / "bad_table.csv")}, "table_file:="),
             ({"bridge_params": bridge, "output_dir": " "}, "output_dir:='': expected the folder")):
         with pytest.raises(ValueError) as info:
