@@ -27,15 +27,18 @@ from flexgantry_ros.core.io.ads_bridge import TwinCatBridgeParams
 from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
 from flexgantry_ros.core.parameters import from_values
 from flexgantry_ros.core.protocols.schedule import PROFILES
-from flexgantry_ros.core.real_testbench import LASER_SOURCES, TWINCAT_BRIDGE, real_testbench
+from flexgantry_ros.core.real_testbench import (
+    BRIDGE_TEMPLATE,
+    LASER_SOURCES,
+    TWINCAT_BRIDGE,
+    bridge_sections_problem,
+    real_testbench,
+)
 from flexgantry_ros.core.testbench import DEFAULT_OUTPUT_DIR, Testbench
-
-#: The example params file of the bridge in the package's ``config/``, to copy and edit.
-BRIDGE_EXAMPLE = "twincat_bridge.yaml"
 
 ARGUMENTS = (
     LaunchArgument("bridge_params", "", "required: twincat_bridge's params file, a copy of the installed "
-                   f"config/{BRIDGE_EXAMPLE} with your PLC's AMS Net ID, IP address and symbol names"),
+                   f"config/{BRIDGE_TEMPLATE} with your PLC's AMS Net ID, IP address and symbol names"),
     LaunchArgument("design", "1a.yaml", "the design params file the calibration reads (design d_G and l_G, "
                    "settling_time, dwells.*); a bare name is one of the installed config/"),
     LaunchArgument("dwells", "positions", "where the calibration's dwells come from: positions, detected in the Y "
@@ -73,21 +76,15 @@ def _read(name: str, path: Path) -> dict[str, dict[str, Any]]:
 def _bridge_file(text: str) -> Path:
     if not text.strip():
         raise ValueError("launch argument bridge_params is required: twincat_bridge's params file (copy "
-                         f"{package_share() / 'config' / BRIDGE_EXAMPLE} and set your PLC's AMS Net ID, IP address "
+                         f"{package_share() / 'config' / BRIDGE_TEMPLATE} and set your PLC's AMS Net ID, IP address "
                          "and symbol names)")
     path = Path(text).expanduser()
     if not path.is_file():
         raise ValueError(f"launch argument bridge_params:={text!r}: no such file")
     sections = _read("bridge_params", path)
-    # The bridge's own sections, not wildcards: a design file's '/**' section would count as the bridge's parameters,
-    # and the bridge would try a PLC at its default address.
-    own = {name: values for name, values in sections.items() if name.rsplit("/", 1)[-1] == TWINCAT_BRIDGE.executable}
-    if not node_parameters(own, TWINCAT_BRIDGE.fqn):
-        design = f" (a design file? it has a {CALIBRATION_NODE} section)" if CALIBRATION_NODE in sections else ""
-        raise ValueError(f"launch argument bridge_params:={text!r}: sets no parameter of {TWINCAT_BRIDGE.fqn} in a "
-                         f"section of its own{design}; expected twincat_bridge's params file, a copy of "
-                         f"{package_share() / 'config' / BRIDGE_EXAMPLE} (a section '{TWINCAT_BRIDGE.fqn}:' with "
-                         "'ros__parameters:')")
+    problem = bridge_sections_problem(sections, str(package_share() / "config" / BRIDGE_TEMPLATE))
+    if problem is not None:
+        raise ValueError(f"launch argument bridge_params:={text!r}: {problem}")
     values = node_parameters(sections, TWINCAT_BRIDGE.fqn)
     try:
         from_values(TwinCatBridgeParams, values, TWINCAT_BRIDGE.fqn)

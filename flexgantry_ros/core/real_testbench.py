@@ -53,6 +53,25 @@ TWINCAT_BRIDGE = Role("twincat_bridge", "twincat_bridge",
                       subscribes=(CORRECTION_TABLE_TOPIC,), sim_time=False)
 
 
+#: The bridge's params file to copy, in the installed ``config/``.
+BRIDGE_TEMPLATE = "twincat_bridge.yaml"
+
+
+def bridge_sections_problem(sections: Mapping[str, Mapping[str, Any]], template: str) -> str | None:
+    """Why params files with these ``sections`` (`load_params_files`) are not the bridge's, or None.
+
+    The bridge's file sets a parameter in a section named after the bridge (``/twincat_bridge``, or a namespaced
+    ``/<ns>/twincat_bridge``); a wildcard section (``/**``, a design file's) does not count: with one alone the
+    bridge would try a PLC at its default address. ``template`` names the file to copy, for the message.
+    """
+    own = {name: values for name, values in sections.items() if name.rsplit("/", 1)[-1] == TWINCAT_BRIDGE.executable}
+    if node_parameters(own, TWINCAT_BRIDGE.fqn):
+        return None
+    design = f" (a design file? it has a {CALIBRATION_NODE} section)" if CALIBRATION_NODE in sections else ""
+    return (f"sets no parameter of {TWINCAT_BRIDGE.fqn} in a section of its own{design}; expected twincat_bridge's "
+            f"params file, a copy of {template} (a section '{TWINCAT_BRIDGE.fqn}:' with 'ros__parameters:')")
+
+
 def _calibration(dwell_source: str) -> Role:
     """The calibration on the bridge's streams (no phase events with dwells from positions)."""
     return Role("calibration", "calibration", publishes=(PIVOT_DISTANCE_TOPIC, RESULT_TOPIC, CORRECTION_TABLE_TOPIC),

@@ -474,6 +474,18 @@ def _node_arguments(argv: Sequence[str]) -> list[str]:
     return own
 
 
+def params_file_arguments(argv: Sequence[str]) -> list[str]:
+    """The files of the ``--params-file`` arguments of ``argv``, in order (a trailing ``--params-file`` without one
+    gives an empty name)."""
+    files, ros = [], False
+    for i, a in enumerate(argv):
+        if a in ("--ros-args", "--"):
+            ros = a == "--ros-args"
+        elif ros and a == "--params-file":
+            files.append(argv[i + 1] if i + 1 < len(argv) and argv[i + 1] not in ("--", "--ros-args") else "")
+    return files
+
+
 def params_files_problem(argv: Sequence[str]) -> str | None:
     """Why a ``--params-file`` argument of ``argv`` cannot be read (one line), or None when all can.
 
@@ -481,16 +493,12 @@ def params_files_problem(argv: Sequence[str]) -> str | None:
     checks each file before ``rclpy.init`` (exists, a readable file, UTF-8, YAML of the ``node: ros__parameters:
     {...}`` layout, `flexgantry_ros.core.validation.params_file_problem`), so a node can say what is wrong.
     """
-    ros = False
-    for i, a in enumerate(argv):
-        if a in ("--ros-args", "--"):
-            ros = a == "--ros-args"
-        elif ros and a == "--params-file":
-            if i + 1 >= len(argv) or argv[i + 1] in ("--", "--ros-args"):
-                return "--params-file needs a file name"
-            problem = params_file_problem(argv[i + 1])
-            if problem is not None:
-                return f"--params-file {argv[i + 1]}: {problem}"
+    for name in params_file_arguments(argv):
+        if not name:
+            return "--params-file needs a file name"
+        problem = params_file_problem(name)
+        if problem is not None:
+            return f"--params-file {name}: {problem}"
     return None
 
 
@@ -508,7 +516,8 @@ def usage(factory: Callable[..., Any], program: str = "") -> str:
     return "\n".join(lines)
 
 
-def run_node(factory: Callable[..., GantryNode], args: Sequence[str] | None = None) -> int:
+def run_node(factory: Callable[..., GantryNode], args: Sequence[str] | None = None,
+             files_problem: Callable[[list[str]], str | None] | None = None) -> int:
     """The Jazzy main(): init, build the node, spin a SingleThreadedExecutor, finish and shut down cleanly.
 
     SIGINT and SIGTERM only ask the spin loop to stop (within 0.1 s, between callbacks): rclpy's own handlers would
@@ -518,6 +527,7 @@ def run_node(factory: Callable[..., GantryNode], args: Sequence[str] | None = No
     even by SIGKILL (bringup.processes.ParentWatch). Returns the exit code: 0 after a normal stop (a signal, or the
     node shutting its context down itself), 1 (with one ``error:`` line) when the node ended with an ``error``
     (a recording that stopped early, a bag that broke off), 2 when it refused to start or its arguments were bad.
+    ``files_problem`` is the node's own check of its readable ``--params-file`` files (their names, in order).
     """
     default_ros_environment()
     argv = list(args) if args is not None else list(sys.argv)
@@ -525,6 +535,8 @@ def run_node(factory: Callable[..., GantryNode], args: Sequence[str] | None = No
         print(usage(factory, argv[0] if argv else ""))
         return 0
     problem = params_files_problem(argv)
+    if problem is None and files_problem is not None:
+        problem = files_problem(params_file_arguments(argv))
     if problem is not None:
         print(f"error: {problem}", file=sys.stderr)
         return 2

@@ -30,6 +30,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from flexgantry_ros.bringup.processes import package_share
 from flexgantry_ros.core.calibration.correction import Correction, correction_from_flat, read_correction_file
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.interfaces import CORRECTION_TABLE_TOPIC, GANTRY_JOINTS, JOINT_STATE_TOPICS
@@ -42,8 +43,10 @@ from flexgantry_ros.core.io.ads_bridge import (
     WriteFailed,
     WriteRefused,
 )
+from flexgantry_ros.core.io.params_files import load_params_files
 from flexgantry_ros.core.io.pyads_client import PyadsClient
 from flexgantry_ros.core.parameters import specs
+from flexgantry_ros.core.real_testbench import BRIDGE_TEMPLATE, bridge_sections_problem
 from flexgantry_ros.core.timeseries import set_stamp
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import GantryNode, run_node
@@ -162,5 +165,14 @@ class TwinCatBridgeNode(GantryNode):
         super().destroy_node()
 
 
+def _files_problem(files: list[str]) -> str | None:
+    """A bridge given params files none of which is its own (a design file's ``/**`` section alone) would try a PLC
+    at its default address: refused, as the launch file refuses it."""
+    if not files:
+        return None
+    problem = bridge_sections_problem(load_params_files(files), str(package_share() / "config" / BRIDGE_TEMPLATE))
+    return None if problem is None else f"--params-file {' '.join(files)}: {problem}"
+
+
 def main(args: list[str] | None = None) -> int:
-    return run_node(TwinCatBridgeNode, args)
+    return run_node(TwinCatBridgeNode, args, _files_problem)

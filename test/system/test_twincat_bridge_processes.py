@@ -25,6 +25,7 @@ from process_helpers import end_process
 from suite_processes import short_design
 
 from flexgantry_ros.bringup.processes import ament_environment, package_executable, package_share
+from flexgantry_ros.nodes import twincat_bridge
 
 SEED = 5
 
@@ -125,3 +126,20 @@ def test_the_executable_with_a_malformed_ams_net_id_refuses_to_start_in_one_line
     assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr
     assert done.stderr.strip().splitlines() == ["error: parameter 'ams_net_id' = '5.80.201.232.1' is invalid: expected "
                                                 "six dot-separated integers 0-255, like 5.80.201.232.1.1"], done.stderr
+
+
+@pytest.mark.fault("files")
+def test_the_executable_with_a_design_file_as_its_params_refuses_to_start_naming_the_template() -> None:
+    """``ros2 run flexgantry_ros twincat_bridge --ros-args --params-file 1a.yaml``: the design file's ``/**`` section
+    is no section of the bridge's, which would try a PLC at its default address (as the launch file refuses it)."""
+    env = ament_environment()
+    config = package_share() / "config"
+    done = subprocess.run([str(package_executable("twincat_bridge", env)), "--ros-args", "--params-file",
+                           str(config / "1a.yaml")], env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: --params-file {config / '1a.yaml'}: sets no parameter of "
+                                                   "/twincat_bridge in a section of its own (a design file?"), lines
+    assert str(config / "twincat_bridge.yaml") in lines[0], lines
+    # The bridge's own file beside the design file passes the check (the bridge then starts and tries its PLC).
+    assert twincat_bridge._files_problem([str(config / "1a.yaml"), str(config / "twincat_bridge.yaml")]) is None
