@@ -19,7 +19,7 @@ from test_bags import _mcap_file, _recording, _write
 
 from flexgantry_ros.bringup.soak import read_samples
 from flexgantry_ros.cli import calibrate_bag
-from flexgantry_ros.core.calibration.angular import read_p1
+from flexgantry_ros.core.calibration.angular import read_pivot_result
 from flexgantry_ros.core.calibration.correction import read_correction_file
 from flexgantry_ros.core.errors import CalibrationError, JointModelError
 from flexgantry_ros.core.io import bags
@@ -181,7 +181,7 @@ def test_a_joint_file_with_aliases_is_refused(tmp_path: Path) -> None:
 @pytest.mark.parametrize(("make", "kind"), [(_fifo, "a FIFO"), (_zero, "a device")], ids=["FIFO", "/dev/zero"])
 def test_a_result_file_that_is_no_file_is_refused(tmp_path: Path, make: Callable[[Path], Path], kind: str) -> None:
     path = make(tmp_path / "pivot_distance.yaml")
-    error = _finishes(lambda: read_p1(path), path)
+    error = _finishes(lambda: read_pivot_result(path), path)
     assert isinstance(error, CalibrationError), error
     assert f"is {kind}, not a regular file; expected a result file" in str(error)
 
