@@ -374,3 +374,18 @@ def test_a_partial_own_fit_gives_the_sweep_no_p1_unless_allowed() -> None:
     assert second.table is not None and second.table.p1 == first.fit.p1  # type: ignore[union-attr]
     assert second.status == "partial" and second.document["missing"][0].startswith(
         "p1 from a partial Section 5.1 result (this node's Section 5.1 fit): ")
+
+
+@pytest.mark.fault("implausible")
+@pytest.mark.parametrize("source", ["parameter", "file"])
+def test_a_p1_no_machine_of_the_design_can_have_gives_the_sweep_no_table(source: str, tmp_path: Path) -> None:
+    """p1 = 50 rad/m is d_G = 2 cm against the design's 0.71 m: its table would be 35 times the yaw's; before, the
+    sweep built it and called the result complete."""
+    result_file = tmp_path / "pivot.yaml"
+    result_file.write_text("status: complete\np1_rad_per_m: 50.0\n")
+    params = dataclasses.replace(PARAMS, p1=50.0 if source == "parameter" else 0.0,
+                                 pivot_result_file="" if source == "parameter" else str(result_file))
+    (sweep,) = results(feed(CalibrationRun(params), sweep_streams(), seed=None))
+    assert sweep.status == "error" and sweep.table is None and sweep.error is not None
+    assert "d_G = 1/p1 of p1 = 50.0 rad/m = 0.02 m is -97.2% from the design" in sweep.document["p1_source"]
+    assert "plausibility.max_deviation" in sweep.document["p1_source"]

@@ -63,6 +63,7 @@ from flexgantry_ros.core.calibration.pivot import (
     pivot_result,
 )
 from flexgantry_ros.core.calibration.pivot_fit import PivotFit
+from flexgantry_ros.core.calibration.plausibility import pivot_distance_problem
 from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
 from flexgantry_ros.core.interfaces import ENCODER_TOPICS, GANTRY_JOINTS
 from flexgantry_ros.core.io.results import ResultFileError, write_new_yaml
@@ -576,6 +577,11 @@ class CalibrationRun:
             source = f"{source} (unusable: {exc})"
             if p.pivot_result_file:
                 problem = f"parameter 'pivot_result_file': {exc}"
+        if reference is not None:
+            # A p1 no machine of the design can have (1/p1 far from its d_G) would give a table of that scale.
+            implausible = pivot_distance_problem(1.0 / reference.p1, p, f"d_G = 1/p1 of p1 = {reference.p1!r} rad/m")
+            if implausible is not None:
+                source, reference = f"{reference.source} (unusable: {implausible})", None
         session = SweepSession(None if reference is None else reference.p1,
                                source if reference is None else reference.source, p.configuration, p.min_runs,
                                p.correction_mode == "directional",
