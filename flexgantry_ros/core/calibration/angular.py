@@ -397,7 +397,7 @@ def read_pivot_result(path: str | os.PathLike[str], allow_partial: bool = False)
     try:
         document = load_yaml_bounded(os.path.expanduser(source), MAX_RESULT_FILE_BYTES, "result file")
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise CalibrationError(f"{source}: cannot be read as a result file: {exc}") from None
+        raise CalibrationError(f"{source}: cannot be read as a result file: {' '.join(str(exc).split())}") from None
     if not isinstance(document, dict):
         raise CalibrationError(f"{source}: not a result document")
     return dataclasses.replace(pivot_reference(document, source, allow_partial), source=f"file {source}")
