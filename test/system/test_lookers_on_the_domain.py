@@ -79,7 +79,9 @@ def test_the_ros2_daemon_and_topic_echo_on_the_domain_do_not_stop_a_run(
         looker.destroy_node()
     assert not isinstance(outcome, Exception), outcome
     assert outcome.result["status"] == "complete"
-    assert received.get(interfaces.YAW_TOPIC, 0) > 0  # it did look
+    # It did look: it received the suite's messages (which streams it caught depends on when discovery matched it
+    # with each writer; on a loaded machine the laser's whole output went by before, once in a full run).
+    assert sum(n for topic, n in received.items() if topic != "/clock") > 0, received
 
 
 @pytest.mark.fault("foreign")
