@@ -26,6 +26,11 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- bags' metadata.yaml is read and written with ruamel.yaml, as rosbags does. -->
+  <exec_depend>python3-ruamel.yaml</exec_depend>
+  <!-- The launch files (launch/*.launch.py) for ros2 launch. -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <!-- rosbags has no rosdep key of its own on every platform; the pip key is the documented fallback. -->
   <exec_depend>python3-rosbags-pip</exec_depend>
 
@@ -33,6 +38,9 @@
   <test_depend>python3-pytest-timeout</test_depend>
   <test_depend>python3-colcon-core</test_depend>
   <test_depend>python3-colcon-ros</test_depend>
+  <test_depend>python3-mypy</test_depend>
+  <!-- pyads (the twincat_bridge's ADS client and its test server) has no rosdep key: setup.py's "twincat" and
+       "test" extras install it from PyPI, as do ruff, mcap and mcap-ros2-support for the tests. -->
 
   <export>
     <build_type>ament_python</build_type>
