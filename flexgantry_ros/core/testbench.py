@@ -89,8 +89,9 @@ class Role:
 
 #: The nodes that compute on the sim clock, in the order the runner starts them (after the clock).
 NODES: tuple[Role, ...] = (
+    # The generator reads the drives' trips on /diagnostics, and their encoders: ``done`` waits for them.
     Role("trajectory_generator", "trajectory_generator", reads=DESIGN, publishes=(SETPOINT_TOPIC, PHASE_TOPIC),
-         subscribes=(CORRECTION_TABLE_TOPIC, DIAGNOSTICS_TOPIC)),
+         subscribes=(CORRECTION_TABLE_TOPIC, DIAGNOSTICS_TOPIC, *ENCODER_TOPICS.values())),
     Role("laser_interferometer", "laser_interferometer", reads=MACHINE, seed_source="laser",
          publishes=(YAW_TOPIC, DIAGNOSTICS_TOPIC), subscribes=tuple(GROUND_TRUTH_TOPICS[a] for a in Y_AXES)),
     Role("calibration", "calibration", reads=DESIGN,

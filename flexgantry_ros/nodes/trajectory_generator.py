@@ -26,7 +26,12 @@ refused at start.
 Stop: a drive of the gantry that trips (an ERROR on ``/diagnostics`` with its trip,
 `flexgantry_ros.core.machine.protection`) or a call of ``~/stop`` (std_srvs/Trigger) stops the experiment: a ``stopped``
 phase at the instant of the trip (or of the last setpoint published) with the reason, and the setpoints hold from then
-on; the calibration then ends with a partial result that says where and why the testbench stopped.
+on; the calibration then ends with a partial result that says where and why the testbench stopped. The setpoints go
+out ahead of the drives (under the sim clock a step at a time), so ``done`` waits until both Y drives' encoders
+(``/y1/joint_states``, ``/y2/joint_states``: of the drives that have a publisher or have delivered) read at or past
+the plan's end: a drive reports a trip before its readings after it, so a trip before the end stops the experiment
+before ``done`` is out; one that still comes after ``done`` stops it too (a ``stopped`` phase after it, which the
+calibration takes). A trip at or after the end changes nothing.
 """
 
 from __future__ import annotations
@@ -40,12 +45,19 @@ from std_srvs.srv import Trigger
 
 from flexgantry_ros.core.calibration.correction import DirectionalCorrection, correction_from_flat
 from flexgantry_ros.core.errors import ConfigurationError
-from flexgantry_ros.core.interfaces import CORRECTION_TABLE_TOPIC, DIAGNOSTICS_TOPIC, GANTRY_JOINTS, SETPOINT_TOPIC
+from flexgantry_ros.core.interfaces import (
+    CORRECTION_TABLE_TOPIC,
+    DIAGNOSTICS_TOPIC,
+    ENCODER_TOPICS,
+    GANTRY_JOINTS,
+    SETPOINT_TOPIC,
+    Y_AXES,
+)
 from flexgantry_ros.core.machine.protection import Trip
 from flexgantry_ros.core.parameters import specs
 from flexgantry_ros.core.protocols.generator import TrajectoryGenerator, TrajectoryGeneratorParams
 from flexgantry_ros.core.protocols.schedule import PhaseEvent
-from flexgantry_ros.core.timeseries import set_stamp
+from flexgantry_ros.core.timeseries import InvalidStamp, set_stamp, stamp_lead_problem, stamp_to_ns
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import GantryNode, run_node
 from flexgantry_ros.nodes.diagnostics import ERROR, level_of, status_values
@@ -69,7 +81,14 @@ class TrajectoryGeneratorNode(GantryNode):
         self._phase_pub = self.create_publisher(DiagnosticArray, "~/phase", qos.EVENTS)
         self.subscribe(Float64MultiArray, CORRECTION_TABLE_TOPIC, self._on_table, qos.LATCHED, self._catch_up,
                        required=False)
-        self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, qos.LATCHED)
+        # Before the encoders, each burst taken whole: of messages that wait together, a trip is taken before the
+        # readings after it, which may release ``done``.
+        self.subscribe(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, qos.LATCHED, required=False)
+        self._drives_ns = dict.fromkeys(Y_AXES, -1)
+        self._encoder_subs = {axis: self.subscribe(JointState, ENCODER_TOPICS[axis],
+                                                   lambda msg, axis=axis: self._on_encoder(axis, msg),
+                                                   qos.SENSOR_STREAM, self._catch_up, required=False)
+                              for axis in Y_AXES}
         self.create_service(Trigger, "~/stop", self._on_stop)
         self.every(p.grid, self._catch_up)
         self._catch_up()
@@ -120,6 +139,27 @@ class TrajectoryGeneratorNode(GantryNode):
                             values.get("trip_reason", ""))
                 self._stop(trip.stamp_ns, trip.stop_reason)
 
+    def _on_encoder(self, axis: str, msg: JointState) -> None:
+        """A Y drive's encoder reading: the drive has run up to its stamp (and reported any trip before it)."""
+        topic = ENCODER_TOPICS[axis]
+        self.count_received(topic)
+        try:
+            stamp = stamp_to_ns(msg.header.stamp)
+        except InvalidStamp as exc:
+            self.drop(topic, str(exc))
+            return
+        if (problem := stamp_lead_problem(stamp, self.received_ns())) is not None:
+            self.drop(topic, problem)
+            return
+        self._drives_ns[axis] = max(self._drives_ns[axis], stamp)
+
+    def _drives_reached(self) -> int | None:
+        """Stamp up to which the Y drives have run, ns (`TrajectoryGenerator.catch_up`): of the drives with a
+        publisher now or readings before; None without any (a generator alone: ``done`` is not held)."""
+        followed = [stamp for axis, stamp in self._drives_ns.items()
+                    if stamp >= 0 or self._encoder_subs[axis].get_publisher_count() > 0]
+        return min(followed) if followed else None
+
     def _announce(self, event: PhaseEvent) -> None:
         status = DiagnosticStatus(level=DiagnosticStatus.OK, name=self.get_fully_qualified_name(),
                                   message=event.kind, hardware_id="flexgantry")
@@ -130,10 +170,12 @@ class TrajectoryGeneratorNode(GantryNode):
         self.count_published(self._phase_pub.topic_name)
 
     def _catch_up(self) -> None:
-        batch = self._generator.catch_up(self.now_ns())
+        batch = self._generator.catch_up(self.now_ns(), self._drives_reached())
         if batch.waiting_for_table:
             self.get_logger().info(f"waiting for a correction table on {CORRECTION_TABLE_TOPIC} before the next pass")
         if not len(batch.stamps_ns):
+            for event in batch.events:
+                self._announce(event)
             return
         stamps = batch.stamps_ns.tolist()
         for item in batch.in_order():

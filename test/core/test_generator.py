@@ -245,6 +245,29 @@ def test_a_stop_holds_the_last_setpoint_and_ends_the_events() -> None:
     assert [e.kind for e in later.events] == ["stopped"] and later.announce_before == (1,)
 
 
+@pytest.mark.fault("protections")
+def test_a_trip_before_the_end_stops_the_experiment_after_done_was_announced() -> None:
+    """The generator publishes ahead of the drives (a sim clock's step at a time): a trip they report before the
+    plan's end stops the experiment though ``done`` is out; it used to be ignored, the result complete."""
+    params = TrajectoryGeneratorParams(grid=0.1, repetitions=1)
+    generator = TrajectoryGenerator(params, 0)
+    ahead = generator.catch_up(generator.end_ns + 10 * GRID_NS)
+    assert ahead.events[-1].kind == "done"
+    at = generator.end_ns - 30 * GRID_NS
+    stop = generator.stop(at, "y1 tripped: skew")
+    assert stop is not None and stop.announce_now
+    assert (stop.event.kind, stop.event.start_ns, stop.event.reason) == ("stopped", at, "y1 tripped: skew")
+    assert stop.event.index == ahead.events[-1].index + 1 and generator.events[-2:] == [ahead.events[-1], stop.event]
+    after = generator.catch_up(generator.end_ns + 20 * GRID_NS)
+    assert not after.events
+    assert_array_equal(after.positions, np.repeat(ahead.positions[:, -1:], len(after.stamps_ns), axis=1))
+    # At or after the plan's end nothing is left to stop: the experiment is over as planned.
+    ended = TrajectoryGenerator(params, 0)
+    ended.catch_up(ended.end_ns + 10 * GRID_NS)
+    assert ended.stop(ended.end_ns, "y1 tripped: skew") is None and ended.events[-1].kind == "done"
+    assert ended.stop(None, "stop requested (~/stop)") is None
+
+
 def test_a_profile_beyond_the_skew_limit_is_refused() -> None:
     limit = max_x_rel("2b")
     TrajectoryGenerator(TrajectoryGeneratorParams(configuration="2b"), 0)

@@ -38,7 +38,7 @@ def short_profile_files(folder: Path) -> tuple[Path, Path]:
 
 
 @pytest.mark.fault("protections")
-@pytest.mark.parametrize("case", ["1b monolithic", "1a y1 skew limit"])
+@pytest.mark.parametrize("case", ["1b monolithic", "1a y1 skew limit", "1a y1 skew limit, runner's pacing"])
 def test_after_a_trip_the_simulation_gives_the_suites_status_samples_and_message(ros: Ros, tmp_path: Path,
                                                                                  case: str) -> None:
     if case == "1b monolithic":
@@ -49,8 +49,12 @@ def test_after_a_trip_the_simulation_gives_the_suites_status_samples_and_message
     else:
         # y1 trips moving to the last level, y2 with it: the dwells at x_rel 0, 0.05, 0.1, 0.15 mm.
         (design, machine), truth, configuration = short_profile_files(tmp_path), CONFIG / "1a_truth.yaml", "1a"
-        # Short steps: the generator learns of the trip before it has published the whole short profile.
-        dwells, clock = 4, ClockOptions(clock_step=0.1, lag=0.5, autostart=True)
+        # Short steps: the generator learns of the trip before it has published the whole short profile. At the
+        # runner's pacing (20 s steps) it has published all of its 10.8 s before y1 computes the frame that trips
+        # (as for any trip in a protocol's last 20 s): it used to have announced done then, ignore the trip, and
+        # the result was complete from the dwells after it, at a frozen x_rel.
+        dwells, clock = 4, (ClockOptions(autostart=True) if case.endswith("pacing")
+                            else ClockOptions(clock_step=0.1, lag=0.5, autostart=True))
     simulated = simulate_pivot_experiment(design, truth, 0, [machine])
 
     bench = suite_graph.testbench(design, truth, configuration, machine_files=[machine], output_dir=tmp_path / "suite",

@@ -339,3 +339,72 @@ def test_a_stop_request_or_a_drive_trip_ends_the_experiment_with_a_stopped_phase
     ros.spin_until(lambda: any(e.kind == "stopped" for _, e in _events(phases)), what="the stopped phase")
     stopped = [e for _, e in _events(phases)][-1]
     assert stopped.start_ns == 1_200_000_000 and stopped.reason.startswith("y2 tripped: following error 2.000 mm")
+
+
+@pytest.mark.fault("protections")
+def test_done_waits_for_the_drives_so_a_trip_they_report_before_the_end_stops_the_experiment(ros: Ros) -> None:
+    """The setpoints go out a clock step ahead of the drives: ``done`` waits until both Y drives' encoders read past
+    the plan's end, and a trip before the end, reported before those readings, stops the experiment instead. The
+    generator used to announce done with the setpoints, and to ignore a trip after it."""
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+    from flexgantry_ros.core.interfaces import ENCODER_TOPICS
+    from flexgantry_ros.nodes.diagnostics import DIAGNOSTICS_TOPIC
+
+    diagnostics = ros.probe.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, qos.LATCHED)
+    encoders: dict[str, Any] = {}
+
+    def start() -> tuple[TrajectoryGeneratorNode, list[DiagnosticArray]]:
+        # New encoder publishers for each generator: they keep their readings for late subscribers.
+        for axis, topic in ENCODER_TOPICS.items():
+            if axis in encoders:
+                ros.probe.destroy_publisher(encoders[axis])
+            encoders[axis] = ros.probe.create_publisher(JointState, topic, qos.SENSOR_STREAM)
+        node = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=overrides(
+            use_sim_time=True, x_rel_step=STEP, x_rel_max=2 * STEP, repetitions=1, dwell=0.5, start_delay=0.5)))
+        phases: list[DiagnosticArray] = []
+        ros.probe.create_subscription(DiagnosticArray, PHASE_TOPIC, phases.append, qos.EVENTS)
+        ros.wait_for_clock_subscribers(1)
+        # As in the suite, the drives' publishers are matched before they report.
+        ros.spin_until(lambda: bool(phases) and all(node.count_publishers(t) for t in (*ENCODER_TOPICS.values(),
+                                                                                       DIAGNOSTICS_TOPIC)),
+                       what="discovery")
+        return node, phases
+
+    def reading(axis: str, stamp_ns: int) -> JointState:
+        msg = JointState(name=[axis], position=[0.0], velocity=[0.0], effort=[0.0])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+        return msg
+
+    node, phases = start()
+    end = node._generator.end_ns
+    ros.set_clock(end + 20 * CLOCK_STEP_NS)  # a step past the end: every setpoint and phase but done published
+    ros.spin_until(lambda: node._generator.last_ns >= end, what="the setpoints up to the end")
+    encoders["y1"].publish(reading("y1", end))
+    encoders["y2"].publish(reading("y2", end - GRID_NS))
+    ros.spin_for(0.3)
+    assert [e.kind for _, e in _events(phases)][-1] == "dwell"
+    encoders["y2"].publish(reading("y2", end))
+    ros.spin_until(lambda: any(e.kind == "done" for _, e in _events(phases)), what="done once both drives are there")
+
+    # A drive that trips before the end reports it before its readings after the trip: the experiment stops there.
+    ros.remove(node)
+    phases.clear()
+    ros.spin_until(lambda: ros.probe.count_publishers(PHASE_TOPIC) == 0, what="the first generator to go")
+    node, phases = start()
+    end = node._generator.end_ns
+    ros.set_clock(end + 20 * CLOCK_STEP_NS)
+    ros.spin_until(lambda: node._generator.last_ns >= end, what="the setpoints up to the end")
+    at = end - 10 * GRID_NS
+    trip = DiagnosticStatus(level=DiagnosticStatus.ERROR, name="/y1/drive_emulator", hardware_id="y1",
+                            message="tripped", values=[KeyValue(key=k, value=v) for k, v in {
+                                "tripped": "skew", "tripped_at_ns": str(at),
+                                "trip_reason": "skew x1 - x2 = 0.200 mm beyond the joints' limit 0.170 mm"}.items()])
+    diagnostics.publish(DiagnosticArray(status=[trip]))
+    for axis in encoders:
+        encoders[axis].publish(reading(axis, end))
+    ros.spin_until(lambda: any(e.kind == "stopped" for _, e in _events(phases)), what="the stopped phase")
+    ros.spin_for(0.3)
+    events = [e for _, e in _events(phases)]
+    assert events[-1].kind == "stopped" and events[-1].start_ns == at and "done" not in [e.kind for e in events]
+    assert events[-1].reason.startswith("y1 tripped: skew")

@@ -172,7 +172,10 @@ class SetpointGenerator:
 
         The events not announced yet give way to one ``stopped`` event (index after the last announced one,
         start ``at_ns``, which may lie before phases already announced: what follows it never happened), and
-        every setpoint after the last one published holds that one at rest.
+        every setpoint after the last one published holds that one at rest. The plan's end decides, not what was
+        announced: the setpoints, and with them the ``done`` event, are published ahead of the drives (a sim
+        clock's step at a time), so a stop before the end may come after ``done``; its ``stopped`` event then
+        follows ``done`` and the calibration takes the stop.
 
         Parameters
         ----------
@@ -186,9 +189,10 @@ class SetpointGenerator:
         Returns
         -------
         PhaseEvent or None
-            The ``stopped`` event, or None when the experiment had ended or stopped before.
+            The ``stopped`` event, or None when the experiment had stopped before or ``at_ns`` is not before the
+            end of the last pass (nothing of the plan is left to stop).
         """
-        if self.stopped is not None or announced >= len(self.events):
+        if self.stopped is not None or at_ns >= self.end_ns:
             return None
         last = self.events[announced - 1] if announced else None
         index = last.index + 1 if last is not None else 0
@@ -430,10 +434,11 @@ class TrajectoryGenerator:
 
     Setpoints lie on the absolute grid ``k * grid`` of the clock; the experiment starts at the first grid point at
     or after ``now_ns`` (0 under the suite's sim clock). `catch_up` gives the setpoints up to a stamp and the phase
-    events that begin by then; a sweep of two passes holds at the first pass's end until `accept_table` took the
-    calibration's table. The profile's x_rel must lie within the joints' skew limit (`joint_skew_limit`); a
-    ``correction_file`` that cannot be read or is beyond the bound is refused (`table_problem` says why) and the
-    experiment runs uncorrected.
+    events that begin by then (``done`` once the Y drives have run to the end, when they are followed); `stop` ends
+    the experiment at a trip before the plan's end; a sweep of two passes holds at the first pass's end until
+    `accept_table` took the calibration's table. The profile's x_rel must lie within the joints' skew limit
+    (`joint_skew_limit`); a ``correction_file`` that cannot be read or is beyond the bound is refused
+    (`table_problem` says why) and the experiment runs uncorrected.
 
     Parameters
     ----------
@@ -496,9 +501,17 @@ class TrajectoryGenerator:
         """The table of the first pass (from ``correction_file``), if any."""
         return self.setpoints.table(0)
 
-    def catch_up(self, now_ns: int) -> SetpointBatch:
+    def catch_up(self, now_ns: int, drives_ns: int | None = None) -> SetpointBatch:
         """The setpoints after the last one given up to ``now_ns`` (ns), or up to a pass boundary that waits for its
-        table, with the phase events that begin by then."""
+        table, with the phase events that begin by then.
+
+        ``drives_ns`` is the stamp up to which the Y drives are known to have run (their newest encoder reading,
+        ns), None when they are not followed (the simulations: the generator learns of a trip before it publishes
+        past it). The ``done`` event waits until the drives have run to the plan's end: the setpoints go out ahead
+        of the drives (a sim clock's step at a time), and a drive reports a trip before the readings after it, so
+        a trip before the end stops the experiment before ``done`` is out (`stop`). Only ``done`` waits: the
+        events before it may be announced ahead, a stop cuts them off.
+        """
         until = int(now_ns)
         limit = self.setpoints.publishable_until()
         waiting = False
@@ -507,20 +520,23 @@ class TrajectoryGenerator:
             if self.last_ns >= limit and not self._waiting_reported:
                 self._waiting_reported = waiting = True
         stamps = grid_points_ns(self.last_ns, until, self.grid_ns)
-        if not len(stamps):
-            return SetpointBatch(stamps, np.empty((3, 0)), np.empty((3, 0)), waiting_for_table=waiting)
-        positions, velocities = self.setpoints.setpoints(stamps)
+        if len(stamps):
+            positions, velocities = self.setpoints.setpoints(stamps)
+            self.last_ns = int(stamps[-1])
+            self.setpoints.mark_published(self.last_ns)
+        else:
+            positions, velocities = np.empty((3, 0)), np.empty((3, 0))
         events: list[PhaseEvent] = []
         before: list[int] = []
         all_events = self.setpoints.events
-        while self.announced < len(all_events) and all_events[self.announced].start_ns <= stamps[-1]:
+        while self.announced < len(all_events) and all_events[self.announced].start_ns <= self.last_ns:
             event = all_events[self.announced]
+            if event.kind == "done" and drives_ns is not None and drives_ns < event.start_ns:
+                break
             # Events are in order of start, but a stop may begin before phases announced already: at once then.
             before.append(max(int(np.searchsorted(stamps, event.start_ns)), before[-1] if before else 0))
             events.append(event)
             self.announced += 1
-        self.last_ns = int(stamps[-1])
-        self.setpoints.mark_published(self.last_ns)
         return SetpointBatch(stamps, positions, velocities, tuple(events), tuple(before), waiting)
 
     def accept_table(self, table: Correction) -> int | None:
@@ -540,12 +556,13 @@ class TrajectoryGenerator:
 
     def stop(self, at_ns: int | None, reason: str) -> Stop | None:
         """Stop the experiment at ``at_ns`` (a drive tripped then), or, with None (a stop asked for), at the last
-        setpoint given (the start before any): `SetpointGenerator.stop`.
+        setpoint given (the start before any): `SetpointGenerator.stop`, also after ``done`` was announced.
 
         Returns
         -------
         Stop or None
-            The ``stopped`` event, or None when the experiment had ended or stopped before.
+            The ``stopped`` event, or None when the experiment had stopped before or the stop is not before the
+            plan's end.
         """
         at = max(self.last_ns, self.t0_ns) if at_ns is None else int(at_ns)
         event = self.setpoints.stop(at, self.announced, reason)
