@@ -31,6 +31,7 @@ from flexgantry_ros.core.calibration.run import (
     CalibrationRun,
     Progress,
 )
+from flexgantry_ros.core.protocols.schedule import PhaseEvent
 
 
 def in_stamp_order(data: Streams) -> list[tuple[str, object]]:
@@ -326,3 +327,63 @@ def test_a_result_that_cannot_be_filed_is_an_error_and_gives_no_d_g(tmp_path: Pa
     assert result.path is None and result.document["result_file"] == ""
     assert result.error is not None and "result file not written" in result.error
     assert result.document["result_file_error"] in result.error
+
+
+def stopped_at(data: Streams, at_ns: int, after_done: bool) -> tuple[list[tuple[str, object]], PhaseEvent]:
+    """The inputs of ``data`` in stamp order with the experiment stopped at ``at_ns``: the ``stopped`` event after
+    ``done`` (the generator had announced it, ahead of the drives, when it learnt of the trip), or, as the simulations
+    publish it, instead of the events from the stop on."""
+    done = data.events[-1]
+    assert done.kind == "done"
+    announced = data.events if after_done else [e for e in data.events if e.start_ns <= at_ns]
+    stop = PhaseEvent("stopped", at_ns, at_ns, announced[-1].index + 1, count=done.count, profile=done.profile,
+                      reason="y1 tripped: skew x1 - x2 = 0.200 mm beyond the joints' limit 0.170 mm")
+    inputs = [(kind, item) for kind, item in in_stamp_order(data) if kind != "phase" or item in announced]
+    last = max(i for i, (kind, _) in enumerate(inputs) if kind == "phase")
+    inputs.insert(last + 1, ("phase", stop))
+    return inputs, stop
+
+
+def run_inputs(params: CalibrationParams, inputs: list[tuple[str, object]]) -> CalibrationResult:
+    run = CalibrationRun(params)
+    for kind, item in inputs:
+        feed_one(run, kind, item)
+        if (progress := run.process(phases=True, encoders=True, yaw=True)).result is not None:
+            return progress.result
+    return run.end_of_input().result or run.finish()
+
+
+@pytest.mark.fault("protections")
+@pytest.mark.parametrize("experiment", ["step", "sweep, second pass"])
+def test_a_stop_after_done_wins_and_gives_the_result_of_a_stop_before_it(experiment: str) -> None:
+    """A ``stopped`` event whose instant lies before the ``done`` the calibration holds ends the experiment there, as
+    a stop announced before ``done`` (the simulations'): the same partial result, saying where and why."""
+    if experiment == "step":
+        data, params = streams(loss=0.0), PARAMS
+        dwells = [e for e in data.events if e.kind == "dwell"]
+    else:
+        data, params = sweep_streams(), dataclasses.replace(PARAMS, p1=P1)
+        dwells = [e for e in data.events if e.kind == "dwell" and e.pass_index == 1]
+    at = (dwells[-2].start_ns + dwells[-2].end_ns) // 2  # in the last dwells
+    late, stop = stopped_at(data, at, after_done=True)
+    before, _ = stopped_at(data, at, after_done=False)
+    after_done, planned = run_inputs(params, late), run_inputs(params, before)
+    assert after_done.status == planned.status and after_done.document == planned.document
+    assert after_done.error == planned.error
+    assert f"the testbench stopped at {at / 1e9:.3f} s: {stop.reason}" in after_done.summary
+    if experiment == "step":
+        assert after_done.status == "partial" and after_done.fit is not None and after_done.pivot_distance is None
+        assert after_done.fit == planned.fit and after_done.document["n_dwells"] == len(dwells) - 2
+
+
+@pytest.mark.fault("protections")
+def test_a_stop_in_the_first_pass_of_a_sweep_is_in_the_calibrations_error() -> None:
+    """Stopped before the first sweep dwell: no table and an error that says the testbench stopped, when and why
+    (it used to say only that the pass had no sweep dwells)."""
+    data = sweep_streams()
+    first = next(e for e in data.events if e.kind == "dwell" and e.target_index >= 0)
+    at = first.start_ns - S // 10
+    inputs, stop = stopped_at(data, at, after_done=False)
+    result = run_inputs(dataclasses.replace(PARAMS, p1=P1), inputs)
+    assert result.status == "error" and result.table is None
+    assert result.error == f"pass 0 has no sweep dwells; the testbench stopped at {at / 1e9:.3f} s: {stop.reason}"

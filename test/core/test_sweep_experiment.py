@@ -125,6 +125,9 @@ def test_a_trip_in_the_first_pass_ends_the_sweep_without_a_table(tmp_path: Path)
     sweep, limit = tmp_path / "sweep.yaml", tmp_path / "limit.yaml"
     sweep.write_text(yaml.safe_dump(SHORT_SWEEP))
     limit.write_text(yaml.safe_dump({"/y1/drive_emulator": {"ros__parameters": {"following_error_limit": 2.0e-7}}}))
-    with pytest.raises(CalibrationError, match="pass 0 has no sweep dwells"):
+    with pytest.raises(CalibrationError) as stopped:
         simulate_sweep_experiment(CONFIG / "2b.yaml", sweep, CONFIG / "2b_truth.yaml", 1.807, seed=3,
                                   emulator_files=[limit])
+    # The error says the sweep was stopped, when and why (it used to say only that the pass had no dwells).
+    assert str(stopped.value).startswith("pass 0 has no sweep dwells; the testbench stopped at 1.100 s: y1 tripped: ")
+    assert "following error" in str(stopped.value)

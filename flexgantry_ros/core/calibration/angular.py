@@ -79,6 +79,14 @@ class SweepCalibration:
             if event.kind == "dwell" and event.profile == "sweep" and event.target_index >= 0:
                 self._dwells[event.dwell_index] = event
 
+    def cut(self, at_ns: int) -> int:
+        """Forget the dwells starting at or after ``at_ns`` (ns) and the samples from then on, as the selector
+        forgets them at a stop (`PivotSampleSelector`): they never happened. Returns the samples kept."""
+        self._dwells = {k: e for k, e in self._dwells.items() if e.start_ns < at_ns}
+        keep = int(np.searchsorted(np.asarray(self._stamps, dtype=np.int64), at_ns))
+        del self._stamps[keep:], self._phi[keep:], self._dwell_index[keep:]
+        return keep
+
     def add_samples(self, stamps_ns: ArrayLike, phi: ArrayLike, dwell_index: ArrayLike) -> None:
         """Add kept laser samples: stamps (ns), yaw (rad) and their dwells, each shape (n,)."""
         self._stamps += np.asarray(stamps_ns, dtype=np.int64).tolist()
@@ -260,6 +268,11 @@ class SweepSession:
             # Only an opening event says which pass the experiment begins with; events missing before it are not a
             # later pass (the first pass's table is then still due, and its absence said).
             self._first_pass = event.pass_index if event.index == 0 else 0
+        if event.kind == "stopped":
+            # Phases announced ahead of the stop (the generator publishes ahead of the drives) never came to be.
+            self._taken = self._calibration.cut(event.start_ns)
+            if self._second_pass_ns is not None and self._second_pass_ns >= event.start_ns:
+                self._second_pass_ns = None
         self._calibration.add_events([event])
         if event.kind == "hold" and event.pass_index == 1 and self._second_pass_ns is None:
             self._second_pass_ns = event.start_ns
@@ -297,12 +310,29 @@ class SweepSession:
             if self.p1 is None:
                 raise CalibrationError("no p1 to convert the yaw into a correction: give the calibration the p1 "
                                        "parameter or a pivot_result_file, or run the Section 5.1 experiment first")
-            first = self._calibration.evaluate(0, _short(selector))
+            first = self._evaluate(0, selector)
             build = directional_correction if self.directional else correction_table
             self.table = build(first, self.p1)
         except (CalibrationError, ConfigurationError) as exc:  # e.g. a pass cut short by a stop: one target
             self.error = str(exc)
         return True
+
+    def _evaluate(self, pass_index: int, selector: PivotSampleSelector) -> SweepPass:
+        """`SweepCalibration.evaluate` of a pass without the selector's short dwells; a pass that cannot be
+        evaluated after a stop says where and why the testbench stopped (what it lacks is what the stop cut off).
+
+        Raises
+        ------
+        CalibrationError
+            As `SweepCalibration.evaluate`.
+        """
+        try:
+            return self._calibration.evaluate(pass_index, _short(selector))
+        except CalibrationError as exc:
+            stop = selector.completeness().stop_problem
+            if stop is None:
+                raise
+            raise CalibrationError(f"{exc}; {stop}") from None
 
     def finish(self, selector: PivotSampleSelector, problems: Sequence[str] = (), *, over: bool = True,
                unfinished: Sequence[str] = ()) -> tuple[dict[str, object], str | None]:
@@ -318,10 +348,9 @@ class SweepSession:
             self.update(selector, complete=True, unfinished=unfinished)
         passes: list[SweepPass] = []
         error = self.error
-        exclude = _short(selector)
         for k in self._calibration.passes:
             try:
-                passes.append(self._calibration.evaluate(k, exclude))
+                passes.append(self._evaluate(k, selector))
             except (CalibrationError, ConfigurationError) as exc:
                 error = error or f"pass {k}: {exc}"
         self.evaluated = {p.pass_index: p for p in passes}

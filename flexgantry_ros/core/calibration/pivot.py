@@ -133,14 +133,21 @@ class Completeness:
     duplicates: dict[str, int] = field(default_factory=dict)
 
     @property
+    def stop_problem(self) -> str | None:
+        """Where and why the testbench stopped early, one sentence; None when it did not stop."""
+        if self.stopped is None:
+            return None
+        when, why = self.stopped
+        return f"the testbench stopped at {when / 1e9:.3f} s: {why or 'no reason given'}"
+
+    @property
     def problems(self) -> list[str]:
         """What is missing or wrong, one sentence each; empty when the data are complete."""
         out = []
         if not self.finished:
             out.append("the experiment has not finished (no done event)")
-        if self.stopped is not None:
-            when, why = self.stopped
-            out.append(f"the testbench stopped at {when / 1e9:.3f} s: {why or 'no reason given'}")
+        if self.stop_problem is not None:
+            out.append(self.stop_problem)
         if self.missing_phases:
             out.append(f"{len(self.missing_phases)} phase events never arrived (indices "
                        f"{_abbreviate(self.missing_phases)})")
