@@ -27,9 +27,10 @@ Stop: a drive of the gantry that trips (an ERROR on ``/diagnostics`` with its tr
 `flexgantry_ros.core.machine.protection`) or a call of ``~/stop`` (std_srvs/Trigger) stops the experiment: a ``stopped``
 phase at the instant of the trip (or of the last setpoint published) with the reason, and the setpoints hold from then
 on; the calibration then ends with a partial result that says where and why the testbench stopped. The setpoints go
-out ahead of the drives (under the sim clock a step at a time), so ``done`` waits until both Y drives' encoders
+out ahead of the drives (under the sim clock a step at a time), so the events that end a pass (``done``, the second
+pass's opening hold, after which the calibration builds its table) wait until both Y drives' encoders
 (``/y1/joint_states``, ``/y2/joint_states``: of the drives that have a publisher or have delivered) read at or past
-the plan's end: a drive reports a trip before its readings after it, so a trip before the end stops the experiment
+their start: a drive reports a trip before its readings after it, so a trip before the end stops the experiment
 before ``done`` is out; one that still comes after ``done`` stops it too (a ``stopped`` phase after it, which the
 calibration takes). A trip at or after the end changes nothing.
 """

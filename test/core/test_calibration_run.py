@@ -329,13 +329,13 @@ def test_a_result_that_cannot_be_filed_is_an_error_and_gives_no_d_g(tmp_path: Pa
     assert result.document["result_file_error"] in result.error
 
 
-def stopped_at(data: Streams, at_ns: int, after_done: bool) -> tuple[list[tuple[str, object]], PhaseEvent]:
-    """The inputs of ``data`` in stamp order with the experiment stopped at ``at_ns``: the ``stopped`` event after
-    ``done`` (the generator had announced it, ahead of the drives, when it learnt of the trip), or, as the simulations
-    publish it, instead of the events from the stop on."""
+def stopped_at(data: Streams, at_ns: int, ahead_ns: int | None) -> tuple[list[tuple[str, object]], PhaseEvent]:
+    """The inputs of ``data`` in stamp order with the experiment stopped at ``at_ns``: the ``stopped`` event comes
+    once the generator has announced the events up to ``ahead_ns`` after the stop (it runs ahead of the drives), or,
+    with None, after ``done``; with 0 as the simulations publish it, instead of the events from the stop on."""
     done = data.events[-1]
     assert done.kind == "done"
-    announced = data.events if after_done else [e for e in data.events if e.start_ns <= at_ns]
+    announced = data.events if ahead_ns is None else [e for e in data.events if e.start_ns <= at_ns + ahead_ns]
     stop = PhaseEvent("stopped", at_ns, at_ns, announced[-1].index + 1, count=done.count, profile=done.profile,
                       reason="y1 tripped: skew x1 - x2 = 0.200 mm beyond the joints' limit 0.170 mm")
     inputs = [(kind, item) for kind, item in in_stamp_order(data) if kind != "phase" or item in announced]
@@ -354,26 +354,30 @@ def run_inputs(params: CalibrationParams, inputs: list[tuple[str, object]]) -> C
 
 
 @pytest.mark.fault("protections")
-@pytest.mark.parametrize("experiment", ["step", "sweep, second pass"])
-def test_a_stop_after_done_wins_and_gives_the_result_of_a_stop_before_it(experiment: str) -> None:
-    """A ``stopped`` event whose instant lies before the ``done`` the calibration holds ends the experiment there, as
-    a stop announced before ``done`` (the simulations'): the same partial result, saying where and why."""
+@pytest.mark.parametrize("experiment", ["step", "sweep, first pass", "sweep, second pass"])
+def test_a_stop_after_phases_announced_ahead_or_done_gives_the_result_of_a_stop_at_once(experiment: str) -> None:
+    """A ``stopped`` event whose instant lies before phases the calibration holds, ``done`` among them, ends the
+    experiment there, as a stop announced at once (the simulations'): the same result, saying where and why."""
     if experiment == "step":
         data, params = streams(loss=0.0), PARAMS
-        dwells = [e for e in data.events if e.kind == "dwell"]
     else:
         data, params = sweep_streams(), dataclasses.replace(PARAMS, p1=P1)
-        dwells = [e for e in data.events if e.kind == "dwell" and e.pass_index == 1]
-    at = (dwells[-2].start_ns + dwells[-2].end_ns) // 2  # in the last dwells
-    late, stop = stopped_at(data, at, after_done=True)
-    before, _ = stopped_at(data, at, after_done=False)
-    after_done, planned = run_inputs(params, late), run_inputs(params, before)
-    assert after_done.status == planned.status and after_done.document == planned.document
-    assert after_done.error == planned.error
-    assert f"the testbench stopped at {at / 1e9:.3f} s: {stop.reason}" in after_done.summary
+    first_pass = experiment == "sweep, first pass"
+    dwells = [e for e in data.events
+              if e.kind == "dwell" and (experiment == "step" or e.pass_index == int(not first_pass))]
+    # In the first pass: in its first run, the next target's dwell announced 1.5 s ahead (not the pass's end, where
+    # the table is decided); else in the last dwells, done announced.
+    cut = dwells[1] if first_pass else dwells[-2]
+    at = (cut.start_ns + cut.end_ns) // 2
+    late, stop = stopped_at(data, at, 3 * S // 2 if first_pass else None)
+    before, _ = stopped_at(data, at, 0)
+    ahead, at_once = run_inputs(params, late), run_inputs(params, before)
+    assert ahead.status == at_once.status and ahead.document == at_once.document
+    assert ahead.error == at_once.error
+    assert f"the testbench stopped at {at / 1e9:.3f} s: {stop.reason}" in ahead.summary
     if experiment == "step":
-        assert after_done.status == "partial" and after_done.fit is not None and after_done.pivot_distance is None
-        assert after_done.fit == planned.fit and after_done.document["n_dwells"] == len(dwells) - 2
+        assert ahead.status == "partial" and ahead.fit is not None and ahead.pivot_distance is None
+        assert ahead.fit == at_once.fit and ahead.document["n_dwells"] == len(dwells) - 2
 
 
 @pytest.mark.fault("protections")
@@ -383,7 +387,7 @@ def test_a_stop_in_the_first_pass_of_a_sweep_is_in_the_calibrations_error() -> N
     data = sweep_streams()
     first = next(e for e in data.events if e.kind == "dwell" and e.target_index >= 0)
     at = first.start_ns - S // 10
-    inputs, stop = stopped_at(data, at, after_done=False)
+    inputs, stop = stopped_at(data, at, 0)
     result = run_inputs(dataclasses.replace(PARAMS, p1=P1), inputs)
     assert result.status == "error" and result.table is None
     assert result.error == f"pass 0 has no sweep dwells; the testbench stopped at {at / 1e9:.3f} s: {stop.reason}"

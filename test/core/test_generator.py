@@ -268,6 +268,29 @@ def test_a_trip_before_the_end_stops_the_experiment_after_done_was_announced() -
     assert ended.stop(None, "stop requested (~/stop)") is None
 
 
+@pytest.mark.fault("protections")
+def test_the_events_that_end_a_pass_wait_for_the_drives_and_a_trip_before_them_replaces_them() -> None:
+    """Followed drives (their newest encoder stamp): the second pass's opening hold and done go out only once the
+    drives have run to their start, so a trip the drives report first stops the experiment before them."""
+    generator = TrajectoryGenerator(SWEEP_NODE, 0)
+    boundary = generator.setpoints.boundaries_ns[1]
+    first = generator.catch_up(generator.end_ns, drives_ns=boundary - GRID_NS)
+    assert first.stamps_ns[-1] == boundary and first.events[-1].kind != "hold"
+    (hold,) = generator.catch_up(generator.end_ns, drives_ns=boundary).events  # no setpoints: the hold alone
+    assert (hold.kind, hold.pass_index, hold.start_ns) == ("hold", 1, boundary)
+    generator.accept_table(table())
+    second = generator.catch_up(generator.end_ns + 5 * GRID_NS, drives_ns=generator.end_ns - GRID_NS)
+    assert second.events[-1].kind != "done"
+    at = generator.end_ns - 20 * GRID_NS
+    stop = generator.stop(at, "y2 tripped: following error")
+    assert stop is not None and stop.announce_now and stop.event.index == stop.event.count - 1  # where done was
+    assert not generator.catch_up(generator.end_ns + 6 * GRID_NS, drives_ns=generator.end_ns).events
+    assert [e.kind for e in generator.events].count("done") == 0 and generator.events[-1].start_ns == at
+    # Without drives followed (the simulations), done goes out with the setpoints that reach the end.
+    unfollowed = TrajectoryGenerator(TrajectoryGeneratorParams(grid=0.1, repetitions=1), 0)
+    assert unfollowed.catch_up(unfollowed.end_ns).events[-1].kind == "done"
+
+
 def test_a_profile_beyond_the_skew_limit_is_refused() -> None:
     limit = max_x_rel("2b")
     TrajectoryGenerator(TrajectoryGeneratorParams(configuration="2b"), 0)

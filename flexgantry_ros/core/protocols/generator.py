@@ -434,9 +434,9 @@ class TrajectoryGenerator:
 
     Setpoints lie on the absolute grid ``k * grid`` of the clock; the experiment starts at the first grid point at
     or after ``now_ns`` (0 under the suite's sim clock). `catch_up` gives the setpoints up to a stamp and the phase
-    events that begin by then (``done`` once the Y drives have run to the end, when they are followed); `stop` ends
-    the experiment at a trip before the plan's end; a sweep of two passes holds at the first pass's end until
-    `accept_table` took the calibration's table. The profile's x_rel must lie within the joints' skew limit
+    events that begin by then (those that end a pass once the Y drives have run there, when they are followed);
+    `stop` ends the experiment at a trip before the plan's end; a sweep of two passes holds at the first pass's end
+    until `accept_table` took the calibration's table. The profile's x_rel must lie within the joints' skew limit
     (`joint_skew_limit`); a ``correction_file`` that cannot be read or is beyond the bound is refused
     (`table_problem` says why) and the experiment runs uncorrected.
 
@@ -507,10 +507,11 @@ class TrajectoryGenerator:
 
         ``drives_ns`` is the stamp up to which the Y drives are known to have run (their newest encoder reading,
         ns), None when they are not followed (the simulations: the generator learns of a trip before it publishes
-        past it). The ``done`` event waits until the drives have run to the plan's end: the setpoints go out ahead
-        of the drives (a sim clock's step at a time), and a drive reports a trip before the readings after it, so
-        a trip before the end stops the experiment before ``done`` is out (`stop`). Only ``done`` waits: the
-        events before it may be announced ahead, a stop cuts them off.
+        past it). The events that end a pass, ``done`` and the opening hold of the next pass (after which the
+        calibration decides the first pass's table), wait until the drives have run to their start: the setpoints
+        go out ahead of the drives (a sim clock's step at a time), and a drive reports a trip before the readings
+        after it, so a trip before the end of a pass stops the experiment before that event is out (`stop`). The
+        other events may be announced ahead: a stop cuts them off.
         """
         until = int(now_ns)
         limit = self.setpoints.publishable_until()
@@ -531,7 +532,8 @@ class TrajectoryGenerator:
         all_events = self.setpoints.events
         while self.announced < len(all_events) and all_events[self.announced].start_ns <= self.last_ns:
             event = all_events[self.announced]
-            if event.kind == "done" and drives_ns is not None and drives_ns < event.start_ns:
+            ends_pass = event.kind == "done" or (event.kind == "hold" and event.pass_index > 0)
+            if ends_pass and drives_ns is not None and drives_ns < event.start_ns:
                 break
             # Events are in order of start, but a stop may begin before phases announced already: at once then.
             before.append(max(int(np.searchsorted(stamps, event.start_ns)), before[-1] if before else 0))
