@@ -47,5 +47,5 @@ setup(
     maintainer_email="flexgantry-ros@users.noreply.github.com",
     description="Emulated gantry testbench with compliant joints and its pivot-distance calibration (ROS 2 Jazzy).",
     license="Apache-2.0",
-    entry_points={"console_scripts": ["flexgantry-experiment = flexgantry_ros.bringup.experiment:main"]},
+    entry_points={"console_scripts": ["flexgantry-experiment = flexgantry_ros.cli.experiment:main"]},
 )

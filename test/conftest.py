@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from flexgantry_ros.bringup.processes import LOOPBACK_PROFILE, confine_dds
+from flexgantry_ros.processes import LOOPBACK_PROFILE, confine_dds
 
 # A domain of this pytest process (1..100): two runs started at the same time on one machine do not talk.
 os.environ.setdefault("ROS_DOMAIN_ID", str(os.getpid() % 100 + 1))

@@ -27,12 +27,12 @@ from pathlib import Path
 
 from flexgantry_ros.bringup.benchmark import exit_code, machine
 from flexgantry_ros.bringup.experiment import RunOptions, RunResult, run
-from flexgantry_ros.bringup.processes import package_share, raise_on_stop_signals
 from flexgantry_ros.bringup.soak import repetitions_for, soak_design
 from flexgantry_ros.core.io.bag_calibration import PivotDistanceFromBag, calibrate_bag
 from flexgantry_ros.core.io.params_files import load_params_files
 from flexgantry_ros.core.paper import CONFIGURATIONS
 from flexgantry_ros.core.testbench import configuration_files
+from flexgantry_ros.processes import package_share, raise_on_stop_signals
 
 HOUR_S = 3600.0
 

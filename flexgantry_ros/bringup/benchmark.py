@@ -40,13 +40,13 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from flexgantry_ros.bringup.experiment import RunOptions, RunResult, run
-from flexgantry_ros.bringup.processes import package_share, raise_on_stop_signals, suite_environment
 from flexgantry_ros.core.clock import SimClockParams
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.paper import CONFIGURATIONS
 from flexgantry_ros.core.parameters import from_values
 from flexgantry_ros.core.simulation.pivot_experiment import SimulationResult, simulate_pivot_experiment
 from flexgantry_ros.core.testbench import FAST_PACING, SWEEP_FILE, ClockOptions, configuration_files
+from flexgantry_ros.processes import package_share, raise_on_stop_signals, suite_environment
 
 #: Messages the bare pair sends: no more than the stream history holds (qos.SENSOR_STREAM), so none can be lost.
 PAIR_MESSAGES = 10000

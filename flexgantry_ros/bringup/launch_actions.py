@@ -17,9 +17,9 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
-from flexgantry_ros.bringup.processes import PACKAGE
 from flexgantry_ros.bringup.testbench_launch import LaunchArgument
 from flexgantry_ros.core.testbench import Testbench
+from flexgantry_ros.processes import PACKAGE
 
 
 def _typed(value: Any) -> ParameterValue:

@@ -16,7 +16,6 @@ from typing import Any
 
 import yaml
 
-from flexgantry_ros.bringup.processes import package_share
 from flexgantry_ros.bringup.testbench_launch import LaunchArgument, check_choices, number, params_file
 from flexgantry_ros.core.calibration.angular import read_pivot_result
 from flexgantry_ros.core.calibration.correction import read_correction_file
@@ -35,6 +34,7 @@ from flexgantry_ros.core.real_testbench import (
     real_testbench,
 )
 from flexgantry_ros.core.testbench import DEFAULT_OUTPUT_DIR, Testbench
+from flexgantry_ros.processes import package_share
 
 ARGUMENTS = (
     LaunchArgument("bridge_params", "", "required: twincat_bridge's params file, a copy of the installed "

@@ -14,7 +14,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from flexgantry_ros.bringup.processes import package_share
 from flexgantry_ros.core.calibration.params import CORRECTION_MODES
 from flexgantry_ros.core.clock import SimClockParams
 from flexgantry_ros.core.paper import CONFIGURATIONS, TABLE2
@@ -30,6 +29,7 @@ from flexgantry_ros.core.testbench import (
     configuration_files,
     testbench,
 )
+from flexgantry_ros.processes import package_share
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ from flexgantry_ros.core.calibration.correction import DirectionalCorrection
 from flexgantry_ros.core.paper import CONFIGURATIONS
 from flexgantry_ros.core.simulation.pivot_experiment import simulate_pivot_experiment
 from flexgantry_ros.core.simulation.sweep_experiment import SweepSimulationResult, simulate_sweep_experiment
+from flexgantry_ros.processes import package_share
 
 URAD = 1e6
 
@@ -98,8 +99,6 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="compare with the direction-dependent correction (a table per approach direction)")
     a = parser.parse_args(argv)
     if a.config_dir is None:
-        from flexgantry_ros.bringup.processes import package_share
-
         a.config_dir = package_share() / "config"
     if a.directional:
         return _report_directional(a.config_dir, a.config, a.seed, a.figures)

@@ -64,6 +64,7 @@ from pathlib import Path
 
 import yaml
 
+from flexgantry_ros.cli.experiment import comparison_table, sweep_table
 from flexgantry_ros.core.calibration.angular import read_pivot_result
 from flexgantry_ros.core.calibration.correction import Correction, DirectionalCorrection, write_correction_files
 from flexgantry_ros.core.calibration.dwell_detection import DWELL_SOURCES
@@ -80,19 +81,17 @@ from flexgantry_ros.core.io.bag_calibration import (
 )
 from flexgantry_ros.core.io.bags import BagError
 from flexgantry_ros.core.io.laser_import import STAMP_UNCERTAINTY_KEY, stated_stamp_uncertainty
-from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
+from flexgantry_ros.core.io.params_files import load_params_files, node_parameters, params_file_problem
 from flexgantry_ros.core.io.results import write_new_yaml
 from flexgantry_ros.core.paper import CONFIGURATIONS
 from flexgantry_ros.core.protocols.schedule import PROFILES
-from flexgantry_ros.core.validation import params_file_problem
+from flexgantry_ros.processes import package_share
 
 #: The calibration's parameter defaults (where a bag's params file does not set a value).
 _DEFAULTS = CalibrationParams()
 
 
 def _default_config_dir() -> Path:
-    from flexgantry_ros.bringup.processes import package_share
-
     return package_share() / "config"
 
 
@@ -137,8 +136,6 @@ def compare_table_with_online(result: BagResult) -> str:
 
 def summary(result: BagResult) -> str:
     """What is printed for one result."""
-    from flexgantry_ros.bringup.experiment import comparison_table, sweep_table
-
     lines = [f"warning: {w}" for w in result.warnings]
     if result.error is not None:
         lines.append(f"{result.calibration}: calibration failed: {result.error}")

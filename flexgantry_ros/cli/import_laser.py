@@ -76,6 +76,7 @@ from flexgantry_ros.core.io.params_files import load_params_files, node_paramete
 from flexgantry_ros.core.paper import CONFIGURATIONS
 from flexgantry_ros.core.parameters import from_values
 from flexgantry_ros.core.timeseries import NS_PER_S
+from flexgantry_ros.processes import package_share
 
 #: Exit codes (module docstring).
 EXIT_OK, EXIT_REFUSED = 0, 2
@@ -146,8 +147,6 @@ def design_params(args: argparse.Namespace) -> CalibrationParams:
     if args.params is not None:
         path = args.params
     else:
-        from flexgantry_ros.bringup.processes import package_share
-
         path = package_share() / "config" / f"{args.config}.yaml"
     try:
         sections = load_params_files([path])

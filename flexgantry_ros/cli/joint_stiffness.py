@@ -70,6 +70,7 @@ from flexgantry_ros.core.machine.joints import (
     max_x_rel,
 )
 from flexgantry_ros.core.simulation.pivot_experiment import Y_DRIVE_NODES, SimulationResult, simulate_pivot_experiment
+from flexgantry_ros.processes import package_share
 
 PROG = "joint_stiffness"
 
@@ -227,8 +228,6 @@ def format_reactions(rows: Sequence[ReactionRow]) -> str:
 
 
 def _default_config_dir() -> Path:
-    from flexgantry_ros.bringup.processes import package_share
-
     return package_share() / "config"
 
 

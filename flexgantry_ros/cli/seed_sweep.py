@@ -25,6 +25,7 @@ import numpy as np
 
 from flexgantry_ros.core.paper import CONFIGURATIONS
 from flexgantry_ros.core.simulation.pivot_experiment import Table2Check, simulate_pivot_experiment, table2_checks
+from flexgantry_ros.processes import package_share
 
 #: How each Table 2 quantity is printed: label, scale from SI, number format.
 _COLUMNS = {
@@ -140,8 +141,6 @@ def summary(configuration: str, outcomes: Sequence[SeedOutcome]) -> str:
 
 
 def _default_config_dir() -> Path:
-    from flexgantry_ros.bringup.processes import package_share
-
     return package_share() / "config"
 
 

@@ -36,9 +36,9 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 
-from flexgantry_ros.bringup.processes import ParentWatch, confine_dds, loopback_profile
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.interfaces import GANTRY_JOINTS, PROGRESS_TOPIC
+from flexgantry_ros.core.io.params_files import params_file_problem
 from flexgantry_ros.core.parameters import ParamSpec, from_values, specs
 from flexgantry_ros.core.timeseries import (
     ADDED,
@@ -50,8 +50,9 @@ from flexgantry_ros.core.timeseries import (
     stamp_lead_problem,
     stamp_to_ns,
 )
-from flexgantry_ros.core.validation import joint_state_problem, params_file_problem
+from flexgantry_ros.core.validation import joint_state_problem
 from flexgantry_ros.nodes import qos
+from flexgantry_ros.processes import ParentWatch, confine_dds, loopback_profile
 
 #: Seconds between repeated warnings about the same kind of bad input.
 WARN_THROTTLE_S = 5.0
@@ -457,7 +458,7 @@ class JointStateInput:
 
 def default_ros_environment() -> None:
     """Keep DDS on this machine's loopback unless the user chose otherwise (Fast DDS multicasts out of the NIC by
-    default); read when rclpy.init creates the participant (bringup.processes.confine_dds)."""
+    default); read when rclpy.init creates the participant (processes.confine_dds)."""
     confine_dds(os.environ, loopback_profile(os.environ))
 
 
@@ -491,7 +492,7 @@ def params_files_problem(argv: Sequence[str]) -> str | None:
 
     rcl refuses a missing, unreadable or malformed params file with an RCLError whose text is a C stack; this
     checks each file before ``rclpy.init`` (exists, a readable file, UTF-8, YAML of the ``node: ros__parameters:
-    {...}`` layout, `flexgantry_ros.core.validation.params_file_problem`), so a node can say what is wrong.
+    {...}`` layout, `flexgantry_ros.core.io.params_files.params_file_problem`), so a node can say what is wrong.
     """
     for name in params_file_arguments(argv):
         if not name:
@@ -524,7 +525,7 @@ def run_node(factory: Callable[..., GantryNode], args: Sequence[str] | None = No
     shut the context down at once, and the node could no longer hand over what it has published. With the context
     still up, the node then finishes (:meth:`GantryNode.finish`: its readers acknowledge its last messages, at most
     ``SHUTDOWN_ACK_S``), and is destroyed. Started by the runner, the node also gets SIGTERM when the runner ends,
-    even by SIGKILL (bringup.processes.ParentWatch). Returns the exit code: 0 after a normal stop (a signal, or the
+    even by SIGKILL (processes.ParentWatch). Returns the exit code: 0 after a normal stop (a signal, or the
     node shutting its context down itself), 1 (with one ``error:`` line) when the node ended with an ``error``
     (a recording that stopped early, a bag that broke off), 2 when it refused to start or its arguments were bad.
     ``files_problem`` is the node's own check of its readable ``--params-file`` files (their names, in order).

@@ -56,6 +56,7 @@ from flexgantry_ros.core.io.bags import (
 from flexgantry_ros.core.parameters import specs
 from flexgantry_ros.nodes.base import GantryNode, run_node, take_queued
 from flexgantry_ros.nodes.diagnostics import ERROR, OK, DiagnosticsReporter
+from flexgantry_ros.processes import ament_environment
 
 PARAMETERS = specs(RecorderParams)
 
@@ -101,8 +102,6 @@ def installed_interfaces(package: str) -> set[str]:
     prefix (a pip virtual environment, where nothing sets the variable).
     """
     from ament_index_python.resources import get_resource
-
-    from flexgantry_ros.bringup.processes import ament_environment
 
     saved = os.environ.get("AMENT_PREFIX_PATH")
     os.environ["AMENT_PREFIX_PATH"] = ament_environment()["AMENT_PREFIX_PATH"]

@@ -30,7 +30,6 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from flexgantry_ros.bringup.processes import package_share
 from flexgantry_ros.core.calibration.correction import Correction, correction_from_flat, read_correction_file
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.interfaces import CORRECTION_TABLE_TOPIC, GANTRY_JOINTS, JOINT_STATE_TOPICS
@@ -51,6 +50,7 @@ from flexgantry_ros.core.timeseries import set_stamp
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import GantryNode, run_node
 from flexgantry_ros.nodes.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
+from flexgantry_ros.processes import package_share
 
 PARAMETERS = specs(TwinCatBridgeParams)
 

@@ -25,11 +25,10 @@ from flexgantry_ros.core.errors import CalibrationError, JointModelError
 from flexgantry_ros.core.io import bags
 from flexgantry_ros.core.io.files import MAX_YAML_DEPTH, FileRefusedError, read_text_bounded
 from flexgantry_ros.core.io.laser_import import LaserExportError, read_laser_csv
-from flexgantry_ros.core.io.params_files import load_params_files
+from flexgantry_ros.core.io.params_files import load_params_files, params_file_problem
 from flexgantry_ros.core.machine.joints import load_joint
 from flexgantry_ros.core.parameters import from_values
 from flexgantry_ros.core.protocols.generator import TrajectoryGenerator, TrajectoryGeneratorParams
-from flexgantry_ros.core.validation import params_file_problem
 
 pytestmark = pytest.mark.fault("unbounded")
 

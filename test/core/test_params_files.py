@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from flexgantry_ros.core.validation import params_file_problem
+from flexgantry_ros.core.io.params_files import params_file_problem
 
 VALID = {
     "empty": b"",

@@ -225,7 +225,7 @@ def test_the_runner_gives_the_ids_of_its_running_processes(tmp_path: Path) -> No
     import os
     import sys
 
-    from flexgantry_ros.bringup.processes import ProcessGroup
+    from flexgantry_ros.processes import ProcessGroup
 
     with ProcessGroup(dict(os.environ), tmp_path) as group:
         sleeping = group.start("sleeping", [sys.executable, "-c", "import time; time.sleep(60)"])

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from readme_tables import node_modules
 
-from flexgantry_ros.bringup.processes import ament_environment, package_executable
+from flexgantry_ros.processes import ament_environment, package_executable
 
 NODES = sorted(m.__name__.rsplit(".", 1)[-1] for m in node_modules())
 

@@ -8,12 +8,12 @@ import subprocess
 import pytest
 from ros_harness import Ros, overrides
 
-from flexgantry_ros.bringup.processes import ament_environment, package_executable
 from flexgantry_ros.nodes.base import StartupError
 from flexgantry_ros.nodes.calibration import CalibrationNode
 from flexgantry_ros.nodes.drive_emulator import DriveEmulatorNode
 from flexgantry_ros.nodes.sim_clock import SimClock
 from flexgantry_ros.nodes.trajectory_generator import TrajectoryGeneratorNode
+from flexgantry_ros.processes import ament_environment, package_executable
 
 pytestmark = pytest.mark.fault("arguments")
 

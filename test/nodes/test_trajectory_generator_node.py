@@ -17,7 +17,6 @@ from ros_harness import Ros, overrides
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from flexgantry_ros.bringup.processes import ament_environment, package_executable
 from flexgantry_ros.core.calibration.correction import (
     CorrectionTable,
     DirectionalCorrection,
@@ -32,6 +31,7 @@ from flexgantry_ros.core.timeseries import stamp_to_ns
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import StartupError
 from flexgantry_ros.nodes.trajectory_generator import TrajectoryGeneratorNode
+from flexgantry_ros.processes import ament_environment, package_executable
 
 GRID_NS = 50_000_000
 STEP = 5.0e-5  # m

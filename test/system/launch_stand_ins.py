@@ -20,7 +20,7 @@ from typing import Any
 import pytest
 import yaml
 
-from flexgantry_ros.bringup.processes import package_executable, package_share
+from flexgantry_ros.processes import package_executable, package_share
 
 
 class _Action:

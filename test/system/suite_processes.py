@@ -17,8 +17,8 @@ from pathlib import Path
 
 import yaml
 
-from flexgantry_ros.bringup.processes import PARENT_PID_ENV, SHM_DIR, ament_environment, package_executable, shm_locks
 from flexgantry_ros.core.testbench import NODES, SIM_CLOCK
+from flexgantry_ros.processes import PARENT_PID_ENV, SHM_DIR, ament_environment, package_executable, shm_locks
 
 CONFIG = Path(__file__).resolve().parents[2] / "config"
 

@@ -21,10 +21,10 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from sensor_msgs.msg import JointState
 
-from flexgantry_ros.bringup.processes import ament_environment, package_executable
 from flexgantry_ros.core.interfaces import DIAGNOSTICS_TOPIC
 from flexgantry_ros.core.io import bags
 from flexgantry_ros.nodes import qos
+from flexgantry_ros.processes import ament_environment, package_executable
 
 pytestmark = pytest.mark.fault("files")
 

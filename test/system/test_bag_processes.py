@@ -19,12 +19,12 @@ from sensor_msgs.msg import JointState
 from suite_processes import short_design
 
 from flexgantry_ros.bringup.experiment import RunOptions, RunResult, run
-from flexgantry_ros.bringup.processes import ProcessGroup, ament_environment, package_executable
 from flexgantry_ros.core.interfaces import ENCODER_TOPICS, PHASE_TOPIC, RESULT_TOPIC, YAW_TOPIC
 from flexgantry_ros.core.io import bags
 from flexgantry_ros.core.protocols.schedule import PhaseEvent
 from flexgantry_ros.core.timeseries import set_stamp
 from flexgantry_ros.nodes import qos
+from flexgantry_ros.processes import ProcessGroup, ament_environment, package_executable
 
 CONFIG = Path(__file__).resolve().parents[2] / "config"
 TOPIC = "/bag_test/joint_states"

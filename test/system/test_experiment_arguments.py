@@ -11,10 +11,11 @@ from pathlib import Path
 import pytest
 from disk_faults import mounted_read_only_disk
 
-from flexgantry_ros.bringup import experiment
-from flexgantry_ros.bringup.experiment import command_lines, parse_args, suite_of
-from flexgantry_ros.bringup.processes import package_share, suite_environment
+from flexgantry_ros.bringup.experiment import command_lines, suite_of
+from flexgantry_ros.cli import experiment
+from flexgantry_ros.cli.experiment import parse_args
 from flexgantry_ros.core.testbench import FAST_PACING, PACED_PACING
+from flexgantry_ros.processes import package_share, suite_environment
 
 # (arguments, words of the parser's error)
 INVALID = {
@@ -62,7 +63,7 @@ def test_invalid_domain_in_the_environment(monkeypatch: pytest.MonkeyPatch, caps
 
 @pytest.mark.fault("arguments")
 def test_main_job_exits_2_without_traceback() -> None:
-    done = subprocess.run([sys.executable, "-m", "flexgantry_ros.bringup.experiment", "--seed", "-1"],
+    done = subprocess.run([sys.executable, "-m", "flexgantry_ros.cli.experiment", "--seed", "-1"],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2
     assert "Traceback" not in done.stderr

@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from flexgantry_ros.bringup.experiment import parse_args, suite_of
+from flexgantry_ros.bringup.experiment import suite_of
+from flexgantry_ros.cli.experiment import parse_args
 
 
 def _result_file(path: Path, status: str) -> Path:

@@ -15,8 +15,8 @@ import pytest
 from process_helpers import end_process
 from sensor_msgs.msg import JointState
 
-from flexgantry_ros.bringup.processes import ament_environment, package_executable
 from flexgantry_ros.nodes import qos
+from flexgantry_ros.processes import ament_environment, package_executable
 
 pytestmark = pytest.mark.fault("floods")
 

@@ -24,18 +24,19 @@ from diagnostic_msgs.msg import DiagnosticArray
 from launch_stand_ins import Node, command_line, from_launch, load_launch_file
 from rclpy.executors import SingleThreadedExecutor
 
-from flexgantry_ros.bringup.experiment import command_lines, parse_args, suite_of
-from flexgantry_ros.bringup.processes import (
+from flexgantry_ros.bringup.experiment import command_lines, suite_of
+from flexgantry_ros.bringup.testbench_launch import ARGUMENTS
+from flexgantry_ros.cli.experiment import parse_args
+from flexgantry_ros.core.interfaces import RESULT_TOPIC
+from flexgantry_ros.core.simulation.pivot_experiment import simulate_pivot_experiment
+from flexgantry_ros.core.testbench import SIM_CLOCK
+from flexgantry_ros.nodes import qos
+from flexgantry_ros.processes import (
     ProcessGroup,
     ament_environment,
     package_share,
     suite_environment,
 )
-from flexgantry_ros.bringup.testbench_launch import ARGUMENTS
-from flexgantry_ros.core.interfaces import RESULT_TOPIC
-from flexgantry_ros.core.simulation.pivot_experiment import simulate_pivot_experiment
-from flexgantry_ros.core.testbench import SIM_CLOCK
-from flexgantry_ros.nodes import qos
 
 
 @pytest.fixture

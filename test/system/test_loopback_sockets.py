@@ -17,7 +17,7 @@ import pytest
 import rclpy
 from suite_processes import inet_sockets, start_mid_run
 
-from flexgantry_ros.bringup.processes import (
+from flexgantry_ros.processes import (
     LOOPBACK_PROFILE,
     PROFILES_ENV,
     ament_environment,

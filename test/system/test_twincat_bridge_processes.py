@@ -24,8 +24,8 @@ from machine_behind_plc import running_machine
 from process_helpers import end_process
 from suite_processes import short_design
 
-from flexgantry_ros.bringup.processes import ament_environment, package_executable, package_share
 from flexgantry_ros.nodes import twincat_bridge
+from flexgantry_ros.processes import ament_environment, package_executable, package_share
 
 SEED = 5
 
