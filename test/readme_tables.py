@@ -58,10 +58,11 @@ from std_srvs.srv import Trigger
 import flexgantry_ros.nodes
 from flexgantry_ros.core.calibration.pivot_fit import fit_pivot_distance
 from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.files import write_new_yaml
 from flexgantry_ros.core.interfaces import GANTRY_JOINTS
 from flexgantry_ros.core.io.bags import JAZZY, BagWriter, serialize
-from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
-from flexgantry_ros.core.io.results import write_new_yaml
+from flexgantry_ros.core.io.params_files import load_params_files
+from flexgantry_ros.core.parameters import node_parameters
 from flexgantry_ros.core.protocols.schedule import KINDS, PhaseEvent
 from flexgantry_ros.core.testbench import Testbench, configuration_files, testbench
 from flexgantry_ros.nodes import qos

@@ -15,8 +15,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CalibrationParams
-from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
-from flexgantry_ros.core.parameters import from_values
+from flexgantry_ros.core.io.params_files import load_params_files
+from flexgantry_ros.core.parameters import from_values, node_parameters
 from flexgantry_ros.core.simulation.sweep_experiment import SweepSimulationResult, simulate_sweep_experiment
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from flexgantry_ros.core.files import MAX_RESULT_FILE_BYTES, load_yaml_bounded
 from flexgantry_ros.core.io.bags import write_failure
-from flexgantry_ros.core.io.files import MAX_RESULT_FILE_BYTES, load_yaml_bounded
 from flexgantry_ros.core.testbench import (
     DEFAULT_OUTPUT_DIR,
     RUNNER_SUBSCRIBES,

@@ -31,10 +31,10 @@ from pathlib import Path
 import yaml
 
 from flexgantry_ros.bringup.experiment import EXIT_PARTIAL, PartialResultError, RunOptions, run
-from flexgantry_ros.core.io.files import MAX_PARAMS_FILE_BYTES, MAX_SOAK_LOG_BYTES, load_yaml_bounded, read_text_bounded
-from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
+from flexgantry_ros.core.files import MAX_PARAMS_FILE_BYTES, MAX_SOAK_LOG_BYTES, load_yaml_bounded, read_text_bounded
+from flexgantry_ros.core.io.params_files import load_params_files
 from flexgantry_ros.core.paper import CONFIGURATIONS
-from flexgantry_ros.core.parameters import from_values
+from flexgantry_ros.core.parameters import from_values, node_parameters
 from flexgantry_ros.core.protocols.generator import TrajectoryGenerator, TrajectoryGeneratorParams
 from flexgantry_ros.core.simulation.pivot_experiment import TRAJECTORY_NODE
 from flexgantry_ros.core.testbench import NODES, RECORDER, SIM_CLOCK, configuration_files

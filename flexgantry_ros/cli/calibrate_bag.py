@@ -71,6 +71,7 @@ from flexgantry_ros.core.calibration.dwell_detection import DWELL_SOURCES
 from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CORRECTION_MODES, CalibrationParams
 from flexgantry_ros.core.calibration.run import ANGULAR_EXPERIMENT, PIVOT_EXPERIMENT, correction_table_stem
 from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
+from flexgantry_ros.core.files import write_new_yaml
 from flexgantry_ros.core.interfaces import PHASE_TOPIC
 from flexgantry_ros.core.io.bag_calibration import (
     CALIBRATIONS,
@@ -81,9 +82,9 @@ from flexgantry_ros.core.io.bag_calibration import (
 )
 from flexgantry_ros.core.io.bags import BagError
 from flexgantry_ros.core.io.laser_import import STAMP_UNCERTAINTY_KEY, stated_stamp_uncertainty
-from flexgantry_ros.core.io.params_files import load_params_files, node_parameters, params_file_problem
-from flexgantry_ros.core.io.results import write_new_yaml
+from flexgantry_ros.core.io.params_files import load_params_files, params_file_problem
 from flexgantry_ros.core.paper import CONFIGURATIONS
+from flexgantry_ros.core.parameters import node_parameters
 from flexgantry_ros.core.protocols.schedule import PROFILES
 from flexgantry_ros.processes import package_share
 

@@ -38,11 +38,11 @@ from flexgantry_ros.core.calibration.iso230 import Iso230Result
 from flexgantry_ros.core.calibration.params import CalibrationParams
 from flexgantry_ros.core.clock import SimClockParams
 from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
+from flexgantry_ros.core.files import directory_problem
 from flexgantry_ros.core.io.bags import new_bag_path
-from flexgantry_ros.core.io.params_files import load_params_files, node_parameters, params_file_problem
-from flexgantry_ros.core.io.results import directory_problem
+from flexgantry_ros.core.io.params_files import load_params_files, params_file_problem
 from flexgantry_ros.core.paper import CONFIGURATIONS, TABLE2
-from flexgantry_ros.core.parameters import specs
+from flexgantry_ros.core.parameters import node_parameters, specs
 from flexgantry_ros.core.testbench import (
     DEFAULT_OUTPUT_DIR,
     FAST_PACING,

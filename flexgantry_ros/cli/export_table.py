@@ -38,7 +38,7 @@ from flexgantry_ros.core.calibration.exports import (
     export_table,
 )
 from flexgantry_ros.core.errors import ConfigurationError
-from flexgantry_ros.core.io.results import ResultFileError
+from flexgantry_ros.core.files import ResultFileError
 
 
 def _configuration(path: Path) -> str:

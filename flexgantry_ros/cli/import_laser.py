@@ -72,9 +72,9 @@ from flexgantry_ros.core.io.laser_import import (
     read_laser_csv,
     yaw_unit_problem,
 )
-from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
+from flexgantry_ros.core.io.params_files import load_params_files
 from flexgantry_ros.core.paper import CONFIGURATIONS
-from flexgantry_ros.core.parameters import from_values
+from flexgantry_ros.core.parameters import from_values, node_parameters
 from flexgantry_ros.core.timeseries import NS_PER_S
 from flexgantry_ros.processes import package_share
 

@@ -23,6 +23,7 @@ another (dotted names such as ``encoder.resolution`` for grouped parameters)::
 from __future__ import annotations
 
 import dataclasses
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
@@ -140,3 +141,23 @@ def from_values(cls: type[T], values: Mapping[str, Any], where: str = "") -> T:
 def to_values(obj: Any) -> dict[str, Any]:
     """``{ROS name: value}`` of a parameter dataclass instance."""
     return {spec.name: getattr(obj, field_name) for field_name, spec in _fields(type(obj))}
+
+
+def _name_pattern(name: str) -> re.Pattern[str]:
+    """A node-name pattern of a params file as a regex: ``/**`` is any number of tokens, ``*`` one token."""
+    parts = re.split(r"(/\*\*|\*)", name)
+    regex = "".join("(/[^/]+)*" if p == "/**" else "[^/]+" if p == "*" else re.escape(p) for p in parts)
+    return re.compile(regex)
+
+
+def node_parameters(sections: Mapping[str, Mapping[str, Any]], node_fqn: str) -> dict[str, Any]:
+    """The parameter values a node gets from `load_params_files` output.
+
+    Every section whose name matches ``node_fqn`` (exactly or by wildcard: ``/**`` any namespace, ``*`` one name)
+    contributes, in the sections' order, later ones replacing earlier values, as rclpy applies them.
+    """
+    values: dict[str, Any] = {}
+    for name, params in sections.items():
+        if _name_pattern(name).fullmatch(node_fqn):
+            values.update(params)
+    return values

@@ -41,7 +41,8 @@ from flexgantry_ros.core.interfaces import (
     RESULT_TOPIC,
     YAW_TOPIC,
 )
-from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
+from flexgantry_ros.core.io.params_files import load_params_files
+from flexgantry_ros.core.parameters import node_parameters
 from flexgantry_ros.core.testbench import DEFAULT_OUTPUT_DIR, RECORDER, Role, SuiteNode, Testbench
 
 #: Where the laser's yaw comes from: a ROS driver on ``/laser_interferometer/yaw``, or the laser PC's export.

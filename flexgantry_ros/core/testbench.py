@@ -39,8 +39,8 @@ from flexgantry_ros.core.interfaces import (
     Y_AXES,
     YAW_TOPIC,
 )
-from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
-from flexgantry_ros.core.parameters import from_values, specs
+from flexgantry_ros.core.io.params_files import load_params_files
+from flexgantry_ros.core.parameters import from_values, node_parameters, specs
 from flexgantry_ros.core.protocols.generator import TrajectoryGenerator, TrajectoryGeneratorParams
 from flexgantry_ros.core.seeds import source_seeds
 from flexgantry_ros.core.timeseries import NS_PER_S, seconds_to_ns

@@ -1,5 +1,5 @@
 """Issue 25: every file the suite reads is a regular file of bounded size, read so that nothing blocks, and YAML
-with anchors, aliases or deep nesting is refused in one line (`flexgantry_ros.core.io.files`).
+with anchors, aliases or deep nesting is refused in one line (`flexgantry_ros.core.files`).
 
 A FIFO that nobody writes blocked the reader in ``open()`` (the trajectory generator, and with it SIGINT and
 SIGTERM); a link to ``/dev/zero`` was read until memory ran out; YAML aliases expanded until memory ran out and deep
@@ -22,8 +22,8 @@ from flexgantry_ros.cli import calibrate_bag
 from flexgantry_ros.core.calibration.angular import read_pivot_result
 from flexgantry_ros.core.calibration.correction import read_correction_file
 from flexgantry_ros.core.errors import CalibrationError, JointModelError
+from flexgantry_ros.core.files import MAX_YAML_DEPTH, FileRefusedError, read_text_bounded
 from flexgantry_ros.core.io import bags
-from flexgantry_ros.core.io.files import MAX_YAML_DEPTH, FileRefusedError, read_text_bounded
 from flexgantry_ros.core.io.laser_import import LaserExportError, read_laser_csv
 from flexgantry_ros.core.io.params_files import load_params_files, params_file_problem
 from flexgantry_ros.core.machine.joints import load_joint

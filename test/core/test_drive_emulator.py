@@ -13,12 +13,12 @@ from numpy.testing import assert_array_equal
 from flexgantry_ros.core import testbench as suite_graph
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.interfaces import GANTRY_JOINTS
-from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
+from flexgantry_ros.core.io.params_files import load_params_files
 from flexgantry_ros.core.machine.drive_emulator import DriveEmulator, DriveEmulatorParams, DriveFrames
 from flexgantry_ros.core.machine.joints import bridge_yaw_stiffness, max_x_rel
 from flexgantry_ros.core.machine.laser import LaserInterferometerParams
 from flexgantry_ros.core.machine.protection import Trip
-from flexgantry_ros.core.parameters import from_values, specs
+from flexgantry_ros.core.parameters import from_values, node_parameters, specs
 from flexgantry_ros.core.timeseries import StampedSeries
 
 CONFIG = Path(__file__).resolve().parents[2] / "config"

@@ -21,8 +21,8 @@ from flexgantry_ros.core.calibration.pivot import fit_samples
 from flexgantry_ros.core.calibration.run import CalibrationResult, CalibrationRun, Progress
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.io.bag_calibration import PivotDistanceFromBag, calibrate_bag
-from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
-from flexgantry_ros.core.parameters import from_values
+from flexgantry_ros.core.io.params_files import load_params_files
+from flexgantry_ros.core.parameters import from_values, node_parameters
 from flexgantry_ros.core.protocols.schedule import PhaseEvent
 from flexgantry_ros.core.real_testbench import real_testbench
 from flexgantry_ros.core.simulation import pivot_experiment as sim

@@ -29,8 +29,8 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("flexgantry_ros.core.protocols",),
     ("flexgantry_ros.core.machine",),
     ("flexgantry_ros.core.parameters", "flexgantry_ros.core.validation"),
-    ("flexgantry_ros.core.errors", "flexgantry_ros.core.interfaces", "flexgantry_ros.core.paper",
-     "flexgantry_ros.core.seeds", "flexgantry_ros.core.timeseries"),
+    ("flexgantry_ros.core.errors", "flexgantry_ros.core.files", "flexgantry_ros.core.interfaces",
+     "flexgantry_ros.core.paper", "flexgantry_ros.core.seeds", "flexgantry_ros.core.timeseries"),
 )
 
 #: Package containers that hold no code of their own (they must import nothing of the package).
@@ -45,22 +45,9 @@ LAZY_IMPORTS: dict[tuple[str, str], str] = {
 
 #: Imports against the order still to be removed, (importing module, imported module): why each is still there.
 #: The list may only shrink; an entry whose import is gone fails `test_the_allow_lists_name_imports_that_exist`.
-_FILES_IN_CALIBRATION = ("the calibration still reads and writes its own files (bounded reads, new result files);"
-                         " to go: the file formats into core/io")
 _TABLE_IN_CALIBRATION = ("the generator applies and checks the correction table, which lives in calibration; to go:"
                          " the table type and its check below protocols, the table files into core/io")
 KNOWN_VIOLATIONS: dict[tuple[str, str], str] = {
-    ("flexgantry_ros.core.calibration.angular", "flexgantry_ros.core.io.files"): _FILES_IN_CALIBRATION,
-    ("flexgantry_ros.core.calibration.correction", "flexgantry_ros.core.io.files"): _FILES_IN_CALIBRATION,
-    ("flexgantry_ros.core.calibration.correction", "flexgantry_ros.core.io.results"): _FILES_IN_CALIBRATION,
-    ("flexgantry_ros.core.calibration.exports", "flexgantry_ros.core.io.results"): _FILES_IN_CALIBRATION,
-    ("flexgantry_ros.core.calibration.run", "flexgantry_ros.core.io.results"): _FILES_IN_CALIBRATION,
-    ("flexgantry_ros.core.calibration.dwell_detection", "flexgantry_ros.core.io.params_files"):
-        "node_parameters (which params-file values a node gets) lives with the file reader; to go: below calibration",
-    ("flexgantry_ros.core.calibration.params", "flexgantry_ros.core.io.params_files"):
-        "node_parameters (which params-file values a node gets) lives with the file reader; to go: below calibration",
-    ("flexgantry_ros.core.machine.joints", "flexgantry_ros.core.io.files"):
-        "load_joint reads the joint file in machine; to go: the joint-file reader into core/io",
     ("flexgantry_ros.core.protocols.generator", "flexgantry_ros.core.calibration.correction"): _TABLE_IN_CALIBRATION,
     ("flexgantry_ros.core.protocols.generator", "flexgantry_ros.core.calibration.table_check"): _TABLE_IN_CALIBRATION,
 }

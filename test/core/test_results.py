@@ -12,8 +12,14 @@ import pytest
 from disk_faults import mounted_read_only_disk
 
 from flexgantry_ros.core.calibration.correction import CorrectionTable, write_correction_csv, write_correction_yaml
-from flexgantry_ros.core.io.files import MAX_RESULT_FILE_BYTES, load_yaml_bounded
-from flexgantry_ros.core.io.results import ResultFileError, directory_problem, write_new_text, write_new_yaml
+from flexgantry_ros.core.files import (
+    MAX_RESULT_FILE_BYTES,
+    ResultFileError,
+    directory_problem,
+    load_yaml_bounded,
+    write_new_text,
+    write_new_yaml,
+)
 
 
 def test_written_in_full_and_never_over_an_earlier_file(tmp_path: Path) -> None:
@@ -132,7 +138,7 @@ def test_a_directory_that_cannot_take_a_file_is_said_before_a_run(tmp_path: Path
 
 
 def test_a_value_written_twice_is_not_an_alias(tmp_path: Path) -> None:
-    """The suite's readers refuse anchors and aliases (`flexgantry_ros.core.io.files`): a result that holds one
+    """The suite's readers refuse anchors and aliases (`flexgantry_ros.core.files`): a result that holds one
     list twice is written as two lists, and reads back."""
     shared = [1.0, 2.0]
     path = write_new_yaml(tmp_path, "r", {"a": shared, "b": shared})

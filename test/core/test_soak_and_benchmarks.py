@@ -12,8 +12,8 @@ import yaml
 
 from flexgantry_ros.bringup import bag_benchmark, benchmark, soak
 from flexgantry_ros.bringup.experiment import RunResult
-from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
-from flexgantry_ros.core.parameters import from_values
+from flexgantry_ros.core.io.params_files import load_params_files
+from flexgantry_ros.core.parameters import from_values, node_parameters
 from flexgantry_ros.core.protocols.generator import TrajectoryGenerator, TrajectoryGeneratorParams
 from flexgantry_ros.core.testbench import FAST_PACING
 

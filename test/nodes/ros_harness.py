@@ -14,7 +14,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
+from flexgantry_ros.core.io.params_files import load_params_files
+from flexgantry_ros.core.parameters import node_parameters
 from flexgantry_ros.core.testbench import SIM_CLOCK, SWEEP_FILE, SuiteNode, Testbench, configuration_files, testbench
 from flexgantry_ros.core.timeseries import set_stamp
 from flexgantry_ros.nodes import qos

@@ -13,8 +13,9 @@ from diagnostic_msgs.msg import DiagnosticArray
 from ros_harness import build, config_testbench, level_of, start_suite
 
 from flexgantry_ros.core.interfaces import RESULT_TOPIC
-from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
+from flexgantry_ros.core.io.params_files import load_params_files
 from flexgantry_ros.core.paper import CONFIGURATIONS
+from flexgantry_ros.core.parameters import node_parameters
 from flexgantry_ros.core.testbench import ClockOptions
 from flexgantry_ros.nodes import qos
 

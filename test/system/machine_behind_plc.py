@@ -49,9 +49,12 @@ from process_helpers import end_process  # noqa: E402
 
 from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CalibrationParams  # noqa: E402
 from flexgantry_ros.core.interfaces import PHASE_TOPIC, PROGRESS_TOPIC, YAW_TOPIC  # noqa: E402
-from flexgantry_ros.core.io.params_files import load_params_files, node_parameters  # noqa: E402
+from flexgantry_ros.core.io.params_files import load_params_files
 from flexgantry_ros.core.machine.laser import LaserEmulator  # noqa: E402
-from flexgantry_ros.core.parameters import from_values  # noqa: E402
+from flexgantry_ros.core.parameters import (
+    from_values,  # noqa: E402
+    node_parameters,
+)
 from flexgantry_ros.core.protocols.generator import TrajectoryGenerator, TrajectoryGeneratorParams  # noqa: E402
 from flexgantry_ros.core.seeds import source_seeds  # noqa: E402
 from flexgantry_ros.core.simulation.pivot_experiment import (  # noqa: E402

@@ -36,7 +36,7 @@ from flexgantry_ros.core.calibration.correction import (
 from flexgantry_ros.core.calibration.iso230 import Iso230Result, evaluate_iso230
 from flexgantry_ros.core.calibration.pivot import PivotSampleSelector, mark_status
 from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
-from flexgantry_ros.core.io.files import MAX_RESULT_FILE_BYTES, load_yaml_bounded
+from flexgantry_ros.core.files import MAX_RESULT_FILE_BYTES, load_yaml_bounded
 from flexgantry_ros.core.machine.guideway import TRAVEL_MAX, TRAVEL_MIN
 from flexgantry_ros.core.protocols.schedule import PhaseEvent
 

@@ -47,8 +47,13 @@ import yaml
 from numpy.typing import ArrayLike, NDArray
 
 from flexgantry_ros.core.errors import ConfigurationError, invalid
-from flexgantry_ros.core.io.files import MAX_TABLE_FILE_BYTES, load_yaml_text, read_text_bounded
-from flexgantry_ros.core.io.results import write_new_text, write_new_yaml
+from flexgantry_ros.core.files import (
+    MAX_TABLE_FILE_BYTES,
+    load_yaml_text,
+    read_text_bounded,
+    write_new_text,
+    write_new_yaml,
+)
 from flexgantry_ros.core.machine.guideway import TRAVEL_MAX, TRAVEL_MIN
 
 FloatArray = NDArray[np.float64]
@@ -89,7 +94,7 @@ MAX_ROWS = 100_000
 """Most positions of a table (the paper's has 33; a sweep has at most 10,000 targets)."""
 
 MAX_FILE_BYTES = MAX_TABLE_FILE_BYTES
-"""Largest table file read (`flexgantry_ros.core.io.files.MAX_TABLE_FILE_BYTES`)."""
+"""Largest table file read (`flexgantry_ros.core.files.MAX_TABLE_FILE_BYTES`)."""
 
 
 @dataclass(frozen=True)
@@ -564,7 +569,7 @@ def correction_document(table: Correction) -> dict[str, Any]:
 
 def write_correction_yaml(directory: PathLike, stem: str, table: Correction) -> Path:
     """Write the correction to a new ``<stem>_<UTC time>[_<n>].yaml``
-    (`flexgantry_ros.core.io.results.write_new_yaml`)."""
+    (`flexgantry_ros.core.files.write_new_yaml`)."""
     return write_new_yaml(directory, stem, correction_document(table))
 
 
@@ -596,7 +601,7 @@ def write_correction_files(directory: PathLike, stem: str, table: Correction) ->
     Raises
     ------
     ResultFileError
-        A file cannot be written (`flexgantry_ros.core.io.results`).
+        A file cannot be written (`flexgantry_ros.core.files`).
     """
     return write_correction_csv(directory, stem, table), write_correction_yaml(directory, stem, table)
 
@@ -623,7 +628,7 @@ def _numbers(values: object, name: str, source: str) -> FloatArray:
 
 def _read_text(path: PathLike) -> str:
     """A table file's text; ConfigurationError for a file not UTF-8, OSError if it cannot be read
-    (`flexgantry_ros.core.io.files.FileRefusedError`: not a regular file, or larger than `MAX_FILE_BYTES`)."""
+    (`flexgantry_ros.core.files.FileRefusedError`: not a regular file, or larger than `MAX_FILE_BYTES`)."""
     try:
         return read_text_bounded(path, MAX_FILE_BYTES, "correction table")
     except UnicodeDecodeError as err:

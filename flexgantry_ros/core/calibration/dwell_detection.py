@@ -66,8 +66,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from flexgantry_ros.core.interfaces import ENCODER_TOPICS
-from flexgantry_ros.core.io.params_files import node_parameters
-from flexgantry_ros.core.parameters import from_values
+from flexgantry_ros.core.parameters import from_values, node_parameters
 from flexgantry_ros.core.protocols.generator import TrajectoryGeneratorParams
 from flexgantry_ros.core.protocols.schedule import PROFILES, PhaseEvent, phase_events
 

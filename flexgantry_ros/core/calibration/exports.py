@@ -15,7 +15,7 @@ at the measured positions (also written in the file's comment). Every file state
 beyond the travel, corrections beyond the joints' skew limit, `flexgantry_ros.core.calibration.table_check`; an
 unknown or empty axis name; a label that is not one line a controller's file can hold) raises `ConfigurationError`
 before any file is written; files are written with
-`flexgantry_ros.core.io.results.write_new_text` (complete under a temporary name, then linked, never over a file).
+`flexgantry_ros.core.files.write_new_text` (complete under a temporary name, then linked, never over a file).
 
 What was checked against which documentation (Beckhoff Information System, infosys.beckhoff.com, and the SINUMERIK
 840D sl / 828D function manual "K3: Compensations", section "Interpolatory compensation"), and what is assumed:
@@ -67,7 +67,7 @@ from numpy.typing import NDArray
 from flexgantry_ros.core.calibration.correction import Correction, CorrectionTable, DirectionalCorrection, PathLike
 from flexgantry_ros.core.calibration.table_check import AXIS_TRAVEL, check_correction, check_label, joint_skew_limit
 from flexgantry_ros.core.errors import ConfigurationError
-from flexgantry_ros.core.io.results import write_new_text
+from flexgantry_ros.core.files import write_new_text
 
 FloatArray = NDArray[np.float64]
 

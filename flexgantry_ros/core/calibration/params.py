@@ -19,9 +19,8 @@ from flexgantry_ros.core.calibration.pivot_fit import (
     DEFAULT_MIN_DISTINCT,
 )
 from flexgantry_ros.core.errors import ConfigurationError
-from flexgantry_ros.core.io.params_files import node_parameters
 from flexgantry_ros.core.machine.laser import LaserParams
-from flexgantry_ros.core.parameters import from_values, param
+from flexgantry_ros.core.parameters import from_values, node_parameters, param
 from flexgantry_ros.core.protocols.schedule import PROFILES
 
 #: The Section 5.2 corrections the calibration can build (`CalibrationParams.correction_mode`).

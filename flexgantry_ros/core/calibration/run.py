@@ -65,8 +65,8 @@ from flexgantry_ros.core.calibration.pivot import (
 from flexgantry_ros.core.calibration.pivot_fit import PivotFit
 from flexgantry_ros.core.calibration.plausibility import pivot_distance_problem
 from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
+from flexgantry_ros.core.files import ResultFileError, write_new_yaml
 from flexgantry_ros.core.interfaces import ENCODER_TOPICS, GANTRY_JOINTS
-from flexgantry_ros.core.io.results import ResultFileError, write_new_yaml
 from flexgantry_ros.core.protocols.schedule import PhaseEvent
 from flexgantry_ros.core.timeseries import seconds_to_ns
 

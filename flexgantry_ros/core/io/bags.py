@@ -72,7 +72,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 from ruamel.yaml import YAML
 
-from flexgantry_ros.core.io.files import (
+from flexgantry_ros.core.files import (
     MAX_BAG_FILE_BYTES,
     MAX_BAG_METADATA_BYTES,
     MAX_SALVAGED_BAG_FILE_BYTES,
@@ -661,7 +661,7 @@ def _read(path: Path, wanted: set[str] | None, serialized: bool) -> Iterator[Bag
 
 
 def _check_files(path: Path) -> None:
-    """BagError unless the bag's files are regular files of bounded size (`flexgantry_ros.core.io.files`): rosbags
+    """BagError unless the bag's files are regular files of bounded size (`flexgantry_ros.core.files`): rosbags
     opens them itself, and would wait for a FIFO's writer or read a link to a device."""
     try:
         check_regular_file(path / "metadata.yaml", MAX_BAG_METADATA_BYTES, "bag's metadata.yaml")

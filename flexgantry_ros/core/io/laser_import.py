@@ -35,6 +35,7 @@ from flexgantry_ros.core.calibration.clock_offset import AUTO_SWEEP_RATIO, AxesR
 from flexgantry_ros.core.calibration.params import CalibrationParams
 from flexgantry_ros.core.calibration.plausibility import pivot_distance_problem
 from flexgantry_ros.core.errors import ConfigurationError, require
+from flexgantry_ros.core.files import MAX_LASER_EXPORT_BYTES, read_text_bounded
 from flexgantry_ros.core.interfaces import ENCODER_TOPICS, Y_AXES, YAW_TOPIC
 from flexgantry_ros.core.io.bags import (
     BagError,
@@ -46,7 +47,6 @@ from flexgantry_ros.core.io.bags import (
     serialize,
     vector3_stamped,
 )
-from flexgantry_ros.core.io.files import MAX_LASER_EXPORT_BYTES, read_text_bounded
 from flexgantry_ros.core.timeseries import ADDED, CONFLICT, NS_PER_S, StampedSeries, stamp_to_ns
 
 #: Time formats of the export's time column, with the ns per unit of the plain numbers.

@@ -1,8 +1,8 @@
 """ROS 2 params files, read as rcl reads them: ``/node: ros__parameters: {...}``, merged in command-line order.
 
-`load_params_files` reads files into sections by node name; `node_parameters` resolves the values one node gets
-(wildcards such as ``/**`` included), which `flexgantry_ros.core.parameters.from_values` turns into its typed
-parameters; `params_file_problem` says why a file given on a command line is not usable.
+`load_params_files` reads files into sections by node name; `flexgantry_ros.core.parameters.node_parameters` resolves
+the values one node gets (wildcards such as ``/**`` included), which `flexgantry_ros.core.parameters.from_values`
+turns into its typed parameters; `params_file_problem` says why a file given on a command line is not usable.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from typing import Any
 import yaml
 
 from flexgantry_ros.core.errors import ConfigurationError
-from flexgantry_ros.core.io.files import (
+from flexgantry_ros.core.files import (
     MAX_PARAMS_FILE_BYTES,
     BoundedLoader,
     FileRefusedError,
@@ -28,7 +28,7 @@ PathLike = str | os.PathLike[str]
 
 class _ParamsLoader(BoundedLoader):
     """YAML as rcl reads a params file: ``1e-9`` (no decimal point) is a double, not the string YAML 1.1 makes it;
-    no aliases (rcl refuses them), a bounded nesting (`flexgantry_ros.core.io.files.BoundedLoader`)."""
+    no aliases (rcl refuses them), a bounded nesting (`flexgantry_ros.core.files.BoundedLoader`)."""
 
 
 # Copy the resolver lists before adding to them: PyYAML's add_implicit_resolver would append to SafeLoader's own.
@@ -89,11 +89,11 @@ def load_params_files(paths: Sequence[PathLike]) -> dict[str, dict[str, Any]]:
     ConfigurationError
         A file is not a mapping of node names to ``ros__parameters`` mappings.
     OSError
-        A file cannot be read; `flexgantry_ros.core.io.files.FileRefusedError` for one that is not a regular file
-        or is larger than `flexgantry_ros.core.io.files.MAX_PARAMS_FILE_BYTES`.
+        A file cannot be read; `flexgantry_ros.core.files.FileRefusedError` for one that is not a regular file
+        or is larger than `flexgantry_ros.core.files.MAX_PARAMS_FILE_BYTES`.
     UnicodeDecodeError, yaml.YAMLError
         A file is not UTF-8 YAML, or has anchors, aliases or too deep a nesting
-        (`flexgantry_ros.core.io.files.YAMLRefusedError`).
+        (`flexgantry_ros.core.files.YAMLRefusedError`).
     """
     merged: dict[str, dict[str, Any]] = {}
     for path in paths:
@@ -109,33 +109,13 @@ def load_params_files(paths: Sequence[PathLike]) -> dict[str, dict[str, Any]]:
     return merged
 
 
-def _name_pattern(name: str) -> re.Pattern[str]:
-    """A node-name pattern of a params file as a regex: ``/**`` is any number of tokens, ``*`` one token."""
-    parts = re.split(r"(/\*\*|\*)", name)
-    regex = "".join("(/[^/]+)*" if p == "/**" else "[^/]+" if p == "*" else re.escape(p) for p in parts)
-    return re.compile(regex)
-
-
-def node_parameters(sections: Mapping[str, Mapping[str, Any]], node_fqn: str) -> dict[str, Any]:
-    """The parameter values a node gets from `load_params_files` output.
-
-    Every section whose name matches ``node_fqn`` (exactly or by wildcard: ``/**`` any namespace, ``*`` one name)
-    contributes, in the sections' order, later ones replacing earlier values, as rclpy applies them.
-    """
-    values: dict[str, Any] = {}
-    for name, params in sections.items():
-        if _name_pattern(name).fullmatch(node_fqn):
-            values.update(params)
-    return values
-
-
 def params_file_problem(path: str | os.PathLike[str]) -> str | None:
     """Why ``path`` is not a usable ROS 2 params file (one line), or None when it is.
 
     Checks what rcl needs before it parses the file itself: the path exists and is a readable regular file of at
-    most `flexgantry_ros.core.io.files.MAX_PARAMS_FILE_BYTES` (a FIFO is refused, never waited for), its text is
+    most `flexgantry_ros.core.files.MAX_PARAMS_FILE_BYTES` (a FIFO is refused, never waited for), its text is
     UTF-8, it is YAML without anchors or aliases (rcl refuses aliases; expanded, they can take all memory) and
-    without a nesting deeper than `flexgantry_ros.core.io.files.MAX_YAML_DEPTH`, and the YAML has the params layout:
+    without a nesting deeper than `flexgantry_ros.core.files.MAX_YAML_DEPTH`, and the YAML has the params layout:
     node names (``/**`` and ``*`` allowed, nested keys as namespaces) mapping to ``ros__parameters`` mappings
     (`load_params_files`). An empty file is usable, as rcl reads it. rcl
     still parses a file that passes, and stays the authority on it.

@@ -41,7 +41,7 @@ import yaml
 from numpy.typing import ArrayLike, NDArray
 
 from flexgantry_ros.core.errors import JointModelError, require
-from flexgantry_ros.core.io.files import MAX_JOINT_FILE_BYTES, load_yaml_bounded
+from flexgantry_ros.core.files import MAX_JOINT_FILE_BYTES, load_yaml_bounded
 
 FloatArray: TypeAlias = NDArray[np.float64]
 

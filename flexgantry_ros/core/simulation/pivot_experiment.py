@@ -54,12 +54,12 @@ from flexgantry_ros.core.calibration.pivot_fit import PivotFit
 from flexgantry_ros.core.calibration.run import CalibrationResult, CalibrationRun, Progress
 from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
 from flexgantry_ros.core.interfaces import Y_AXES
-from flexgantry_ros.core.io.params_files import PathLike, load_params_files, node_parameters
+from flexgantry_ros.core.io.params_files import PathLike, load_params_files
 from flexgantry_ros.core.machine.drive_emulator import DriveEmulator, DriveEmulatorParams
 from flexgantry_ros.core.machine.laser import LaserEmulator, LaserInterferometerParams, LaserOutput
 from flexgantry_ros.core.machine.protection import Trip
 from flexgantry_ros.core.paper import TABLE2, TABLE2_HALF_UNIT
-from flexgantry_ros.core.parameters import from_values
+from flexgantry_ros.core.parameters import from_values, node_parameters
 from flexgantry_ros.core.protocols.generator import SetpointBatch, TrajectoryGenerator, TrajectoryGeneratorParams
 from flexgantry_ros.core.protocols.schedule import PhaseEvent
 from flexgantry_ros.core.seeds import source_seeds

@@ -40,10 +40,10 @@ from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, Calibration
 from flexgantry_ros.core.calibration.pivot import PivotSampleSelector
 from flexgantry_ros.core.calibration.run import CalibrationResult, Progress
 from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
-from flexgantry_ros.core.io.params_files import PathLike, load_params_files, node_parameters
+from flexgantry_ros.core.io.params_files import PathLike, load_params_files
 from flexgantry_ros.core.machine.laser import LaserEmulator, LaserOutput, laser_from_parameters
 from flexgantry_ros.core.machine.protection import Trip
-from flexgantry_ros.core.parameters import from_values
+from flexgantry_ros.core.parameters import from_values, node_parameters
 from flexgantry_ros.core.protocols.generator import SetpointBatch, TrajectoryGenerator, TrajectoryGeneratorParams
 from flexgantry_ros.core.protocols.schedule import PhaseEvent
 from flexgantry_ros.core.seeds import source_seeds
