@@ -18,12 +18,12 @@ import yaml
 
 from flexgantry_ros.bringup.testbench_launch import LaunchArgument, check_choices, number, params_file
 from flexgantry_ros.core.calibration.angular import read_pivot_result
-from flexgantry_ros.core.calibration.correction import read_correction_file
 from flexgantry_ros.core.calibration.dwell_detection import DWELL_SOURCES
 from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CalibrationParams
 from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
 from flexgantry_ros.core.io.ads_bridge import TwinCatBridgeParams
 from flexgantry_ros.core.io.params_files import load_params_files
+from flexgantry_ros.core.machine.correction import read_correction_file
 from flexgantry_ros.core.parameters import from_values, node_parameters
 from flexgantry_ros.core.protocols.schedule import PROFILES
 from flexgantry_ros.core.real_testbench import (

@@ -66,7 +66,6 @@ import yaml
 
 from flexgantry_ros.cli.experiment import comparison_table, sweep_table
 from flexgantry_ros.core.calibration.angular import read_pivot_result
-from flexgantry_ros.core.calibration.correction import Correction, DirectionalCorrection, write_correction_files
 from flexgantry_ros.core.calibration.dwell_detection import DWELL_SOURCES
 from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CORRECTION_MODES, CalibrationParams
 from flexgantry_ros.core.calibration.run import ANGULAR_EXPERIMENT, PIVOT_EXPERIMENT, correction_table_stem
@@ -83,6 +82,7 @@ from flexgantry_ros.core.io.bag_calibration import (
 from flexgantry_ros.core.io.bags import BagError
 from flexgantry_ros.core.io.laser_import import STAMP_UNCERTAINTY_KEY, stated_stamp_uncertainty
 from flexgantry_ros.core.io.params_files import load_params_files, params_file_problem
+from flexgantry_ros.core.machine.correction import Correction, DirectionalCorrection, write_correction_files
 from flexgantry_ros.core.paper import CONFIGURATIONS
 from flexgantry_ros.core.parameters import node_parameters
 from flexgantry_ros.core.protocols.schedule import PROFILES

@@ -10,7 +10,7 @@ what is assumed): ``twincat-nc`` (Tc2_MC2 ``MC_TableBasedPositionCompensation`` 
 how much the exported (equidistant, rounded) table differs from the measured one at the measured positions.
 
 Before anything is written the table is checked as before it reaches any machine
-(`flexgantry_ros.core.calibration.table_check`): positions within the axis's travel, ``|y1 - y2|`` within the joints'
+(`flexgantry_ros.core.machine.table_check`): positions within the axis's travel, ``|y1 - y2|`` within the joints'
 skew limit of the configuration when it is one of Table 1 (else 1 mm), and the labels written into the file (the
 configuration, the source path) one line of what the format's syntax takes.
 
@@ -27,7 +27,6 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from flexgantry_ros.core.calibration.correction import read_correction_csv, read_correction_yaml
 from flexgantry_ros.core.calibration.exports import (
     DEFAULT_RESOLUTION,
     FORMATS,
@@ -39,6 +38,7 @@ from flexgantry_ros.core.calibration.exports import (
 )
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.files import ResultFileError
+from flexgantry_ros.core.machine.correction import read_correction_csv, read_correction_yaml
 
 
 def _configuration(path: Path) -> str:

@@ -36,7 +36,7 @@ MAX_PARAMS_FILE_BYTES = 4 * 1024 * 1024
 a thousand times that."""
 
 MAX_TABLE_FILE_BYTES = 64 * 1024 * 1024
-"""Correction tables (CSV, YAML): a table of `flexgantry_ros.core.calibration.correction.MAX_ROWS` rows in CSV is
+"""Correction tables (CSV, YAML): a table of `flexgantry_ros.core.machine.correction.MAX_ROWS` rows in CSV is
 about 6 MB."""
 
 MAX_LASER_EXPORT_BYTES = 256 * 1024 * 1024

@@ -20,7 +20,7 @@ reason: a file's, and the generator runs uncorrected; a published one, and the g
 table, the drives at rest. So is a table whose relative correction ``|y1 - y2|`` exceeds the joints' skew limit
 (`flexgantry_ros.core.machine.joints.max_x_rel` of ``configuration`` with ``joints.allowable_stress``; for a
 configuration outside Table 1 the fallback bound of
-`flexgantry_ros.core.calibration.table_check.check_correction`). A profile whose x_rel exceeds that skew limit is
+`flexgantry_ros.core.machine.table_check.check_correction`). A profile whose x_rel exceeds that skew limit is
 refused at start.
 
 Stop: a drive of the gantry that trips (an ERROR on ``/diagnostics`` with its trip,
@@ -38,9 +38,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from flexgantry_ros.core.calibration.correction import DirectionalCorrection, correction_from_flat
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.interfaces import CORRECTION_TABLE_TOPIC, DIAGNOSTICS_TOPIC, GANTRY_JOINTS, SETPOINT_TOPIC
+from flexgantry_ros.core.machine.correction import DirectionalCorrection, correction_from_flat
 from flexgantry_ros.core.machine.protection import Trip
 from flexgantry_ros.core.parameters import specs
 from flexgantry_ros.core.protocols.generator import TrajectoryGenerator, TrajectoryGeneratorParams

@@ -30,7 +30,6 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from flexgantry_ros.core.calibration.correction import Correction, correction_from_flat, read_correction_file
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.interfaces import CORRECTION_TABLE_TOPIC, GANTRY_JOINTS, JOINT_STATE_TOPICS
 from flexgantry_ros.core.io.ads_bridge import (
@@ -44,6 +43,7 @@ from flexgantry_ros.core.io.ads_bridge import (
 )
 from flexgantry_ros.core.io.params_files import load_params_files
 from flexgantry_ros.core.io.pyads_client import PyadsClient
+from flexgantry_ros.core.machine.correction import Correction, correction_from_flat, read_correction_file
 from flexgantry_ros.core.parameters import specs
 from flexgantry_ros.core.real_testbench import BRIDGE_TEMPLATE, bridge_sections_problem
 from flexgantry_ros.core.timeseries import set_stamp

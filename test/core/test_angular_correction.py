@@ -14,8 +14,8 @@ from functools import cache
 import numpy as np
 import pytest
 
-from flexgantry_ros.core.calibration.correction import CorrectionTable, apply_correction, build_correction_table
 from flexgantry_ros.core.calibration.iso230 import Iso230Result, evaluate_iso230
+from flexgantry_ros.core.machine.correction import CorrectionTable, apply_correction, build_correction_table
 from flexgantry_ros.core.machine.guideway import GuidewayEmulator, GuidewayModel, guideway_params
 from flexgantry_ros.core.machine.laser import BridgeTruth, LaserInterferometer, LaserParams
 from flexgantry_ros.core.paper import CONFIGURATIONS, TABLE2

@@ -20,12 +20,12 @@ from test_bags import _mcap_file, _recording, _write
 from flexgantry_ros.bringup.soak import read_samples
 from flexgantry_ros.cli import calibrate_bag
 from flexgantry_ros.core.calibration.angular import read_pivot_result
-from flexgantry_ros.core.calibration.correction import read_correction_file
 from flexgantry_ros.core.errors import CalibrationError, JointModelError
 from flexgantry_ros.core.files import MAX_YAML_DEPTH, FileRefusedError, read_text_bounded
 from flexgantry_ros.core.io import bags
 from flexgantry_ros.core.io.laser_import import LaserExportError, read_laser_csv
 from flexgantry_ros.core.io.params_files import load_params_files, params_file_problem
+from flexgantry_ros.core.machine.correction import read_correction_file
 from flexgantry_ros.core.machine.joints import load_joint
 from flexgantry_ros.core.parameters import from_values
 from flexgantry_ros.core.protocols.generator import TrajectoryGenerator, TrajectoryGeneratorParams

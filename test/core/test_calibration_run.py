@@ -15,13 +15,6 @@ from test_bag_sweep_calibration import P1, sweep_streams
 from test_pivot_calibration import PARAMS, S, Streams, messages, streams
 from test_pivot_calibration import feed as feed_one
 
-from flexgantry_ros.core.calibration.correction import (
-    CorrectionTable,
-    DirectionalCorrection,
-    build_directional_correction,
-    read_correction_csv,
-    read_correction_yaml,
-)
 from flexgantry_ros.core.calibration.params import CalibrationParams
 from flexgantry_ros.core.calibration.pivot import SampleRejected, fit_samples
 from flexgantry_ros.core.calibration.run import (
@@ -30,6 +23,13 @@ from flexgantry_ros.core.calibration.run import (
     CalibrationResult,
     CalibrationRun,
     Progress,
+)
+from flexgantry_ros.core.machine.correction import (
+    CorrectionTable,
+    DirectionalCorrection,
+    build_directional_correction,
+    read_correction_csv,
+    read_correction_yaml,
 )
 
 

@@ -27,12 +27,12 @@ from flexgantry_ros.core.calibration.clock_offset import (
     OffsetUndetermined,
     estimate_clock_offset,
 )
-from flexgantry_ros.core.calibration.correction import CorrectionTable
 from flexgantry_ros.core.interfaces import YAW_TOPIC
 from flexgantry_ros.core.io import bags
 from flexgantry_ros.core.io.bag_calibration import AngularCorrectionFromBag, BagResult, calibrate_bag
 from flexgantry_ros.core.io.laser_import import read_laser_csv
 from flexgantry_ros.core.io.params_files import load_params_files
+from flexgantry_ros.core.machine.correction import CorrectionTable
 from flexgantry_ros.core.simulation.sweep_experiment import SweepSimulationResult, simulate_sweep_experiment
 
 P1 = {"1a": 1.397, "2b": 1.807}  # rad/m: Table 2's identified p1, the slope the sweep's table is computed with

@@ -7,7 +7,8 @@ import pytest
 import yaml
 from numpy.testing import assert_allclose, assert_array_equal
 
-from flexgantry_ros.core.calibration.correction import (
+from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.machine.correction import (
     COLUMN_LABEL,
     DIRECTIONAL_COLUMN_LABEL,
     MAX_ROWS,
@@ -26,7 +27,6 @@ from flexgantry_ros.core.calibration.correction import (
     write_correction_csv,
     write_correction_yaml,
 )
-from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.machine.guideway import GuidewayModel, guideway_params
 
 TARGETS = np.linspace(-0.32, 0.32, 33)

@@ -4,14 +4,14 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from flexgantry_ros.core.calibration.correction import (
+from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.machine.correction import (
     CorrectionTable,
     DirectionalCorrection,
     build_correction_table,
     build_directional_correction,
 )
-from flexgantry_ros.core.calibration.table_check import check_correction
-from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.machine.table_check import check_correction
 from flexgantry_ros.core.protocols.generator import DirectionBlend, SetpointGenerator
 from flexgantry_ros.core.protocols.sweep import SweepParams, plan_sweep
 

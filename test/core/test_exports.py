@@ -18,14 +18,6 @@ from test_calibration_run import feed
 from test_pivot_calibration import PARAMS
 
 from flexgantry_ros.cli.export_table import main as export_main
-from flexgantry_ros.core.calibration.correction import (
-    CorrectionTable,
-    DirectionalCorrection,
-    build_correction_table,
-    read_correction_csv,
-    write_correction_csv,
-    write_correction_yaml,
-)
 from flexgantry_ros.core.calibration.exports import (
     FORMATS,
     DirectedTable,
@@ -37,6 +29,14 @@ from flexgantry_ros.core.calibration.exports import (
 from flexgantry_ros.core.calibration.params import CalibrationParams
 from flexgantry_ros.core.calibration.run import CalibrationRun
 from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.machine.correction import (
+    CorrectionTable,
+    DirectionalCorrection,
+    build_correction_table,
+    read_correction_csv,
+    write_correction_csv,
+    write_correction_yaml,
+)
 
 P1 = 1.397  # rad/m (Table 2, 1a)
 RES = 1e-7  # m, the default increment

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from flexgantry_ros.core.calibration.correction import CorrectionTable
 from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.machine.correction import CorrectionTable
 from flexgantry_ros.core.machine.joints import max_x_rel
 from flexgantry_ros.core.parameters import defaults, from_values, specs
 from flexgantry_ros.core.protocols.generator import (

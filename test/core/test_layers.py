@@ -43,16 +43,6 @@ LAZY_IMPORTS: dict[tuple[str, str], str] = {
         " (flexgantry_ros.cli.experiment) imports the runner and must import without ROS (test_core_is_ros_free)",
 }
 
-#: Imports against the order still to be removed, (importing module, imported module): why each is still there.
-#: The list may only shrink; an entry whose import is gone fails `test_the_allow_lists_name_imports_that_exist`.
-_TABLE_IN_CALIBRATION = ("the generator applies and checks the correction table, which lives in calibration; to go:"
-                         " the table type and its check below protocols, the table files into core/io")
-KNOWN_VIOLATIONS: dict[tuple[str, str], str] = {
-    ("flexgantry_ros.core.protocols.generator", "flexgantry_ros.core.calibration.correction"): _TABLE_IN_CALIBRATION,
-    ("flexgantry_ros.core.protocols.generator", "flexgantry_ros.core.calibration.table_check"): _TABLE_IN_CALIBRATION,
-}
-
-
 def _module_name(path: Path) -> str:
     parts = list(path.relative_to(PACKAGE_DIR.parent).with_suffix("").parts)
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
@@ -113,11 +103,8 @@ def _problems() -> list[str]:
                 continue
             if target is None or target == layer:
                 continue
-            pair = (module, imported)
-            if pair in KNOWN_VIOLATIONS:
-                continue
             edges.setdefault((layer, target), []).append(f"{where}:{line}")
-            if lazy and pair not in LAZY_IMPORTS:
+            if lazy and (module, imported) not in LAZY_IMPORTS:
                 problems.append(f"{where}:{line}: {imported} imported inside a function body (import it at the"
                                 " module's top, or list it in LAZY_IMPORTS with the reason)")
             if _row(target) < _row(layer):
@@ -135,13 +122,13 @@ def test_every_folder_imports_only_the_layers_below_it() -> None:
     assert not problems, "\n".join(problems)
 
 
-def test_the_allow_lists_name_imports_that_exist() -> None:
+def test_the_allow_list_names_imports_that_exist() -> None:
     modules = _modules()
     known = set(modules)
     present = {(module, imported) for module, path in modules.items()
                for imported, _, _ in _imports(module, path, known)}
-    stale = sorted(set(LAZY_IMPORTS) - present) + sorted(set(KNOWN_VIOLATIONS) - present)
-    assert not stale, f"allow-list entries for imports that are gone: {stale}"
+    stale = sorted(set(LAZY_IMPORTS) - present)
+    assert not stale, f"LAZY_IMPORTS entries for imports that are gone: {stale}"
 
 
 def test_the_contract_sees_a_back_arrow_and_a_hidden_import(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

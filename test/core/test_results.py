@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 from disk_faults import mounted_read_only_disk
 
-from flexgantry_ros.core.calibration.correction import CorrectionTable, write_correction_csv, write_correction_yaml
 from flexgantry_ros.core.files import (
     MAX_RESULT_FILE_BYTES,
     ResultFileError,
@@ -20,6 +19,7 @@ from flexgantry_ros.core.files import (
     write_new_text,
     write_new_yaml,
 )
+from flexgantry_ros.core.machine.correction import CorrectionTable, write_correction_csv, write_correction_yaml
 
 
 def test_written_in_full_and_never_over_an_earlier_file(tmp_path: Path) -> None:

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import yaml
 
-from flexgantry_ros.core.calibration.correction import DirectionalCorrection
 from flexgantry_ros.core.errors import CalibrationError
+from flexgantry_ros.core.machine.correction import DirectionalCorrection
 from flexgantry_ros.core.paper import CONFIGURATIONS
 from flexgantry_ros.core.simulation.pivot_experiment import simulate_pivot_experiment
 from flexgantry_ros.core.simulation.sweep_experiment import SweepSimulationResult, simulate_sweep_experiment

@@ -1,13 +1,15 @@
-"""The one check of a correction table before it reaches a machine (core/calibration/table_check.py): the travel, the
+"""The one check of a correction table before it reaches a machine (core/machine/table_check.py): the travel, the
 joints' skew limit, the common correction, and the labels a controller's file holds. The paths that use it (the
 generator, the bridge, the exports) have their own tests; these pin the rules and the one-line messages."""
 
 import numpy as np
 import pytest
 
-from flexgantry_ros.core.calibration.correction import CorrectionTable, build_correction_table
 from flexgantry_ros.core.calibration.exports import FORMATS
-from flexgantry_ros.core.calibration.table_check import (
+from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.machine.correction import CorrectionTable, build_correction_table
+from flexgantry_ros.core.machine.joints import max_x_rel
+from flexgantry_ros.core.machine.table_check import (
     AXIS_TRAVEL,
     FALLBACK_MAX_X_REL,
     MAX_COMMON_CORRECTION,
@@ -15,8 +17,6 @@ from flexgantry_ros.core.calibration.table_check import (
     check_label,
     joint_skew_limit,
 )
-from flexgantry_ros.core.errors import ConfigurationError
-from flexgantry_ros.core.machine.joints import max_x_rel
 
 P1 = 1.397  # rad/m (Table 2, 1a)
 

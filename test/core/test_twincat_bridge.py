@@ -18,7 +18,6 @@ import numpy as np
 import pytest
 from ads_plc import GVL, EmulatedPlc, free_port, running_plc
 
-from flexgantry_ros.core.calibration.correction import CorrectionTable, DirectionalCorrection
 from flexgantry_ros.core.calibration.exports import DirectedTable, ExportOptions, controller_tables
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.io.ads_bridge import (
@@ -29,6 +28,7 @@ from flexgantry_ros.core.io.ads_bridge import (
     WriteRefused,
 )
 from flexgantry_ros.core.io.pyads_client import PyadsClient
+from flexgantry_ros.core.machine.correction import CorrectionTable, DirectionalCorrection
 from flexgantry_ros.core.parameters import from_values
 
 _OPEN: list[AdsBridge] = []

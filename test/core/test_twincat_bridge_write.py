@@ -15,8 +15,8 @@ import pytest
 from ads_plc import GVL, EmulatedPlc, FailingWrites, failing_plc, running_plc
 from test_twincat_bridge import _bridge, _close_bridges, _drive, _poll, _table  # noqa: F401 - an autouse fixture
 
-from flexgantry_ros.core.calibration.correction import CorrectionTable
 from flexgantry_ros.core.io.ads_bridge import WriteFailed, WriteRefused
+from flexgantry_ros.core.machine.correction import CorrectionTable
 
 #: The symbols a write changes: both axes' arrays and their parameter structures' members.
 TABLE_SYMBOLS = tuple(

@@ -15,15 +15,15 @@ from std_msgs.msg import Float64MultiArray
 from test_suite_sweep import EXTRA, P1, sweep_testbench
 
 from flexgantry_ros.cli import calibrate_bag as command
-from flexgantry_ros.core.calibration.correction import (
+from flexgantry_ros.core.interfaces import CORRECTION_TABLE_TOPIC, ENCODER_TOPICS, PHASE_TOPIC, RESULT_TOPIC, YAW_TOPIC
+from flexgantry_ros.core.io.bag_calibration import AngularCorrectionFromBag, PivotDistanceFromBag, calibrate_bag
+from flexgantry_ros.core.io.params_files import load_params_files
+from flexgantry_ros.core.machine.correction import (
     CorrectionTable,
     DirectionalCorrection,
     read_correction_csv,
     read_correction_yaml,
 )
-from flexgantry_ros.core.interfaces import CORRECTION_TABLE_TOPIC, ENCODER_TOPICS, PHASE_TOPIC, RESULT_TOPIC, YAW_TOPIC
-from flexgantry_ros.core.io.bag_calibration import AngularCorrectionFromBag, PivotDistanceFromBag, calibrate_bag
-from flexgantry_ros.core.io.params_files import load_params_files
 from flexgantry_ros.core.testbench import Recording
 from flexgantry_ros.nodes import qos
 

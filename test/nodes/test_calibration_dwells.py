@@ -28,10 +28,10 @@ from test_calibration_node import (
     _x_rel,
 )
 
-from flexgantry_ros.core.calibration.correction import CorrectionTable, correction_from_flat
 from flexgantry_ros.core.calibration.params import CalibrationParams
 from flexgantry_ros.core.calibration.run import CalibrationRun
 from flexgantry_ros.core.interfaces import PHASE_TOPIC
+from flexgantry_ros.core.machine.correction import CorrectionTable, correction_from_flat
 from flexgantry_ros.core.timeseries import set_stamp
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.calibration import CalibrationNode

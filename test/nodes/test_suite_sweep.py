@@ -10,7 +10,7 @@ from ros_harness import Ros, build, config_testbench, level_of, start_suite, wai
 from std_msgs.msg import Float64MultiArray
 
 from flexgantry_ros.core import testbench as description
-from flexgantry_ros.core.calibration.correction import CorrectionTable, read_correction_csv, read_correction_yaml
+from flexgantry_ros.core.machine.correction import CorrectionTable, read_correction_csv, read_correction_yaml
 from flexgantry_ros.core.testbench import ClockOptions
 from flexgantry_ros.nodes import qos
 

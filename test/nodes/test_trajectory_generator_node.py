@@ -17,7 +17,7 @@ from ros_harness import Ros, overrides
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from flexgantry_ros.core.calibration.correction import (
+from flexgantry_ros.core.machine.correction import (
     CorrectionTable,
     DirectionalCorrection,
     correction_csv_text,

@@ -22,9 +22,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
 
-from flexgantry_ros.core.calibration.correction import CorrectionTable, write_correction_csv
 from flexgantry_ros.core.calibration.exports import DirectedTable, ExportOptions, controller_tables
 from flexgantry_ros.core.interfaces import CORRECTION_TABLE_TOPIC, GANTRY_JOINTS, JOINT_STATE_TOPICS
+from flexgantry_ros.core.machine.correction import CorrectionTable, write_correction_csv
 from flexgantry_ros.core.timeseries import stamp_to_ns
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import StartupError

@@ -17,8 +17,8 @@ from ros_harness import Ros
 from std_msgs.msg import Float64MultiArray
 from test_twincat_bridge_node import Listener, _bridge, _call, _table_msg
 
-from flexgantry_ros.core.calibration.correction import CorrectionTable, write_correction_csv
 from flexgantry_ros.core.interfaces import CORRECTION_TABLE_TOPIC
+from flexgantry_ros.core.machine.correction import CorrectionTable, write_correction_csv
 from flexgantry_ros.core.protocols.generator import TrajectoryGenerator, TrajectoryGeneratorParams
 from flexgantry_ros.nodes import qos
 

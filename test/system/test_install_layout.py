@@ -14,7 +14,7 @@ import pytest
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
 from process_helpers import end_process
 
-from flexgantry_ros.core.calibration.correction import build_correction_table, write_correction_csv
+from flexgantry_ros.core.machine.correction import build_correction_table, write_correction_csv
 from flexgantry_ros.processes import ament_environment, package_executable
 
 PACKAGE = "flexgantry_ros"

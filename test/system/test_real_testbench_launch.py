@@ -34,8 +34,8 @@ from std_srvs.srv import Trigger
 from suite_processes import short_design
 
 from flexgantry_ros.bringup.real_testbench_launch import ARGUMENTS
-from flexgantry_ros.core.calibration.correction import CorrectionTable, write_correction_csv
 from flexgantry_ros.core.interfaces import ENCODER_TOPICS, YAW_TOPIC
+from flexgantry_ros.core.machine.correction import CorrectionTable, write_correction_csv
 from flexgantry_ros.nodes import qos
 from flexgantry_ros.processes import ProcessGroup, ament_environment, package_share
 

@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from flexgantry_ros.bringup.experiment import RunOptions, run
-from flexgantry_ros.core.calibration.correction import DirectionalCorrection, read_correction_csv
+from flexgantry_ros.core.machine.correction import DirectionalCorrection, read_correction_csv
 from flexgantry_ros.core.simulation.pivot_experiment import simulate_pivot_experiment
 from flexgantry_ros.core.simulation.sweep_experiment import simulate_sweep_experiment
 

@@ -10,7 +10,7 @@ direction of approach and the run (`flexgantry_ros.core.protocols.schedule.Phase
 Per pass: `evaluate_iso230` of the samples (raw laser samples, averaged per dwell). The correction table is
 computed from the first pass: the mean bidirectional yaw with the curve's mean removed, converted with the
 identified p1 into x_rel and split half and half with opposite signs for y1 and y2
-(`flexgantry_ros.core.calibration.correction.build_correction_table`). Beyond the paper, `directional_correction`
+(`flexgantry_ros.core.machine.correction.build_correction_table`). Beyond the paper, `directional_correction`
 builds a table per approach direction from the same pass's mean unidirectional deviations; a `SweepSession` with
 ``directional=True`` (the calibration's ``correction_mode: directional``) builds that one instead.
 """
@@ -26,17 +26,17 @@ import numpy as np
 import yaml
 from numpy.typing import ArrayLike
 
-from flexgantry_ros.core.calibration.correction import (
+from flexgantry_ros.core.calibration.iso230 import Iso230Result, evaluate_iso230
+from flexgantry_ros.core.calibration.pivot import PivotSampleSelector, mark_status
+from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
+from flexgantry_ros.core.files import MAX_RESULT_FILE_BYTES, load_yaml_bounded
+from flexgantry_ros.core.machine.correction import (
     Correction,
     CorrectionTable,
     DirectionalCorrection,
     build_correction_table,
     build_directional_correction,
 )
-from flexgantry_ros.core.calibration.iso230 import Iso230Result, evaluate_iso230
-from flexgantry_ros.core.calibration.pivot import PivotSampleSelector, mark_status
-from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
-from flexgantry_ros.core.files import MAX_RESULT_FILE_BYTES, load_yaml_bounded
 from flexgantry_ros.core.machine.guideway import TRAVEL_MAX, TRAVEL_MIN
 from flexgantry_ros.core.protocols.schedule import PhaseEvent
 

@@ -1,6 +1,6 @@
 """The Section 5.2 correction table in the formats that motion controllers load: one module, one table model.
 
-Every format is rendered from `flexgantry_ros.core.calibration.correction.CorrectionTable` (positions ``x_lin`` and
+Every format is rendered from `flexgantry_ros.core.machine.correction.CorrectionTable` (positions ``x_lin`` and
 the corrections ``y1``, ``y2`` added to the two Y drives' setpoints, m) through `export_table`. A table carries its
 direction of motion (`DirectedTable`: both, positive, negative; default both, as the paper's bidirectional table of
 Section 5.2); a direction-dependent correction hands a positive and a negative table.
@@ -12,7 +12,7 @@ spacing) is resampled linearly, as the controllers interpolate linearly, onto an
 measured range, and `ExportReport.max_difference` states by how much the exported curve differs from the measured one
 at the measured positions (also written in the file's comment). Every file states where it came from
 (configuration, p1, UTC time, source file). Bad input (too many points, a table a machine must not get: positions
-beyond the travel, corrections beyond the joints' skew limit, `flexgantry_ros.core.calibration.table_check`; an
+beyond the travel, corrections beyond the joints' skew limit, `flexgantry_ros.core.machine.table_check`; an
 unknown or empty axis name; a label that is not one line a controller's file can hold) raises `ConfigurationError`
 before any file is written; files are written with
 `flexgantry_ros.core.files.write_new_text` (complete under a temporary name, then linked, never over a file).
@@ -48,7 +48,7 @@ What was checked against which documentation (Beckhoff Information System, infos
 
 The labels in the comments (configuration, source, time) are one line each; in the ``twincat-nc`` declaration without
 ``(*`` or ``*)``; in the SINUMERIK and ISG files printable ASCII (assumed: their documented examples are ASCII).
-See `flexgantry_ros.core.calibration.table_check.check_label`.
+See `flexgantry_ros.core.machine.table_check.check_label`.
 """
 
 from __future__ import annotations
@@ -64,10 +64,10 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from flexgantry_ros.core.calibration.correction import Correction, CorrectionTable, DirectionalCorrection, PathLike
-from flexgantry_ros.core.calibration.table_check import AXIS_TRAVEL, check_correction, check_label, joint_skew_limit
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.files import write_new_text
+from flexgantry_ros.core.machine.correction import Correction, CorrectionTable, DirectionalCorrection, PathLike
+from flexgantry_ros.core.machine.table_check import AXIS_TRAVEL, check_correction, check_label, joint_skew_limit
 
 FloatArray = NDArray[np.float64]
 
@@ -157,11 +157,11 @@ class ExportOptions:
         Largest number of points per table; None: the format's default (`MAX_POINTS`).
     travel : tuple of float or None
         The controller's travel (min, max), m; a table beyond it is refused. None: the axis's travel
-        (`flexgantry_ros.core.calibration.table_check.AXIS_TRAVEL`).
+        (`flexgantry_ros.core.machine.table_check.AXIS_TRAVEL`).
     max_x_rel : float or None
         Largest relative correction ``|y1 - y2|`` of a table, m: the joints' skew limit. None: that of the
         provenance's configuration when it is one of Table 1 (`joint_skew_limit`), else the bound without known
-        joints (`flexgantry_ros.core.calibration.table_check.FALLBACK_MAX_X_REL`).
+        joints (`flexgantry_ros.core.machine.table_check.FALLBACK_MAX_X_REL`).
     unit : str
         TwinCAT NC axis unit (`UNIT_SCALE`), default mm. SINUMERIK is written in mm, ISG in 0.1 um.
     axes : tuple of str

@@ -83,7 +83,7 @@ class CalibrationParams:
         Section 5.2: fewest runs per target and direction (ISO 230-2 asks for 5).
     correction_mode : str
         Section 5.2: ``bidirectional``, the paper's one table for both directions of motion; ``directional``, a
-        table per approach direction (`flexgantry_ros.core.calibration.correction.DirectionalCorrection`, beyond
+        table per approach direction (`flexgantry_ros.core.machine.correction.DirectionalCorrection`, beyond
         the paper), published and written as one correction with both.
     export_formats : tuple of str
         Section 5.2: controller formats (`flexgantry_ros.core.calibration.exports.FORMATS`) the correction table is

@@ -52,7 +52,6 @@ from flexgantry_ros.core.calibration.angular import (
     pivot_reference,
     read_pivot_result,
 )
-from flexgantry_ros.core.calibration.correction import Correction, DirectionalCorrection, write_correction_files
 from flexgantry_ros.core.calibration.dwell_detection import DwellDetector
 from flexgantry_ros.core.calibration.exports import Provenance, directed_tables, export_table
 from flexgantry_ros.core.calibration.params import CalibrationParams
@@ -67,6 +66,7 @@ from flexgantry_ros.core.calibration.plausibility import pivot_distance_problem
 from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
 from flexgantry_ros.core.files import ResultFileError, write_new_yaml
 from flexgantry_ros.core.interfaces import ENCODER_TOPICS, GANTRY_JOINTS
+from flexgantry_ros.core.machine.correction import Correction, DirectionalCorrection, write_correction_files
 from flexgantry_ros.core.protocols.schedule import PhaseEvent
 from flexgantry_ros.core.timeseries import seconds_to_ns
 

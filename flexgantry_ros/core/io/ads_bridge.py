@@ -45,7 +45,6 @@ from typing import Protocol
 
 import numpy as np
 
-from flexgantry_ros.core.calibration.correction import Correction, DirectionalCorrection
 from flexgantry_ros.core.calibration.exports import (
     DEFAULT_RESOLUTION,
     TWINCAT_WORK_DIRECTION,
@@ -55,9 +54,10 @@ from flexgantry_ros.core.calibration.exports import (
     ExportReport,
     controller_tables,
 )
-from flexgantry_ros.core.calibration.table_check import check_correction
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.interfaces import GANTRY_JOINTS, Y_AXES
+from flexgantry_ros.core.machine.correction import Correction, DirectionalCorrection
+from flexgantry_ros.core.machine.table_check import check_correction
 from flexgantry_ros.core.parameters import param
 from flexgantry_ros.core.timeseries import NS_PER_S, InvalidStamp, stamp_from_parts, stamp_lead_problem
 
@@ -96,7 +96,7 @@ class PlcConfigurationError(ConfigurationError):
 
 class WriteRefused(RuntimeError):
     """The correction table is not written, nothing was: an axis is moving, the compensation is on, the link is down,
-    or the table is one no machine may get (`flexgantry_ros.core.calibration.table_check`)."""
+    or the table is one no machine may get (`flexgantry_ros.core.machine.table_check`)."""
 
 
 class WriteVerificationError(RuntimeError):

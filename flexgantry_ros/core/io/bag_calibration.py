@@ -30,7 +30,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
-from flexgantry_ros.core.calibration.correction import Correction, correction_from_flat
 from flexgantry_ros.core.calibration.params import CalibrationParams, calibration_params
 from flexgantry_ros.core.calibration.pivot import SampleRejected
 from flexgantry_ros.core.calibration.run import (
@@ -48,6 +47,7 @@ from flexgantry_ros.core.interfaces import (
     YAW_TOPIC,
 )
 from flexgantry_ros.core.io.bags import BagError, BagMessage, bag_topics, read_messages, write_failure
+from flexgantry_ros.core.machine.correction import Correction, correction_from_flat
 from flexgantry_ros.core.timeseries import NS_PER_S, InvalidStamp, stamp_to_ns
 
 

@@ -12,7 +12,7 @@ point) runs ``passes`` times back to back; pass ``k`` covers the stamps ``(b_k, 
 ``b_k = t0 + k * plan.end_ns``. The Section 5.2 verification is a sweep of two passes: the first measures the yaw,
 the calibration computes the correction table from it, the second runs with that table applied.
 
-Correction. A pass runs with a `~flexgantry_ros.core.calibration.correction.CorrectionTable` when it has one: pass 0
+Correction. A pass runs with a `~flexgantry_ros.core.machine.correction.CorrectionTable` when it has one: pass 0
 with the table the generator was given (a file), a later pass with the first table received after its boundary was
 published (`accept_table`; one received earlier, such as a transient-local table of an earlier run, is not the
 calibration of this pass and is refused). While a later pass has no table and ``wait_for_table`` is set, the
@@ -21,11 +21,11 @@ wait, so the table takes effect at the same stamp however long the calibration t
 deterministic. Without ``wait_for_table`` a pass without a table of its own keeps the previous pass's table.
 The correction is applied to the Y setpoints as the controllers take such tables: each drive's column linearly
 interpolated at the commanded x_lin, clamped outside the table
-(`~flexgantry_ros.core.calibration.correction.apply_correction`). A table the machine must not get (beyond the axis's
-travel, or the bound ``max_x_rel``, the joints' skew limit; `~flexgantry_ros.core.calibration.table_check`) is refused.
+(`~flexgantry_ros.core.machine.correction.apply_correction`). A table the machine must not get (beyond the axis's
+travel, or the bound ``max_x_rel``, the joints' skew limit; `~flexgantry_ros.core.machine.table_check`) is refused.
 
 Direction-dependent correction (beyond the paper). A pass may run with a
-`~flexgantry_ros.core.calibration.correction.DirectionalCorrection` instead: the positive table while the commanded
+`~flexgantry_ros.core.machine.correction.DirectionalCorrection` instead: the positive table while the commanded
 x_lin moves towards +y and at rest after such a move, the negative table likewise (`DirectionBlend`). At a reversal
 the generator changes tables where the commanded velocity changes sign, while the plan stands at rest between the
 move that ends one direction and the one that starts the other (in the sweep: the overrun dwell beyond the end
@@ -47,16 +47,16 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from flexgantry_ros.core.calibration.correction import (
+from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.machine.correction import (
     Correction,
     DirectionalCorrection,
     apply_correction,
     apply_correction_rate,
     read_correction_file,
 )
-from flexgantry_ros.core.calibration.table_check import check_correction, joint_skew_limit
-from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.machine.joints import SPRING_STEEL_ALLOWABLE_STRESS
+from flexgantry_ros.core.machine.table_check import check_correction, joint_skew_limit
 from flexgantry_ros.core.parameters import param
 from flexgantry_ros.core.protocols.schedule import PROFILES, PhaseEvent, phase_events
 from flexgantry_ros.core.protocols.sweep import SweepParams, plan_sweep

@@ -35,12 +35,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from flexgantry_ros.core.calibration.angular import SweepCalibration, SweepPass
-from flexgantry_ros.core.calibration.correction import Correction
 from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CalibrationParams
 from flexgantry_ros.core.calibration.pivot import PivotSampleSelector
 from flexgantry_ros.core.calibration.run import CalibrationResult, Progress
 from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
 from flexgantry_ros.core.io.params_files import PathLike, load_params_files
+from flexgantry_ros.core.machine.correction import Correction
 from flexgantry_ros.core.machine.laser import LaserEmulator, LaserOutput, laser_from_parameters
 from flexgantry_ros.core.machine.protection import Trip
 from flexgantry_ros.core.parameters import from_values, node_parameters

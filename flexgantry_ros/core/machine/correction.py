@@ -27,7 +27,7 @@ correction (``direction_mode`` bidirectional or directional in its header); `rea
 `read_correction_csv` read either back and validate it.
 
 A table is finite, with increasing positions, by construction; what a machine allows (its travel, the joints' skew
-limit) is checked where a table reaches one, by `flexgantry_ros.core.calibration.table_check.check_correction`.
+limit) is checked where a table reaches one, by `flexgantry_ros.core.machine.table_check.check_correction`.
 """
 
 from __future__ import annotations

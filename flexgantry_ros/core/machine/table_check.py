@@ -1,6 +1,6 @@
 """The one check of a correction table before it reaches a machine: the generator, the PLC, a controller's file.
 
-A `flexgantry_ros.core.calibration.correction.CorrectionTable` is by construction finite, with at least two
+A `flexgantry_ros.core.machine.correction.CorrectionTable` is by construction finite, with at least two
 strictly increasing positions (its constructor, which every file, message and calibration goes through).
 `check_correction` adds what only the machine knows: the positions lie within the axis's travel
 (`AXIS_TRAVEL`), the relative correction ``|y1 - y2|`` within the joints' skew limit (`joint_skew_limit`, or
@@ -23,8 +23,8 @@ import unicodedata
 
 import numpy as np
 
-from flexgantry_ros.core.calibration.correction import Correction, CorrectionTable, DirectionalCorrection
 from flexgantry_ros.core.errors import ConfigurationError, JointModelError
+from flexgantry_ros.core.machine.correction import Correction, CorrectionTable, DirectionalCorrection
 from flexgantry_ros.core.machine.guideway import TRAVEL_MAX, TRAVEL_MIN
 from flexgantry_ros.core.machine.joints import SPRING_STEEL_ALLOWABLE_STRESS, max_x_rel
 
@@ -37,7 +37,7 @@ FALLBACK_MAX_X_REL = 1e-3
 With known joints the bound is their skew limit (`flexgantry_ros.core.machine.joints.max_x_rel`: 1.8 mm to 5.6 mm for
 the sheet packages of Table 1). Without: 1 mm, above the paper's own largest skew (x_rel 0.8 mm, Section 5.1) and
 below the skew limit of every configuration of Table 1 with sheet packages. A Section 5.2 table corrects a yaw of
-microradians, a few micrometres (`flexgantry_ros.core.calibration.correction.build_correction_table`); a table beyond
+microradians, a few micrometres (`flexgantry_ros.core.machine.correction.build_correction_table`); a table beyond
 1 mm is a wrong table.
 """
 
