@@ -1,10 +1,11 @@
 """The package's layer order, a contract checked on every run (in the manner of import-linter's layers contract).
 
 `LAYERS` lists the package's folders (and top-level modules) from the top down; folders on one row are siblings
-and must not import each other. Every import of the package (at module top, under ``if``, or inside a function
-body) is read from the source with `ast`. The test fails when a module imports a layer above its own, when two
-folders import each other, when a function body imports another folder of the package (a hidden import that
-would get around the order) other than the few in `LAZY_IMPORTS`, or when a module belongs to no layer.
+and must not import each other. Every import of the package (at module top, under ``if``, inside a function body,
+or named to ``importlib.import_module``) is read from the source with `ast`. The test fails when a module imports
+a layer above its own, when two folders import each other, when a function body (or ``import_module``) imports
+another folder of the package (a hidden import that would get around the order) other than the few in
+`LAZY_IMPORTS`, or when a module belongs to no layer.
 """
 
 from __future__ import annotations
@@ -79,6 +80,13 @@ def _imports(module: str, path: Path, known: set[str]) -> list[tuple[str, int, b
                 base = ".".join(package[: len(package) - node.level + 1] + ([node.module] if node.module else []))
             # ``from flexgantry_ros.core import io`` imports the module flexgantry_ros.core.io.
             names = [f"{base}.{alias.name}" if f"{base}.{alias.name}" in known else base for alias in node.names]
+        elif (isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(node.func, "id", "")) in
+              ("import_module", "__import__") and node.args and isinstance(node.args[0], ast.Constant)
+              and isinstance(node.args[0].value, str)):
+            # importlib.import_module("flexgantry_ros...") is an import too, and always a hidden one.
+            name = node.args[0].value
+            found += [(name, node.lineno, True)] if name.startswith("flexgantry_ros") else []
+            continue
         else:
             continue
         found += [(name, node.lineno, id(node) in in_function) for name in dict.fromkeys(names)
@@ -105,8 +113,8 @@ def _problems() -> list[str]:
                 continue
             edges.setdefault((layer, target), []).append(f"{where}:{line}")
             if lazy and (module, imported) not in LAZY_IMPORTS:
-                problems.append(f"{where}:{line}: {imported} imported inside a function body (import it at the"
-                                " module's top, or list it in LAZY_IMPORTS with the reason)")
+                problems.append(f"{where}:{line}: {imported} imported inside a function body or by import_module"
+                                " (import it at the module's top, or list it in LAZY_IMPORTS with the reason)")
             if _row(target) < _row(layer):
                 problems.append(f"{where}:{line}: {layer} imports {imported}, a layer above it")
             elif _row(target) == _row(layer):
@@ -140,8 +148,11 @@ def test_the_contract_sees_a_back_arrow_and_a_hidden_import(tmp_path: Path, monk
         (package / init).write_text("")
     (package / "nodes" / "qos.py").write_text("from flexgantry_ros.core.machine import drive\n")
     (package / "core" / "machine" / "drive.py").write_text("def f():\n    from flexgantry_ros.nodes import qos\n")
+    (package / "core" / "machine" / "laser.py").write_text(
+        "import importlib\n\nqos = importlib.import_module('flexgantry_ros.nodes.qos')\n")
     monkeypatch.setitem(globals(), "PACKAGE_DIR", package)
     problems = _problems()
     assert any("inside a function body" in p for p in problems), problems
     assert any("a layer above it" in p for p in problems), problems
     assert any("import each other" in p for p in problems), problems
+    assert any(p.startswith("flexgantry_ros/core/machine/laser.py:3:") and "function body" in p for p in problems)
