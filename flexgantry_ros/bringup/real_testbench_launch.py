@@ -16,16 +16,15 @@ from typing import Any
 
 import yaml
 
-from flexgantry_ros.bringup.processes import package_share
 from flexgantry_ros.bringup.testbench_launch import LaunchArgument, check_choices, number, params_file
 from flexgantry_ros.core.calibration.angular import read_pivot_result
-from flexgantry_ros.core.calibration.correction import read_correction_file
 from flexgantry_ros.core.calibration.dwell_detection import DWELL_SOURCES
 from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CalibrationParams
 from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
 from flexgantry_ros.core.io.ads_bridge import TwinCatBridgeParams
-from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
-from flexgantry_ros.core.parameters import from_values
+from flexgantry_ros.core.io.params_files import load_params_files
+from flexgantry_ros.core.machine.correction import read_correction_file
+from flexgantry_ros.core.parameters import from_values, node_parameters
 from flexgantry_ros.core.protocols.schedule import PROFILES
 from flexgantry_ros.core.real_testbench import (
     BRIDGE_TEMPLATE,
@@ -35,6 +34,7 @@ from flexgantry_ros.core.real_testbench import (
     real_testbench,
 )
 from flexgantry_ros.core.testbench import DEFAULT_OUTPUT_DIR, Testbench
+from flexgantry_ros.processes import package_share
 
 ARGUMENTS = (
     LaunchArgument("bridge_params", "", "required: twincat_bridge's params file, a copy of the installed "

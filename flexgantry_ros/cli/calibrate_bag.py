@@ -64,12 +64,13 @@ from pathlib import Path
 
 import yaml
 
+from flexgantry_ros.cli.experiment import comparison_table, sweep_table
 from flexgantry_ros.core.calibration.angular import read_pivot_result
-from flexgantry_ros.core.calibration.correction import Correction, DirectionalCorrection, write_correction_files
 from flexgantry_ros.core.calibration.dwell_detection import DWELL_SOURCES
 from flexgantry_ros.core.calibration.params import CALIBRATION_NODE, CORRECTION_MODES, CalibrationParams
 from flexgantry_ros.core.calibration.run import ANGULAR_EXPERIMENT, PIVOT_EXPERIMENT, correction_table_stem
 from flexgantry_ros.core.errors import CalibrationError, ConfigurationError
+from flexgantry_ros.core.files import write_new_yaml
 from flexgantry_ros.core.interfaces import PHASE_TOPIC
 from flexgantry_ros.core.io.bag_calibration import (
     CALIBRATIONS,
@@ -80,19 +81,18 @@ from flexgantry_ros.core.io.bag_calibration import (
 )
 from flexgantry_ros.core.io.bags import BagError
 from flexgantry_ros.core.io.laser_import import STAMP_UNCERTAINTY_KEY, stated_stamp_uncertainty
-from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
-from flexgantry_ros.core.io.results import write_new_yaml
+from flexgantry_ros.core.io.params_files import load_params_files, params_file_problem
+from flexgantry_ros.core.machine.correction import Correction, DirectionalCorrection, write_correction_files
 from flexgantry_ros.core.paper import CONFIGURATIONS
+from flexgantry_ros.core.parameters import node_parameters
 from flexgantry_ros.core.protocols.schedule import PROFILES
-from flexgantry_ros.core.validation import params_file_problem
+from flexgantry_ros.processes import package_share
 
 #: The calibration's parameter defaults (where a bag's params file does not set a value).
 _DEFAULTS = CalibrationParams()
 
 
 def _default_config_dir() -> Path:
-    from flexgantry_ros.bringup.processes import package_share
-
     return package_share() / "config"
 
 
@@ -137,8 +137,6 @@ def compare_table_with_online(result: BagResult) -> str:
 
 def summary(result: BagResult) -> str:
     """What is printed for one result."""
-    from flexgantry_ros.bringup.experiment import comparison_table, sweep_table
-
     lines = [f"warning: {w}" for w in result.warnings]
     if result.error is not None:
         lines.append(f"{result.calibration}: calibration failed: {result.error}")

@@ -19,9 +19,8 @@ from flexgantry_ros.core.calibration.pivot_fit import (
     DEFAULT_MIN_DISTINCT,
 )
 from flexgantry_ros.core.errors import ConfigurationError
-from flexgantry_ros.core.io.params_files import node_parameters
 from flexgantry_ros.core.machine.laser import LaserParams
-from flexgantry_ros.core.parameters import from_values, param
+from flexgantry_ros.core.parameters import from_values, node_parameters, param
 from flexgantry_ros.core.protocols.schedule import PROFILES
 
 #: The Section 5.2 corrections the calibration can build (`CalibrationParams.correction_mode`).
@@ -84,7 +83,7 @@ class CalibrationParams:
         Section 5.2: fewest runs per target and direction (ISO 230-2 asks for 5).
     correction_mode : str
         Section 5.2: ``bidirectional``, the paper's one table for both directions of motion; ``directional``, a
-        table per approach direction (`flexgantry_ros.core.calibration.correction.DirectionalCorrection`, beyond
+        table per approach direction (`flexgantry_ros.core.machine.correction.DirectionalCorrection`, beyond
         the paper), published and written as one correction with both.
     export_formats : tuple of str
         Section 5.2: controller formats (`flexgantry_ros.core.calibration.exports.FORMATS`) the correction table is
