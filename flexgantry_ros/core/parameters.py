@@ -8,7 +8,7 @@ A node's parameters are a frozen dataclass whose fields are declared with `param
 - the README's parameter tables and ``<node> --help`` are generated,
 
 so a default, a unit or a range is written once. The ROS name of a field is its own name unless `param` is given
-another (dotted names such as ``encoder.resolution`` for grouped parameters)::
+another (dotted names such as ``truth.pivot_distance``)::
 
     @dataclass(frozen=True)
     class LaserParams:
@@ -18,6 +18,21 @@ another (dotted names such as ``encoder.resolution`` for grouped parameters)::
 
     specs(LaserParams)                                   # (ParamSpec('sample_period', ...), ...)
     from_values(LaserParams, {"sample_period": 0.05})    # LaserParams(sample_period=0.05, ...)
+
+A domain object declares its own parameters the same way, and a node's parameters nest it with `group` instead of
+restating them: the group's fields are parameters of the node, named ``<prefix>.<field>`` (a ``name`` given to
+`param` is the whole ROS name and takes no prefix; an empty prefix keeps the field names)::
+
+    @dataclass(frozen=True)
+    class EncoderParams:
+        resolution: float = param(1e-9, "encoder resolution", "m", 1e-12, 1e-3)     # encoder.resolution
+        harmonics: int = fixed(3)                                                  # not a parameter
+
+    @dataclass(frozen=True)
+    class DriveEmulatorParams:
+        encoder: EncoderParams = group(EncoderParams, "encoder")
+
+A field declared with `fixed` is not a parameter: it keeps its default when the object is built from values.
 """
 
 from __future__ import annotations
@@ -25,13 +40,15 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 from flexgantry_ros.core.errors import ConfigurationError
 
 T = TypeVar("T")
 
 _SPEC = "flexgantry_ros.parameter"
+_GROUP = "flexgantry_ros.parameter_group"
+_FIXED = "flexgantry_ros.not_a_parameter"
 
 
 @dataclass(frozen=True)
@@ -85,28 +102,117 @@ class ParamSpec:
 
 def param(default: Any, description: str, unit: str = "", low: float | None = None, high: float | None = None, *,
           choices: tuple[str, ...] = (), name: str = "", read_only: bool = True) -> Any:
-    """A dataclass field that is a node parameter (see module docstring); ``name``: its ROS name if not the field's."""
+    """A dataclass field that is a node parameter (see module docstring); ``name``: its whole ROS name if not the
+    field's (a group's prefix does not apply to it)."""
     spec = ParamSpec(name, default, description, unit, low, high, choices, read_only)
     if isinstance(default, list):  # an array parameter: every instance gets its own copy of the default
         return field(default_factory=lambda: list(default), metadata={_SPEC: spec})
     return field(default=default, metadata={_SPEC: spec})
 
 
-def _fields(cls: type) -> list[tuple[str, ParamSpec]]:
-    if not dataclasses.is_dataclass(cls):
+def group(cls: type[T], prefix: str = "") -> Any:
+    """A dataclass field holding a nested parameter dataclass ``cls``, whose parameters are named
+    ``<prefix>.<field>`` (the field names alone for an empty prefix); its default is ``cls()``."""
+    _leaves(cls, "")  # a group of a class that is not a parameter dataclass fails at the declaration
+    return field(default_factory=cls, metadata={_GROUP: prefix})
+
+
+def fixed(default: Any = dataclasses.MISSING) -> Any:
+    """A field of a parameter dataclass that is not a parameter: built from values, it keeps ``default``. Without a
+    default it is a keyword-only field that the code sets (a subclass's plant quantity, say); `from_values` cannot
+    build such a class."""
+    if default is dataclasses.MISSING:
+        return field(kw_only=True, metadata={_FIXED: True})
+    return field(default=default, metadata={_FIXED: True})
+
+
+@dataclass(frozen=True)
+class _Leaf:
+    """A parameter of a (possibly nested) parameter dataclass: the field path to it and its spec."""
+
+    path: tuple[str, ...]
+    spec: ParamSpec
+
+
+@dataclass(frozen=True)
+class _Group:
+    """A nested parameter dataclass: its field name, class and the leaves and groups in it."""
+
+    field_name: str
+    cls: type
+    members: tuple[_Leaf | _Group, ...]
+
+
+def _members(cls: type, prefix: str) -> tuple[_Leaf | _Group, ...]:
+    if not (isinstance(cls, type) and dataclasses.is_dataclass(cls)):
         raise TypeError(f"{cls!r} is not a parameter dataclass")
-    out = []
+    out: list[_Leaf | _Group] = []
     for f in dataclasses.fields(cls):
         spec = f.metadata.get(_SPEC)
-        if spec is None:
-            raise TypeError(f"{cls.__name__}.{f.name} is not declared with param()")
-        out.append((f.name, spec if spec.name else dataclasses.replace(spec, name=f.name)))
+        if spec is not None:
+            name = spec.name or (f"{prefix}.{f.name}" if prefix else f.name)
+            out.append(_Leaf((f.name,), dataclasses.replace(spec, name=name)))
+        elif _GROUP in f.metadata:
+            inner = f.metadata[_GROUP]
+            sub = f"{prefix}.{inner}" if prefix and inner else prefix or inner
+            nested: type = f.default_factory  # type: ignore[assignment]
+            if f.type not in (nested, nested.__name__):
+                raise TypeError(f"{cls.__name__}.{f.name} is annotated {f.type!r} but groups {nested.__name__}")
+            out.append(_Group(f.name, nested, _members(nested, sub)))
+        elif not f.metadata.get(_FIXED):
+            raise TypeError(f"{cls.__name__}.{f.name} is declared with neither param(), group() nor fixed()")
+    return tuple(out)
+
+
+def _leaves(cls: type, prefix: str) -> list[_Leaf]:
+    """Every parameter of ``cls`` and its groups, in field order (depth first).
+
+    Raises
+    ------
+    TypeError
+        A field is declared with neither `param`, `group` nor `fixed`, or two parameters have one ROS name.
+    """
+    out: list[_Leaf] = []
+
+    def walk(members: tuple[_Leaf | _Group, ...], path: tuple[str, ...]) -> None:
+        for member in members:
+            if isinstance(member, _Leaf):
+                out.append(_Leaf(path + member.path, member.spec))
+            else:
+                walk(member.members, (*path, member.field_name))
+
+    walk(_members(cls, prefix), ())
+    seen: dict[str, str] = {}
+    for leaf in out:
+        where = ".".join(leaf.path)
+        if leaf.spec.name in seen:
+            raise TypeError(f"{cls.__name__} declares the ROS parameter '{leaf.spec.name}' twice: as "
+                            f"{seen[leaf.spec.name]} and as {where}")
+        seen[leaf.spec.name] = where
     return out
 
 
+def is_parameter_class(cls: type) -> bool:
+    """Whether ``cls`` is a dataclass with a field declared by `param` or `group` (a parameter dataclass)."""
+    return isinstance(cls, type) and dataclasses.is_dataclass(cls) and any(
+        _SPEC in f.metadata or _GROUP in f.metadata for f in dataclasses.fields(cls))
+
+
+def field_spec(f: dataclasses.Field[Any]) -> ParamSpec | None:
+    """The `ParamSpec` of a dataclass field declared by `param` (its ROS name as declared: empty for the field's
+    own name), None for any other field."""
+    spec = f.metadata.get(_SPEC)
+    return spec if isinstance(spec, ParamSpec) else None
+
+
+def is_parameter_field(f: dataclasses.Field[Any]) -> bool:
+    """Whether a dataclass field is declared by `param`, `group` or `fixed` (not a plain field)."""
+    return any(key in f.metadata for key in (_SPEC, _GROUP, _FIXED))
+
+
 def specs(cls: type) -> tuple[ParamSpec, ...]:
-    """The parameters of a parameter dataclass, in field order, with their ROS names."""
-    return tuple(spec for _, spec in _fields(cls))
+    """The parameters of a parameter dataclass and its groups, in field order, with their ROS names."""
+    return tuple(leaf.spec for leaf in _leaves(cls, ""))
 
 
 def defaults(cls: type) -> dict[str, Any]:
@@ -115,7 +221,8 @@ def defaults(cls: type) -> dict[str, Any]:
 
 
 def from_values(cls: type[T], values: Mapping[str, Any], where: str = "") -> T:
-    """Build a parameter dataclass from values by ROS name (params-file sections, a node's declared values).
+    """Build a parameter dataclass, its groups included, from values by ROS name (params-file sections, a node's
+    declared values).
 
     Names the dataclass does not have are ignored (a params section may hold other nodes' parameters); missing
     ones take their defaults.
@@ -124,19 +231,34 @@ def from_values(cls: type[T], values: Mapping[str, Any], where: str = "") -> T:
     ------
     ConfigurationError
         A value has another type than its default, or is outside its range or choices; the message names the
-        parameter and ``where`` (e.g. the node's name).
+        parameter and ``where`` (e.g. the node's name). Or a dataclass (a group too) refuses the combination.
     """
-    kwargs = {}
-    for field_name, spec in _fields(cls):
+    _leaves(cls, "")  # the ROS names are unique
+    return cast("T", _build(cls, _members(cls, ""), values, where))
+
+
+def _build(cls: type, members: tuple[_Leaf | _Group, ...], values: Mapping[str, Any], where: str) -> Any:
+    kwargs: dict[str, Any] = {}
+    for member in members:
+        if isinstance(member, _Group):
+            kwargs[member.field_name] = _build(member.cls, member.members, values, where)
+            continue
+        spec = member.spec
         value = values.get(spec.name, spec.default)
         problem = spec.problem(value)
         if problem is not None:
             of = f" of {where}" if where else ""
             raise ConfigurationError(f"parameter '{spec.name}'{of} = {value!r} is invalid: {problem}")
-        kwargs[field_name] = tuple(value) if isinstance(spec.default, tuple) else value
+        kwargs[member.path[0]] = tuple(value) if isinstance(spec.default, tuple) else value
     return cls(**kwargs)
 
 
 def to_values(obj: Any) -> dict[str, Any]:
-    """``{ROS name: value}`` of a parameter dataclass instance."""
-    return {spec.name: getattr(obj, field_name) for field_name, spec in _fields(type(obj))}
+    """``{ROS name: value}`` of a parameter dataclass instance, its groups included."""
+    out: dict[str, Any] = {}
+    for leaf in _leaves(type(obj), ""):
+        value = obj
+        for name in leaf.path:
+            value = getattr(value, name)
+        out[leaf.spec.name] = value
+    return out

@@ -17,7 +17,7 @@ from flexgantry_ros.core.io.params_files import load_params_files, node_paramete
 from flexgantry_ros.core.machine.drive_emulator import DriveEmulator, DriveEmulatorParams, DriveFrames
 from flexgantry_ros.core.machine.joints import bridge_yaw_stiffness, max_x_rel
 from flexgantry_ros.core.machine.laser import LaserInterferometerParams
-from flexgantry_ros.core.machine.protection import Trip
+from flexgantry_ros.core.machine.protection import ProtectionParams, Trip
 from flexgantry_ros.core.parameters import from_values, specs
 from flexgantry_ros.core.timeseries import StampedSeries
 
@@ -60,7 +60,7 @@ def test_the_parameters_give_the_mass_share_the_joints_spring_and_the_skew_limit
     assert x3.coupling_stiffness() == 0.0
     assert DriveEmulator(y1, 0, setpoints()).coupling_stiffness == y1.coupling_stiffness()
     assert y1.protection_params().skew_limit == max_x_rel("1a", pivot_distance=0.7)
-    assert dataclasses.replace(y1, skew_limit=2e-3).protection_params().skew_limit == 2e-3
+    assert dataclasses.replace(y1, protection=ProtectionParams(skew_limit=2e-3)).protection_params().skew_limit == 2e-3
     assert Y1.protection_params().skew_limit == 0.0  # no joints: not monitored
     assert y1.setpoint_joints == ("y1", "x3", "y2") and x3.setpoint_joints == ("x3",)
     with pytest.raises(ConfigurationError, match="the joints cannot be modelled"):
@@ -167,7 +167,8 @@ def test_a_drive_needs_the_setpoint_series_of_every_joint_it_reads() -> None:
     with pytest.raises(ValueError, match=r"missing: \['y2'\]"):
         DriveEmulator(Y1, 0, setpoints(("y1", "x3")))
     with pytest.raises(ConfigurationError, match="frame_period"):
-        DriveEmulator(dataclasses.replace(Y1, position_period=0.03), 0, setpoints())
+        servo = dataclasses.replace(Y1.servo, position_period=0.03)
+        DriveEmulator(dataclasses.replace(Y1, servo=servo), 0, setpoints())
 
 
 @pytest.mark.fault("results")

@@ -2,12 +2,29 @@
 
 from __future__ import annotations
 
+import dataclasses
+import importlib
+import pkgutil
 from dataclasses import dataclass
+from typing import Any
 
 import pytest
 
+import flexgantry_ros.core
 from flexgantry_ros.core.errors import ConfigurationError
-from flexgantry_ros.core.parameters import ParamSpec, defaults, from_values, param, specs, to_values
+from flexgantry_ros.core.parameters import (
+    ParamSpec,
+    defaults,
+    field_spec,
+    fixed,
+    from_values,
+    group,
+    is_parameter_class,
+    is_parameter_field,
+    param,
+    specs,
+    to_values,
+)
 
 
 @dataclass(frozen=True)
@@ -74,3 +91,166 @@ def test_the_recorder_and_player_parameters_take_lists_and_refuse_what_the_nodes
         from_values(PlayerParams, {}, "/player")
     player = from_values(PlayerParams, {"bag": "b", "wait_for_subscribers": ["/clock", ""]}, "/player")
     assert player.waits_for == ["/clock"] and not player.selects("/clock") and player.selects("/yaw")
+
+
+@dataclass(frozen=True)
+class Scale:
+    resolution: float = param(1.0e-9, "step of the reading", "m", 1.0e-12, 1.0e-3)
+    accuracy: float = param(5.0e-6, "bound of the error", "m", 0.0, 1.0e-3, name="truth.encoder_accuracy")
+    harmonics: int = fixed(3)
+
+    def __post_init__(self) -> None:
+        if self.accuracy > 1.0e4 * self.resolution:
+            raise ConfigurationError(f"accuracy = {self.accuracy!r} m is invalid: expected at most 10000 steps")
+
+
+@dataclass(frozen=True)
+class Limits:
+    following_error_limit: float = param(1.0e-3, "largest following error", "m", 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class Axis:
+    period: float = param(0.05, "frame length", "s", 1.0e-3, 1.0)
+    encoder: Scale = group(Scale, "encoder")
+    limits: Limits = group(Limits)
+
+
+def test_a_group_contributes_its_parameters_with_its_prefix_in_field_order() -> None:
+    assert [s.name for s in specs(Axis)] == ["period", "encoder.resolution", "truth.encoder_accuracy",
+                                             "following_error_limit"]
+    assert defaults(Axis) == {"period": 0.05, "encoder.resolution": 1.0e-9, "truth.encoder_accuracy": 5.0e-6,
+                              "following_error_limit": 1.0e-3}
+    p = from_values(Axis, {"encoder.resolution": 1.0e-8, "following_error_limit": 0.0, "harmonics": 7})
+    assert p == Axis(encoder=Scale(resolution=1.0e-8), limits=Limits(following_error_limit=0.0))
+    assert p.encoder.harmonics == 3  # fixed: not a parameter, whatever the values say
+    assert to_values(p) == {**defaults(Axis), "encoder.resolution": 1.0e-8, "following_error_limit": 0.0}
+    assert from_values(Axis, to_values(p)) == p
+    assert Axis() == from_values(Axis, {})
+
+
+def test_a_group_refuses_by_the_ros_name_and_with_its_own_checks() -> None:
+    with pytest.raises(ConfigurationError, match=r"parameter 'encoder.resolution' of /y1 = 1 is invalid"):
+        from_values(Axis, {"encoder.resolution": 1}, "/y1")
+    with pytest.raises(ConfigurationError, match="accuracy = 0.001 m is invalid"):
+        from_values(Axis, {"truth.encoder_accuracy": 1.0e-3, "encoder.resolution": 1.0e-12}, "/y1")
+
+
+def test_a_nest_that_declares_one_ros_name_twice_is_refused() -> None:
+    @dataclass(frozen=True)
+    class Twice:
+        following_error_limit: float = param(2.0e-3, "again", "m", 0.0, 1.0)
+        limits: Limits = group(Limits)
+
+    with pytest.raises(TypeError, match="'following_error_limit' twice: as following_error_limit and as "
+                                        "limits.following_error_limit"):
+        specs(Twice)
+    with pytest.raises(TypeError, match="twice"):
+        from_values(Twice, {})
+
+
+def test_a_group_of_a_class_that_is_not_a_parameter_dataclass_is_refused() -> None:
+    @dataclass(frozen=True)
+    class Plain:
+        x: float = 1.0
+
+    with pytest.raises(TypeError, match="Plain.x is declared with neither"):
+        group(Plain, "plain")
+
+
+def _core_dataclasses() -> list[type]:
+    """Every dataclass defined in flexgantry_ros.core (all its modules imported)."""
+    found: dict[str, type] = {}
+    for info in pkgutil.walk_packages(flexgantry_ros.core.__path__, "flexgantry_ros.core."):
+        module = importlib.import_module(info.name)
+        for obj in vars(module).values():
+            if isinstance(obj, type) and dataclasses.is_dataclass(obj) and obj.__module__ == module.__name__:
+                found[f"{obj.__module__}.{obj.__qualname__}"] = obj
+    return [found[name] for name in sorted(found)]
+
+
+CORE_DATACLASSES = _core_dataclasses()
+PARAMETER_CLASSES = [cls for cls in CORE_DATACLASSES if is_parameter_class(cls)]
+
+#: Plain fields that still restate a parameter's default (see the test below), by ``(class, field)``: the
+#: components not yet declaring their parameters on their domain objects (issue 21). A component converted
+#: removes its entries; an entry that no longer restates anything fails the test, so the list stays exact.
+KNOWN_RESTATED = {
+    ("BeamInterruptions", "rate"), ("BridgeTruth", "mounting_offset"), ("BridgeTruth", "yaw_jitter_std"),
+    ("GuidewayParams", "bistable"), ("GuidewayParams", "harmonics"), ("GuidewayParams", "reversal_variation"),
+    ("GuidewayParams", "switch_distance"), ("GuidewayParams", "travel_max"), ("GuidewayParams", "travel_min"),
+    ("LaserParams", "noise_std"), ("LaserParams", "resolution"),
+    ("CorrectionTable", "travel_max"), ("CorrectionTable", "travel_min"),
+    ("SweepParams", "dwell"), ("SweepParams", "grid"), ("SweepParams", "repetitions"),
+    ("SweepParams", "start_delay"), ("SweepParams", "travel_max"), ("SweepParams", "travel_min"),
+    ("SweepParams", "x3"),
+    ("StepProfileParams", "dwell"), ("StepProfileParams", "grid"), ("StepProfileParams", "max_acceleration"),
+    ("StepProfileParams", "max_velocity"), ("StepProfileParams", "repetitions"),
+    ("StepProfileParams", "start_delay"), ("StepProfileParams", "x3"), ("StepProfileParams", "x_lin"),
+    ("StepProfileParams", "x_rel_max"), ("StepProfileParams", "x_rel_step"),
+    ("SweepParams", "count"), ("SweepParams", "interval"), ("SweepParams", "irregularity"),
+    ("SweepParams", "overrun"), ("SweepParams", "overrun_dwell"), ("SweepParams", "start"), ("SweepParams", "x_rel"),
+    ("BeamInterruptions", "duration"), ("BeamInterruptions", "seed"), ("Link", "monolithic"),
+    ("ExportOptions", "resolution"), ("ExportOptions", "unit"),
+    ("ClockOptions", "end_time"), ("ClockOptions", "rate"), ("Recording", "storage"),
+    ("PhaseEvent", "profile"), ("Provenance", "configuration"), ("Joint", "name"), ("Link", "name"),
+}
+
+
+def test_the_walk_finds_every_node_schema_and_the_drive_emulators_groups() -> None:
+    names = {cls.__name__ for cls in PARAMETER_CLASSES}
+    assert {"DriveEmulatorParams", "ServoParams", "EncoderParams", "ProtectionParams", "LaserInterferometerParams",
+            "CalibrationParams", "TrajectoryGeneratorParams", "SimClockParams", "RecorderParams", "PlayerParams",
+            "TwinCatBridgeParams"} <= names
+
+
+@pytest.mark.parametrize("cls", PARAMETER_CLASSES, ids=lambda cls: cls.__name__)
+def test_every_parameter_class_declares_every_field_and_each_ros_name_once_in_its_nest(cls: type) -> None:
+    """`specs` walks the class and its groups: it refuses a field declared with neither param(), group() nor
+    fixed() (a plain field in a parameter class would be a second, silent default) and a ROS name that two
+    fields of one nest declare (two defaults for one parameter, one of them never read)."""
+    assert specs(cls)
+
+
+def _equal(a: Any, b: Any) -> bool:
+    return type(a) is type(b) and a == b
+
+
+def test_no_dataclass_of_the_core_restates_the_default_of_a_parameter() -> None:
+    """No default written twice: a plain field (declared with neither param(), group() nor fixed()) of any core
+    dataclass must not carry the default of a parameter it mirrors.
+
+    A plain field mirrors a parameter when it has the parameter's field name, the last part of its ROS name
+    (``resolution`` of ``encoder.resolution``) or the last part of a prefixed field name
+    (``max_error_slope`` of ``encoder_max_error_slope``), and restates it when its default is the parameter's
+    (same type, same value). A same-named field with another default is taken for another quantity (a laser's
+    resolution is not an encoder's): matching by name alone would flag every homonym. Within a nest a mirror
+    cannot differ: the domain object declares the parameter itself (`group`), so there is no second field.
+
+    Before the drive emulator nested its drive, encoder and protection, this failed on the 14 motor, friction,
+    tuning and cycle-time defaults of DriveParams, on EncoderParams.max_error_slope and on both limits of
+    ProtectionParams. The remaining components are listed in `KNOWN_RESTATED`.
+    """
+    declared: dict[str, list[tuple[str, Any]]] = {}
+    for cls in PARAMETER_CLASSES:
+        for f in dataclasses.fields(cls):
+            spec = field_spec(f)
+            if spec is None:
+                continue
+            where = f"{cls.__name__}.{f.name}"
+            for name in {f.name, (spec.name or f.name).rsplit(".", 1)[-1], f.name.rsplit("_", 1)[-1]}:
+                declared.setdefault(name, []).append((where, spec.default))
+            for cut in range(1, f.name.count("_") + 1):
+                declared.setdefault(f.name.split("_", cut)[-1], []).append((where, spec.default))
+    restated: dict[tuple[str, str], list[str]] = {}
+    for cls in CORE_DATACLASSES:
+        for f in dataclasses.fields(cls):
+            if is_parameter_field(f) or f.default is dataclasses.MISSING:
+                continue
+            same = sorted({where for where, default in declared.get(f.name, []) if _equal(default, f.default)})
+            if same:
+                restated[(cls.__name__, f.name)] = same
+    new = {key: value for key, value in restated.items() if key not in KNOWN_RESTATED}
+    assert not new, f"plain fields restate parameter defaults (declare them with param() and group()): {new}"
+    assert not KNOWN_RESTATED - set(restated), f"no longer restated, remove from KNOWN_RESTATED: " \
+                                                 f"{sorted(KNOWN_RESTATED - set(restated))}"

@@ -52,7 +52,7 @@ from __future__ import annotations
 import math
 from collections import OrderedDict
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -61,6 +61,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from flexgantry_ros.core.errors import ConfigurationError, require
 from flexgantry_ros.core.machine.encoder import LinearEncoder
+from flexgantry_ros.core.parameters import fixed, param
 
 # Relative tolerance for "integer multiple" checks of cycle times given as decimal fractions (62.5e-6, 0.05, ...).
 _RATIO_TOLERANCE = 1e-9
@@ -98,8 +99,8 @@ def _integer_ratio(name: str, value: float, base_name: str, base: float) -> int:
 
 
 @dataclass(frozen=True)
-class DriveParams:
-    """Motor, friction, tuning and cycle times of one drive axis (all SI).
+class ServoParams:
+    """Motor, friction, limits, tuning and cycle times of one drive axis (all SI): the drive's node parameters.
 
     Motor defaults are assumptions for a Tecnotion UXX/UM-class ironless linear motor with its "N" winding, not
     datasheet values; they are reduced to one equivalent phase (``force = K_f i``, power-invariant so that
@@ -107,43 +108,35 @@ class DriveParams:
 
     Attributes
     ----------
-    mass : float
-        Nominal moving mass in kg, which the velocity gain is tuned for (`DriveModel.set_mass` changes the plant's
-        mass, not the tuning). > 0.
     force_limit : float
         Current limit of the drive expressed as motor force, N: ``|F_cmd| <= force_limit``. > 0.
     velocity_limit : float
         Velocity limit of the drive, m/s: ``|v_cmd| <= velocity_limit``. > 0.
     force_constant : float
-        Motor force constant ``K_f`` in N/A. Default 90 N/A (assumed).
+        Motor force constant ``K_f`` in N/A (assumed).
     back_emf_constant : float
-        Back-EMF constant ``K_e`` in V s/m. Default 90 V s/m (assumed, equal to ``K_f``).
+        Back-EMF constant ``K_e`` in V s/m (assumed, equal to ``K_f``).
     resistance : float
-        Winding resistance ``R`` in ohm. Default 8 ohm (assumed).
+        Winding resistance ``R`` in ohm (assumed).
     inductance : float
-        Winding inductance ``L`` in H. Default 4 mH (assumed; electrical time constant L/R = 0.5 ms, typical of
-        ironless coils).
+        Winding inductance ``L`` in H (assumed; electrical time constant L/R = 0.5 ms, typical of ironless coils).
     viscous_friction : float
-        Viscous friction ``b`` of guide carriages, cables and eddy currents in N s/m. Default 20 N s/m
-        (assumed). >= 0.
+        Viscous friction ``b`` of guide carriages, cables and eddy currents in N s/m (assumed). >= 0.
     coulomb_friction : float
-        Coulomb friction ``F_c`` of the profile-rail carriages in N. Default 5 N (assumed). >= 0.
+        Coulomb friction ``F_c`` of the profile-rail carriages in N (assumed). >= 0.
     coulomb_smoothing_velocity : float
-        Velocity ``v_s`` in m/s of the ``tanh`` transition of the Coulomb friction's direction. Default 1 mm/s.
-    coupling_stiffness : float
-        Stiffness ``k_j`` in N/m of the spring that pulls the axis towards its anchor (for a Y drive, the other Y
-        drive): the joints' rotational stiffness about their pivots over ``d_G^2``. Default 0 (no coupling). >= 0.
+        Velocity ``v_s`` in m/s of the ``tanh`` transition of the Coulomb friction's direction.
     current_bandwidth : float
-        Target bandwidth ``f_c`` of the current loop in Hz. Default 1500 Hz.
+        Target bandwidth ``f_c`` of the current loop in Hz.
     velocity_bandwidth : float
-        Target crossover ``f_v`` of the velocity loop in Hz. Default 120 Hz.
+        Target crossover ``f_v`` of the velocity loop in Hz.
     velocity_integral_factor : float
-        Ratio ``alpha`` of velocity crossover to PI zero: integral time ``T_n,v = alpha / (2 pi f_v)``. Default 4.
+        Ratio ``alpha`` of velocity crossover to PI zero: integral time ``T_n,v = alpha / (2 pi f_v)``.
     position_gain : float
-        Position-loop gain ``K_p`` in 1/s ((m/s) of velocity command per m of following error). Default 120 1/s.
+        Position-loop gain ``K_p`` in 1/s ((m/s) of velocity command per m of following error).
     current_period, velocity_period, position_period : float
-        Cycle times of the three loops in s: 62.5 µs, 125 µs, 250 µs (AX5000). Each must be an integer multiple of
-        the previous one.
+        Cycle times of the three loops in s (those of the AX5000). Each must be an integer multiple of the
+        previous one.
 
     Notes
     -----
@@ -168,28 +161,27 @@ class DriveParams:
       without overshoot. The velocity feed-forward ``v_set`` removes the following error at constant velocity.
     """
 
-    mass: float
-    force_limit: float
-    velocity_limit: float
-    force_constant: float = 90.0
-    back_emf_constant: float = 90.0
-    resistance: float = 8.0
-    inductance: float = 4.0e-3
-    viscous_friction: float = 20.0
-    coulomb_friction: float = 5.0
-    coulomb_smoothing_velocity: float = 1.0e-3
-    coupling_stiffness: float = 0.0
-    current_bandwidth: float = 1500.0
-    velocity_bandwidth: float = 120.0
-    velocity_integral_factor: float = 4.0
-    position_gain: float = 120.0
-    current_period: float = 62.5e-6
-    velocity_period: float = 125e-6
-    position_period: float = 250e-6
+    force_limit: float = param(1000.0, "peak force of motor and amplifier", "N", 1.0, 1.0e5)
+    velocity_limit: float = param(2.0, "limit of the velocity command", "m/s", 1.0e-3, 100.0)
+    force_constant: float = param(90.0, "motor force constant", "N per A", 0.1, 1.0e4)
+    back_emf_constant: float = param(90.0, "motor back-EMF constant", "V s/m", 0.0, 1.0e4)
+    resistance: float = param(8.0, "motor winding resistance", "ohm", 1.0e-3, 1.0e3)
+    inductance: float = param(4.0e-3, "motor winding inductance", "H", 1.0e-6, 10.0)
+    viscous_friction: float = param(20.0, "viscous friction of the guides", "N s/m", 0.0, 1.0e5)
+    coulomb_friction: float = param(5.0, "Coulomb friction of the guides", "N", 0.0, 1.0e4)
+    coulomb_smoothing_velocity: float = param(1.0e-3, "velocity scale of the smoothed friction sign", "m/s",
+                                              1.0e-9, 1.0)
+    current_bandwidth: float = param(1500.0, "current loop bandwidth", "Hz", 1.0, 1.0e5)
+    velocity_bandwidth: float = param(120.0, "velocity loop bandwidth", "Hz", 0.1, 1.0e4)
+    velocity_integral_factor: float = param(4.0, "velocity PI integral time times the loop's angular bandwidth",
+                                            "1", 0.1, 100.0)
+    position_gain: float = param(120.0, "position loop gain K_v", "1/s", 0.1, 1.0e4)
+    current_period: float = param(62.5e-6, "current loop cycle", "s", 1.0e-6, 1.0e-2)
+    velocity_period: float = param(125e-6, "velocity loop cycle", "s", 1.0e-6, 1.0e-2)
+    position_period: float = param(250e-6, "position loop cycle", "s", 1.0e-6, 1.0e-2)
 
     def __post_init__(self) -> None:
         for name, unit in (
-            ("mass", "kg"),
             ("force_limit", "N"),
             ("velocity_limit", "m/s"),
             ("force_constant", "N/A"),
@@ -208,7 +200,6 @@ class DriveParams:
             _check_positive(name, getattr(self, name), unit)
         _check_positive("viscous_friction", self.viscous_friction, "N s/m", allow_zero=True)
         _check_positive("coulomb_friction", self.coulomb_friction, "N", allow_zero=True)
-        _check_positive("coupling_stiffness", self.coupling_stiffness, "N/m", allow_zero=True)
         _integer_ratio("velocity_period", self.velocity_period, "current_period", self.current_period)
         _integer_ratio("position_period", self.position_period, "velocity_period", self.velocity_period)
         # Sampled at its own rate, a loop is only meaningful well below the Nyquist frequency.
@@ -239,14 +230,44 @@ class DriveParams:
         return math.exp(-self.resistance * self.current_period / self.inductance)
 
     @property
-    def velocity_gain(self) -> float:
-        """Proportional gain ``K_v = m 2 pi f_v`` of the velocity PI, N s/m."""
-        return self.mass * 2.0 * math.pi * self.velocity_bandwidth
-
-    @property
     def velocity_integral_time(self) -> float:
         """Integral time ``T_n,v = alpha / (2 pi f_v)`` of the velocity PI, s."""
         return self.velocity_integral_factor / (2.0 * math.pi * self.velocity_bandwidth)
+
+
+@dataclass(frozen=True)
+class DriveParams(ServoParams):
+    """One drive axis: its `ServoParams` and the plant's moving mass and coupling, which the testbench sets.
+
+    Attributes
+    ----------
+    mass : float
+        Nominal moving mass in kg, which the velocity gain is tuned for (`DriveModel.set_mass` changes the plant's
+        mass, not the tuning). > 0. Keyword only.
+    coupling_stiffness : float
+        Stiffness ``k_j`` in N/m of the spring that pulls the axis towards its anchor (for a Y drive, the other Y
+        drive): the joints' rotational stiffness about their pivots over ``d_G^2``; 0: no coupling. >= 0.
+    """
+
+    mass: float = fixed()
+    coupling_stiffness: float = fixed(0.0)
+
+    def __post_init__(self) -> None:
+        _check_positive("mass", self.mass, "kg")
+        _check_positive("coupling_stiffness", self.coupling_stiffness, "N/m", allow_zero=True)
+        super().__post_init__()
+
+    @classmethod
+    def of(cls, servo: ServoParams, mass: float, coupling_stiffness: float = 0.0) -> DriveParams:
+        """The drive of ``servo``'s motor and tuning with moving mass ``mass`` (kg) and ``coupling_stiffness``
+        (N/m)."""
+        return cls(**{f.name: getattr(servo, f.name) for f in fields(ServoParams)}, mass=mass,
+                   coupling_stiffness=coupling_stiffness)
+
+    @property
+    def velocity_gain(self) -> float:
+        """Proportional gain ``K_v = m 2 pi f_v`` of the velocity PI, N s/m."""
+        return self.mass * 2.0 * math.pi * self.velocity_bandwidth
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ only a drive that never had a setpoint, with no publisher, runs on (holding its 
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -38,11 +39,11 @@ from numpy.typing import NDArray
 
 from flexgantry_ros.core.errors import ConfigurationError, JointModelError
 from flexgantry_ros.core.interfaces import GANTRY_JOINTS, Y_AXES
-from flexgantry_ros.core.machine.drive import DriveModel, DriveParams, other_y_axis
+from flexgantry_ros.core.machine.drive import DriveModel, DriveParams, ServoParams, other_y_axis
 from flexgantry_ros.core.machine.encoder import EncoderParams, LinearEncoder
 from flexgantry_ros.core.machine.joints import SPRING_STEEL_ALLOWABLE_STRESS, bridge_yaw_stiffness, max_x_rel
 from flexgantry_ros.core.machine.protection import DriveProtection, ProtectionParams, Trip
-from flexgantry_ros.core.parameters import param
+from flexgantry_ros.core.parameters import group, param
 from flexgantry_ros.core.seeds import FROM_TESTBENCH, node_seed
 from flexgantry_ros.core.timeseries import StampedSeries, grid_points_ns, seconds_to_ns
 
@@ -58,7 +59,9 @@ _FRAME_BLOCK = 1000
 
 @dataclass(frozen=True)
 class DriveEmulatorParams:
-    """Parameters of one drive_emulator node (ROS names in the ``name=`` of dotted ones; SI units).
+    """Parameters of one drive_emulator node (SI units): the axis, its masses and joints, and the parameters of
+    its drive (`ServoParams`, by their own names), encoder (`EncoderParams`, ``encoder.*``, ``truth.encoder_*``)
+    and protections (`ProtectionParams`; ``skew_limit`` 0 asks for the joints' limit, see `effective_skew_limit`).
 
     Raises
     ------
@@ -86,41 +89,11 @@ class DriveEmulatorParams:
                                1000.0)
     slide_mass: float = param(0.0, "Y axes: mass of the X slide, shared by the Y drives by its position", "kg",
                               0.0, 1000.0)
-    force_limit: float = param(1000.0, "peak force of motor and amplifier", "N", 1.0, 1.0e5)
-    velocity_limit: float = param(2.0, "limit of the velocity command", "m/s", 1.0e-3, 100.0)
-    force_constant: float = param(90.0, "motor force constant", "N per A", 0.1, 1.0e4)
-    back_emf_constant: float = param(90.0, "motor back-EMF constant", "V s/m", 0.0, 1.0e4)
-    resistance: float = param(8.0, "motor winding resistance", "ohm", 1.0e-3, 1.0e3)
-    inductance: float = param(4.0e-3, "motor winding inductance", "H", 1.0e-6, 10.0)
-    viscous_friction: float = param(20.0, "viscous friction of the guides", "N s/m", 0.0, 1.0e5)
-    coulomb_friction: float = param(5.0, "Coulomb friction of the guides", "N", 0.0, 1.0e4)
-    coulomb_smoothing_velocity: float = param(1.0e-3, "velocity scale of the smoothed friction sign", "m/s",
-                                              1.0e-9, 1.0)
-    current_bandwidth: float = param(1500.0, "current loop bandwidth", "Hz", 1.0, 1.0e5)
-    velocity_bandwidth: float = param(120.0, "velocity loop bandwidth", "Hz", 0.1, 1.0e4)
-    velocity_integral_factor: float = param(4.0, "velocity PI integral time times the loop's angular bandwidth",
-                                            "1", 0.1, 100.0)
-    position_gain: float = param(120.0, "position loop gain K_v", "1/s", 0.1, 1.0e4)
-    current_period: float = param(62.5e-6, "current loop cycle", "s", 1.0e-6, 1.0e-2)
-    velocity_period: float = param(125e-6, "velocity loop cycle", "s", 1.0e-6, 1.0e-2)
-    position_period: float = param(250e-6, "position loop cycle", "s", 1.0e-6, 1.0e-2)
-    encoder_resolution: float = param(1.0e-9, "encoder resolution", "m", 1.0e-12, 1.0e-3,
-                                      name="encoder.resolution")
-    encoder_travel_min: float = param(-0.35, "start of the scale", "m", -10.0, 10.0, name="encoder.travel_min")
-    encoder_travel_max: float = param(0.35, "end of the scale", "m", -10.0, 10.0, name="encoder.travel_max")
-    encoder_accuracy: float = param(5.0e-6, "EMULATED MACHINE TRUTH: bound of the scale's error", "m", 0.0, 1.0e-3,
-                                    name="truth.encoder_accuracy")
-    encoder_max_error_slope: float = param(5.0e-6, "EMULATED MACHINE TRUTH: bound of the error's slope", "m/m",
-                                           0.0, 1.0e-2, name="truth.encoder_max_error_slope")
+    servo: ServoParams = group(ServoParams)
+    encoder: EncoderParams = group(EncoderParams, "encoder")
     pivot_distance: float = param(0.7096, "EMULATED MACHINE TRUTH: effective pivot distance d_G (mass share, "
                                           "joint spring)", "m", 0.01, 10.0, name="truth.pivot_distance")
-    following_error_limit: float = param(1.0e-3, "protection: largest |setpoint - encoder reading| before the "
-                                                 "drive trips (stops and holds, reported on /diagnostics); 0: not "
-                                                 "monitored", "m", 0.0, 1.0)
-    skew_limit: float = param(0.0, "Y axes, protection: largest |x1 - x2| (this drive's reading against the "
-                                   "other's setpoint) before the Y drives trip; 0: the joints' limit (of "
-                                   "configuration or joints.file, with joints.allowable_stress and "
-                                   "truth.pivot_distance), not monitored without joints", "m", 0.0, 1.0)
+    protection: ProtectionParams = group(ProtectionParams)
     joints_allowable_stress: float = param(SPRING_STEEL_ALLOWABLE_STRESS, "Y axes: allowable stress of the "
                                            "joints' spring-steel sheets, for the skew limit", "Pa", 1.0e6, 1.0e10,
                                            name="joints.allowable_stress")
@@ -206,8 +179,8 @@ class DriveEmulatorParams:
         """
         if not self.is_y_axis:
             return 0.0
-        if self.skew_limit > 0.0:
-            return float(self.skew_limit)
+        if self.protection.skew_limit > 0.0:
+            return float(self.protection.skew_limit)
         if not (self.configuration or self.joints_file):
             return 0.0
         try:
@@ -221,29 +194,15 @@ class DriveEmulatorParams:
         """The seed of the encoder's error curve (`flexgantry_ros.core.seeds.node_seed` of ``seed``)."""
         return node_seed(self.seed, self.testbench_seed, self.axis)
 
-    def encoder_params(self) -> EncoderParams:
-        """The axis's scale (`EncoderParams`; raises its ConfigurationError)."""
-        return EncoderParams(resolution=self.encoder_resolution, accuracy=self.encoder_accuracy,
-                             travel_min=self.encoder_travel_min, travel_max=self.encoder_travel_max,
-                             max_error_slope=self.encoder_max_error_slope)
-
     def drive_params(self) -> DriveParams:
-        """Motor, friction, tuning and cycle times (`DriveParams`), tuned for the mass with the slide at x3 = 0,
-        with the joints' `coupling_stiffness` (raises ConfigurationError)."""
-        return DriveParams(
-            mass=self.moving_mass(0.0), coupling_stiffness=self.coupling_stiffness(),
-            force_limit=self.force_limit, velocity_limit=self.velocity_limit, force_constant=self.force_constant,
-            back_emf_constant=self.back_emf_constant, resistance=self.resistance, inductance=self.inductance,
-            viscous_friction=self.viscous_friction, coulomb_friction=self.coulomb_friction,
-            coulomb_smoothing_velocity=self.coulomb_smoothing_velocity, current_bandwidth=self.current_bandwidth,
-            velocity_bandwidth=self.velocity_bandwidth, velocity_integral_factor=self.velocity_integral_factor,
-            position_gain=self.position_gain, current_period=self.current_period,
-            velocity_period=self.velocity_period, position_period=self.position_period)
+        """The drive (`DriveParams`): ``servo``, tuned for the mass with the slide at x3 = 0, with the joints'
+        `coupling_stiffness` (raises ConfigurationError)."""
+        return DriveParams.of(self.servo, self.moving_mass(0.0), self.coupling_stiffness())
 
     def protection_params(self) -> ProtectionParams:
-        """The limits of the drive's protections (`ProtectionParams`; raises ConfigurationError)."""
-        return ProtectionParams(following_error_limit=self.following_error_limit,
-                                skew_limit=self.effective_skew_limit())
+        """The limits the drive's protections monitor: ``protection`` with the `effective_skew_limit` (raises
+        ConfigurationError)."""
+        return dataclasses.replace(self.protection, skew_limit=self.effective_skew_limit())
 
 
 @dataclass(frozen=True)
@@ -313,7 +272,7 @@ class DriveEmulator:
             raise ValueError(f"drive {params.axis} reads the setpoints of {list(params.setpoint_joints)}; "
                              f"missing: {missing}")
         self.params = params
-        encoder = LinearEncoder(params.encoder_params(), np.random.default_rng(params.encoder_seed))
+        encoder = LinearEncoder(params.encoder, np.random.default_rng(params.encoder_seed))
         drive = params.drive_params()
         self._model = DriveModel(drive, encoder, params.publish_period, params.initial_position)
         self._protection = DriveProtection(params.axis, params.protection_params())
@@ -328,7 +287,7 @@ class DriveEmulator:
         self._frame_ns = seconds_to_ns(params.publish_period)
         self._truth_ns = self._frame_ns * params.ground_truth_every
         self._tick_offsets = (np.arange(self._model.ticks_per_frame, dtype=np.int64)
-                              * seconds_to_ns(params.position_period))
+                              * seconds_to_ns(params.servo.position_period))
         self._last_ns = (int(start_ns) // self._frame_ns) * self._frame_ns
         self._x3_now = 0.0
         self._hold: float | None = None

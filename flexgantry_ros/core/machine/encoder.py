@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.parameters import fixed, param
 
 # The scaling bound is evaluated on this grid and widened by half a grid step times the next derivative's bound,
 # which makes it rigorous between the grid points while staying within a fraction of a percent of the true extremum.
@@ -36,32 +37,34 @@ _BOUND_GRID_POINTS = 4097
 
 @dataclass(frozen=True)
 class EncoderParams:
-    """Parameters of one linear scale and its read head.
+    """Parameters of one linear scale and its read head (the drive emulator's ``encoder.*`` and ``truth.encoder_*``).
 
     Attributes
     ----------
     resolution : float
         Measuring step in m; every reading is an integer multiple of it. 1e-9 for the Y scales (Heidenhain
         LIC4117), 10e-9 for X (Numeric Jena LAK11). Must be finite and > 0.
-    accuracy : float
-        Bound in m on ``|error(x)|`` over the travel (the accuracy grade ``±accuracy``): 5e-6 for Y, 3e-6 for X.
-        0 gives an ideal scale. Must be finite and >= 0.
     travel_min, travel_max : float
         Ends of the travel in m, over which the error varies; outside it holds its end values. Finite, with
         ``travel_max > travel_min``.
+    accuracy : float
+        Bound in m on ``|error(x)|`` over the travel (the accuracy grade ``±accuracy``): 5e-6 for Y, 3e-6 for X.
+        0 gives an ideal scale. Must be finite and >= 0.
     max_error_slope : float
         Bound in m/m on ``|d error / dx|``: a graduation's long-wave error is smooth. Must be finite and >= 0.
     harmonics : int
         Number of long-wave harmonics of the error, wavelengths ``2 L / k`` for ``k = 1 .. harmonics`` with ``L``
-        the travel length; 0 leaves only the linear part. Must be in [0, 16].
+        the travel length; 0 leaves only the linear part. Must be in [0, 16]. Not a node parameter.
     """
 
-    resolution: float
-    accuracy: float
-    travel_min: float
-    travel_max: float
-    max_error_slope: float = 5e-6
-    harmonics: int = 3
+    resolution: float = param(1.0e-9, "encoder resolution", "m", 1.0e-12, 1.0e-3)
+    travel_min: float = param(-0.35, "start of the scale", "m", -10.0, 10.0)
+    travel_max: float = param(0.35, "end of the scale", "m", -10.0, 10.0)
+    accuracy: float = param(5.0e-6, "EMULATED MACHINE TRUTH: bound of the scale's error", "m", 0.0, 1.0e-3,
+                            name="truth.encoder_accuracy")
+    max_error_slope: float = param(5.0e-6, "EMULATED MACHINE TRUTH: bound of the error's slope", "m/m", 0.0, 1.0e-2,
+                                   name="truth.encoder_max_error_slope")
+    harmonics: int = fixed(3)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.resolution) and self.resolution > 0.0):

@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass
 
 from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.parameters import param
 
 #: Kinds of `Trip`.
 TRIP_KINDS = ("following_error", "skew", "partner", "stop")
@@ -27,18 +28,25 @@ TRIP_KINDS = ("following_error", "skew", "partner", "stop")
 
 @dataclass(frozen=True)
 class ProtectionParams:
-    """Limits of one drive's protections.
+    """Limits of one drive's protections (the drive emulator's parameters of the same names).
 
     Attributes
     ----------
     following_error_limit : float
         Largest |setpoint − encoder reading|, m (> 0), or 0: not monitored.
     skew_limit : float
-        Largest |x1 − x2| of the Y drives, m (> 0), or 0: not monitored (the X drive, or no joints known).
+        Largest |x1 − x2| of the Y drives, m (> 0), or 0: not monitored (the X drive, or no joints known). As a
+        node parameter 0 asks for the joints' limit, which the drive emulator puts here before monitoring
+        (`flexgantry_ros.core.machine.drive_emulator.DriveEmulatorParams.effective_skew_limit`).
     """
 
-    following_error_limit: float = 1.0e-3
-    skew_limit: float = 0.0
+    following_error_limit: float = param(1.0e-3, "protection: largest |setpoint - encoder reading| before the "
+                                                 "drive trips (stops and holds, reported on /diagnostics); 0: not "
+                                                 "monitored", "m", 0.0, 1.0)
+    skew_limit: float = param(0.0, "Y axes, protection: largest |x1 - x2| (this drive's reading against the "
+                                   "other's setpoint) before the Y drives trip; 0: the joints' limit (of "
+                                   "configuration or joints.file, with joints.allowable_stress and "
+                                   "truth.pivot_distance), not monitored without joints", "m", 0.0, 1.0)
 
     def __post_init__(self) -> None:
         for name in ("following_error_limit", "skew_limit"):
