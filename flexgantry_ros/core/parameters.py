@@ -13,7 +13,7 @@ another (dotted names such as ``truth.pivot_distance``)::
     @dataclass(frozen=True)
     class LaserParams:
         sample_period: float = param(0.1, "interval of the readings", "s", 1e-3, 10.0)
-        pivot_distance: float = param(0.7096, "EMULATED MACHINE TRUTH: d_G", "m", 0.01, 10.0,
+        pivot_distance: float = param(TABLE1["1a"].pivot_distance, "EMULATED MACHINE TRUTH: d_G", "m", 0.01, 10.0,
                                       name="truth.pivot_distance")
 
     specs(LaserParams)                                   # (ParamSpec('sample_period', ...), ...)

@@ -6,12 +6,16 @@ import dataclasses
 import importlib
 import pkgutil
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import pytest
 
 import flexgantry_ros.core
 from flexgantry_ros.core.errors import ConfigurationError
+from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
+from flexgantry_ros.core.machine.joints import CONFIGURATIONS
+from flexgantry_ros.core.paper import TABLE1
 from flexgantry_ros.core.parameters import (
     ParamSpec,
     defaults,
@@ -254,3 +258,15 @@ def test_no_dataclass_of_the_core_restates_the_default_of_a_parameter() -> None:
     assert not new, f"plain fields restate parameter defaults (declare them with param() and group()): {new}"
     assert not KNOWN_RESTATED - set(restated), f"no longer restated, remove from KNOWN_RESTATED: " \
                                                  f"{sorted(KNOWN_RESTATED - set(restated))}"
+
+
+@pytest.mark.parametrize("configuration", sorted(TABLE1))
+def test_the_design_files_and_the_joint_model_state_table_1(configuration: str) -> None:
+    """Table 1 (`flexgantry_ros.core.paper.TABLE1`) is the one place of the design d_G and l_G: the joint model
+    takes its configurations from it, and each design file (what an operator edits) states the same numbers."""
+    row = TABLE1[configuration]
+    assert CONFIGURATIONS[configuration].pivot_distance == row.pivot_distance
+    assert CONFIGURATIONS[configuration].links == row.links
+    design = Path(__file__).parents[2] / "config" / f"{configuration}.yaml"
+    values = node_parameters(load_params_files([design]), "/calibration")
+    assert (values["design.pivot_distance"], values["design.pivot_offset"]) == (row.pivot_distance, row.pivot_offset)

@@ -21,6 +21,7 @@ from flexgantry_ros.core.calibration.pivot_fit import (
 from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.io.params_files import node_parameters
 from flexgantry_ros.core.machine.laser import LaserParams
+from flexgantry_ros.core.paper import TABLE1
 from flexgantry_ros.core.parameters import from_values, param
 from flexgantry_ros.core.protocols.schedule import PROFILES
 
@@ -112,8 +113,8 @@ class CalibrationParams:
     """
 
     configuration: str = param("", "label of the machine configuration (e.g. 1a), used in the result")
-    design_pivot_distance: float = param(0.7096, "DESIGN: pivot distance d_G (Table 1)", "m", 0.01, 10.0,
-                                         name="design.pivot_distance")
+    design_pivot_distance: float = param(TABLE1["1a"].pivot_distance, "DESIGN: pivot distance d_G (Table 1)", "m",
+                                         0.01, 10.0, name="design.pivot_distance")
     design_pivot_offset: float = param(0.0, "DESIGN: pivot offset l_G (Table 1)", "m", -10.0, 10.0,
                                        name="design.pivot_offset")
     settling_time: float = param(0.5, "samples earlier than this after the start of a dwell are excluded", "s",
@@ -138,7 +139,7 @@ class CalibrationParams:
                              "times it; 0: unknown (not checked)", "rad", 0.0, 1.0e-3)
     # Table 2's identified d_G lie within 1 % of the design, and the emulator warns of a truth more than 10 % from
     # it as mistyped (PIVOT_DISTANCE_WARN_FRACTION). The bound is wider, 25 %: a machine the emulator runs without a
-    # truth file (0.7096 m) under design 1b (0.6004 m, 18 % off) still gives its d_G, while a yaw read in another
+    # truth file (1a's design d_G) under design 1b (18 % off) still gives its d_G, while a yaw read in another
     # unit (factors of 1e3 to 1e6) does not.
     max_deviation: float = param(0.25, "a d_G further than this fraction from design.pivot_distance is an error, not "
                                  "a result", "1", 1.0e-3, 10.0, name="plausibility.max_deviation")

@@ -42,6 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from flexgantry_ros.core.errors import JointModelError, require
 from flexgantry_ros.core.io.files import MAX_JOINT_FILE_BYTES, load_yaml_bounded
+from flexgantry_ros.core.paper import TABLE1
 
 FloatArray: TypeAlias = NDArray[np.float64]
 
@@ -570,12 +571,10 @@ class Configuration:
 
 
 CONFIGURATIONS: dict[str, Configuration] = {
-    "1a": Configuration(links=("A", "A"), pivot_distance=709.6e-3, pivot_offset=0.0),
-    "1b": Configuration(links=("A", "A"), pivot_distance=600.4e-3, pivot_offset=0.0),
-    "2a": Configuration(links=("B", "A"), pivot_distance=753.2e-3, pivot_offset=60.0e-3),
-    "2b": Configuration(links=("B", "A"), pivot_distance=556.8e-3, pivot_offset=60.0e-3),
+    name: Configuration(links=row.links, pivot_distance=row.pivot_distance, pivot_offset=row.pivot_offset)
+    for name, row in TABLE1.items()
 }
-"""The joint configurations of Table 1 (design values)."""
+"""The joint configurations of Table 1 (design values, `flexgantry_ros.core.paper.TABLE1`)."""
 
 
 # -- joint files ---------------------------------------------------------------------------------------------------

@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from flexgantry_ros.core.errors import ConfigurationError, require
 from flexgantry_ros.core.interfaces import Y_AXES
 from flexgantry_ros.core.machine.guideway import TRAVEL_MAX, TRAVEL_MIN, GuidewayEmulator, GuidewayParams
+from flexgantry_ros.core.paper import TABLE1
 from flexgantry_ros.core.parameters import param
 from flexgantry_ros.core.seeds import FROM_TESTBENCH, node_seed
 from flexgantry_ros.core.timeseries import StampedSeries, grid_points_ns, seconds_to_ns
@@ -282,8 +283,8 @@ class LaserInterferometerParams:
                                       "flexgantry-experiment gives it", "", FROM_TESTBENCH, 2**31 - 1)
     testbench_seed: int = param(0, "run seed (flexgantry-experiment --seed) that a seed of -1 is derived from", "",
                                 0, 2**31 - 1)
-    pivot_distance: float = param(0.7096, _TRUTH + "effective pivot distance d_G", "m", 0.01, 10.0,
-                                  name="truth.pivot_distance")
+    pivot_distance: float = param(TABLE1["1a"].pivot_distance, _TRUTH + "effective pivot distance d_G", "m", 0.01,
+                                  10.0, name="truth.pivot_distance")
     yaw_jitter_std: float = param(BridgeTruth.yaw_jitter_std, _TRUTH + "structural yaw fluctuation the encoders do "
                                   "not see", "rad", 0.0, 1.0e-3, name="truth.yaw_jitter_std")
     mounting_offset: float = param(BridgeTruth.mounting_offset, _TRUTH + "laser mounting offset", "rad", -0.1, 0.1,
