@@ -13,7 +13,7 @@ import pytest
 
 import flexgantry_ros.core
 from flexgantry_ros.core.errors import ConfigurationError
-from flexgantry_ros.core.io.params_files import load_params_files, node_parameters
+from flexgantry_ros.core.io.params_files import load_params_files
 from flexgantry_ros.core.machine.joints import CONFIGURATIONS
 from flexgantry_ros.core.paper import TABLE1
 from flexgantry_ros.core.parameters import (
@@ -25,6 +25,7 @@ from flexgantry_ros.core.parameters import (
     group,
     is_parameter_class,
     is_parameter_field,
+    node_parameters,
     param,
     specs,
     to_values,
