@@ -3,6 +3,7 @@
 from collections.abc import Iterator
 
 import pytest
+from ads_plc import EmulatedPlc, PlcTask, running_plc
 from ros_harness import Ros
 
 
@@ -14,3 +15,15 @@ def ros() -> Iterator[Ros]:
         yield harness
     finally:
         harness.close()
+
+
+@pytest.fixture
+def plc() -> Iterator[EmulatedPlc]:
+    """An emulated PLC on 127.0.0.1 (pyads' test server) whose task runs its cycles, as TwinCAT runs a PLC's."""
+    with running_plc() as plc:
+        task = PlcTask(plc.handler)
+        task.start()
+        try:
+            yield plc
+        finally:
+            task.stop()

@@ -9,13 +9,12 @@ symbol stops the node with one error; sim time is refused.
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from ads_plc import DC_EPOCH_NS, GVL, EmulatedPlc, PlcTask, free_port, gantry_positions_mm, running_plc
+from ads_plc import DC_EPOCH_NS, GVL, EmulatedPlc, free_port, gantry_positions_mm, running_plc
 from diagnostic_msgs.msg import DiagnosticArray
 from ros_harness import Ros, overrides
 from sensor_msgs.msg import JointState
@@ -30,17 +29,6 @@ from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import StartupError
 from flexgantry_ros.nodes.diagnostics import ERROR, OK, WARN, level_of, status_values
 from flexgantry_ros.nodes.twincat_bridge import TwinCatBridgeNode
-
-
-@pytest.fixture
-def plc() -> Iterator[EmulatedPlc]:
-    with running_plc() as plc:
-        task = PlcTask(plc.handler)
-        task.start()
-        try:
-            yield plc
-        finally:
-            task.stop()
 
 
 class Listener:

@@ -6,13 +6,12 @@ what it holds; a write that fails halfway is undone and the response says what t
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from ads_plc import GVL, EmulatedPlc, PlcTask, failing_plc, running_plc
+from ads_plc import GVL, EmulatedPlc, PlcTask, failing_plc
 from ros_harness import Ros
 from std_msgs.msg import Float64MultiArray
 from test_twincat_bridge_node import Listener, _bridge, _call, _table_msg
@@ -23,17 +22,6 @@ from flexgantry_ros.core.protocols.generator import TrajectoryGenerator, Traject
 from flexgantry_ros.nodes import qos
 
 ARRAYS = (f"{GVL}.aY1Compensation", f"{GVL}.aY2Compensation")
-
-
-@pytest.fixture
-def plc() -> Iterator[EmulatedPlc]:
-    with running_plc() as plc:
-        task = PlcTask(plc.handler)
-        task.start()
-        try:
-            yield plc
-        finally:
-            task.stop()
 
 
 def _alternating(n: int, amplitude: float) -> np.ndarray:
