@@ -32,6 +32,20 @@ restating them: the group's fields are parameters of the node, named ``<prefix>.
     class DriveEmulatorParams:
         encoder: EncoderParams = group(EncoderParams, "encoder")
 
+A component that serves several axes declares its parameters once and `per_axis` maps them over the axes (as
+generate_parameter_library's ``__map_`` does): the field holds ``{key: group}``, the parameters are named
+``<prefix>.<key>.<field>`` (``<key>.<field>`` for an empty prefix), and ``{key}`` and ``{KEY}`` (upper case) in a
+string default or a description stand for the key::
+
+    @dataclass(frozen=True)
+    class AxisSymbols:
+        position: str = param("GVL.f{KEY}Position", "{key}: PLC symbol of the position")    # y1.position, ...
+
+    @dataclass(frozen=True)
+    class BridgeParams:
+        axes: dict[str, AxisSymbols] = per_axis(AxisSymbols, ("y1", "y2", "x3"))
+        # p.axes["y2"].position == "GVL.fY2Position"
+
 A field declared with `fixed` is not a parameter: it keeps its default when the object is built from values.
 """
 
@@ -41,7 +55,7 @@ import dataclasses
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, TypeVar, cast
+from typing import Any, TypeVar, cast, get_args
 
 from flexgantry_ros.core.errors import ConfigurationError
 
@@ -50,6 +64,8 @@ T = TypeVar("T")
 _SPEC = "flexgantry_ros.parameter"
 _GROUP = "flexgantry_ros.parameter_group"
 _FIXED = "flexgantry_ros.not_a_parameter"
+_MAP = "flexgantry_ros.parameter_map"
+_KEY = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
 
 
 @dataclass(frozen=True)
@@ -118,6 +134,21 @@ def group(cls: type[T], prefix: str = "") -> Any:
     return field(default_factory=cls, metadata={_GROUP: prefix})
 
 
+def per_axis(cls: type[T], keys: tuple[str, ...], prefix: str = "") -> Any:
+    """A dataclass field holding ``{key: cls}`` for each of ``keys`` in order, whose parameters are named
+    ``<prefix>.<key>.<field>`` (``<key>.<field>`` for an empty prefix); ``{key}`` and ``{KEY}`` in ``cls``'s string
+    defaults and descriptions become the key and its upper case. Its default holds each key's defaults."""
+    if not keys or len(set(keys)) != len(keys) or not all(_KEY.fullmatch(key) for key in keys):
+        raise TypeError(f"per_axis({cls.__name__}) keys {keys!r} are invalid: expected distinct names like 'y1'")
+    for key in keys:
+        _leaves(cls, key, key)  # a map of a class that is not a parameter dataclass fails at the declaration
+
+    def default() -> dict[str, T]:
+        return {key: cast("T", _build(cls, _members(cls, key, key), {}, "")) for key in keys}
+
+    return field(default_factory=default, metadata={_MAP: (cls, tuple(keys), prefix)})
+
+
 def fixed(default: Any = dataclasses.MISSING) -> Any:
     """A field of a parameter dataclass that is not a parameter: built from values, it keeps ``default``. Without a
     default it is a keyword-only field that the code sets (a subclass's plant quantity, say); `from_values` cannot
@@ -141,31 +172,60 @@ class _Group:
 
     field_name: str
     cls: type
-    members: tuple[_Leaf | _Group, ...]
+    members: tuple[_Leaf | _Group | _Map, ...]
 
 
-def _members(cls: type, prefix: str) -> tuple[_Leaf | _Group, ...]:
+@dataclass(frozen=True)
+class _Map:
+    """A `per_axis` field: its field name, class and each key's members."""
+
+    field_name: str
+    cls: type
+    keyed: tuple[tuple[str, tuple[_Leaf | _Group | _Map, ...]], ...]
+
+
+def _join(prefix: str, name: str) -> str:
+    return f"{prefix}.{name}" if prefix and name else prefix or name
+
+
+def _keyed(spec: ParamSpec, key: str | None) -> ParamSpec:
+    """``spec`` with ``{key}`` and ``{KEY}`` replaced in a string default and the description (inside a map)."""
+    if key is None:
+        return spec
+    fill = {"key": key, "KEY": key.upper()}
+    default = spec.default.format_map(fill) if isinstance(spec.default, str) else spec.default
+    return dataclasses.replace(spec, default=default, description=spec.description.format_map(fill))
+
+
+def _members(cls: type, prefix: str, key: str | None = None) -> tuple[_Leaf | _Group | _Map, ...]:
     if not (isinstance(cls, type) and dataclasses.is_dataclass(cls)):
         raise TypeError(f"{cls!r} is not a parameter dataclass")
-    out: list[_Leaf | _Group] = []
+    out: list[_Leaf | _Group | _Map] = []
     for f in dataclasses.fields(cls):
         spec = f.metadata.get(_SPEC)
         if spec is not None:
-            name = spec.name or (f"{prefix}.{f.name}" if prefix else f.name)
-            out.append(_Leaf((f.name,), dataclasses.replace(spec, name=name)))
+            name = spec.name or _join(prefix, f.name)
+            out.append(_Leaf((f.name,), dataclasses.replace(_keyed(spec, key), name=name)))
         elif _GROUP in f.metadata:
-            inner = f.metadata[_GROUP]
-            sub = f"{prefix}.{inner}" if prefix and inner else prefix or inner
             nested: type = f.default_factory  # type: ignore[assignment]
             if f.type not in (nested, nested.__name__):
                 raise TypeError(f"{cls.__name__}.{f.name} is annotated {f.type!r} but groups {nested.__name__}")
-            out.append(_Group(f.name, nested, _members(nested, sub)))
+            out.append(_Group(f.name, nested, _members(nested, _join(prefix, f.metadata[_GROUP]), key)))
+        elif _MAP in f.metadata:
+            mapped: type = f.metadata[_MAP][0]
+            keys, inner = f.metadata[_MAP][1:]
+            if f.type != f"dict[str, {mapped.__name__}]" and get_args(f.type) != (str, mapped):
+                raise TypeError(f"{cls.__name__}.{f.name} is annotated {f.type!r} but maps {mapped.__name__}: "
+                                f"expected dict[str, {mapped.__name__}]")
+            out.append(_Map(f.name, mapped, tuple(
+                (k, _members(mapped, _join(_join(prefix, inner), k), k)) for k in keys)))
         elif not f.metadata.get(_FIXED):
-            raise TypeError(f"{cls.__name__}.{f.name} is declared with neither param(), group() nor fixed()")
+            raise TypeError(f"{cls.__name__}.{f.name} is declared with neither param(), group(), per_axis() nor "
+                            "fixed()")
     return tuple(out)
 
 
-def _leaves(cls: type, prefix: str) -> list[_Leaf]:
+def _leaves(cls: type, prefix: str, key: str | None = None) -> list[_Leaf]:
     """Every parameter of ``cls`` and its groups, in field order (depth first).
 
     Raises
@@ -175,14 +235,17 @@ def _leaves(cls: type, prefix: str) -> list[_Leaf]:
     """
     out: list[_Leaf] = []
 
-    def walk(members: tuple[_Leaf | _Group, ...], path: tuple[str, ...]) -> None:
+    def walk(members: tuple[_Leaf | _Group | _Map, ...], path: tuple[str, ...]) -> None:
         for member in members:
             if isinstance(member, _Leaf):
                 out.append(_Leaf(path + member.path, member.spec))
-            else:
+            elif isinstance(member, _Group):
                 walk(member.members, (*path, member.field_name))
+            else:
+                for k, keyed in member.keyed:
+                    walk(keyed, (*path, member.field_name, k))
 
-    walk(_members(cls, prefix), ())
+    walk(_members(cls, prefix, key), ())
     seen: dict[str, str] = {}
     for leaf in out:
         where = ".".join(leaf.path)
@@ -194,9 +257,10 @@ def _leaves(cls: type, prefix: str) -> list[_Leaf]:
 
 
 def is_parameter_class(cls: type) -> bool:
-    """Whether ``cls`` is a dataclass with a field declared by `param` or `group` (a parameter dataclass)."""
+    """Whether ``cls`` is a dataclass with a field declared by `param`, `group` or `per_axis` (a parameter
+    dataclass)."""
     return isinstance(cls, type) and dataclasses.is_dataclass(cls) and any(
-        _SPEC in f.metadata or _GROUP in f.metadata for f in dataclasses.fields(cls))
+        key in f.metadata for f in dataclasses.fields(cls) for key in (_SPEC, _GROUP, _MAP))
 
 
 def field_spec(f: dataclasses.Field[Any]) -> ParamSpec | None:
@@ -207,12 +271,13 @@ def field_spec(f: dataclasses.Field[Any]) -> ParamSpec | None:
 
 
 def is_parameter_field(f: dataclasses.Field[Any]) -> bool:
-    """Whether a dataclass field is declared by `param`, `group` or `fixed` (not a plain field)."""
-    return any(key in f.metadata for key in (_SPEC, _GROUP, _FIXED))
+    """Whether a dataclass field is declared by `param`, `group`, `per_axis` or `fixed` (not a plain field)."""
+    return any(key in f.metadata for key in (_SPEC, _GROUP, _MAP, _FIXED))
 
 
 def specs(cls: type) -> tuple[ParamSpec, ...]:
-    """The parameters of a parameter dataclass and its groups, in field order, with their ROS names."""
+    """The parameters of a parameter dataclass, its groups and maps, in field order (a map key by key), with their
+    ROS names."""
     return tuple(leaf.spec for leaf in _leaves(cls, ""))
 
 
@@ -222,8 +287,8 @@ def defaults(cls: type) -> dict[str, Any]:
 
 
 def from_values(cls: type[T], values: Mapping[str, Any], where: str = "") -> T:
-    """Build a parameter dataclass, its groups included, from values by ROS name (params-file sections, a node's
-    declared values).
+    """Build a parameter dataclass, its groups and maps included, from values by ROS name (params-file sections, a
+    node's declared values).
 
     Names the dataclass does not have are ignored (a params section may hold other nodes' parameters); missing
     ones take their defaults.
@@ -238,11 +303,14 @@ def from_values(cls: type[T], values: Mapping[str, Any], where: str = "") -> T:
     return cast("T", _build(cls, _members(cls, ""), values, where))
 
 
-def _build(cls: type, members: tuple[_Leaf | _Group, ...], values: Mapping[str, Any], where: str) -> Any:
+def _build(cls: type, members: tuple[_Leaf | _Group | _Map, ...], values: Mapping[str, Any], where: str) -> Any:
     kwargs: dict[str, Any] = {}
     for member in members:
         if isinstance(member, _Group):
             kwargs[member.field_name] = _build(member.cls, member.members, values, where)
+            continue
+        if isinstance(member, _Map):
+            kwargs[member.field_name] = {k: _build(member.cls, keyed, values, where) for k, keyed in member.keyed}
             continue
         spec = member.spec
         value = values.get(spec.name, spec.default)
@@ -255,12 +323,12 @@ def _build(cls: type, members: tuple[_Leaf | _Group, ...], values: Mapping[str, 
 
 
 def to_values(obj: Any) -> dict[str, Any]:
-    """``{ROS name: value}`` of a parameter dataclass instance, its groups included."""
+    """``{ROS name: value}`` of a parameter dataclass instance, its groups and maps included."""
     out: dict[str, Any] = {}
     for leaf in _leaves(type(obj), ""):
         value = obj
         for name in leaf.path:
-            value = getattr(value, name)
+            value = value[name] if isinstance(value, dict) else getattr(value, name)
         out[leaf.spec.name] = value
     return out
 

@@ -27,6 +27,7 @@ from flexgantry_ros.core.parameters import (
     is_parameter_field,
     node_parameters,
     param,
+    per_axis,
     specs,
     to_values,
 )
@@ -271,3 +272,87 @@ def test_the_design_files_and_the_joint_model_state_table_1(configuration: str) 
     design = Path(__file__).parents[2] / "config" / f"{configuration}.yaml"
     values = node_parameters(load_params_files([design]), "/calibration")
     assert (values["design.pivot_distance"], values["design.pivot_offset"]) == (row.pivot_distance, row.pivot_offset)
+
+
+@dataclass(frozen=True)
+class Symbols:
+    position: str = param("GVL_Flexgantry.f{KEY}Position", "{key}: PLC symbol of the actual position")
+    velocity: str = param("", "{key}: PLC symbol of the velocity; empty: not read")
+    scale: float = param(1.0, "factor of {key}", "", 1.0e-9, 1.0e9)
+    limits: Limits = group(Limits, "limits")
+
+
+@dataclass(frozen=True)
+class Bridge:
+    cycle_time: float = param(0.01, "interval of the reads", "s", 1.0e-3, 10.0)
+    axes: dict[str, Symbols] = per_axis(Symbols, ("y1", "y2", "x3"))
+
+
+def test_a_map_declares_a_group_once_for_each_key_with_the_key_in_its_names_defaults_and_descriptions() -> None:
+    assert [s.name for s in specs(Bridge)] == ["cycle_time"] + [
+        f"{axis}.{name}" for axis in ("y1", "y2", "x3")
+        for name in ("position", "velocity", "scale", "limits.following_error_limit")]
+    spec = {s.name: s for s in specs(Bridge)}
+    assert spec["y2.position"] == ParamSpec("y2.position", "GVL_Flexgantry.fY2Position",
+                                            "y2: PLC symbol of the actual position")
+    assert spec["x3.scale"].description == "factor of x3" and spec["x3.scale"].low == 1.0e-9
+    p = from_values(Bridge, {"y2.position": "MAIN.fPos", "x3.limits.following_error_limit": 0.5, "y1.scale": 2.0})
+    assert list(p.axes) == ["y1", "y2", "x3"]
+    assert p.axes["y2"] == Symbols(position="MAIN.fPos")
+    assert p.axes["y1"] == Symbols(position="GVL_Flexgantry.fY1Position", scale=2.0)
+    assert p.axes["x3"].limits == Limits(following_error_limit=0.5)
+    assert to_values(p) == {**defaults(Bridge), "y2.position": "MAIN.fPos", "x3.limits.following_error_limit": 0.5,
+                            "y1.scale": 2.0}
+    assert from_values(Bridge, to_values(p)) == p
+    assert Bridge() == from_values(Bridge, {})
+    with pytest.raises(ConfigurationError, match=r"parameter 'x3.scale' of /bridge = 0.0 is invalid: outside"):
+        from_values(Bridge, {"x3.scale": 0.0}, "/bridge")
+
+
+def test_a_map_with_a_prefix_and_a_map_that_is_refused() -> None:
+    @dataclass(frozen=True)
+    class Prefixed:
+        axes: dict[str, Limits] = per_axis(Limits, ("y1", "y2"), "axes")
+
+    assert [s.name for s in specs(Prefixed)] == ["axes.y1.following_error_limit", "axes.y2.following_error_limit"]
+    for keys in [(), ("y1", "y1"), ("y1", "a.b"), ("",)]:
+        with pytest.raises(TypeError, match="keys .* are invalid"):
+            per_axis(Limits, keys)
+
+    @dataclass(frozen=True)
+    class Misannotated:
+        axes: Limits = per_axis(Limits, ("y1",))
+
+    with pytest.raises(TypeError, match=r"Misannotated.axes is annotated 'Limits' but maps Limits"):
+        specs(Misannotated)
+
+    @dataclass(frozen=True)
+    class Named:
+        resolution: float = param(1.0e-9, "one name for every key", "m", 1.0e-12, 1.0e-3, name="resolution")
+
+    @dataclass(frozen=True)
+    class Clash:
+        axes: dict[str, Named] = per_axis(Named, ("y1", "y2"))
+
+    with pytest.raises(TypeError, match="'resolution' twice"):
+        specs(Clash)
+
+
+def test_a_map_gives_the_twincat_bridges_per_axis_names_and_defaults() -> None:
+    """The bridge's symbols that every axis has are one map's names and defaults (README "twincat_bridge")."""
+    from flexgantry_ros.core.interfaces import GANTRY_JOINTS
+    from flexgantry_ros.core.io.ads_bridge import TwinCatBridgeParams
+
+    @dataclass(frozen=True)
+    class Read:
+        position: str = param("GVL_Flexgantry.f{KEY}Position", "{key}: PLC symbol of the actual position")
+        velocity: str = param("GVL_Flexgantry.f{KEY}Velocity", "{key}: PLC symbol of the actual velocity")
+        effort: str = param("GVL_Flexgantry.f{KEY}Force", "{key}: PLC symbol of the motor force or current")
+
+    @dataclass(frozen=True)
+    class Mapped:
+        axes: dict[str, Read] = per_axis(Read, GANTRY_JOINTS)
+
+    bridge = {s.name: s.default for s in specs(TwinCatBridgeParams)}
+    assert {name: bridge[name] for name in defaults(Mapped)} == defaults(Mapped)
+    assert [s.name for s in specs(TwinCatBridgeParams) if s.name in defaults(Mapped)] == list(defaults(Mapped))
