@@ -61,6 +61,9 @@ from flexgantry_ros.core.errors import ConfigurationError
 
 T = TypeVar("T")
 
+#: Start of the description of a parameter that only the emulators read: what the emulated machine really is.
+TRUTH = "EMULATED MACHINE TRUTH: "
+
 _SPEC = "flexgantry_ros.parameter"
 _GROUP = "flexgantry_ros.parameter_group"
 _FIXED = "flexgantry_ros.not_a_parameter"

@@ -119,7 +119,7 @@ def test_the_same_seed_gives_the_same_run_and_another_seed_another() -> None:
 
 def test_without_a_truth_file_the_laser_sees_its_default_machine() -> None:
     result = simulate_pivot_experiment(CONFIG / "1b.yaml", None, 3)
-    assert result.truth_pivot_distance == LaserInterferometerParams().pivot_distance
+    assert result.truth_pivot_distance == LaserInterferometerParams().truth.pivot_distance
     assert abs(result.fit.pivot_distance - result.truth_pivot_distance) <= 3.0 * result.fit.pivot_distance_stderr
 
 

@@ -22,7 +22,8 @@ from flexgantry_ros.core.machine.laser import (
 from flexgantry_ros.core.parameters import defaults, from_values, specs
 
 MS = 1_000_000
-PARAMS = LaserInterferometerParams(yaw_jitter_std=0.3e-6, mounting_offset=2e-5, straightness_yaw=5e-6, seed=4)
+PARAMS = LaserInterferometerParams(truth=BridgeTruth(yaw_jitter_std=0.3e-6, mounting_offset=2e-5),
+                                   guideway=GuidewayParams(straightness_yaw=5e-6), seed=4)
 
 
 def truth(stamps_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -111,9 +112,9 @@ def test_the_parameters_are_the_nodes_with_the_core_objects_defaults() -> None:
             "truth.beam.seed"} <= set(names)
     values = defaults(LaserInterferometerParams)
     p = LaserInterferometerParams()
-    assert p.instrument() == LaserParams()
-    assert p.truth() == BridgeTruth(values["truth.pivot_distance"])
-    assert p.guideway() == GuidewayParams(0.0, 0.0, 0.0)
+    assert p.instrument == LaserParams()
+    assert p.truth == BridgeTruth(values["truth.pivot_distance"])
+    assert p.guideway == GuidewayParams(0.0, 0.0, 0.0)
     assert p.beam() == BeamInterruptions()
 
 

@@ -182,10 +182,7 @@ PARAMETER_CLASSES = [cls for cls in CORE_DATACLASSES if is_parameter_class(cls)]
 #: components not yet declaring their parameters on their domain objects (issue 21). A component converted
 #: removes its entries; an entry that no longer restates anything fails the test, so the list stays exact.
 KNOWN_RESTATED = {
-    ("BeamInterruptions", "rate"), ("BridgeTruth", "mounting_offset"), ("BridgeTruth", "yaw_jitter_std"),
-    ("GuidewayParams", "bistable"), ("GuidewayParams", "harmonics"), ("GuidewayParams", "reversal_variation"),
-    ("GuidewayParams", "switch_distance"), ("GuidewayParams", "travel_max"), ("GuidewayParams", "travel_min"),
-    ("LaserParams", "noise_std"), ("LaserParams", "resolution"),
+    ("BeamInterruptions", "rate"),
     ("CorrectionTable", "travel_max"), ("CorrectionTable", "travel_min"),
     ("SweepParams", "dwell"), ("SweepParams", "grid"), ("SweepParams", "repetitions"),
     ("SweepParams", "start_delay"), ("SweepParams", "travel_max"), ("SweepParams", "travel_min"),

@@ -81,6 +81,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from flexgantry_ros.core.errors import ConfigurationError, require
 from flexgantry_ros.core.machine.joints import CONFIGURATIONS
+from flexgantry_ros.core.parameters import TRUTH, fixed, param
 
 FloatArray = NDArray[np.float64]
 
@@ -120,7 +121,8 @@ def _is_int(value: object) -> bool:
 
 @dataclass(frozen=True)
 class GuidewayParams:
-    """Magnitudes of the guideway yaw of one configuration (see the module docstring for the model).
+    """Magnitudes of the guideway yaw of one configuration (see the module docstring for the model); the defaults,
+    all magnitudes zero, are perfect rails.
 
     Attributes
     ----------
@@ -142,15 +144,20 @@ class GuidewayParams:
         Ends of the travel, m (finite, ``travel_max > travel_min``); outside it the curves hold their end values.
     """
 
-    parallelism_yaw: float
-    straightness_yaw: float
-    reversal_yaw: float
-    reversal_variation: float = 0.3
-    switch_distance: float = SWITCH_DISTANCE_COMPLIANT
-    bistable: bool = False
-    harmonics: int = 4
-    travel_min: float = TRAVEL_MIN
-    travel_max: float = TRAVEL_MAX
+    parallelism_yaw: float = param(0.0, TRUTH + "yaw at the travel's ends from the rails' limited parallelism "
+                                   "(sign drawn)", "rad", 0.0, 1.0e-2)
+    straightness_yaw: float = param(0.0, TRUTH + "peak yaw from the rails' straightness", "rad", 0.0, 1.0e-2)
+    reversal_yaw: float = param(0.0, TRUTH + "mean reversal between positive and negative motion", "rad", 0.0,
+                                1.0e-2)
+    reversal_variation: float = param(0.3, TRUTH + "relative variation of the reversal along the travel", "1", 0.0,
+                                      0.99)
+    switch_distance: float = param(SWITCH_DISTANCE_COMPLIANT, TRUTH + "motion in the new direction after which the "
+                                   "reversal is complete", "m", 1.0e-9, 0.1)
+    bistable: bool = param(False, TRUTH + "the reversal snaps at the end of the switch distance (links on one axis, "
+                           "2a/2b) instead of changing gradually")
+    harmonics: int = param(4, TRUTH + "harmonics of the straightness curve", "", 1, 16)
+    travel_min: float = fixed(TRAVEL_MIN)
+    travel_max: float = fixed(TRAVEL_MAX)
 
     def __post_init__(self) -> None:
         for name in ("parallelism_yaw", "straightness_yaw", "reversal_yaw"):

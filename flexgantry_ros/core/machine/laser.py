@@ -22,9 +22,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from flexgantry_ros.core.errors import ConfigurationError, require
 from flexgantry_ros.core.interfaces import Y_AXES
-from flexgantry_ros.core.machine.guideway import TRAVEL_MAX, TRAVEL_MIN, GuidewayEmulator, GuidewayParams
+from flexgantry_ros.core.machine.guideway import GuidewayEmulator, GuidewayParams
 from flexgantry_ros.core.paper import TABLE1
-from flexgantry_ros.core.parameters import param
+from flexgantry_ros.core.parameters import TRUTH, group, param
 from flexgantry_ros.core.seeds import FROM_TESTBENCH, node_seed
 from flexgantry_ros.core.timeseries import StampedSeries, grid_points_ns, seconds_to_ns
 
@@ -36,7 +36,7 @@ class BridgeTruth:
     Attributes
     ----------
     pivot_distance : float
-        Effective distance between the two joint pivots, m (> 0).
+        Effective distance between the two joint pivots, m (> 0); by default Table 1's of 1a.
     yaw_jitter_std : float
         Standard deviation of the structural yaw fluctuation at rest that the encoders do not see, rad (≥ 0):
         micro-motion of the joints and the bridge under the drives' force ripple. Independent per sample at the
@@ -45,9 +45,11 @@ class BridgeTruth:
         Laser mounting offset added to every reading, rad (the regression's p0).
     """
 
-    pivot_distance: float
-    yaw_jitter_std: float = 0.0
-    mounting_offset: float = 0.0
+    pivot_distance: float = param(TABLE1["1a"].pivot_distance, TRUTH + "effective pivot distance d_G", "m", 0.01,
+                                  10.0)
+    yaw_jitter_std: float = param(0.0, TRUTH + "structural yaw fluctuation the encoders do not see", "rad", 0.0,
+                                  1.0e-3)
+    mounting_offset: float = param(0.0, TRUTH + "laser mounting offset", "rad", -0.1, 0.1)
 
     def __post_init__(self) -> None:
         require(np.isfinite(self.pivot_distance) and self.pivot_distance > 0, "truth.pivot_distance",
@@ -84,8 +86,8 @@ class LaserParams:
         Angular resolution, rad (> 0); readings are multiples of it. Default 0.01 µrad (assumption).
     """
 
-    noise_std: float = 0.25e-6
-    resolution: float = 0.01e-6
+    noise_std: float = param(0.25e-6, "short-term noise of one reading", "rad", 0.0, 1.0e-3)
+    resolution: float = param(0.01e-6, "angular resolution", "rad", 1.0e-12, 1.0e-3)
 
     def __post_init__(self) -> None:
         require(np.isfinite(self.noise_std) and self.noise_std >= 0, "noise_std", self.noise_std,
@@ -257,17 +259,11 @@ class LaserInterferometer:
         return np.round(raw / self.params.resolution) * self.params.resolution
 
 
-_TRUTH = "EMULATED MACHINE TRUTH: "
-
-
 @dataclass(frozen=True)
 class LaserInterferometerParams:
-    """The laser_interferometer node's parameters (`flexgantry_ros.core.parameters`): the instrument, the machine
-    truth it measures, the rails' errors and the beam's interruptions.
-
-    The defaults are those of `LaserParams`, `BridgeTruth`, `GuidewayParams` and `BeamInterruptions`; `instrument`,
-    `truth`, `guideway` and `beam` build those objects (the rails span the default travel
-    ``[TRAVEL_MIN, TRAVEL_MAX]``). Building checks every combination they check.
+    """The laser_interferometer node's parameters (`flexgantry_ros.core.parameters`): the instrument
+    (`LaserParams`), the machine truth it measures (`BridgeTruth`, ``truth.*``), the rails' errors
+    (`GuidewayParams` over the default travel, ``truth.guideway.*``) and the beam's interruptions.
 
     Raises
     ------
@@ -276,46 +272,25 @@ class LaserInterferometerParams:
     """
 
     sample_period: float = param(0.1, "interval between readings", "s", 1.0e-3, 10.0)
-    noise_std: float = param(LaserParams.noise_std, "short-term noise of one reading", "rad", 0.0, 1.0e-3)
-    resolution: float = param(LaserParams.resolution, "angular resolution", "rad", 1.0e-12, 1.0e-3)
+    instrument: LaserParams = group(LaserParams)
     frame_id: str = param("laser", "frame_id of the published readings")
     seed: int = param(FROM_TESTBENCH, "seed of the noise; -1: the laser's seed of testbench_seed, as "
                                       "flexgantry-experiment gives it", "", FROM_TESTBENCH, 2**31 - 1)
     testbench_seed: int = param(0, "run seed (flexgantry-experiment --seed) that a seed of -1 is derived from", "",
                                 0, 2**31 - 1)
-    pivot_distance: float = param(TABLE1["1a"].pivot_distance, _TRUTH + "effective pivot distance d_G", "m", 0.01,
-                                  10.0, name="truth.pivot_distance")
-    yaw_jitter_std: float = param(BridgeTruth.yaw_jitter_std, _TRUTH + "structural yaw fluctuation the encoders do "
-                                  "not see", "rad", 0.0, 1.0e-3, name="truth.yaw_jitter_std")
-    mounting_offset: float = param(BridgeTruth.mounting_offset, _TRUTH + "laser mounting offset", "rad", -0.1, 0.1,
-                                   name="truth.mounting_offset")
-    parallelism_yaw: float = param(0.0, _TRUTH + "yaw at the travel's ends from the rails' limited parallelism "
-                                   "(sign drawn)", "rad", 0.0, 1.0e-2, name="truth.guideway.parallelism_yaw")
-    straightness_yaw: float = param(0.0, _TRUTH + "peak yaw from the rails' straightness", "rad", 0.0, 1.0e-2,
-                                    name="truth.guideway.straightness_yaw")
-    reversal_yaw: float = param(0.0, _TRUTH + "mean reversal between positive and negative motion", "rad", 0.0,
-                                1.0e-2, name="truth.guideway.reversal_yaw")
-    reversal_variation: float = param(GuidewayParams.reversal_variation, _TRUTH + "relative variation of the "
-                                      "reversal along the travel", "1", 0.0, 0.99,
-                                      name="truth.guideway.reversal_variation")
-    switch_distance: float = param(GuidewayParams.switch_distance, _TRUTH + "motion in the new direction after "
-                                   "which the reversal is complete", "m", 1.0e-9, 0.1,
-                                   name="truth.guideway.switch_distance")
-    bistable: bool = param(GuidewayParams.bistable, _TRUTH + "the reversal snaps at the end of the switch distance "
-                           "(links on one axis, 2a/2b) instead of changing gradually", name="truth.guideway.bistable")
-    harmonics: int = param(GuidewayParams.harmonics, _TRUTH + "harmonics of the straightness curve", "", 1, 16,
-                           name="truth.guideway.harmonics")
-    guideway_seed: int = param(0, _TRUTH + "seed of the rails' shape (the machine's, not the run's)", "", 0,
+    truth: BridgeTruth = group(BridgeTruth, "truth")
+    guideway: GuidewayParams = group(GuidewayParams, "truth.guideway")
+    guideway_seed: int = param(0, TRUTH + "seed of the rails' shape (the machine's, not the run's)", "", 0,
                                2**31 - 1, name="truth.guideway.seed")
-    beam_interruptions: str = param("", _TRUTH + "scheduled beam interruptions, no readings in them: windows "
+    beam_interruptions: str = param("", TRUTH + "scheduled beam interruptions, no readings in them: windows "
                                     "'start-end' in s of machine time, separated by commas (e.g. '12.0-13.5, 40-41')",
                                     name="truth.beam.interruptions")
-    beam_interruption_rate: float = param(BeamInterruptions.rate, _TRUTH + "random beam interruptions per second of "
+    beam_interruption_rate: float = param(BeamInterruptions.rate, TRUTH + "random beam interruptions per second of "
                                           "machine time", "1/s", 0.0, 10.0, name="truth.beam.interruption_rate")
-    beam_interruption_duration: float = param(BeamInterruptions.duration, _TRUTH + "length of each random beam "
+    beam_interruption_duration: float = param(BeamInterruptions.duration, TRUTH + "length of each random beam "
                                               "interruption", "s", 0.0, 100.0,
                                               name="truth.beam.interruption_duration")
-    beam_seed: int = param(BeamInterruptions.seed, _TRUTH + "seed of the random beam interruptions", "", 0,
+    beam_seed: int = param(BeamInterruptions.seed, TRUTH + "seed of the random beam interruptions", "", 0,
                            2**31 - 1, name="truth.beam.seed")
 
     @property
@@ -326,23 +301,7 @@ class LaserInterferometerParams:
     def __post_init__(self) -> None:
         require(bool(np.isfinite(self.sample_period) and self.sample_period > 0), "sample_period",
                  self.sample_period, "an interval > 0 s")
-        self.instrument()
-        self.truth()
-        self.guideway()
         self.beam()
-
-    def instrument(self) -> LaserParams:
-        """The instrument's noise and resolution."""
-        return LaserParams(noise_std=self.noise_std, resolution=self.resolution)
-
-    def truth(self) -> BridgeTruth:
-        """The bridge's truth the laser measures."""
-        return BridgeTruth(self.pivot_distance, self.yaw_jitter_std, self.mounting_offset)
-
-    def guideway(self) -> GuidewayParams:
-        """The rails' errors over the default travel (all magnitudes zero: perfect rails)."""
-        return GuidewayParams(self.parallelism_yaw, self.straightness_yaw, self.reversal_yaw, self.reversal_variation,
-                              self.switch_distance, self.bistable, self.harmonics, TRAVEL_MIN, TRAVEL_MAX)
 
     def beam(self) -> BeamInterruptions:
         """The beam's interruptions (`BeamInterruptions.parse` of ``truth.beam.interruptions``)."""
@@ -353,8 +312,8 @@ class LaserInterferometerParams:
 def laser_from_parameters(params: LaserInterferometerParams) -> LaserInterferometer:
     """The laser_interferometer node's measurement model: noise from ``params.noise_seed``, the rails' shape from
     ``params.guideway_seed``."""
-    return LaserInterferometer(params.instrument(), params.truth(), np.random.default_rng(params.noise_seed),
-                               params.guideway(), np.random.default_rng(params.guideway_seed), params.beam())
+    return LaserInterferometer(params.instrument, params.truth, np.random.default_rng(params.noise_seed),
+                               params.guideway, np.random.default_rng(params.guideway_seed), params.beam())
 
 
 

@@ -432,7 +432,7 @@ def simulate_pivot_experiment(
     return SimulationResult(
         fit=result.fit,
         samples=run.samples,
-        truth_pivot_distance=laser.params.pivot_distance,
+        truth_pivot_distance=laser.params.truth.pivot_distance,
         configuration=params.configuration,
         seed=seed,
         source_seeds=MappingProxyType(seeds),

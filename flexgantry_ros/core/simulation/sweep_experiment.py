@@ -157,7 +157,8 @@ def simulate_sweep_experiment(
     drives = y_drive_parameters(emulated, seeds)
     laser_p = laser_parameters(emulated, seeds["laser"])
     # The same machine without noise and jitter: the yaw the calibration should find.
-    quiet_p = replace(laser_p, noise_std=0.0, yaw_jitter_std=0.0, resolution=1e-15)
+    quiet_p = replace(laser_p, instrument=replace(laser_p.instrument, noise_std=0.0, resolution=1e-15),
+                      truth=replace(laser_p.truth, yaw_jitter_std=0.0))
     # The calibration as the suite starts it for Section 5.2: with the identified p1 as its parameter.
     params = dataclasses.replace(
         from_values(CalibrationParams, node_parameters(design, CALIBRATION_NODE), CALIBRATION_NODE), p1=p1,
@@ -182,7 +183,7 @@ def simulate_sweep_experiment(
         steps.append((setpoint_end_ns + generator.grid_ns, table))
         gantry = simulate_gantry(publisher, drives, until_ns)
         readings = LaserEmulator(laser_p, 0, ground_truth(gantry.records)).catch_up(until_ns)
-        clean = laser_from_parameters(quiet_p).measure(*readings.true_positions) - laser_p.mounting_offset
+        clean = laser_from_parameters(quiet_p).measure(*readings.true_positions) - laser_p.truth.mounting_offset
         calibration, progress = calibrate(params, gantry.events, gantry.records, readings.kept_ns, readings.yaw)
         return gantry, progress, calibration.selector, dict(zip(readings.stamps_ns.tolist(), clean.tolist(),
                                                                 strict=True)), readings
