@@ -21,18 +21,18 @@ S = 1_000_000_000
 
 
 def test_scheduled_windows_are_half_open_and_parsed_from_their_text() -> None:
-    beam = BeamInterruptions.parse(" 1.0-1.5, 3-4 ")
+    beam = BeamInterruptions(" 1.0-1.5, 3-4 ")
     assert beam.windows == ((1.0, 1.5), (3.0, 4.0))
     t = np.array([0.9, 1.0, 1.4, 1.5, 2.0, 3.0, 3.99, 4.0]) * S
     assert beam.blocked(t.astype(np.int64)).tolist() == [False, True, True, False, False, True, True, False]
-    assert BeamInterruptions.parse("").none
+    assert BeamInterruptions("").none
 
 
 @pytest.mark.fault("arguments")
 @pytest.mark.parametrize("text", ["1-", "a-b", "2", "3-1", "-1-2"])
 def test_a_malformed_window_is_refused_with_the_expected_form(text: str) -> None:
     with pytest.raises(ConfigurationError, match="truth.beam.interruptions"):
-        BeamInterruptions.parse(text)
+        BeamInterruptions(text)
 
 
 def test_random_interruptions_are_seeded_independent_of_how_stamps_are_asked_and_of_the_stated_share() -> None:

@@ -85,7 +85,7 @@ def test_a_connected_drive_is_waited_for_and_one_gone_before_delivering_is_not()
 
 
 def test_no_readings_in_a_beam_interruption_and_the_rest_as_without_it() -> None:
-    interrupted = dataclasses.replace(PARAMS, beam_interruptions="0.35-0.75")
+    interrupted = dataclasses.replace(PARAMS, beam=BeamInterruptions("0.35-0.75"))
     truth_ns = np.arange(0, 1001 * MS, 100 * MS, dtype=np.int64)
     outputs = []
     for params in (PARAMS, interrupted):
@@ -115,7 +115,7 @@ def test_the_parameters_are_the_nodes_with_the_core_objects_defaults() -> None:
     assert p.instrument == LaserParams()
     assert p.truth == BridgeTruth(values["truth.pivot_distance"])
     assert p.guideway == GuidewayParams(0.0, 0.0, 0.0)
-    assert p.beam() == BeamInterruptions()
+    assert p.beam == BeamInterruptions()
 
 
 @pytest.mark.parametrize(("values", "says"), [

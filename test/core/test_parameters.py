@@ -182,7 +182,6 @@ PARAMETER_CLASSES = [cls for cls in CORE_DATACLASSES if is_parameter_class(cls)]
 #: components not yet declaring their parameters on their domain objects (issue 21). A component converted
 #: removes its entries; an entry that no longer restates anything fails the test, so the list stays exact.
 KNOWN_RESTATED = {
-    ("BeamInterruptions", "rate"),
     ("CorrectionTable", "travel_max"), ("CorrectionTable", "travel_min"),
     ("SweepParams", "dwell"), ("SweepParams", "grid"), ("SweepParams", "repetitions"),
     ("SweepParams", "start_delay"), ("SweepParams", "travel_max"), ("SweepParams", "travel_min"),
@@ -193,7 +192,7 @@ KNOWN_RESTATED = {
     ("StepProfileParams", "x_rel_max"), ("StepProfileParams", "x_rel_step"),
     ("SweepParams", "count"), ("SweepParams", "interval"), ("SweepParams", "irregularity"),
     ("SweepParams", "overrun"), ("SweepParams", "overrun_dwell"), ("SweepParams", "start"), ("SweepParams", "x_rel"),
-    ("BeamInterruptions", "duration"), ("BeamInterruptions", "seed"), ("Link", "monolithic"),
+    ("Link", "monolithic"),
     ("ExportOptions", "resolution"), ("ExportOptions", "unit"),
     ("ClockOptions", "end_time"), ("ClockOptions", "rate"), ("Recording", "storage"),
     ("PhaseEvent", "profile"), ("Provenance", "configuration"), ("Joint", "name"), ("Link", "name"),

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -107,20 +108,29 @@ class BeamInterruptions:
 
     Attributes
     ----------
-    windows : tuple of (float, float)
-        Scheduled interruptions as [start, end) in s of machine time.
+    interruptions : str
+        Scheduled interruptions written ``"12.0-13.5, 40-41"``: windows [start, end) in s of machine time (empty:
+        none); `windows` holds them as numbers.
     rate : float
         Random interruptions per second of machine time (≥ 0), starting at uniformly drawn instants.
     duration : float
         Length of each random interruption, s (0 ≤ duration ≤ 100).
     seed : int
         Seed of the random interruptions (the machine's, apart from the noise's).
+
+    Raises
+    ------
+    ConfigurationError
+        ``interruptions`` is not a comma-separated list of ``start-end`` pairs of numbers, or a value is invalid.
     """
 
-    windows: tuple[tuple[float, float], ...] = ()
-    rate: float = 0.0
-    duration: float = 0.0
-    seed: int = 0
+    interruptions: str = param("", TRUTH + "scheduled beam interruptions, no readings in them: windows 'start-end' "
+                               "in s of machine time, separated by commas (e.g. '12.0-13.5, 40-41')")
+    rate: float = param(0.0, TRUTH + "random beam interruptions per second of machine time", "1/s", 0.0, 10.0,
+                        name="truth.beam.interruption_rate")
+    duration: float = param(0.0, TRUTH + "length of each random beam interruption", "s", 0.0, 100.0,
+                            name="truth.beam.interruption_duration")
+    seed: int = param(0, TRUTH + "seed of the random beam interruptions", "", 0, 2**31 - 1)
 
     def __post_init__(self) -> None:
         for start, end in self.windows:
@@ -131,17 +141,11 @@ class BeamInterruptions:
         require(bool(np.isfinite(self.duration) and 0 <= self.duration <= _BLOCK_NS / 1e9),
                  "truth.beam.interruption_duration", self.duration, "a duration in [0, 100] s")
 
-    @classmethod
-    def parse(cls, text: str, rate: float = 0.0, duration: float = 0.0, seed: int = 0) -> BeamInterruptions:
-        """From scheduled windows written ``"12.0-13.5, 40-41"`` (s; empty: none) and the random ones' figures.
-
-        Raises
-        ------
-        ConfigurationError
-            The text is not a comma-separated list of ``start-end`` pairs of numbers, or a value is invalid.
-        """
+    @cached_property
+    def windows(self) -> tuple[tuple[float, float], ...]:
+        """The scheduled interruptions as [start, end) in s of machine time."""
         windows = []
-        for item in (part.strip() for part in text.split(",")):
+        for item in (part.strip() for part in self.interruptions.split(",")):
             if not item:
                 continue
             start, sep, end = item.partition("-")
@@ -150,10 +154,10 @@ class BeamInterruptions:
                     raise ValueError(item)
                 windows.append((float(start), float(end)))
             except ValueError:
-                raise ConfigurationError(f"truth.beam.interruptions = {text!r} is invalid: expected windows "
-                                         f"'start-end' in s separated by commas, e.g. '12.0-13.5, 40-41'; got "
-                                         f"{item!r}") from None
-        return cls(tuple(windows), rate, duration, seed)
+                raise ConfigurationError(f"truth.beam.interruptions = {self.interruptions!r} is invalid: expected "
+                                         f"windows 'start-end' in s separated by commas, e.g. '12.0-13.5, 40-41'; "
+                                         f"got {item!r}") from None
+        return tuple(windows)
 
     @property
     def none(self) -> bool:
@@ -263,7 +267,8 @@ class LaserInterferometer:
 class LaserInterferometerParams:
     """The laser_interferometer node's parameters (`flexgantry_ros.core.parameters`): the instrument
     (`LaserParams`), the machine truth it measures (`BridgeTruth`, ``truth.*``), the rails' errors
-    (`GuidewayParams` over the default travel, ``truth.guideway.*``) and the beam's interruptions.
+    (`GuidewayParams` over the default travel, ``truth.guideway.*``) and the beam's interruptions
+    (`BeamInterruptions`, ``truth.beam.*``).
 
     Raises
     ------
@@ -282,16 +287,7 @@ class LaserInterferometerParams:
     guideway: GuidewayParams = group(GuidewayParams, "truth.guideway")
     guideway_seed: int = param(0, TRUTH + "seed of the rails' shape (the machine's, not the run's)", "", 0,
                                2**31 - 1, name="truth.guideway.seed")
-    beam_interruptions: str = param("", TRUTH + "scheduled beam interruptions, no readings in them: windows "
-                                    "'start-end' in s of machine time, separated by commas (e.g. '12.0-13.5, 40-41')",
-                                    name="truth.beam.interruptions")
-    beam_interruption_rate: float = param(BeamInterruptions.rate, TRUTH + "random beam interruptions per second of "
-                                          "machine time", "1/s", 0.0, 10.0, name="truth.beam.interruption_rate")
-    beam_interruption_duration: float = param(BeamInterruptions.duration, TRUTH + "length of each random beam "
-                                              "interruption", "s", 0.0, 100.0,
-                                              name="truth.beam.interruption_duration")
-    beam_seed: int = param(BeamInterruptions.seed, TRUTH + "seed of the random beam interruptions", "", 0,
-                           2**31 - 1, name="truth.beam.seed")
+    beam: BeamInterruptions = group(BeamInterruptions, "truth.beam")
 
     @property
     def noise_seed(self) -> int:
@@ -301,19 +297,13 @@ class LaserInterferometerParams:
     def __post_init__(self) -> None:
         require(bool(np.isfinite(self.sample_period) and self.sample_period > 0), "sample_period",
                  self.sample_period, "an interval > 0 s")
-        self.beam()
-
-    def beam(self) -> BeamInterruptions:
-        """The beam's interruptions (`BeamInterruptions.parse` of ``truth.beam.interruptions``)."""
-        return BeamInterruptions.parse(self.beam_interruptions, self.beam_interruption_rate,
-                                       self.beam_interruption_duration, self.beam_seed)
 
 
 def laser_from_parameters(params: LaserInterferometerParams) -> LaserInterferometer:
     """The laser_interferometer node's measurement model: noise from ``params.noise_seed``, the rails' shape from
     ``params.guideway_seed``."""
     return LaserInterferometer(params.instrument, params.truth, np.random.default_rng(params.noise_seed),
-                               params.guideway, np.random.default_rng(params.guideway_seed), params.beam())
+                               params.guideway, np.random.default_rng(params.guideway_seed), params.beam)
 
 
 
