@@ -33,7 +33,7 @@ restating them: the group's fields are parameters of the node, named ``<prefix>.
         encoder: EncoderParams = group(EncoderParams, "encoder")
 
 A component that serves several axes declares its parameters once and `per_axis` maps them over the axes (as
-generate_parameter_library's ``__map_`` does): the field holds ``{key: group}``, the parameters are named
+generate_parameter_library's ``__map_`` does): the field holds a read-only ``{key: group}``, the parameters are named
 ``<prefix>.<key>.<field>`` (``<key>.<field>`` for an empty prefix), and ``{key}`` and ``{KEY}`` (upper case) in a
 string default or a description stand for the key::
 
@@ -43,7 +43,7 @@ string default or a description stand for the key::
 
     @dataclass(frozen=True)
     class BridgeParams:
-        axes: dict[str, AxisSymbols] = per_axis(AxisSymbols, ("y1", "y2", "x3"))
+        axes: Mapping[str, AxisSymbols] = per_axis(AxisSymbols, ("y1", "y2", "x3"))
         # p.axes["y2"].position == "GVL.fY2Position"
 
 A field declared with `fixed` is not a parameter: it keeps its default when the object is built from values.
@@ -55,6 +55,7 @@ import dataclasses
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any, TypeVar, cast, get_args
 
 from flexgantry_ros.core.errors import ConfigurationError
@@ -138,7 +139,7 @@ def group(cls: type[T], prefix: str = "") -> Any:
 
 
 def per_axis(cls: type[T], keys: tuple[str, ...], prefix: str = "") -> Any:
-    """A dataclass field holding ``{key: cls}`` for each of ``keys`` in order, whose parameters are named
+    """A dataclass field holding a read-only ``{key: cls}`` for each of ``keys`` in order, whose parameters are named
     ``<prefix>.<key>.<field>`` (``<key>.<field>`` for an empty prefix); ``{key}`` and ``{KEY}`` in ``cls``'s string
     defaults and descriptions become the key and its upper case. Its default holds each key's defaults."""
     if not keys or len(set(keys)) != len(keys) or not all(_KEY.fullmatch(key) for key in keys):
@@ -146,8 +147,8 @@ def per_axis(cls: type[T], keys: tuple[str, ...], prefix: str = "") -> Any:
     for key in keys:
         _leaves(cls, key, key)  # a map of a class that is not a parameter dataclass fails at the declaration
 
-    def default() -> dict[str, T]:
-        return {key: cast("T", _build(cls, _members(cls, key, key), {}, "")) for key in keys}
+    def default() -> Mapping[str, T]:
+        return MappingProxyType({key: cast("T", _build(cls, _members(cls, key, key), {}, "")) for key in keys})
 
     return field(default_factory=default, metadata={_MAP: (cls, tuple(keys), prefix)})
 
@@ -217,9 +218,9 @@ def _members(cls: type, prefix: str, key: str | None = None) -> tuple[_Leaf | _G
         elif _MAP in f.metadata:
             mapped: type = f.metadata[_MAP][0]
             keys, inner = f.metadata[_MAP][1:]
-            if f.type != f"dict[str, {mapped.__name__}]" and get_args(f.type) != (str, mapped):
+            if f.type != f"Mapping[str, {mapped.__name__}]" and get_args(f.type) != (str, mapped):
                 raise TypeError(f"{cls.__name__}.{f.name} is annotated {f.type!r} but maps {mapped.__name__}: "
-                                f"expected dict[str, {mapped.__name__}]")
+                                f"expected Mapping[str, {mapped.__name__}]")
             out.append(_Map(f.name, mapped, tuple(
                 (k, _members(mapped, _join(_join(prefix, inner), k), k)) for k in keys)))
         elif not f.metadata.get(_FIXED):
@@ -313,7 +314,8 @@ def _build(cls: type, members: tuple[_Leaf | _Group | _Map, ...], values: Mappin
             kwargs[member.field_name] = _build(member.cls, member.members, values, where)
             continue
         if isinstance(member, _Map):
-            kwargs[member.field_name] = {k: _build(member.cls, keyed, values, where) for k, keyed in member.keyed}
+            kwargs[member.field_name] = MappingProxyType(
+                {k: _build(member.cls, keyed, values, where) for k, keyed in member.keyed})
             continue
         spec = member.spec
         value = values.get(spec.name, spec.default)
@@ -331,7 +333,7 @@ def to_values(obj: Any) -> dict[str, Any]:
     for leaf in _leaves(type(obj), ""):
         value = obj
         for name in leaf.path:
-            value = value[name] if isinstance(value, dict) else getattr(value, name)
+            value = value[name] if isinstance(value, Mapping) else getattr(value, name)
         out[leaf.spec.name] = value
     return out
 

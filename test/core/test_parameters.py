@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import pkgutil
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -281,7 +282,7 @@ class Symbols:
 @dataclass(frozen=True)
 class Bridge:
     cycle_time: float = param(0.01, "interval of the reads", "s", 1.0e-3, 10.0)
-    axes: dict[str, Symbols] = per_axis(Symbols, ("y1", "y2", "x3"))
+    axes: Mapping[str, Symbols] = per_axis(Symbols, ("y1", "y2", "x3"))
 
 
 def test_a_map_declares_a_group_once_for_each_key_with_the_key_in_its_names_defaults_and_descriptions() -> None:
@@ -294,6 +295,8 @@ def test_a_map_declares_a_group_once_for_each_key_with_the_key_in_its_names_defa
     assert spec["x3.scale"].description == "factor of x3" and spec["x3.scale"].low == 1.0e-9
     p = from_values(Bridge, {"y2.position": "MAIN.fPos", "x3.limits.following_error_limit": 0.5, "y1.scale": 2.0})
     assert list(p.axes) == ["y1", "y2", "x3"]
+    with pytest.raises(TypeError):
+        p.axes["y1"] = Symbols()  # type: ignore[index]  # a frozen snapshot: the map is read-only too
     assert p.axes["y2"] == Symbols(position="MAIN.fPos")
     assert p.axes["y1"] == Symbols(position="GVL_Flexgantry.fY1Position", scale=2.0)
     assert p.axes["x3"].limits == Limits(following_error_limit=0.5)
@@ -308,7 +311,7 @@ def test_a_map_declares_a_group_once_for_each_key_with_the_key_in_its_names_defa
 def test_a_map_with_a_prefix_and_a_map_that_is_refused() -> None:
     @dataclass(frozen=True)
     class Prefixed:
-        axes: dict[str, Limits] = per_axis(Limits, ("y1", "y2"), "axes")
+        axes: Mapping[str, Limits] = per_axis(Limits, ("y1", "y2"), "axes")
 
     assert [s.name for s in specs(Prefixed)] == ["axes.y1.following_error_limit", "axes.y2.following_error_limit"]
     for keys in [(), ("y1", "y1"), ("y1", "a.b"), ("",)]:
@@ -328,7 +331,7 @@ def test_a_map_with_a_prefix_and_a_map_that_is_refused() -> None:
 
     @dataclass(frozen=True)
     class Clash:
-        axes: dict[str, Named] = per_axis(Named, ("y1", "y2"))
+        axes: Mapping[str, Named] = per_axis(Named, ("y1", "y2"))
 
     with pytest.raises(TypeError, match="'resolution' twice"):
         specs(Clash)
@@ -347,7 +350,7 @@ def test_a_map_gives_the_twincat_bridges_per_axis_names_and_defaults() -> None:
 
     @dataclass(frozen=True)
     class Mapped:
-        axes: dict[str, Read] = per_axis(Read, GANTRY_JOINTS)
+        axes: Mapping[str, Read] = per_axis(Read, GANTRY_JOINTS)
 
     bridge = {s.name: s.default for s in specs(TwinCatBridgeParams)}
     assert {name: bridge[name] for name in defaults(Mapped)} == defaults(Mapped)
