@@ -44,7 +44,7 @@ from flexgantry_ros.core.machine.encoder import EncoderParams, LinearEncoder
 from flexgantry_ros.core.machine.joints import SPRING_STEEL_ALLOWABLE_STRESS, bridge_yaw_stiffness, max_x_rel
 from flexgantry_ros.core.machine.protection import DriveProtection, ProtectionParams, Trip
 from flexgantry_ros.core.paper import TABLE1
-from flexgantry_ros.core.parameters import group, param
+from flexgantry_ros.core.parameters import TRUTH, group, param
 from flexgantry_ros.core.seeds import FROM_TESTBENCH, node_seed
 from flexgantry_ros.core.timeseries import StampedSeries, grid_points_ns, seconds_to_ns
 
@@ -92,7 +92,7 @@ class DriveEmulatorParams:
                               0.0, 1000.0)
     servo: ServoParams = group(ServoParams)
     encoder: EncoderParams = group(EncoderParams, "encoder")
-    pivot_distance: float = param(TABLE1["1a"].pivot_distance, "EMULATED MACHINE TRUTH: effective pivot distance "
+    pivot_distance: float = param(TABLE1["1a"].pivot_distance, TRUTH + "effective pivot distance "
                                   "d_G (mass share, joint spring)", "m", 0.01, 10.0, name="truth.pivot_distance")
     protection: ProtectionParams = group(ProtectionParams)
     joints_allowable_stress: float = param(SPRING_STEEL_ALLOWABLE_STRESS, "Y axes: allowable stress of the "

@@ -28,7 +28,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from flexgantry_ros.core.errors import ConfigurationError
-from flexgantry_ros.core.parameters import fixed, param
+from flexgantry_ros.core.machine.guideway import TRAVEL_MAX, TRAVEL_MIN
+from flexgantry_ros.core.parameters import TRUTH, fixed, param
 
 # The scaling bound is evaluated on this grid and widened by half a grid step times the next derivative's bound,
 # which makes it rigorous between the grid points while staying within a fraction of a percent of the true extremum.
@@ -58,11 +59,11 @@ class EncoderParams:
     """
 
     resolution: float = param(1.0e-9, "encoder resolution", "m", 1.0e-12, 1.0e-3)
-    travel_min: float = param(-0.35, "start of the scale", "m", -10.0, 10.0)
-    travel_max: float = param(0.35, "end of the scale", "m", -10.0, 10.0)
-    accuracy: float = param(5.0e-6, "EMULATED MACHINE TRUTH: bound of the scale's error", "m", 0.0, 1.0e-3,
+    travel_min: float = param(TRAVEL_MIN, "start of the scale", "m", -10.0, 10.0)
+    travel_max: float = param(TRAVEL_MAX, "end of the scale", "m", -10.0, 10.0)
+    accuracy: float = param(5.0e-6, TRUTH + "bound of the scale's error", "m", 0.0, 1.0e-3,
                             name="truth.encoder_accuracy")
-    max_error_slope: float = param(5.0e-6, "EMULATED MACHINE TRUTH: bound of the error's slope", "m/m", 0.0, 1.0e-2,
+    max_error_slope: float = param(5.0e-6, TRUTH + "bound of the error's slope", "m/m", 0.0, 1.0e-2,
                                    name="truth.encoder_max_error_slope")
     harmonics: int = fixed(3)
 
