@@ -22,7 +22,8 @@ from flexgantry_ros.core.machine.laser import (
 from flexgantry_ros.core.parameters import defaults, from_values, specs
 
 MS = 1_000_000
-PARAMS = LaserInterferometerParams(yaw_jitter_std=0.3e-6, mounting_offset=2e-5, straightness_yaw=5e-6, seed=4)
+PARAMS = LaserInterferometerParams(truth=BridgeTruth(yaw_jitter_std=0.3e-6, mounting_offset=2e-5),
+                                   guideway=GuidewayParams(straightness_yaw=5e-6), seed=4)
 
 
 def truth(stamps_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -84,7 +85,7 @@ def test_a_connected_drive_is_waited_for_and_one_gone_before_delivering_is_not()
 
 
 def test_no_readings_in_a_beam_interruption_and_the_rest_as_without_it() -> None:
-    interrupted = dataclasses.replace(PARAMS, beam_interruptions="0.35-0.75")
+    interrupted = dataclasses.replace(PARAMS, beam=BeamInterruptions("0.35-0.75"))
     truth_ns = np.arange(0, 1001 * MS, 100 * MS, dtype=np.int64)
     outputs = []
     for params in (PARAMS, interrupted):
@@ -111,10 +112,10 @@ def test_the_parameters_are_the_nodes_with_the_core_objects_defaults() -> None:
             "truth.beam.seed"} <= set(names)
     values = defaults(LaserInterferometerParams)
     p = LaserInterferometerParams()
-    assert p.instrument() == LaserParams()
-    assert p.truth() == BridgeTruth(values["truth.pivot_distance"])
-    assert p.guideway() == GuidewayParams(0.0, 0.0, 0.0)
-    assert p.beam() == BeamInterruptions()
+    assert p.instrument == LaserParams()
+    assert p.truth == BridgeTruth(values["truth.pivot_distance"])
+    assert p.guideway == GuidewayParams(0.0, 0.0, 0.0)
+    assert p.beam == BeamInterruptions()
 
 
 @pytest.mark.parametrize(("values", "says"), [

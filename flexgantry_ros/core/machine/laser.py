@@ -16,15 +16,16 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from flexgantry_ros.core.errors import ConfigurationError, require
 from flexgantry_ros.core.interfaces import Y_AXES
-from flexgantry_ros.core.machine.guideway import TRAVEL_MAX, TRAVEL_MIN, GuidewayEmulator, GuidewayParams
+from flexgantry_ros.core.machine.guideway import GuidewayEmulator, GuidewayParams
 from flexgantry_ros.core.paper import TABLE1
-from flexgantry_ros.core.parameters import param
+from flexgantry_ros.core.parameters import TRUTH, group, param
 from flexgantry_ros.core.seeds import FROM_TESTBENCH, node_seed
 from flexgantry_ros.core.timeseries import StampedSeries, grid_points_ns, seconds_to_ns
 
@@ -36,7 +37,7 @@ class BridgeTruth:
     Attributes
     ----------
     pivot_distance : float
-        Effective distance between the two joint pivots, m (> 0).
+        Effective distance between the two joint pivots, m (> 0); by default Table 1's of 1a.
     yaw_jitter_std : float
         Standard deviation of the structural yaw fluctuation at rest that the encoders do not see, rad (≥ 0):
         micro-motion of the joints and the bridge under the drives' force ripple. Independent per sample at the
@@ -45,9 +46,11 @@ class BridgeTruth:
         Laser mounting offset added to every reading, rad (the regression's p0).
     """
 
-    pivot_distance: float
-    yaw_jitter_std: float = 0.0
-    mounting_offset: float = 0.0
+    pivot_distance: float = param(TABLE1["1a"].pivot_distance, TRUTH + "effective pivot distance d_G", "m", 0.01,
+                                  10.0)
+    yaw_jitter_std: float = param(0.0, TRUTH + "structural yaw fluctuation the encoders do not see", "rad", 0.0,
+                                  1.0e-3)
+    mounting_offset: float = param(0.0, TRUTH + "laser mounting offset", "rad", -0.1, 0.1)
 
     def __post_init__(self) -> None:
         require(np.isfinite(self.pivot_distance) and self.pivot_distance > 0, "truth.pivot_distance",
@@ -84,8 +87,8 @@ class LaserParams:
         Angular resolution, rad (> 0); readings are multiples of it. Default 0.01 µrad (assumption).
     """
 
-    noise_std: float = 0.25e-6
-    resolution: float = 0.01e-6
+    noise_std: float = param(0.25e-6, "short-term noise of one reading", "rad", 0.0, 1.0e-3)
+    resolution: float = param(0.01e-6, "angular resolution", "rad", 1.0e-12, 1.0e-3)
 
     def __post_init__(self) -> None:
         require(np.isfinite(self.noise_std) and self.noise_std >= 0, "noise_std", self.noise_std,
@@ -105,20 +108,29 @@ class BeamInterruptions:
 
     Attributes
     ----------
-    windows : tuple of (float, float)
-        Scheduled interruptions as [start, end) in s of machine time.
+    interruptions : str
+        Scheduled interruptions written ``"12.0-13.5, 40-41"``: windows [start, end) in s of machine time (empty:
+        none); `windows` holds them as numbers.
     rate : float
         Random interruptions per second of machine time (≥ 0), starting at uniformly drawn instants.
     duration : float
         Length of each random interruption, s (0 ≤ duration ≤ 100).
     seed : int
         Seed of the random interruptions (the machine's, apart from the noise's).
+
+    Raises
+    ------
+    ConfigurationError
+        ``interruptions`` is not a comma-separated list of ``start-end`` pairs of numbers, or a value is invalid.
     """
 
-    windows: tuple[tuple[float, float], ...] = ()
-    rate: float = 0.0
-    duration: float = 0.0
-    seed: int = 0
+    interruptions: str = param("", TRUTH + "scheduled beam interruptions, no readings in them: windows 'start-end' "
+                               "in s of machine time, separated by commas (e.g. '12.0-13.5, 40-41')")
+    rate: float = param(0.0, TRUTH + "random beam interruptions per second of machine time", "1/s", 0.0, 10.0,
+                        name="truth.beam.interruption_rate")
+    duration: float = param(0.0, TRUTH + "length of each random beam interruption", "s", 0.0, 100.0,
+                            name="truth.beam.interruption_duration")
+    seed: int = param(0, TRUTH + "seed of the random beam interruptions", "", 0, 2**31 - 1)
 
     def __post_init__(self) -> None:
         for start, end in self.windows:
@@ -129,17 +141,11 @@ class BeamInterruptions:
         require(bool(np.isfinite(self.duration) and 0 <= self.duration <= _BLOCK_NS / 1e9),
                  "truth.beam.interruption_duration", self.duration, "a duration in [0, 100] s")
 
-    @classmethod
-    def parse(cls, text: str, rate: float = 0.0, duration: float = 0.0, seed: int = 0) -> BeamInterruptions:
-        """From scheduled windows written ``"12.0-13.5, 40-41"`` (s; empty: none) and the random ones' figures.
-
-        Raises
-        ------
-        ConfigurationError
-            The text is not a comma-separated list of ``start-end`` pairs of numbers, or a value is invalid.
-        """
+    @cached_property
+    def windows(self) -> tuple[tuple[float, float], ...]:
+        """The scheduled interruptions as [start, end) in s of machine time."""
         windows = []
-        for item in (part.strip() for part in text.split(",")):
+        for item in (part.strip() for part in self.interruptions.split(",")):
             if not item:
                 continue
             start, sep, end = item.partition("-")
@@ -148,10 +154,10 @@ class BeamInterruptions:
                     raise ValueError(item)
                 windows.append((float(start), float(end)))
             except ValueError:
-                raise ConfigurationError(f"truth.beam.interruptions = {text!r} is invalid: expected windows "
-                                         f"'start-end' in s separated by commas, e.g. '12.0-13.5, 40-41'; got "
-                                         f"{item!r}") from None
-        return cls(tuple(windows), rate, duration, seed)
+                raise ConfigurationError(f"truth.beam.interruptions = {self.interruptions!r} is invalid: expected "
+                                         f"windows 'start-end' in s separated by commas, e.g. '12.0-13.5, 40-41'; "
+                                         f"got {item!r}") from None
+        return tuple(windows)
 
     @property
     def none(self) -> bool:
@@ -257,17 +263,12 @@ class LaserInterferometer:
         return np.round(raw / self.params.resolution) * self.params.resolution
 
 
-_TRUTH = "EMULATED MACHINE TRUTH: "
-
-
 @dataclass(frozen=True)
 class LaserInterferometerParams:
-    """The laser_interferometer node's parameters (`flexgantry_ros.core.parameters`): the instrument, the machine
-    truth it measures, the rails' errors and the beam's interruptions.
-
-    The defaults are those of `LaserParams`, `BridgeTruth`, `GuidewayParams` and `BeamInterruptions`; `instrument`,
-    `truth`, `guideway` and `beam` build those objects (the rails span the default travel
-    ``[TRAVEL_MIN, TRAVEL_MAX]``). Building checks every combination they check.
+    """The laser_interferometer node's parameters (`flexgantry_ros.core.parameters`): the instrument
+    (`LaserParams`), the machine truth it measures (`BridgeTruth`, ``truth.*``), the rails' errors
+    (`GuidewayParams` over the default travel, ``truth.guideway.*``) and the beam's interruptions
+    (`BeamInterruptions`, ``truth.beam.*``).
 
     Raises
     ------
@@ -276,47 +277,17 @@ class LaserInterferometerParams:
     """
 
     sample_period: float = param(0.1, "interval between readings", "s", 1.0e-3, 10.0)
-    noise_std: float = param(LaserParams.noise_std, "short-term noise of one reading", "rad", 0.0, 1.0e-3)
-    resolution: float = param(LaserParams.resolution, "angular resolution", "rad", 1.0e-12, 1.0e-3)
+    instrument: LaserParams = group(LaserParams)
     frame_id: str = param("laser", "frame_id of the published readings")
     seed: int = param(FROM_TESTBENCH, "seed of the noise; -1: the laser's seed of testbench_seed, as "
                                       "flexgantry-experiment gives it", "", FROM_TESTBENCH, 2**31 - 1)
     testbench_seed: int = param(0, "run seed (flexgantry-experiment --seed) that a seed of -1 is derived from", "",
                                 0, 2**31 - 1)
-    pivot_distance: float = param(TABLE1["1a"].pivot_distance, _TRUTH + "effective pivot distance d_G", "m", 0.01,
-                                  10.0, name="truth.pivot_distance")
-    yaw_jitter_std: float = param(BridgeTruth.yaw_jitter_std, _TRUTH + "structural yaw fluctuation the encoders do "
-                                  "not see", "rad", 0.0, 1.0e-3, name="truth.yaw_jitter_std")
-    mounting_offset: float = param(BridgeTruth.mounting_offset, _TRUTH + "laser mounting offset", "rad", -0.1, 0.1,
-                                   name="truth.mounting_offset")
-    parallelism_yaw: float = param(0.0, _TRUTH + "yaw at the travel's ends from the rails' limited parallelism "
-                                   "(sign drawn)", "rad", 0.0, 1.0e-2, name="truth.guideway.parallelism_yaw")
-    straightness_yaw: float = param(0.0, _TRUTH + "peak yaw from the rails' straightness", "rad", 0.0, 1.0e-2,
-                                    name="truth.guideway.straightness_yaw")
-    reversal_yaw: float = param(0.0, _TRUTH + "mean reversal between positive and negative motion", "rad", 0.0,
-                                1.0e-2, name="truth.guideway.reversal_yaw")
-    reversal_variation: float = param(GuidewayParams.reversal_variation, _TRUTH + "relative variation of the "
-                                      "reversal along the travel", "1", 0.0, 0.99,
-                                      name="truth.guideway.reversal_variation")
-    switch_distance: float = param(GuidewayParams.switch_distance, _TRUTH + "motion in the new direction after "
-                                   "which the reversal is complete", "m", 1.0e-9, 0.1,
-                                   name="truth.guideway.switch_distance")
-    bistable: bool = param(GuidewayParams.bistable, _TRUTH + "the reversal snaps at the end of the switch distance "
-                           "(links on one axis, 2a/2b) instead of changing gradually", name="truth.guideway.bistable")
-    harmonics: int = param(GuidewayParams.harmonics, _TRUTH + "harmonics of the straightness curve", "", 1, 16,
-                           name="truth.guideway.harmonics")
-    guideway_seed: int = param(0, _TRUTH + "seed of the rails' shape (the machine's, not the run's)", "", 0,
+    truth: BridgeTruth = group(BridgeTruth, "truth")
+    guideway: GuidewayParams = group(GuidewayParams, "truth.guideway")
+    guideway_seed: int = param(0, TRUTH + "seed of the rails' shape (the machine's, not the run's)", "", 0,
                                2**31 - 1, name="truth.guideway.seed")
-    beam_interruptions: str = param("", _TRUTH + "scheduled beam interruptions, no readings in them: windows "
-                                    "'start-end' in s of machine time, separated by commas (e.g. '12.0-13.5, 40-41')",
-                                    name="truth.beam.interruptions")
-    beam_interruption_rate: float = param(BeamInterruptions.rate, _TRUTH + "random beam interruptions per second of "
-                                          "machine time", "1/s", 0.0, 10.0, name="truth.beam.interruption_rate")
-    beam_interruption_duration: float = param(BeamInterruptions.duration, _TRUTH + "length of each random beam "
-                                              "interruption", "s", 0.0, 100.0,
-                                              name="truth.beam.interruption_duration")
-    beam_seed: int = param(BeamInterruptions.seed, _TRUTH + "seed of the random beam interruptions", "", 0,
-                           2**31 - 1, name="truth.beam.seed")
+    beam: BeamInterruptions = group(BeamInterruptions, "truth.beam")
 
     @property
     def noise_seed(self) -> int:
@@ -326,35 +297,13 @@ class LaserInterferometerParams:
     def __post_init__(self) -> None:
         require(bool(np.isfinite(self.sample_period) and self.sample_period > 0), "sample_period",
                  self.sample_period, "an interval > 0 s")
-        self.instrument()
-        self.truth()
-        self.guideway()
-        self.beam()
-
-    def instrument(self) -> LaserParams:
-        """The instrument's noise and resolution."""
-        return LaserParams(noise_std=self.noise_std, resolution=self.resolution)
-
-    def truth(self) -> BridgeTruth:
-        """The bridge's truth the laser measures."""
-        return BridgeTruth(self.pivot_distance, self.yaw_jitter_std, self.mounting_offset)
-
-    def guideway(self) -> GuidewayParams:
-        """The rails' errors over the default travel (all magnitudes zero: perfect rails)."""
-        return GuidewayParams(self.parallelism_yaw, self.straightness_yaw, self.reversal_yaw, self.reversal_variation,
-                              self.switch_distance, self.bistable, self.harmonics, TRAVEL_MIN, TRAVEL_MAX)
-
-    def beam(self) -> BeamInterruptions:
-        """The beam's interruptions (`BeamInterruptions.parse` of ``truth.beam.interruptions``)."""
-        return BeamInterruptions.parse(self.beam_interruptions, self.beam_interruption_rate,
-                                       self.beam_interruption_duration, self.beam_seed)
 
 
 def laser_from_parameters(params: LaserInterferometerParams) -> LaserInterferometer:
     """The laser_interferometer node's measurement model: noise from ``params.noise_seed``, the rails' shape from
     ``params.guideway_seed``."""
-    return LaserInterferometer(params.instrument(), params.truth(), np.random.default_rng(params.noise_seed),
-                               params.guideway(), np.random.default_rng(params.guideway_seed), params.beam())
+    return LaserInterferometer(params.instrument, params.truth, np.random.default_rng(params.noise_seed),
+                               params.guideway, np.random.default_rng(params.guideway_seed), params.beam)
 
 
 
