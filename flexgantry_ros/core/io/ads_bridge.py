@@ -58,7 +58,7 @@ from flexgantry_ros.core.errors import ConfigurationError
 from flexgantry_ros.core.interfaces import GANTRY_JOINTS, Y_AXES
 from flexgantry_ros.core.machine.correction import Correction, DirectionalCorrection
 from flexgantry_ros.core.machine.table_check import check_correction
-from flexgantry_ros.core.parameters import param
+from flexgantry_ros.core.parameters import param, per_axis
 from flexgantry_ros.core.timeseries import NS_PER_S, InvalidStamp, stamp_from_parts, stamp_lead_problem
 
 #: Nanoseconds per tick of each ``timestamp.unit``.
@@ -150,9 +150,34 @@ class AdsClient(Protocol):
     def write_by_name(self, name: str, value: object, plc_type: str, count: int = 1) -> None: ...
 
 
-def _axis_symbol(axis: str, what: str, default: str, description: str) -> str:
-    result: str = param(default, f"{axis}: PLC symbol of {description}", name=f"{axis}.{what}")
-    return result
+@dataclass(frozen=True)
+class AxisSymbols:
+    """The PLC symbols of one axis read each cycle (``<axis>.position``, ...; README "twincat_bridge")."""
+
+    position: str = param("GVL_Flexgantry.f{KEY}Position", "{key}: PLC symbol of the actual position")
+    velocity: str = param("GVL_Flexgantry.f{KEY}Velocity", "{key}: PLC symbol of the actual velocity; empty: not "
+                          "read (JointState velocity empty)")
+    effort: str = param("GVL_Flexgantry.f{KEY}Force", "{key}: PLC symbol of the motor force or current; empty: not "
+                        "read (JointState effort empty)")
+
+    def read(self) -> dict[str, str]:
+        """The symbols read each cycle: ``position`` and, when given, ``velocity``, ``effort``."""
+        return {what: name for what, name in (("position", self.position), ("velocity", self.velocity),
+                                              ("effort", self.effort)) if name or what == "position"}
+
+
+@dataclass(frozen=True)
+class TableSymbols:
+    """The PLC symbols of one Y axis's correction table and the states that forbid writing it."""
+
+    moving: str = param("GVL_Flexgantry.b{KEY}Moving", "{key}: PLC symbol of a BOOL, TRUE while the axis moves (no "
+                        "table is written then)")
+    compensation_enabled: str = param("GVL_Flexgantry.b{KEY}CompensationOn", "{key}: PLC symbol of a BOOL, TRUE "
+                                      "while MC_TableBasedPositionCompensation is enabled (no table is written then)")
+    table: str = param("GVL_Flexgantry.a{KEY}Compensation", "{key}: PLC symbol of the ARRAY OF "
+                       f"{TABLE_ELEMENT} the table is written to")
+    table_parameter: str = param("GVL_Flexgantry.st{KEY}CompensationParameter", "{key}: PLC symbol of the "
+                                 "ST_PositionCompensationTableParameter of the table")
 
 
 @dataclass(frozen=True)
@@ -167,21 +192,7 @@ class TwinCatBridgeParams:
     cycle_time: float = param(0.01, "interval of the reads (wall time); a read with a new PLC timestamp gives one "
                               "sample of every axis", "s", 0.001, 10.0)
     timeout: float = param(0.5, "ADS timeout of one request", "s", 0.01, 60.0)
-    y1_position: str = _axis_symbol("y1", "position", "GVL_Flexgantry.fY1Position", "the actual position")
-    y1_velocity: str = _axis_symbol("y1", "velocity", "GVL_Flexgantry.fY1Velocity",
-                                    "the actual velocity; empty: not read (JointState velocity empty)")
-    y1_effort: str = _axis_symbol("y1", "effort", "GVL_Flexgantry.fY1Force",
-                                  "the motor force or current; empty: not read (JointState effort empty)")
-    y2_position: str = _axis_symbol("y2", "position", "GVL_Flexgantry.fY2Position", "the actual position")
-    y2_velocity: str = _axis_symbol("y2", "velocity", "GVL_Flexgantry.fY2Velocity", "the actual velocity; empty: "
-                                    "not read")
-    y2_effort: str = _axis_symbol("y2", "effort", "GVL_Flexgantry.fY2Force", "the motor force or current; empty: "
-                                  "not read")
-    x3_position: str = _axis_symbol("x3", "position", "GVL_Flexgantry.fX3Position", "the actual position")
-    x3_velocity: str = _axis_symbol("x3", "velocity", "GVL_Flexgantry.fX3Velocity", "the actual velocity; empty: "
-                                    "not read")
-    x3_effort: str = _axis_symbol("x3", "effort", "GVL_Flexgantry.fX3Force", "the motor force or current; empty: "
-                                  "not read")
+    axes: Mapping[str, AxisSymbols] = per_axis(AxisSymbols, GANTRY_JOINTS)
     position_unit: str = param("mm", "length unit of the PLC's positions, velocities (per s) and tables",
                                choices=tuple(UNIT_SCALE))
     effort_scale: float = param(1.0, "factor from the PLC's effort value to the published effort (1 for a force in "
@@ -203,22 +214,7 @@ class TwinCatBridgeParams:
                                  "s", 0.01, 60.0, name="retry.initial")
     retry_max: float = param(10.0, "longest wait between reconnection attempts", "s", 0.01, 3600.0,
                              name="retry.max")
-    y1_moving: str = _axis_symbol("y1", "moving", "GVL_Flexgantry.bY1Moving",
-                                  "a BOOL, TRUE while the axis moves (no table is written then)")
-    y2_moving: str = _axis_symbol("y2", "moving", "GVL_Flexgantry.bY2Moving", "a BOOL, TRUE while the axis moves")
-    y1_compensation_enabled: str = _axis_symbol(
-        "y1", "compensation_enabled", "GVL_Flexgantry.bY1CompensationOn",
-        "a BOOL, TRUE while MC_TableBasedPositionCompensation is enabled (no table is written then)")
-    y2_compensation_enabled: str = _axis_symbol("y2", "compensation_enabled", "GVL_Flexgantry.bY2CompensationOn",
-                                                "a BOOL, TRUE while the compensation is enabled")
-    y1_table: str = _axis_symbol("y1", "table", "GVL_Flexgantry.aY1Compensation",
-                                 f"the ARRAY OF {TABLE_ELEMENT} the table is written to")
-    y1_table_parameter: str = _axis_symbol("y1", "table_parameter", "GVL_Flexgantry.stY1CompensationParameter",
-                                           "the ST_PositionCompensationTableParameter of the table")
-    y2_table: str = _axis_symbol("y2", "table", "GVL_Flexgantry.aY2Compensation",
-                                 f"the ARRAY OF {TABLE_ELEMENT} the table is written to")
-    y2_table_parameter: str = _axis_symbol("y2", "table_parameter", "GVL_Flexgantry.stY2CompensationParameter",
-                                           "the ST_PositionCompensationTableParameter of the table")
+    tables: Mapping[str, TableSymbols] = per_axis(TableSymbols, Y_AXES)
     table_file: str = param("", "~/write_correction: a correction table file (CSV or YAML, as the calibration "
                             "writes it); empty: the table last received on /calibration/correction_table")
     table_resolution: float = param(DEFAULT_RESOLUTION, "increment the written table is rounded to", "m", 1e-12,
@@ -230,7 +226,7 @@ class TwinCatBridgeParams:
             raise ConfigurationError(f"parameter 'ams_net_id' = {self.ams_net_id!r} is invalid: expected six "
                                      "dot-separated integers 0-255, like 5.80.201.232.1.1")
         for axis in GANTRY_JOINTS:
-            if not getattr(self, f"{axis}_position"):
+            if not self.axes[axis].position:
                 raise ConfigurationError(f"parameter '{axis}.position' is empty: expected the PLC symbol of the "
                                          f"{axis} axis's actual position")
         if not self.timestamp_symbol:
@@ -241,13 +237,8 @@ class TwinCatBridgeParams:
                                      f"retry.initial ({self.retry_initial!r} s)")
 
     def symbols(self, axis: str) -> dict[str, str]:
-        """The symbols read each cycle for ``axis``: ``position`` and, when given, ``velocity``, ``effort``."""
-        out = {"position": str(getattr(self, f"{axis}_position"))}
-        for what in ("velocity", "effort"):
-            name = str(getattr(self, f"{axis}_{what}"))
-            if name:
-                out[what] = name
-        return out
+        """The symbols read each cycle for ``axis`` (`AxisSymbols.read`)."""
+        return self.axes[axis].read()
 
 
 @dataclass(frozen=True)
@@ -598,7 +589,7 @@ class AdsBridge:
 
 def _check_table_symbols(client: AdsClient, p: TwinCatBridgeParams, axis: str) -> int:
     """Check ``axis``'s table symbols; return how many elements the PLC's array holds."""
-    name = str(getattr(p, f"{axis}_table"))
+    name = p.tables[axis].table
     info = _info(client, f"{axis}.table", name)
     match = _ARRAY.fullmatch(info.type_name.strip())
     if match is None or match.group(3) != TABLE_ELEMENT:
@@ -608,7 +599,7 @@ def _check_table_symbols(client: AdsClient, p: TwinCatBridgeParams, axis: str) -
     if info.size != capacity * TABLE_ELEMENT_SIZE:
         raise PlcConfigurationError(f"parameter '{axis}.table': PLC symbol {name!r} has {info.size} bytes: expected "
                                     f"{capacity} x {TABLE_ELEMENT_SIZE} (two LREALs per element)")
-    parameter = str(getattr(p, f"{axis}_table_parameter"))
+    parameter = p.tables[axis].table_parameter
     for member, plc_type in PARAMETER_MEMBERS:
         member_info = _info(client, f"{axis}.table_parameter", f"{parameter}.{member}")
         if member == "Direction":
@@ -697,7 +688,7 @@ def write_correction(client: AdsClient, p: TwinCatBridgeParams, table: Correctio
         check_correction(table)
     except ConfigurationError as exc:
         raise WriteRefused(f"not written: {exc}") from None
-    flags = {f"{axis}.{what}": str(getattr(p, f"{axis}_{what}")) for axis in Y_AXES
+    flags = {f"{axis}.{what}": str(getattr(p.tables[axis], what)) for axis in Y_AXES
              for what in ("moving", "compensation_enabled")}
     for params_name, symbol in flags.items():
         _check_type(params_name, symbol, _info(client, params_name, symbol), FLAG_TYPES)
@@ -720,8 +711,8 @@ def write_correction(client: AdsClient, p: TwinCatBridgeParams, table: Correctio
     for drive in drives:
         elements = np.column_stack((drive.positions * scale, drive.corrections * scale)).ravel()
         n = len(drive.positions)
-        parameter = str(getattr(p, f"{drive.drive}_table_parameter"))
-        items.append((str(getattr(p, f"{drive.drive}_table")), elements.tolist(), "LREAL", 2 * n))
+        parameter = p.tables[drive.drive].table_parameter
+        items.append((p.tables[drive.drive].table, elements.tolist(), "LREAL", 2 * n))
         items += [(f"{parameter}.{member}", value, plc_type, 1) for (member, plc_type), value in zip(
             PARAMETER_MEMBERS, (float(elements[0]), float(elements[-2]), n,
                                 TWINCAT_WORK_DIRECTION[drive.direction], False), strict=True)]
