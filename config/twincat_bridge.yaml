@@ -1,8 +1,8 @@
-# The params file of twincat_bridge on the real testbench, to copy and edit (README "On the real testbench").
+# The params file of twincat_bridge on the real testbench, to copy and edit (doc/user_guide.md "On the real testbench").
 # Set your PLC's address and your symbol names, and start the bridge with
 #   ros2 run flexgantry_ros twincat_bridge --ros-args --params-file my_twincat_bridge.yaml
-# The symbol names here are those of the example declaration GVL_Flexgantry in the README; every parameter the bridge
-# takes, with its unit and range, is in the README's reference (twincat_bridge) and `twincat_bridge --help`.
+# The symbol names here are those of the example declaration GVL_Flexgantry in doc/user_guide.md; every parameter the bridge
+# takes, with its unit and range, is in doc/reference.md (twincat_bridge) and `twincat_bridge --help`.
 /twincat_bridge:
   ros__parameters:
     ams_net_id: "5.80.201.232.1.1"   # the PLC runtime's AMS Net ID (TwinCAT: System > Routes); a route to this host

@@ -1,7 +1,8 @@
 """A test-side TwinCAT PLC: pyads' ADS test server (real ADS over TCP on 127.0.0.1) serving the bridge's symbols.
 
 ``pyads.testserver.AdsTestServer`` with its ``AdvancedHandler`` answers symbol information, handles, reads and
-writes by handle and sum reads and writes (what was probed with pyads 3.6.0; README "On the real testbench"). Where
+writes by handle and sum reads and writes (what was probed with pyads 3.6.0; doc/user_guide.md "On the real
+testbench"). Where
 it differs from a TwinCAT runtime in what the bridge relies on, `PlcHandler` answers as TwinCAT does:
 
 - an unknown symbol name: ADS error 0x710 (symbol not found); the AdvancedHandler raises KeyError in its thread, so
@@ -154,7 +155,7 @@ class EmulatedPlc:
             self.server = None
 
 
-#: The symbols of the bridge's defaults, as README "On the real testbench" declares them.
+#: The symbols of the bridge's defaults, as doc/user_guide.md "On the real testbench" declares them.
 GVL = "GVL_Flexgantry"
 
 

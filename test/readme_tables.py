@@ -1,6 +1,7 @@
-"""The README's reference tables (nodes, topics, QoS, services, parameters, files), generated from the code.
+"""The reference tables of doc/reference.md (nodes, topics, QoS, services, parameters, files), generated from the
+code.
 
-``python test/readme_tables.py`` prints the Markdown; ``--write README.md`` replaces the README's
+``python test/readme_tables.py`` prints the Markdown; ``--write doc/reference.md --root .`` replaces the file's
 section between ``<!-- reference:begin -->`` and ``<!-- reference:end -->`` with it (and nothing else).
 
 What the tables say is read from the code, not restated:
@@ -69,11 +70,11 @@ from flexgantry_ros.nodes import qos
 from flexgantry_ros.nodes.base import GantryNode, ParamSpec, StartupError
 from flexgantry_ros.nodes.calibration import CalibrationNode
 
-#: Where the generated section goes in the README.
+#: Where the generated section goes in doc/reference.md.
 BEGIN_MARKER = "<!-- reference:begin -->"
 END_MARKER = "<!-- reference:end -->"
 
-COMMAND = "python test/readme_tables.py --write README.md"
+COMMAND = "python test/readme_tables.py --write doc/reference.md --root ."
 GENERATED_NOTE = f"<!-- Generated from the code by `{COMMAND}`: edit the code, then regenerate. -->"
 
 #: Parameters every rclpy node declares by itself; documented in one sentence instead of per node.
@@ -578,9 +579,9 @@ def _nodes_section(suite: Suite, root: Path) -> list[str]:
              ("Each is started with `ros2 run flexgantry_ros <executable>`. Node names are those of the suite's "
              "run (`flexgantry-experiment`): the drive emulator runs once per axis, in the axis's namespace, with "
              "`axis` set. The bag tools " + ", ".join(f"`{t}`" for t in TOOLS) + " record and replay whatever "
-             "topics there are (README \"Bags\"), so the topic tables below leave them out. "
+             "topics there are (user guide \"Bags\"), so the topic tables below leave them out. "
              + ", ".join(f"`{t}`" for t in REAL_MACHINE_INSTANCES) + " runs on the real testbench in place of the "
-             "drive emulators (README \"On the real testbench\"), never in the emulated suite."), ""]
+             "drive emulators (user guide \"On the real testbench\"), never in the emulated suite."), ""]
     rows = [(f"`{n.name}`", _names(n.fqns), n.purpose) for n in suite.nodes]
     return lines + _table(("Executable", "Node", "Purpose"), rows)
 
@@ -839,12 +840,12 @@ def generate(root: Path | str = ".") -> str:
 def _bounds(text: str) -> tuple[int, int]:
     begin, end = text.find(BEGIN_MARKER), text.find(END_MARKER)
     if begin < 0 or end < begin or text.count(BEGIN_MARKER) != 1 or text.count(END_MARKER) != 1:
-        raise ReferenceDocsError(f"the README needs one line {BEGIN_MARKER} followed by one line {END_MARKER}")
+        raise ReferenceDocsError(f"the reference file needs one line {BEGIN_MARKER} followed by one line {END_MARKER}")
     return begin + len(BEGIN_MARKER), end
 
 
 def section_of(text: str) -> str:
-    """What the README holds between the markers (without the newlines that frame it)."""
+    """What the reference file holds between the markers (without the newlines that frame it)."""
     begin, end = _bounds(text)
     return text[begin:end].removeprefix("\n").removesuffix("\n")
 

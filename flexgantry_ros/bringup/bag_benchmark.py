@@ -1,4 +1,4 @@
-"""Benchmark of bag recording and offline calibration (README "Bags").
+"""Benchmark of bag recording and offline calibration (doc/user_guide.md "Bags").
 
 1. What recording every topic costs: the Section 5.1 protocol of a configuration as fast as the machine allows,
    without and with ``--record``, in interleaved pairs (plain, recorded; recorded, plain; …) so that a change of

@@ -1,4 +1,4 @@
-"""Benchmark of the Section 5.1 protocol with all nodes as separate processes (README "Speed").
+"""Benchmark of the Section 5.1 protocol with all nodes as separate processes (doc/speed.md "Speed").
 
 Runs the experiment once as fast as the machine allows and once slowly (2x real time by default) with the same
 seed, and reports the ratio to real time, CPU per process, whether both runs gave the same result, and how many

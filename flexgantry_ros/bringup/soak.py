@@ -1,5 +1,5 @@
 """Memory over a long run: the Section 5.1 step profile repeated for hours of machine time, all nodes as separate
-processes with the recorder on, each process's resident memory sampled (issue 13, README "Speed")::
+processes with the recorder on, each process's resident memory sampled (issue 13, doc/speed.md "Speed")::
 
     python -m flexgantry_ros.bringup.soak [--config 1a] [--hours 10] [--period 5] [--output-dir DIR] [--no-record]
     python -m flexgantry_ros.bringup.soak --summarize DIR/memory.csv

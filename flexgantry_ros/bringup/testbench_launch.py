@@ -4,7 +4,7 @@ Free of rclpy and of ``launch`` itself, so that the arguments are checked and th
 the launch file only turns `launch_testbench`'s nodes (`flexgantry_ros.core.testbench`, the description the runner
 starts its processes from) into ``launch_ros.actions.Node`` actions. A launched testbench differs from the runner's
 in one parameter only: the sim clock starts by itself once every node has reported (``autostart``), where the runner
-starts it through ``~/start`` once it has seen every stream matched; the result is the same (README "Time").
+starts it through ``~/start`` once it has seen every stream matched; the result is the same (doc/design.md "Time").
 """
 
 from __future__ import annotations

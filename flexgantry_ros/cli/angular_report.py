@@ -71,7 +71,7 @@ def directional_table(results: dict[str, tuple[SweepSimulationResult, SweepSimul
 
 
 def table(results: dict[str, SweepSimulationResult]) -> str:
-    """The Markdown table of the README."""
+    """The Markdown table of doc/results.md."""
     lines = ["| config | M before → after (µrad) | after/before | B before → after (µrad) | A before → after (µrad) "
              "| R after (µrad) | curve recovered within (µrad) |",
              "|---|---|---|---|---|---|---|"]

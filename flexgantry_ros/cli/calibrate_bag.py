@@ -152,7 +152,7 @@ def summary(result: BagResult) -> str:
     lines.append(compare_with_online(result))
     if result.online is not None and result.document.get("dwell_source") == "positions":
         lines.append("(the online result used the phase events; dwells detected from the positions leave out the "
-                     "standstills the data begin with and end in: README \"On the real machine\")")
+                     "standstills the data begin with and end in: doc/user_guide.md \"On the real machine\")")
     if result.calibration == ANGULAR_EXPERIMENT:
         lines.append(compare_table_with_online(result))
     return "\n".join(lines)

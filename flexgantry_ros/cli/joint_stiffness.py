@@ -210,7 +210,7 @@ def _reaction_row(name: str, monolithic: bool, run: SimulationResult) -> Reactio
 
 
 def format_reactions(rows: Sequence[ReactionRow]) -> str:
-    """The reaction-force table as Markdown (the README carries the same table)."""
+    """The reaction-force table as Markdown (doc/results.md carries the same table)."""
     lines = [
         "| config | links | k_rot per joint about its pivot (N·m/rad) | coupling k_rot,1+2 / d_G² (N/m) "
         "| skew limit (mm) | peak joint force on a Y drive (N) | peak Y motor force at frame ends (N) "

@@ -1,6 +1,7 @@
 """The sim clock's pacing rule: when simulated time may advance, and to where (the ``sim_clock`` node drives it).
 
-Every node of the testbench computes its outputs by stamp (README "Time"), so the clock only has to make sure that no
+Every node of the testbench computes its outputs by stamp (doc/design.md "Time"), so the clock only has to make sure
+that no
 node is overrun: it waits until every participant has reported (``/sim_progress``) that its outputs are complete up
 to at least ``t_next - lag``, and, at a real-time factor ``rate`` > 0, until the wall time for ``t_next`` has come.
 It starts only once every participant has reported: a clock that started with the first would start the others

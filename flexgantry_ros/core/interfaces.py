@@ -1,6 +1,6 @@
 """What the suite's nodes, its bags and its readers agree on: joint names and topic names, defined once.
 
-Every stream is a standard message (README "Nodes and topics"); a node's private topics (``~/...``) resolve under
+Every stream is a standard message (doc/design.md "Nodes and topics"); a node's private topics (``~/...``) resolve under
 its name, so the names here are the fully qualified ones a bag or a second tool sees.
 """
 

@@ -5,7 +5,7 @@ A node's parameters are a frozen dataclass whose fields are declared with `param
 
 - the node declares its ROS parameters (descriptors with ranges, read-only; `specs`),
 - the ROS-free simulations and the bag calibration build the same object from params files (`from_values`),
-- the README's parameter tables and ``<node> --help`` are generated,
+- the parameter tables of doc/reference.md and ``<node> --help`` are generated,
 
 so a default, a unit or a range is written once. The ROS name of a field is its own name unless `param` is given
 another (dotted names such as ``truth.pivot_distance``)::

@@ -1,7 +1,7 @@
 """The real testbench's bring-up described once: the bridge to its PLC, the calibration on the bridge's streams.
 
 On the real testbench a TwinCAT 3 PLC drives the gantry and `twincat_bridge` takes the place of the three drive
-emulators (README "On the real testbench"): it reads the axes over ADS and publishes ``/y1/joint_states``,
+emulators (doc/user_guide.md "On the real testbench"): it reads the axes over ADS and publishes ``/y1/joint_states``,
 ``/y2/joint_states`` and ``/x3/joint_states`` at the PLC's stamps; ``~/write_correction`` writes the correction
 table into the PLC's compensation tables and reads it back. The laser's yaw comes from one of two places
 (`LASER_SOURCES`):

@@ -10,7 +10,7 @@ topics each node publishes and subscribes to, and so how many publishers and sub
 suite is up (`Testbench.graph`), and whom the sim clock waits for (`PARTICIPANTS`).
 
 Plain data, no rclpy: the runner (``flexgantry-experiment``), the launch file (``launch/testbench.launch.py``), the
-README generator and the tests' fixtures all build the suite from it, so they cannot start different suites.
+reference generator and the tests' fixtures all build the suite from it, so they cannot start different suites.
 """
 
 from __future__ import annotations
@@ -124,7 +124,7 @@ RUNNER_SUBSCRIBES = (PHASE_TOPIC, RESULT_TOPIC, PROGRESS_TOPIC)
 #: that each node computes many frames per wake-up (rclpy rebuilds its wait set at every one), and a lag of two
 #: steps, so that the nodes of the pipeline (generator, drives, laser, calibration) work at the same time; the lag
 #: stays well below the 60 s a stamp may lead a receiver's clock (`MAX_STAMP_LEAD_NS`). The same results to the
-#: last digit at any pacing (README "Speed"). At a real-time rate: short steps, a smooth clock.
+#: last digit at any pacing (doc/speed.md "Speed"). At a real-time rate: short steps, a smooth clock.
 FAST_PACING = (20.0, 40.0)
 PACED_PACING = (0.5, 2.0)
 

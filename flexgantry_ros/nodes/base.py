@@ -1,6 +1,6 @@
 """What every node of the suite shares: typed parameters, stamped inputs, progress reports, the Jazzy main().
 
-Time model (README "Time"): each node emits outputs on an absolute grid of its clock (multiples of its period)
+Time model (doc/design.md "Time"): each node emits outputs on an absolute grid of its clock (multiples of its period)
 and computes the output at a stamp only from input samples whose stamps bracket it. While an input's publisher
 is alive and its data has not reached the needed stamp yet, the node waits; so results depend on the seed and
 the parameters only, not on message latency or machine load. Under sim time every node reports how far it has

@@ -1,4 +1,4 @@
-"""The QoS profiles of the whole suite, one per kind of traffic (README: topic table).
+"""The QoS profiles of the whole suite, one per kind of traffic (doc/reference.md: topic table).
 
 Streams are read by stamp and must not lose samples, so they are reliable with a deep history: the depth bounds
 what a writer can still resend when a delivery is lost, and what a reader can hold while it is busy. They are

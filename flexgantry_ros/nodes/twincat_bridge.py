@@ -1,6 +1,6 @@
 """twincat_bridge: the real testbench's drive states from a TwinCAT 3 PLC over ADS, and the correction table into it.
 
-Start it on the real testbench in place of the three drive emulators (README "On the real testbench")::
+Start it on the real testbench in place of the three drive emulators (doc/user_guide.md "On the real testbench")::
 
     ros2 run flexgantry_ros twincat_bridge --ros-args -p ams_net_id:=5.80.201.232.1.1 -p ip:=192.168.0.10
 

@@ -87,7 +87,7 @@ def test_a_lag_below_the_step_is_refused_naming_both() -> None:
 
 def test_the_largest_lag_and_the_fast_pacing_stay_below_the_stamp_lead() -> None:
     """A receiver's clock trails a sender's by at most the lag; a lag reaching MAX_STAMP_LEAD_NS would have honest
-    samples refused (README "Stamps")."""
+    samples refused (doc/faults.md "Stamps")."""
     lag = {spec.name: spec for spec in specs(SimClockParams)}["lag"]
     assert lag.high is not None and lag.high * S < MAX_STAMP_LEAD_NS
     assert FAST_PACING[1] * S < MAX_STAMP_LEAD_NS and FAST_PACING[1] >= FAST_PACING[0]

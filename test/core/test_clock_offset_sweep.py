@@ -59,7 +59,8 @@ def sweeps() -> Sweeps:
 def test_the_offset_of_a_sweep_is_recovered_within_its_uncertainty(sweeps: Sweeps, configuration: str,
                                                                     jitter_ns: int) -> None:
     """The export with 2 ms (1a) or 4 ms (2b) rms of stamp jitter, the model chosen automatically (one estimate takes
-    some 18 s: 2b's 2 ms and either's 3 ms were measured, not tested: README "Laser data from its own PC")."""
+    some 18 s: 2b's 2 ms and either's 3 ms were measured, not tested: doc/user_guide.md "Laser data from its own
+    PC")."""
     run = sweeps[configuration]
     assert run.readings is not None
     estimate = estimate_clock_offset(*laser_clock(run, jitter_ns=jitter_ns), axes_of(run))

@@ -283,7 +283,8 @@ def test_the_uncertainty_is_of_the_size_of_the_error() -> None:
     Each draw is a run of its own: the error of the offset under jitter has a part from the run's noise, which draws
     of the jitter alone over one run share (over seed 0's, 40 of them at 2 ms, the mean error was -0.13 ms and one
     draw reached 3.67 uncertainties). Redrawing both, 117 draws of 0.5 to 4 ms measured with a scratch script: error
-    / uncertainty rms 0.56, none beyond 2.15; error / statistical term alone rms 0.92 to 0.94 (README "Laser data
+    / uncertainty rms 0.56, none beyond 2.15; error / statistical term alone rms 0.92 to 0.94 (doc/user_guide.md
+    "Laser data
     from its own PC")."""
     ratios = []
     for seed in range(1, 7):

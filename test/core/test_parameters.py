@@ -338,7 +338,7 @@ def test_a_map_with_a_prefix_and_a_map_that_is_refused() -> None:
 
 
 def test_a_map_gives_the_twincat_bridges_per_axis_names_and_defaults() -> None:
-    """The bridge's symbols that every axis has are one map's names and defaults (README "twincat_bridge")."""
+    """The bridge's symbols that every axis has are one map's names and defaults (doc/reference.md "twincat_bridge")."""
     from flexgantry_ros.core.interfaces import GANTRY_JOINTS
     from flexgantry_ros.core.io.ads_bridge import TwinCatBridgeParams
 

@@ -1,4 +1,5 @@
-"""What pyads' own ADS test server (``AdvancedHandler``, pyads 3.6) does, as README "On the real testbench" states it.
+"""What pyads' own ADS test server (``AdvancedHandler``, pyads 3.6) does, as doc/user_guide.md "On the real testbench"
+states it.
 
 These are the findings the bridge's design and its test PLC (test/ads_plc.py) rest on; they fail when a pyads
 release changes them: sum reads of LREALs and a ULINT are answered; an array is a block of bytes that a write

@@ -1,4 +1,4 @@
-"""The pure parts of the soak tool and the benchmarks (README "Speed"), without running the suite: their argument
+"""The pure parts of the soak tool and the benchmarks (doc/speed.md "Speed"), without running the suite: their argument
 checks, the soak's memory summary from a small synthetic ``memory.csv`` and its figure, the benchmark's message
 counts from a synthetic log folder, the recording overhead of the bag benchmark, and the long designs both write."""
 

@@ -83,7 +83,7 @@ def test_the_recorded_run_without_its_phase_events_is_calibrated_from_the_positi
     assert done.returncode == 0, done.stderr
     (file,) = tmp_path.glob("pivot_distance_1a_*.yaml")
     offline, online = yaml.safe_load(file.read_text()), _online(outcome)
-    # The dwells the generator announced but the first and the last (README "On the real machine").
+    # The dwells the generator announced but the first and the last (doc/user_guide.md "On the real machine").
     assert offline["status"] == "complete" and offline["dwell_source"] == "positions"
     assert offline["dwells_detected"] == offline["n_dwells"] == int(online["n_dwells"]) - 2
     assert int(online["n_samples"]) - offline["n_samples"] == 2 * 5  # two dwells of 0.5 s windows

@@ -1,4 +1,5 @@
-"""The README's reference tables (nodes, topics, QoS, parameters, files) are the ones the code generates."""
+"""The reference tables of doc/reference.md (nodes, topics, QoS, parameters, files) are the ones the code
+generates."""
 
 from __future__ import annotations
 
@@ -13,8 +14,8 @@ from flexgantry_ros.core.parameters import param, specs
 from flexgantry_ros.nodes import laser_interferometer
 
 ROOT = Path(__file__).resolve().parents[2]
-README = ROOT / "README.md"
-STALE = f"README reference tables are out of date: run {reference.COMMAND}"
+README = ROOT / "doc" / "reference.md"
+STALE = f"doc/reference.md's tables are out of date: run {reference.COMMAND}"
 
 
 @pytest.fixture(scope="module")

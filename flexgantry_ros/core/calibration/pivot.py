@@ -6,7 +6,7 @@ receives (phase events, laser yaw samples, encoder samples, each stream in stamp
 any order) and fits its samples with `pivot_result`, so the same data give the same numbers to the last digit
 wherever they come from.
 
-Selection (README "The calibration"): a laser sample at stamp t is kept when the phase in force at t is a dwell
+Selection (doc/design.md "The calibration"): a laser sample at stamp t is kept when the phase in force at t is a dwell
 that admits it (`PhaseEvent.admits`: at least ``settling_time`` after the dwell's start, before its end) and
 encoder samples of both Y drives at most ``max_encoder_gap`` apart bracket t; x_rel = x1 − x2 of the encoder
 positions linearly interpolated at t. A sample in a dwell without such encoder samples is counted, not used.
@@ -242,7 +242,7 @@ class PivotSampleSelector:
         self.processed_ns = -1
         """Stamp of the newest yaw sample decided, ns (−1 before the first)."""
         # The kept samples, as machine numbers (8 bytes each, against about 35 for a list's Python number): a
-        # ten-hour experiment keeps 300,000 of them (README "Speed": memory over ten hours).
+        # ten-hour experiment keeps 300,000 of them (doc/speed.md "Speed": memory over ten hours).
         self._stamps = array.array("q")
         self._x_rel = array.array("d")
         self._phi = array.array("d")
@@ -561,7 +561,8 @@ class PivotResult:
     Attributes
     ----------
     document : dict
-        The result file's content (README "Files"): unit-suffixed keys, plain Python values; ``status`` is one of
+        The result file's content (doc/reference.md "Files"): unit-suffixed keys, plain Python values; ``status`` is
+        one of
         `STATUSES` and ``missing`` lists what the data lack.
     fit : PivotFit or None
         The fit, None when it failed.

@@ -152,7 +152,7 @@ class AdsClient(Protocol):
 
 @dataclass(frozen=True)
 class AxisSymbols:
-    """The PLC symbols of one axis read each cycle (``<axis>.position``, ...; README "twincat_bridge")."""
+    """The PLC symbols of one axis read each cycle (``<axis>.position``, ...; doc/reference.md "twincat_bridge")."""
 
     position: str = param("GVL_Flexgantry.f{KEY}Position", "{key}: PLC symbol of the actual position")
     velocity: str = param("GVL_Flexgantry.f{KEY}Velocity", "{key}: PLC symbol of the actual velocity; empty: not "
@@ -182,7 +182,7 @@ class TableSymbols:
 
 @dataclass(frozen=True)
 class TwinCatBridgeParams:
-    """Parameters of the ``twincat_bridge`` node (README "On the real testbench")."""
+    """Parameters of the ``twincat_bridge`` node (doc/user_guide.md "On the real testbench")."""
 
     ams_net_id: str = param("127.0.0.1.1.1", "AMS Net ID of the PLC's TwinCAT runtime: six dot-separated integers "
                             "0-255")

@@ -29,7 +29,7 @@ Modelling choices, each keeping the frame map exactly linear:
   static force the axis needs (stiction is not modelled).
 - Viscous friction is part of the linear plant, and so is the coupling spring ``k_j`` (``coupling_stiffness``):
   the compliant joints resist the bridge's yaw, which pulls each Y drive towards the other one's position with
-  ``k_rot / d_G^2`` (README "Compliant joints"). Its anchor ``x_anchor`` (the other drive's position, m) and an
+  ``k_rot / d_G^2`` (doc/results.md "Compliant joints"). Its anchor ``x_anchor`` (the other drive's position, m) and an
   external force ``F_ext`` (N, positive towards +x: reaction loads of the mechanism, test disturbances) are input
   sequences, one value per position tick, held over the tick.
 

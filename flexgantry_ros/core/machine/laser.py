@@ -344,7 +344,8 @@ class LaserEmulator:
     """The laser_interferometer as a message-free object: the Y drives' ground truth in, readings out by stamp.
 
     Readings lie on the absolute grid ``k * sample_period`` of the clock; the reading at stamp t uses the drives'
-    true positions at t, linearly interpolated between their ground-truth samples (README "Time": outputs by stamp,
+    true positions at t, linearly interpolated between their ground-truth samples (doc/design.md "Time": outputs by
+    stamp,
     never by arrival), so it is given only once both drives' ground truth reaches t. A drive is waited for while it
     is connected or once it has delivered a sample: a drive whose process is frozen drops out of discovery and comes
     back, and its last position held meanwhile would be a wrong reading. The true yaw is Eq. 1 of the paper plus the

@@ -2,7 +2,7 @@
 
 `simulate_pivot_experiment` reads the same parameter files as the nodes and runs the same core objects in the
 same order on the same stamps, so for one configuration and run seed it identifies the same d̄_G as the suite of
-separate processes (README "Time": every node computes by stamp, never by arrival, so the suite's result does not
+separate processes (doc/design.md "Time": every node computes by stamp, never by arrival, so the suite's result does not
 depend on message timing and can be reproduced offline). What each node does, and how it is reproduced here:
 
 - ``trajectory_generator``: the node's `~flexgantry_ros.core.protocols.generator.TrajectoryGenerator` from
